@@ -1,0 +1,32 @@
+# Two commands on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test install lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip >/dev/null
+	$(PY) -m pip install -e ".[deep,test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/rt demo --out results
+
+test: $(STAMP)
+	$(PY) -m ruff check rt tests benchmarks
+	$(PY) -m pytest -q -p no:cacheprovider; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
+
+lint: $(STAMP)
+	$(PY) -m ruff check rt tests benchmarks
+
+bench: $(STAMP)
+	$(PY) -m pip install -e ".[bench]"
+	$(PY) benchmarks/tabular.py
+
+clean:
+	rm -rf $(VENV) results .pytest_cache .hypothesis

@@ -1,0 +1,80 @@
+"""The ``rt`` command: ``rt tabular ...``, ``rt deep ...``, ``rt demo``.
+
+Every sub-command is a module with a ``Config`` dataclass and a ``run(cfg)`` function,
+registered in :data:`COMMANDS` as ``group -> name -> (module, one-line help)``. Modules are
+imported only when their command runs, so ``rt tabular`` never imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from rt.config import add_dataclass_args, from_namespace
+
+COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
+    "tabular": {
+        "solve": ("rt.tabular.commands.solve", "solve a world exactly and print v_1^{pi_gamma}"),
+    },
+    "deep": {},
+    "": {
+        "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),
+    },
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rt", description=__doc__.splitlines()[0])
+    top = parser.add_subparsers(dest="group", required=True, metavar="COMMAND")
+    for group, cmds in COMMANDS.items():
+        if group == "":
+            sub = top
+        else:
+            gp = top.add_parser(group, help=f"{group} sub-commands")
+            sub = gp.add_subparsers(dest="command", required=True, metavar="COMMAND")
+        for name, (module, help_) in cmds.items():
+            p = sub.add_parser(name, help=help_, description=help_,
+                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    # Two-phase parse: find the command's module, add its dataclass options, then parse.
+    module_name = _find_module(argv)
+    if module_name is None:
+        parser.parse_args(argv)  # prints usage / help and exits
+        return 2
+    module = importlib.import_module(module_name)
+    sub = _subparser_for(parser, argv)
+    add_dataclass_args(sub, module.Config)
+    ns = parser.parse_args(argv)
+    cfg = from_namespace(module.Config, ns)
+    result = module.run(cfg)
+    return int(result) if isinstance(result, int) else 0
+
+
+def _find_module(argv: list[str]) -> str | None:
+    if not argv:
+        return None
+    if argv[0] in COMMANDS[""]:
+        return COMMANDS[""][argv[0]][0]
+    if argv[0] in COMMANDS and len(argv) > 1 and argv[1] in COMMANDS[argv[0]]:
+        return COMMANDS[argv[0]][argv[1]][0]
+    return None
+
+
+def _subparser_for(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.ArgumentParser:
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    p = action.choices[argv[0]]
+    if argv[0] in COMMANDS[""]:
+        return p
+    action = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices[argv[1]]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""``rt tabular`` sub-commands: one module each, with a ``Config`` dataclass and ``run``."""

@@ -1,0 +1,394 @@
+"""The finite-horizon MDP value object and its validation (paper, Sec. 2 "Preliminaries").
+
+Conventions used throughout :mod:`rt.tabular`
+---------------------------------------------
+* ``S`` states, ``A`` actions, horizon ``T`` (number of decisions).
+* ``P``: (S, A, S) with ``P[s, a, s'] = Pr(s' | s, a)``; or, for large sparse worlds, a
+  ``scipy.sparse`` matrix of shape (S * A, S) whose row ``s * A + a`` is ``P[s, a, :]``.
+* Rewards are stored canonically as ``R``: (T, S, A), the expected reward of taking ``a`` in
+  ``s`` at step ``t``, plus a terminal reward ``R_T``: (S,) earned in the state reached after
+  the last decision.  The gamma-discounted objective of a trajectory is
+
+      sum_{t=0}^{T-1} gamma^t R[t, s_t, a_t] + gamma^T R_T[s_T],
+
+  which is the paper's ``sum_{t=0}^{T} gamma^t r_t`` with ``r_T = R_T(s_T)``.  ``gamma = 1``
+  gives the total reward; ``0^0 = 1``.
+* Accepted reward inputs (``reward_kind="auto"`` infers them from the shape):
+
+  ============================  ===================  =========================================
+  kind                          shape                meaning
+  ============================  ===================  =========================================
+  ``"state"``                   (S,)                 ``r(s_t)`` for t = 0..T (terminal included)
+  ``"state_action"``            (S, A)               ``r(s_t, a_t)`` for t < T, ``R_T = 0``
+  ``"time_state"``              (T, S) or (T+1, S)   ``r_t(s_t)``; row T, if given, is ``R_T``
+  ``"time_state_action"``       (T, S, A)            ``r_t(s_t, a_t)``, ``R_T = 0``
+  ============================  ===================  =========================================
+
+  ``r_terminal`` (S,) overrides ``R_T`` for any kind.
+* Terminal (absorbing) states: ``terminal`` (S,) bool; every action in a terminal state must
+  return to it with probability 1.  Episodes of the gymnasium adapters end there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+
+RewardKind = Literal["auto", "state", "state_action", "time_state", "time_state_action"]
+
+#: Tolerance on row sums of ``P`` and on ``mu`` summing to one.
+PROB_ATOL = 1e-8
+
+
+def _finite_or_raise(name: str, x: np.ndarray) -> None:
+    bad = ~np.isfinite(x)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name}[{', '.join(map(str, idx))}] is {x[idx]!r}, expected a finite number")
+
+
+def check_gamma(gamma: float, name: str = "gamma") -> float:
+    """Return ``float(gamma)`` or raise ``ValueError`` if it is not a number in [0, 1]."""
+    try:
+        g = float(gamma)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {gamma!r} is not a number, expected a value in [0, 1]") from None
+    if not (0.0 <= g <= 1.0):  # also rejects NaN
+        raise ValueError(f"{name} = {gamma!r}, expected a value in [0, 1]")
+    return g
+
+
+def _check_horizon(T: object) -> int:
+    if isinstance(T, bool) or not isinstance(T, (int, np.integer)):
+        raise ValueError(f"T = {T!r}, expected an integer >= 1")
+    if T < 1:
+        raise ValueError(f"T = {T}, expected an integer >= 1")
+    return int(T)
+
+
+def _check_dense_P(P: np.ndarray, atol: float) -> np.ndarray:
+    if P.ndim != 3 or P.shape[0] != P.shape[2] or P.shape[0] < 1 or P.shape[1] < 1:
+        raise ValueError(f"P has shape {P.shape}, expected (S, A, S) with S, A >= 1")
+    _finite_or_raise("P", P)
+    neg = P < 0
+    if neg.any():
+        s, a, s2 = (int(i) for i in np.argwhere(neg)[0])
+        raise ValueError(f"P[s={s}, a={a}, s'={s2}] = {P[s, a, s2]!r}, expected a probability >= 0")
+    sums = P.sum(axis=2)
+    off = np.abs(sums - 1.0) > atol
+    if off.any():
+        s, a = (int(i) for i in np.argwhere(off)[0])
+        raise ValueError(f"P[s={s}, a={a}] sums to {sums[s, a]:.6g}, expected 1")
+    return P
+
+
+def _check_sparse_P(P: sp.sparray | sp.spmatrix, A: int, atol: float) -> sp.csr_array:
+    P = sp.csr_array(P, dtype=float)
+    rows, S = P.shape
+    if A < 1 or rows != S * A:
+        raise ValueError(f"sparse P has shape {P.shape}, expected (S * A, S) with A = {A}")
+    P.sum_duplicates()
+    if not np.all(np.isfinite(P.data)):
+        k = int(np.argmax(~np.isfinite(P.data)))
+        row = int(np.searchsorted(P.indptr, k, side="right") - 1)
+        raise ValueError(
+            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {P.data[k]!r}, "
+            "expected a finite probability"
+        )
+    if (P.data < 0).any():
+        k = int(np.argmax(P.data < 0))
+        row = int(np.searchsorted(P.indptr, k, side="right") - 1)
+        raise ValueError(
+            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {P.data[k]!r}, "
+            "expected a probability >= 0"
+        )
+    sums = np.asarray(P.sum(axis=1)).ravel()
+    off = np.abs(sums - 1.0) > atol
+    if off.any():
+        row = int(np.argmax(off))
+        raise ValueError(f"P[s={row // A}, a={row % A}] sums to {sums[row]:.6g}, expected 1")
+    return P
+
+
+def canonical_reward(
+    r: np.ndarray,
+    S: int,
+    A: int,
+    T: int,
+    reward_kind: RewardKind = "auto",
+    r_terminal: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Map any accepted reward input to ``(R, R_T)`` of shapes (T, S, A) and (S,).
+
+    See the module docstring for the accepted kinds.  Raises ``ValueError`` naming the field
+    for a wrong shape, an ambiguous shape (pass ``reward_kind``) or a non-finite entry.
+    """
+    r = np.asarray(r, dtype=float)
+    kind = reward_kind
+    if kind == "auto":
+        candidates = []
+        if r.shape == (S,):
+            candidates.append("state")
+        if r.shape == (S, A):
+            candidates.append("state_action")
+        if r.shape in ((T, S), (T + 1, S)):
+            candidates.append("time_state")
+        if r.shape == (T, S, A):
+            candidates.append("time_state_action")
+        if not candidates:
+            raise ValueError(
+                f"r has shape {r.shape}, expected one of (S,)={(S,)}, (S, A)={(S, A)}, "
+                f"(T, S)={(T, S)}, (T+1, S)={(T + 1, S)} or (T, S, A)={(T, S, A)}"
+            )
+        if len(candidates) > 1:
+            raise ValueError(
+                f"r has shape {r.shape}, which is ambiguous between {candidates}; "
+                "pass reward_kind explicitly"
+            )
+        kind = candidates[0]
+    expected = {
+        "state": [(S,)],
+        "state_action": [(S, A)],
+        "time_state": [(T, S), (T + 1, S)],
+        "time_state_action": [(T, S, A)],
+    }
+    if kind not in expected:
+        raise ValueError(f"reward_kind = {reward_kind!r}, expected one of {['auto', *expected]}")
+    if r.shape not in expected[kind]:
+        raise ValueError(f"r has shape {r.shape}, expected {expected[kind]} for {kind!r}")
+    _finite_or_raise("r", r)
+    R_T = np.zeros(S)
+    if kind == "state":
+        R = np.broadcast_to(r[None, :, None], (T, S, A)).copy()
+        R_T = r.copy()
+    elif kind == "state_action":
+        R = np.broadcast_to(r[None], (T, S, A)).copy()
+    elif kind == "time_state":
+        R = np.broadcast_to(r[:T, :, None], (T, S, A)).copy()
+        if r.shape[0] == T + 1:
+            R_T = r[T].copy()
+    else:
+        R = r.copy()
+    if r_terminal is not None:
+        R_T = np.asarray(r_terminal, dtype=float)
+        if R_T.shape != (S,):
+            raise ValueError(f"r_terminal has shape {R_T.shape}, expected (S,) = {(S,)}")
+        _finite_or_raise("r_terminal", R_T)
+        R_T = R_T.copy()
+    return R, R_T
+
+
+@dataclass(frozen=True, eq=False)
+class MDP:
+    """A validated finite-horizon MDP (immutable).
+
+    Build it with :meth:`MDP.create` (or :func:`make_mdp`), which validates every field.
+
+    Attributes
+    ----------
+    P : ndarray (S, A, S) or scipy.sparse.csr_array (S * A, S)
+        Transition kernel, ``P[s, a, s'] = Pr(s' | s, a)``.
+    R : ndarray (T, S, A)
+        Expected reward at step ``t`` for action ``a`` in state ``s``.
+    R_T : ndarray (S,)
+        Terminal reward earned in ``s_T``.
+    T : int
+        Horizon (number of decisions), ``T >= 1``.
+    mu : ndarray (S,)
+        Initial state distribution.
+    terminal : ndarray (S,) of bool
+        Absorbing states where episodes end.
+    """
+
+    P: np.ndarray | sp.csr_array
+    R: np.ndarray
+    R_T: np.ndarray
+    T: int
+    mu: np.ndarray
+    terminal: np.ndarray
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(
+        cls,
+        P: np.ndarray | sp.sparray | sp.spmatrix,
+        r: np.ndarray,
+        T: int,
+        mu: np.ndarray | None = None,
+        *,
+        terminal: np.ndarray | None = None,
+        r_terminal: np.ndarray | None = None,
+        reward_kind: RewardKind = "auto",
+        n_actions: int | None = None,
+        atol: float = PROB_ATOL,
+    ) -> MDP:
+        """Validate the inputs and build an :class:`MDP`.
+
+        Parameters
+        ----------
+        P : array (S, A, S), or scipy.sparse (S * A, S) together with ``n_actions``.
+        r : reward in any of the shapes of the module docstring.
+        T : horizon, integer >= 1.
+        mu : (S,) initial distribution; uniform if omitted.
+        terminal : (S,) bool mask of absorbing states; none if omitted.
+        r_terminal : (S,) terminal reward overriding the one implied by ``r``.
+        reward_kind : how to read ``r`` when its shape is ambiguous.
+        n_actions : number of actions, required for a sparse ``P``.
+        atol : tolerance on probability sums.
+
+        Raises
+        ------
+        ValueError
+            Naming the field, the index and the value of the first malformed entry.
+        """
+        T = _check_horizon(T)
+        if sp.issparse(P):
+            if n_actions is None:
+                raise ValueError("n_actions is None, expected the number of actions for a sparse P")
+            Pc: np.ndarray | sp.csr_array = _check_sparse_P(P, int(n_actions), atol)
+            S, A = Pc.shape[1], int(n_actions)
+        else:
+            Pd = np.asarray(P, dtype=float)
+            Pc = _check_dense_P(Pd, atol).copy()
+            S, A = Pd.shape[0], Pd.shape[1]
+            if n_actions is not None and n_actions != A:
+                raise ValueError(f"n_actions = {n_actions}, but P has {A} actions")
+        R, R_T = canonical_reward(r, S, A, T, reward_kind, r_terminal)
+        if mu is None:
+            mu_arr = np.full(S, 1.0 / S)
+        else:
+            mu_arr = np.asarray(mu, dtype=float)
+            if mu_arr.shape != (S,):
+                raise ValueError(f"mu has shape {mu_arr.shape}, expected (S,) = {(S,)}")
+            _finite_or_raise("mu", mu_arr)
+            if (mu_arr < 0).any():
+                s = int(np.argmax(mu_arr < 0))
+                raise ValueError(f"mu[s={s}] = {mu_arr[s]!r}, expected a probability >= 0")
+            if abs(mu_arr.sum() - 1.0) > atol:
+                raise ValueError(f"mu sums to {mu_arr.sum():.6g}, expected 1")
+            mu_arr = mu_arr.copy()
+        if terminal is None:
+            term = np.zeros(S, dtype=bool)
+        else:
+            term = np.asarray(terminal)
+            if term.shape != (S,) or term.dtype != bool:
+                raise ValueError(
+                    f"terminal has shape {term.shape} and dtype {term.dtype}, expected (S,) bool"
+                )
+            term = term.copy()
+            for s in np.flatnonzero(term):
+                stay = _row(Pc, A, int(s))[:, s]
+                if np.any(np.abs(stay - 1.0) > atol):
+                    a = int(np.argmax(np.abs(stay - 1.0) > atol))
+                    raise ValueError(
+                        f"P[s={s}, a={a}, s'={s}] = {stay[a]:.6g} for terminal state {s}, "
+                        "expected 1 (terminal states are absorbing)"
+                    )
+        for arr in (R, R_T, mu_arr, term):
+            arr.setflags(write=False)
+        if isinstance(Pc, np.ndarray):
+            Pc.setflags(write=False)
+        return cls(P=Pc, R=R, R_T=R_T, T=T, mu=mu_arr, terminal=term)
+
+    @classmethod
+    def from_pymdptoolbox(
+        cls, P: np.ndarray, R: np.ndarray, T: int, mu: np.ndarray | None = None, **kw
+    ) -> MDP:
+        """Adapter from pymdptoolbox's layout: ``P`` (A, S, S) and ``R`` (S,), (S, A) or (A, S, S).
+
+        pymdptoolbox's ``FiniteHorizon`` earns rewards for t < T only, so a state reward (S,)
+        is mapped to ``r(s, a) = R[s]`` with zero terminal reward, matching its value function.
+        """
+        P = np.asarray(P, dtype=float)
+        if P.ndim != 3 or P.shape[1] != P.shape[2]:
+            raise ValueError(f"P has shape {P.shape}, expected pymdptoolbox's (A, S, S)")
+        A, S, _ = P.shape
+        R = np.asarray(R, dtype=float)
+        if R.shape == (S,):
+            r = np.repeat(R[:, None], A, axis=1)
+        elif R.shape == (S, A):
+            r = R
+        elif R.shape == (A, S, S):
+            r = np.einsum("ast,ast->sa", P, R)
+        else:
+            raise ValueError(f"R has shape {R.shape}, expected (S,), (S, A) or (A, S, S)")
+        return cls.create(np.transpose(P, (1, 0, 2)), r, T, mu, reward_kind="state_action", **kw)
+
+    # ------------------------------------------------------------------ shapes
+    @property
+    def S(self) -> int:
+        """Number of states."""
+        return int(self.P.shape[-1])
+
+    @property
+    def A(self) -> int:
+        """Number of actions."""
+        return int(self.R.shape[2])
+
+    @property
+    def is_sparse(self) -> bool:
+        """Whether ``P`` is stored as a scipy sparse (S * A, S) matrix."""
+        return sp.issparse(self.P)
+
+    # ------------------------------------------------------------------ operations
+    def expect(self, v: np.ndarray) -> np.ndarray:
+        """``(P v)[s, a] = sum_s' P[s, a, s'] v[s']``.
+
+        Parameters
+        ----------
+        v : (S,) or (S, K)
+
+        Returns
+        -------
+        (S, A) or (S, A, K)
+        """
+        v = np.asarray(v, dtype=float)
+        out = self.P @ v if self.is_sparse else np.tensordot(self.P, v, axes=([2], [0]))
+        return np.asarray(out).reshape((self.S, self.A) + v.shape[1:])
+
+    def dense_P(self) -> np.ndarray:
+        """``P`` as a dense (S, A, S) array (a copy for sparse storage)."""
+        if self.is_sparse:
+            return self.P.toarray().reshape(self.S, self.A, self.S)
+        return np.asarray(self.P)
+
+    def with_reward(
+        self,
+        r: np.ndarray,
+        *,
+        r_terminal: np.ndarray | None = None,
+        reward_kind: RewardKind = "auto",
+    ) -> MDP:
+        """The same dynamics with another (validated) reward, e.g. a surrogate r~."""
+        R, R_T = canonical_reward(r, self.S, self.A, self.T, reward_kind, r_terminal)
+        R.setflags(write=False)
+        R_T.setflags(write=False)
+        return MDP(P=self.P, R=R, R_T=R_T, T=self.T, mu=self.mu, terminal=self.terminal)
+
+    def with_horizon(self, T: int) -> MDP:
+        """The same MDP with horizon ``T`` (requires a time-independent ``R``)."""
+        T = _check_horizon(T)
+        if not np.all(self.R == self.R[:1]):
+            raise ValueError("with_horizon needs a time-independent reward R; this MDP's varies with t")
+        R = np.broadcast_to(self.R[:1], (T, self.S, self.A)).copy()
+        R.setflags(write=False)
+        return MDP(P=self.P, R=R, R_T=self.R_T, T=T, mu=self.mu, terminal=self.terminal)
+
+    def __repr__(self) -> str:
+        storage = "sparse" if self.is_sparse else "dense"
+        return f"MDP(S={self.S}, A={self.A}, T={self.T}, P={storage})"
+
+
+def _row(P: np.ndarray | sp.csr_array, A: int, s: int) -> np.ndarray:
+    """``P[s, :, :]`` as a dense (A, S) array."""
+    if sp.issparse(P):
+        return P[s * A : (s + 1) * A].toarray()
+    return np.asarray(P[s])
+
+
+def make_mdp(*args, **kwargs) -> MDP:
+    """Shorthand for :meth:`MDP.create`."""
+    return MDP.create(*args, **kwargs)
