@@ -16,8 +16,13 @@ from rt.config import add_dataclass_args, from_namespace
 COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     "tabular": {
         "solve": ("rt.tabular.commands.solve", "solve a world exactly and print v_1^{pi_gamma}"),
+        "figures": ("rt.tabular.commands.figures", "write the paper's tabular figures as PNG"),
+        "critical": ("rt.tabular.commands.critical", "exact gamma_crit and the good discounts"),
+        "theory": ("rt.tabular.commands.theory", "check Sec. 3's theorems on the paper's examples"),
     },
-    "deep": {},
+    "deep": {
+        "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
+    },
     "": {
         "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),
     },
@@ -34,8 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
             gp = top.add_parser(group, help=f"{group} sub-commands")
             sub = gp.add_subparsers(dest="command", required=True, metavar="COMMAND")
         for name, (module, help_) in cmds.items():
-            p = sub.add_parser(name, help=help_, description=help_,
-                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            p = sub.add_parser(name, help=help_, description=help_)
             p.set_defaults(_module=module)
     return parser
 

@@ -18,7 +18,8 @@ def transition_kernels(draw, S: int, A: int, deterministic: bool | None = None) 
         P = np.zeros((S, A, S))
         np.put_along_axis(P, nxt[..., None], 1.0, axis=2)
         return P
-    w = draw(arrays(np.float64, (S, A, S), elements=st.sampled_from([0.0, 0.25, 0.5, 1.0, 2.0, 3.0])))
+    weights = st.sampled_from([0.0, 0.25, 0.5, 1.0, 2.0, 3.0])
+    w = draw(arrays(np.float64, (S, A, S), elements=weights))
     w[..., 0] += (w.sum(axis=2) == 0)  # no empty row
     return w / w.sum(axis=2, keepdims=True)
 

@@ -47,7 +47,9 @@ def _finite_or_raise(name: str, x: np.ndarray) -> None:
     bad = ~np.isfinite(x)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name}[{', '.join(map(str, idx))}] is {x[idx]!r}, expected a finite number")
+        raise ValueError(
+            f"{name}[{', '.join(map(str, idx))}] is {float(x[idx])!r}, expected a finite number"
+        )
 
 
 def check_gamma(gamma: float, name: str = "gamma") -> float:
@@ -55,7 +57,9 @@ def check_gamma(gamma: float, name: str = "gamma") -> float:
     try:
         g = float(gamma)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {gamma!r} is not a number, expected a value in [0, 1]") from None
+        raise ValueError(
+            f"{name} = {gamma!r} is not a number, expected a value in [0, 1]"
+        ) from None
     if not (0.0 <= g <= 1.0):  # also rejects NaN
         raise ValueError(f"{name} = {gamma!r}, expected a value in [0, 1]")
     return g
@@ -76,7 +80,9 @@ def _check_dense_P(P: np.ndarray, atol: float) -> np.ndarray:
     neg = P < 0
     if neg.any():
         s, a, s2 = (int(i) for i in np.argwhere(neg)[0])
-        raise ValueError(f"P[s={s}, a={a}, s'={s2}] = {P[s, a, s2]!r}, expected a probability >= 0")
+        raise ValueError(
+            f"P[s={s}, a={a}, s'={s2}] = {float(P[s, a, s2])!r}, expected a probability >= 0"
+        )
     sums = P.sum(axis=2)
     off = np.abs(sums - 1.0) > atol
     if off.any():
@@ -95,14 +101,14 @@ def _check_sparse_P(P: sp.sparray | sp.spmatrix, A: int, atol: float) -> sp.csr_
         k = int(np.argmax(~np.isfinite(P.data)))
         row = int(np.searchsorted(P.indptr, k, side="right") - 1)
         raise ValueError(
-            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {P.data[k]!r}, "
+            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {float(P.data[k])!r}, "
             "expected a finite probability"
         )
     if (P.data < 0).any():
         k = int(np.argmax(P.data < 0))
         row = int(np.searchsorted(P.indptr, k, side="right") - 1)
         raise ValueError(
-            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {P.data[k]!r}, "
+            f"P[s={row // A}, a={row % A}, s'={int(P.indices[k])}] = {float(P.data[k])!r}, "
             "expected a probability >= 0"
         )
     sums = np.asarray(P.sum(axis=1)).ravel()
@@ -266,7 +272,7 @@ class MDP:
             _finite_or_raise("mu", mu_arr)
             if (mu_arr < 0).any():
                 s = int(np.argmax(mu_arr < 0))
-                raise ValueError(f"mu[s={s}] = {mu_arr[s]!r}, expected a probability >= 0")
+                raise ValueError(f"mu[s={s}] = {float(mu_arr[s])!r}, expected a probability >= 0")
             if abs(mu_arr.sum() - 1.0) > atol:
                 raise ValueError(f"mu sums to {mu_arr.sum():.6g}, expected 1")
             mu_arr = mu_arr.copy()
@@ -372,7 +378,9 @@ class MDP:
         """The same MDP with horizon ``T`` (requires a time-independent ``R``)."""
         T = _check_horizon(T)
         if not np.all(self.R == self.R[:1]):
-            raise ValueError("with_horizon needs a time-independent reward R; this MDP's varies with t")
+            raise ValueError(
+                "with_horizon needs a time-independent reward R; this MDP's varies with t"
+            )
         R = np.broadcast_to(self.R[:1], (T, self.S, self.A)).copy()
         R.setflags(write=False)
         return MDP(P=self.P, R=R, R_T=self.R_T, T=T, mu=self.mu, terminal=self.terminal)

@@ -112,8 +112,9 @@ def as_stochastic(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     if pi.shape in ((S, A), (T, S, A)):
         probs = np.broadcast_to(np.asarray(pi, dtype=float), (T, S, A))
         if not np.all(np.isfinite(probs)) or (probs < 0).any():
-            t, s, a = (int(i) for i in np.argwhere(~(probs >= 0))[0])
-            raise ValueError(f"policy[t={t}, s={s}, a={a}] = {probs[t, s, a]!r}, expected >= 0")
+            t, s, a = (int(i) for i in np.argwhere(~np.isfinite(probs) | (probs < 0))[0])
+            raise ValueError(f"policy[t={t}, s={s}, a={a}] = {float(probs[t, s, a])!r}, "
+                             "expected a finite probability >= 0")
         sums = probs.sum(axis=2)
         if (np.abs(sums - 1) > 1e-8).any():
             t, s = (int(i) for i in np.argwhere(np.abs(sums - 1) > 1e-8)[0])

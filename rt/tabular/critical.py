@@ -1,0 +1,497 @@
+"""The critical discount ``gamma_crit`` and the set of good discounts (paper, Sec. 3).
+
+The paper defines ``gamma_crit`` as "the minimal gamma in [0, 1] such that
+``||v^{pi*} - v^{pi_gamma}||_inf = 0``": below it the gamma-optimal policy ``pi_gamma`` loses
+total reward.  Blackwell optimality (Sec. 2) is the different statement "every gamma above
+some threshold is good".  The set of good gammas need not be an interval, so this module
+computes the whole set exactly and reports both numbers.
+
+Exactness
+---------
+For a fixed deterministic policy ``pi`` the values are polynomials in gamma of degree <= T::
+
+    Q^pi[t, s, a](gamma) = sum_k  C[t, s, a, k] gamma^k,   C: (T, S, A, T + 1)
+
+(:func:`value_polynomials`; ``C[..., k]`` is the expected reward earned ``k`` steps later).
+If ``pi`` is gamma-optimal at ``gamma = m`` it stays optimal, with the same set of optimal
+actions, until one of the differences ``D[t, s, a] = Q^pi[t, s, pi(t, s)] - Q^pi[t, s, a]``
+has a root.  :func:`critical_discount` therefore partitions [0, 1] recursively: solve at the
+midpoint ``m`` of an open segment, take the nearest roots ``L < m < U`` of all the
+difference polynomials (companion-matrix eigenvalues, polished by Newton's method), record
+the open piece ``(L, U)`` and the breakpoints ``L`` and ``U``, and recurse on the rest.
+Adjacent pieces with the same optimal-action sets are merged.
+
+Conventions
+-----------
+* **Gamma-optimal policies** are the policies that pick, at every ``(t, s)``, an action of
+  ``argmax_a Q*_gamma[t, s, a]`` (the backward-induction policies, as in
+  :meth:`rt.tabular.solve.Solution.optimal_actions`); they are optimal from every state.
+* **Good gamma**: *every* gamma-optimal policy (every choice among tied actions) attains the
+  optimal total reward ``v_1^*``: from the initial distribution (``over="mu"``, the default,
+  ``mu^T v_1^pi = mu^T v_1^*``) or from every state at ``t = 0`` (``over="all"``, the paper's
+  sup-norm).  A tie that lets a suboptimal policy in makes gamma bad: in the paper's 4-state
+  MDP both actions tie at ``gamma = 1/3``, so the good set is ``(1/3, 1]`` and ``gamma_crit
+  = 1/3`` is not attained.
+* ``gamma_crit = inf(good)`` (:attr:`CriticalDiscount.gamma_crit_attained` says whether it
+  belongs to ``good``); ``blackwell = inf {b : [b, 1] subset of good}``
+  (:attr:`CriticalDiscount.blackwell_attained`).  ``gamma = 1`` is always good.
+* **Ties** inside a piece are exact: ``D`` identically zero (all coefficients below
+  ``COEF_RTOL`` times the scale of ``Q``).  At a breakpoint ``x`` the action ``a`` ties iff
+  ``D[t, s, a]`` has a root within ``ROOT_CLUSTER`` of ``x`` *and*
+  ``|D[t, s, a](x)| <= TIE_RTOL * max(1, max_a |Q(x)|)`` (the root itself, not a gamma grid).
+
+Numerical limits
+----------------
+* Breakpoints closer than ``ROOT_SNAP`` (1e-12) are merged; roots of different polynomials
+  within ``ROOT_CLUSTER`` (1e-7) of each other with near-equal values count as one tie.
+  Hence a breakpoint in ``(0, 1e-7)`` cannot be told apart from 0 (a :class:`RuntimeWarning`
+  is issued).  Backward induction on a gamma grid is worse there: its tie tolerance makes
+  differences like ``c gamma^k`` look like ties below gamma ~ 1e-5 (or higher for large k),
+  and at ``gamma = 0`` exactly every action with the same immediate reward ties.
+* Roots of high-degree polynomials are ill-conditioned: a root of multiplicity ``m`` moves by
+  about ``eps^(1/m)``.  Multiple roots are re-located as simple roots of ``p^(m-1)``
+  (multiplicity read off the derivatives, :data:`MULT_RTOL`), which makes double and triple
+  roots exact to ~1e-15 in the tests; two distinct roots closer than about 1e-7 count as
+  one.  ``T`` is limited to ``max_T`` (default :data:`MAX_T` = 64) and
+  every piece is verified against :func:`~rt.tabular.solve.backward_induction` at interior
+  points and breakpoints (``verify=True``), raising ``RuntimeError`` on a mismatch.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from rt.tabular.mdp import MDP
+from rt.tabular.solve import TIE_RTOL, as_stochastic, backward_induction
+
+Over = Literal["mu", "all"]
+
+#: Polynomial coefficients below ``COEF_RTOL * max(1, max |C[t, s]|)`` are set to zero.
+COEF_RTOL = 1e-12
+#: Roots closer than this to a segment end (or to each other in a segment) are merged with it.
+ROOT_SNAP = 1e-12
+#: Roots of different polynomials this close (with near-zero values) are the same tie.
+ROOT_CLUSTER = 1e-7
+#: Eigenvalues with ``|imag| <= IMAG_TOL * max(1, |z|)`` are root candidates (then polished).
+IMAG_TOL = 1e-2
+#: A derivative below this fraction of its evaluation scale vanishes (multiple-root test).
+MULT_RTOL = 1e-7
+#: Default largest horizon accepted by :func:`critical_discount`.
+MAX_T = 64
+
+
+# ---------------------------------------------------------------------------- value objects
+@dataclass(frozen=True)
+class Interval:
+    """A sub-interval of [0, 1] with open or closed ends (``lo == hi`` is a single point)."""
+
+    lo: float
+    hi: float
+    lo_closed: bool
+    hi_closed: bool
+
+    def __contains__(self, gamma: float) -> bool:
+        g = float(gamma)
+        above = g >= self.lo if self.lo_closed else g > self.lo
+        below = g <= self.hi if self.hi_closed else g < self.hi
+        return above and below
+
+    def __str__(self) -> str:
+        if self.lo == self.hi:
+            return f"{{{self.lo:.12g}}}"
+        left = "[" if self.lo_closed else "("
+        right = "]" if self.hi_closed else ")"
+        return f"{left}{self.lo:.12g}, {self.hi:.12g}{right}"
+
+
+@dataclass(frozen=True, eq=False)
+class Piece:
+    """A maximal set of gammas with the same gamma-optimal actions.
+
+    Attributes
+    ----------
+    interval : where these actions are the gamma-optimal ones.
+    optimal_actions : (T, S, A) bool, the gamma-optimal actions at every (t, s).
+    policy : (T, S) int, the smallest-index gamma-optimal policy (the greedy tie rule).
+    total_range : (min, max) of ``mu^T v_1^pi`` over the gamma-optimal policies.
+    good : whether every gamma-optimal policy is total-optimal (in the ``over`` sense).
+    """
+
+    interval: Interval
+    optimal_actions: np.ndarray
+    policy: np.ndarray
+    total_range: tuple[float, float]
+    good: bool
+
+
+@dataclass(frozen=True, eq=False)
+class CriticalDiscount:
+    """Result of :func:`critical_discount`.
+
+    Attributes
+    ----------
+    gamma_crit : ``inf`` of the good set.
+    gamma_crit_attained : whether ``gamma_crit`` itself is good.
+    good : disjoint good intervals in increasing order (their union is the good set).
+    pieces : partition of [0, 1] into :class:`Piece` s, in increasing order.
+    blackwell : ``inf {b : every gamma in [b, 1] is good}``.
+    blackwell_attained : whether ``blackwell`` itself is good.
+    v_star : optimal total reward ``mu^T v_1^*``.
+    over : ``"mu"`` or ``"all"``, the sense of "total-optimal".
+    """
+
+    gamma_crit: float
+    gamma_crit_attained: bool
+    good: tuple[Interval, ...]
+    pieces: tuple[Piece, ...]
+    blackwell: float
+    blackwell_attained: bool
+    v_star: float
+    over: str
+
+    def is_good(self, gamma: float) -> bool:
+        """Whether ``gamma`` lies in the good set."""
+        return any(gamma in iv for iv in self.good)
+
+    def piece_at(self, gamma: float) -> Piece:
+        """The :class:`Piece` containing ``gamma`` (in [0, 1])."""
+        for p in self.pieces:
+            if gamma in p.interval:
+                return p
+        raise ValueError(f"gamma = {gamma!r}, expected a value in [0, 1]")
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Interior ends of the pieces, increasing."""
+        ends = [p.interval.hi for p in self.pieces[:-1]]
+        return np.unique(np.array(ends, dtype=float))
+
+
+# ---------------------------------------------------------------------------- polynomials
+def value_polynomials(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients in gamma of ``V^pi`` and ``Q^pi`` for a deterministic policy.
+
+    ``Q^pi[t](gamma) = R[t] + gamma P V^pi[t + 1](gamma)``, so ``C_Q[t, ..., 0] = R[t]`` and
+    ``C_Q[t, ..., k + 1] = (P C_V[t + 1])[..., k]``.
+
+    Parameters
+    ----------
+    mdp : the MDP.
+    policy : (T, S) or (S,) integer actions.
+
+    Returns
+    -------
+    C_V : (T + 1, S, T + 1), ``V^pi[t, s](gamma) = sum_k C_V[t, s, k] gamma^k``.
+    C_Q : (T, S, A, T + 1), likewise for ``Q^pi``; increasing powers (numpy.polynomial order).
+    """
+    pi = np.asarray(policy)
+    if not np.issubdtype(pi.dtype, np.integer):
+        raise ValueError(f"policy has dtype {pi.dtype}, expected integer actions (T, S) or (S,)")
+    as_stochastic(mdp, pi)  # validates shape and range
+    pi = np.broadcast_to(pi, (mdp.T, mdp.S))
+    T, S, A = mdp.T, mdp.S, mdp.A
+    K = T + 1
+    C_V = np.zeros((T + 1, S, K))
+    C_Q = np.zeros((T, S, A, K))
+    C_V[T, :, 0] = mdp.R_T
+    for t in range(T - 1, -1, -1):
+        C_Q[t, :, :, 0] = mdp.R[t]
+        C_Q[t, :, :, 1:] = mdp.expect(C_V[t + 1][:, :-1])  # degree of V[t+1] is T - t - 1
+        C_V[t] = np.take_along_axis(C_Q[t], pi[t][:, None, None], axis=1)[:, 0]
+    return C_V, C_Q
+
+
+def _polyval(C: np.ndarray, x: float | np.ndarray) -> np.ndarray:
+    """Horner evaluation of coefficient rows ``C`` (..., K) at ``x`` (scalar or (...))."""
+    out = np.zeros(C.shape[:-1])
+    for k in range(C.shape[-1] - 1, -1, -1):
+        out = out * x + C[..., k]
+    return out
+
+
+def _real_roots(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Real roots in about [0, 1] of the non-zero polynomials ``C`` (n, K).
+
+    Returns ``(owner, root)``: flat arrays, ``root[j]`` is a root of row ``owner[j]``.  Exact
+    zero roots come from vanishing low-order coefficients; the others from batched companion
+    eigenvalues (grouped by degree), polished by Newton's method and kept where the
+    polynomial is below ``TIE_RTOL`` times its scale.
+    """
+    n, K = C.shape
+    nz = C != 0
+    low = np.argmax(nz, axis=1)
+    high = K - 1 - np.argmax(nz[:, ::-1], axis=1)
+    owners = [np.flatnonzero(low > 0)]
+    roots = [np.zeros(owners[0].size)]
+    deg = high - low
+    for d in np.unique(deg[deg > 0]):
+        rows = np.flatnonzero(deg == d)
+        idx = low[rows, None] + np.arange(d + 1)
+        c = np.take_along_axis(C[rows], idx, axis=1)  # (m, d + 1), c[:, d] != 0
+        comp = np.zeros((rows.size, d, d))
+        comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+        comp[:, :, -1] = -c[:, :d] / c[:, d:]
+        z = np.linalg.eigvals(comp)  # (m, d)
+        keep = (np.abs(z.imag) <= IMAG_TOL * np.maximum(1.0, np.abs(z))) & (
+            z.real > -0.05) & (z.real < 1.05)
+        r_idx, _ = np.nonzero(keep)
+        owners.append(rows[r_idx])
+        roots.append(z.real[keep])
+    owner = np.concatenate(owners)
+    x = _polish(C[owner], np.concatenate(roots))
+    Co = C[owner]
+    scale = np.maximum(1.0, np.abs(Co).max(axis=1)) if owner.size else np.zeros(0)
+    ok = (np.abs(_polyval(Co, x)) <= TIE_RTOL * scale) & (x >= -ROOT_SNAP) & (x <= 1 + ROOT_SNAP)
+    return owner[ok], np.clip(x[ok], 0.0, 1.0)
+
+
+def _newton(C: np.ndarray, dC: np.ndarray, x: np.ndarray, steps: int = 60) -> np.ndarray:
+    for _ in range(steps):
+        p, dp = _polyval(C, x), _polyval(dC, x)
+        step = np.divide(p, dp, out=np.zeros_like(p), where=dp != 0)
+        x = x - step
+        if not np.any(np.abs(step) > 1e-17):
+            break
+    return x
+
+
+def _polish(C: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Refine approximate roots ``x`` (n,) of the rows of ``C`` (n, K), multiple roots included.
+
+    Newton's method on ``p`` first.  A root of multiplicity ``m`` is only located to about
+    ``eps^(1/m)`` that way, so the multiplicity is estimated (the leading derivatives below
+    ``MULT_RTOL`` of their evaluation scale) and ``x`` is refined as a *simple* root of
+    ``p^(m-1)``, repeating while the estimate grows; a refinement is kept only if ``x`` stays
+    a root of ``p``.
+    """
+    n, K = C.shape
+    if n == 0:
+        return x
+    ders = np.zeros((K + 1, n, K))
+    ders[0] = C
+    for j in range(1, K):
+        ders[j, :, :-1] = ders[j - 1, :, 1:] * np.arange(1, K)
+    absd = np.abs(ders)
+    rows = np.arange(n)
+    x = _newton(C, ders[1], x)
+    tol0 = TIE_RTOL * np.maximum(1.0, np.abs(C).max(axis=1))
+    j = np.zeros(n, dtype=np.int64)  # refine as a root of p^(j)
+    for _ in range(K - 1):
+        vals = np.abs(_polyval(np.moveaxis(ders[1:K], 0, 1), x[:, None]))  # (n, K - 1)
+        scales = _polyval(np.moveaxis(absd[1:K], 0, 1), np.abs(x)[:, None])
+        small = vals <= MULT_RTOL * np.maximum(scales, 1e-300)
+        mult = 1 + np.argmin(np.concatenate([small, np.zeros((n, 1), bool)], axis=1), axis=1)
+        new_j = np.maximum(j, mult - 1)
+        grow = new_j > j
+        if not grow.any():
+            break
+        y = _newton(ders[new_j, rows], ders[new_j + 1, rows], x)
+        keep = grow & (np.abs(_polyval(C, y)) <= tol0) & (np.abs(y - x) <= 1e-3)
+        x = np.where(keep, y, x)
+        j = np.where(keep, new_j, np.where(grow, K, j))  # K: stop refining this one
+        j = np.minimum(j, K - 1)
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class _Differences:
+    """Action-value differences of one policy, deduplicated."""
+
+    policy: np.ndarray  # (T, S)
+    C_Q: np.ndarray  # (T, S, A, K)
+    rows: np.ndarray  # (n, K) unique non-zero difference polynomials
+    inverse: np.ndarray  # (T, S, A) -> row index, -1 where D is identically zero
+    owner: np.ndarray  # roots: owner row
+    roots: np.ndarray  # roots: values in [0, 1]
+
+    def at(self, x: float) -> np.ndarray:
+        """(T, S, A) values of ``D`` at ``x``."""
+        vals = np.zeros(self.inverse.shape)
+        has = self.inverse >= 0
+        vals[has] = _polyval(self.rows, x)[self.inverse[has]]
+        return vals
+
+    def tied_at(self, x: float) -> np.ndarray:
+        """(T, S, A) bool: optimal actions at the breakpoint ``x`` (see module docstring)."""
+        Qx = _polyval(self.C_Q, x)
+        tol = TIE_RTOL * np.maximum(1.0, np.abs(Qx).max(axis=-1, keepdims=True))
+        near_root = np.zeros(self.rows.shape[0], dtype=bool)
+        near_root[self.owner[np.abs(self.roots - x) <= ROOT_CLUSTER]] = True
+        has = self.inverse >= 0
+        rooted = np.zeros(self.inverse.shape, dtype=bool)
+        rooted[has] = near_root[self.inverse[has]]
+        return ~has | (rooted & (np.abs(self.at(x)) <= tol))
+
+
+def _differences(mdp: MDP, policy: np.ndarray) -> _Differences:
+    _, C_Q = value_polynomials(mdp, policy)
+    best = np.take_along_axis(C_Q, policy[:, :, None, None], axis=2)  # (T, S, 1, K)
+    D = best - C_Q
+    scale = np.maximum(1.0, np.abs(C_Q).max(axis=(2, 3), keepdims=True))
+    D = np.where(np.abs(D) <= COEF_RTOL * scale, 0.0, D)
+    flat = D.reshape(-1, D.shape[-1])
+    nonzero = np.any(flat != 0, axis=1)
+    inverse = np.full(flat.shape[0], -1, dtype=np.int64)
+    rows, inv = np.unique(flat[nonzero], axis=0, return_inverse=True)
+    inverse[nonzero] = inv.ravel()
+    owner, roots = _real_roots(rows) if rows.size else (np.zeros(0, int), np.zeros(0))
+    return _Differences(policy=policy, C_Q=C_Q, rows=rows, inverse=inverse.reshape(D.shape[:3]),
+                        owner=owner, roots=roots)
+
+
+# ---------------------------------------------------------------------------- goodness
+def _total_range(mdp: MDP, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) over policies restricted to ``allowed`` (T, S, A) of ``v_1^pi[0]``: (S,) each."""
+    lo = mdp.R_T.copy()
+    hi = mdp.R_T.copy()
+    for t in range(mdp.T - 1, -1, -1):
+        lo = np.where(allowed[t], mdp.R[t] + mdp.expect(lo), np.inf).min(axis=1)
+        hi = np.where(allowed[t], mdp.R[t] + mdp.expect(hi), -np.inf).max(axis=1)
+    return lo, hi
+
+
+# ---------------------------------------------------------------------------- main entry
+def critical_discount(
+    mdp: MDP, over: Over = "mu", *, max_T: int = MAX_T, verify: bool = True
+) -> CriticalDiscount:
+    """The exact set of good discounts, ``gamma_crit`` and the Blackwell threshold (Sec. 3).
+
+    Parameters
+    ----------
+    mdp : the MDP (dense or sparse ``P``); values are polynomials of degree <= ``mdp.T``.
+    over : ``"mu"`` (total-optimal from the initial distribution) or ``"all"`` (from every
+        state at ``t = 0``, the paper's ``||v^{pi*} - v^{pi_gamma}||_inf = 0``).
+    max_T : largest horizon accepted (root finding of degree-T polynomials is
+        ill-conditioned for large T).
+    verify : check every piece against backward induction (raises ``RuntimeError``).
+
+    Returns
+    -------
+    CriticalDiscount
+        See the module docstring for the conventions on ties.
+    """
+    if over not in ("mu", "all"):
+        raise ValueError(f"over = {over!r}, expected 'mu' or 'all'")
+    if mdp.T > max_T:
+        raise ValueError(
+            f"T = {mdp.T} exceeds max_T = {max_T}: roots of degree-T value polynomials are "
+            "ill-conditioned; pass a larger max_T to try anyway"
+        )
+    v1 = backward_induction(mdp, 1.0).V[0]
+    v_star = float(mdp.mu @ v1)
+    tol = TIE_RTOL * max(1.0, float(np.abs(v1).max()))
+
+    raw: list[tuple[Interval, np.ndarray, _Differences]] = []
+    stack = [(0.0, 1.0)]
+    while stack:
+        a, b = stack.pop()
+        diff, m = _segment_policy(mdp, a, b)
+        r = diff.roots[(diff.roots > a + ROOT_SNAP) & (diff.roots < b - ROOT_SNAP)]
+        L = float(r[r < m].max()) if np.any(r < m) else a
+        U = float(r[r > m].min()) if np.any(r > m) else b
+        raw.append((Interval(L, U, False, False), diff.inverse < 0, diff))
+        for x, is_new, rest in ((L, L > a or a == 0.0, (a, L)), (U, U < b or b == 1.0, (U, b))):
+            if is_new:
+                raw.append((Interval(x, x, True, True), diff.tied_at(x), diff))
+            if rest[1] > rest[0]:
+                stack.append(rest)
+    raw.sort(key=lambda p: (p[0].lo, p[0].hi))
+
+    if verify:
+        for iv, _, diff in raw:
+            fr = np.array([0.0]) if iv.lo == iv.hi else np.array([0.25, 0.5, 0.75])
+            for g in iv.lo + (iv.hi - iv.lo) * fr:
+                _verify(mdp, diff, float(g))
+    small = [iv.lo for iv, _, _ in raw if 0.0 < iv.lo < ROOT_CLUSTER]
+    if small:
+        warnings.warn(
+            f"breakpoint at gamma = {small[0]:.3g} < {ROOT_CLUSTER:g}: ties there are not "
+            "resolved reliably", RuntimeWarning, stacklevel=2)
+
+    pieces = _merge_pieces(mdp, raw, v1, tol, over)
+    good = _merge_intervals([p.interval for p in pieces if p.good])
+    if not good or good[-1].hi != 1.0 or not good[-1].hi_closed:
+        raise RuntimeError("gamma = 1 is not good: numerical failure in critical_discount")
+    return CriticalDiscount(
+        gamma_crit=good[0].lo,
+        gamma_crit_attained=good[0].lo_closed,
+        good=tuple(good),
+        pieces=tuple(pieces),
+        blackwell=good[-1].lo,
+        blackwell_attained=good[-1].lo_closed,
+        v_star=v_star,
+        over=over,
+    )
+
+
+def _segment_policy(mdp: MDP, a: float, b: float) -> tuple[_Differences, float]:
+    """A policy optimal on an open neighbourhood of a point ``m`` of (a, b), and ``m``.
+
+    Starts at the midpoint and moves to the middle of the widest root-free gap while ``m`` is
+    (numerically) a root or the solver's greedy policy (tie tolerance) is not exactly optimal.
+    """
+    m = 0.5 * (a + b)
+    for _ in range(8):
+        diff = _differences(mdp, backward_induction(mdp, m).policy)
+        r = diff.roots[(diff.roots > a + ROOT_SNAP) & (diff.roots < b - ROOT_SNAP)]
+        Qm = _polyval(diff.C_Q, m)
+        noise = TIE_RTOL * np.maximum(1.0, np.abs(Qm).max(axis=-1, keepdims=True))
+        optimal = np.all(diff.at(m) >= -noise)  # no action better than pi's at m
+        if optimal and (r.size == 0 or np.abs(r - m).min() > 1e-6 * (b - a)):
+            return diff, m
+        pts = np.unique(np.concatenate([[a, b], r]))
+        k = int(np.argmax(np.diff(pts)))
+        m = 0.5 * (pts[k] + pts[k + 1])
+    raise RuntimeError(f"critical_discount: no stable gamma-optimal policy found in ({a}, {b})")
+
+
+def _verify(mdp: MDP, diff: _Differences, g: float) -> None:
+    """Backward induction at ``g`` must reproduce the polynomial values of the piece's policy."""
+    V = backward_induction(mdp, g).V[:-1]  # (T, S)
+    Vp = np.take_along_axis(_polyval(diff.C_Q, g), diff.policy[..., None], axis=2)[..., 0]
+    scale = max(1.0, float(np.abs(V).max()))
+    err = float(np.abs(V - Vp).max())
+    if err > 1e-8 * scale:
+        raise RuntimeError(
+            f"critical_discount: polynomial values differ from backward induction by {err:.3g} "
+            f"at gamma = {g!r} (ill-conditioned roots; T = {mdp.T})"
+        )
+
+
+def _merge_pieces(
+    mdp: MDP,
+    raw: list[tuple[Interval, np.ndarray, _Differences]],
+    v1: np.ndarray,
+    tol: float,
+    over: str,
+) -> list[Piece]:
+    merged: list[tuple[Interval, np.ndarray]] = []
+    for iv, mask, _ in raw:
+        if merged and np.array_equal(merged[-1][1], mask):
+            prev = merged[-1][0]
+            merged[-1] = (Interval(prev.lo, iv.hi, prev.lo_closed, iv.hi_closed), mask)
+        else:
+            merged.append((iv, mask))
+    pieces = []
+    for iv, mask in merged:
+        lo, hi = _total_range(mdp, mask)
+        good = (mdp.mu @ lo >= mdp.mu @ v1 - tol) if over == "mu" else bool(np.all(lo >= v1 - tol))
+        pieces.append(Piece(interval=iv, optimal_actions=mask, policy=np.argmax(mask, axis=-1),
+                            total_range=(float(mdp.mu @ lo), float(mdp.mu @ hi)),
+                            good=bool(good)))
+    return pieces
+
+
+def _merge_intervals(ivs: list[Interval]) -> list[Interval]:
+    out: list[Interval] = []
+    for iv in ivs:
+        if out and out[-1].hi == iv.lo and (out[-1].hi_closed or iv.lo_closed):
+            prev = out[-1]
+            out[-1] = Interval(prev.lo, iv.hi, prev.lo_closed, iv.hi_closed)
+        else:
+            out.append(iv)
+    return out
