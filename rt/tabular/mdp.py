@@ -32,6 +32,7 @@ Conventions used throughout :mod:`rt.tabular`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -132,7 +133,7 @@ def canonical_reward(
     See the module docstring for the accepted kinds.  Raises ``ValueError`` naming the field
     for a wrong shape, an ambiguous shape (pass ``reward_kind``) or a non-finite entry.
     """
-    r = np.asarray(r, dtype=float)
+    r = np.array(r, dtype=float)  # a private copy: R may be a read-only broadcast view of it
     kind = reward_kind
     if kind == "auto":
         candidates = []
@@ -168,12 +169,12 @@ def canonical_reward(
     _finite_or_raise("r", r)
     R_T = np.zeros(S)
     if kind == "state":
-        R = np.broadcast_to(r[None, :, None], (T, S, A)).copy()
+        R = np.broadcast_to(r[None, :, None], (T, S, A))
         R_T = r.copy()
     elif kind == "state_action":
-        R = np.broadcast_to(r[None], (T, S, A)).copy()
+        R = np.broadcast_to(r[None], (T, S, A))
     elif kind == "time_state":
-        R = np.broadcast_to(r[:T, :, None], (T, S, A)).copy()
+        R = np.broadcast_to(r[:T, :, None], (T, S, A))
         if r.shape[0] == T + 1:
             R_T = r[T].copy()
     else:
@@ -198,7 +199,8 @@ class MDP:
     P : ndarray (S, A, S) or scipy.sparse.csr_array (S * A, S)
         Transition kernel, ``P[s, a, s'] = Pr(s' | s, a)``.
     R : ndarray (T, S, A)
-        Expected reward at step ``t`` for action ``a`` in state ``s``.
+        Expected reward at step ``t`` for action ``a`` in state ``s`` (read-only; a
+        broadcast view without copies when the reward does not depend on ``t``).
     R_T : ndarray (S,)
         Terminal reward earned in ``s_T``.
     T : int
@@ -354,6 +356,22 @@ class MDP:
         v = np.asarray(v, dtype=float)
         out = self.P @ v if self.is_sparse else np.tensordot(self.P, v, axes=([2], [0]))
         return np.asarray(out).reshape((self.S, self.A) + v.shape[1:])
+
+    @cached_property
+    def _P_action_major(self) -> np.ndarray | sp.csr_array:
+        """``P`` as an (A * S, S) matrix whose row ``a * S + s`` is ``P[s, a, :]`` (cached)."""
+        if self.is_sparse:
+            order = np.arange(self.S * self.A).reshape(self.S, self.A).T.ravel()
+            return sp.csr_array(self.P[order])
+        return np.ascontiguousarray(np.transpose(self.P, (1, 0, 2))).reshape(self.A * self.S, self.S)
+
+    def expect_action_major(self, v: np.ndarray) -> np.ndarray:
+        """``(P v)[a, s] = sum_s' P[s, a, s'] v[s']`` as an (A, S) array, for v: (S,).
+
+        The layout the backward induction works in: reductions over actions then run along
+        the long, contiguous state axis.
+        """
+        return np.asarray(self._P_action_major @ np.asarray(v, dtype=float)).reshape(self.A, self.S)
 
     def dense_P(self) -> np.ndarray:
         """``P`` as a dense (S, A, S) array (a copy for sparse storage)."""

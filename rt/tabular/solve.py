@@ -73,7 +73,9 @@ class Solution:
 def backward_induction(mdp: MDP, gamma: float) -> Solution:
     """Solve ``max_pi v_gamma^pi`` exactly by backward induction.
 
-    ``Q[t] = R[t] + gamma * P V[t + 1]``, ``V[t] = max_a Q[t]``, ``V[T] = R_T``.
+    ``Q[t] = R[t] + gamma * P V[t + 1]``, ``V[t] = max_a Q[t]``, ``V[T] = R_T``; the policy
+    follows the module's tie rule (so ``Q[t, s, policy[t, s]]`` is within the tie tolerance
+    of ``V[t, s]``).
     Vectorized over states and actions; one (sparse) matrix product per step.
 
     Parameters
@@ -84,13 +86,20 @@ def backward_induction(mdp: MDP, gamma: float) -> Solution:
     g = check_gamma(gamma)
     T, S, A = mdp.T, mdp.S, mdp.A
     V = np.empty((T + 1, S))
-    Q = np.empty((T, S, A))
+    Qa = np.empty((T, A, S))  # action-major work layout; Q below is its (T, S, A) view
+    Ra = np.swapaxes(mdp.R, 1, 2)
     policy = np.empty((T, S), dtype=np.int64)
     V[T] = mdp.R_T
     for t in range(T - 1, -1, -1):
-        Q[t] = mdp.R[t] + g * mdp.expect(V[t + 1])
-        policy[t] = greedy(Q[t])
-        V[t] = np.take_along_axis(Q[t], policy[t][:, None], axis=1)[:, 0]
+        q = Qa[t]
+        np.multiply(mdp.expect_action_major(V[t + 1]), g, out=q)
+        q += Ra[t]
+        np.max(q, axis=0, out=V[t])
+        # The tie rule of greedy(), with max_a |q| = max(max_a q, -min_a q).
+        scale = np.maximum(V[t], -q.min(axis=0))
+        np.maximum(scale, 1.0, out=scale)
+        policy[t] = np.argmax(q >= V[t] - TIE_RTOL * scale, axis=0)
+    Q = np.swapaxes(Qa, 1, 2)
     return Solution(V=V, Q=Q, policy=policy, gamma=g)
 
 

@@ -1,0 +1,409 @@
+"""The paper's tabular worlds as :class:`~rt.tabular.mdp.MDP` objects (paper, Sec. 3 figure and
+Sec. 5.1).
+
+* :func:`four_state_mdp`: the 4-state, horizon-2 MDP of the Sec. 3 figure (left);
+  ``gamma_crit = (r_a - r_b) / (r_c - r_a) = 1/3`` for the defaults.
+* :func:`chain_mdp`: the chain of length ``N`` of the same figure (right): reach ``S_N`` as fast
+  as possible; the episode ends at ``S_N`` or after ``T`` steps.
+* :func:`puddle_world`: the puddle world of Sec. 5.1 in a geometry that reproduces the paper's
+  three numbers (optimal total -6.5, puddle-staying total -11, ``gamma_crit ~ 0.7``; exactly
+  0.71131365955506, the root in (0, 1) of the difference of the two path values).
+* :func:`puddle_world_authors`: the geometry of the authors' public code, a second configuration
+  (optimal total -3.5, puddle-staying total -9.5, ``gamma_crit = 0.70853161903910``).
+
+Grid conventions (:class:`GridSpec`)
+------------------------------------
+Cells are ``(x, y)`` with ``x`` the column (0 = left) and ``y`` the row (0 = **bottom**).  The
+state index is ``s = y * width + x`` (row-major from the bottom), so ``v.reshape(height, width)``
+(or :meth:`GridSpec.to_grid`) is an image with ``[y, x]`` indexing, to be shown with
+``imshow(..., origin="lower")``.  Moves into a wall leave the agent in place.  Goal cells are
+terminal (absorbing) states.
+
+Reward timing
+-------------
+``"state"`` (the paper's ``sum_{t=0}^{T} r_t``): the reward of the occupied cell is earned at
+every ``t = 0..T``, the start cell's included; an (S,) state reward of :class:`MDP`.
+``"arrival"`` (the authors' code, "reward of the entered cell"): each of the ``T`` moves earns
+the reward of the cell it enters, the start cell earns nothing and ``R_T = 0``; a state-action
+reward ``r(s, a) = sum_s' P(s' | s, a) r(s')``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from rt.tabular.mdp import MDP
+
+Cell = tuple[int, int]
+RewardTiming = Literal["state", "arrival"]
+
+#: Action names of the grid worlds, in action-index order, and their moves ``(dx, dy)``.
+GRID_ACTIONS: tuple[str, ...] = ("up", "down", "left", "right")
+GRID_MOVES: np.ndarray = np.array([(0, 1), (0, -1), (-1, 0), (1, 0)])
+
+#: Names of the chain's actions, in action-index order.
+CHAIN_ACTIONS: tuple[str, ...] = ("forward", "back")
+
+#: Names of the 4-state MDP's states and actions, in index order.
+FOUR_STATE_STATES: tuple[str, ...] = ("s", "a", "b", "c")
+FOUR_STATE_ACTIONS: tuple[str, ...] = ("left", "right")
+
+
+def _check_int(name: str, value: object, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} = {value!r}, expected an integer >= {low}")
+    return int(value)
+
+
+def _check_prob(name: str, value: float) -> float:
+    v = float(value)
+    if not (0.0 <= v <= 1.0):
+        raise ValueError(f"{name} = {value!r}, expected a probability in [0, 1]")
+    return v
+
+
+def _check_finite(name: str, value: float) -> float:
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} = {value!r}, expected a finite number")
+    return v
+
+
+# ---------------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class GridSpec:
+    """Geometry of a grid world; see the module docstring for the conventions.
+
+    Attributes
+    ----------
+    width, height : grid size; ``S = width * height`` states.
+    start : the start cell ``(x, y)``.
+    goal : the goal cells (terminal, absorbing), sorted.
+    puddle : the puddle cells, sorted.
+    """
+
+    width: int
+    height: int
+    start: Cell
+    goal: tuple[Cell, ...]
+    puddle: tuple[Cell, ...] = ()
+
+    def __post_init__(self) -> None:
+        _check_int("width", self.width, 1)
+        _check_int("height", self.height, 1)
+        object.__setattr__(self, "start", self._cell("start", self.start))
+        goal = tuple(sorted({self._cell("goal", c) for c in self.goal}))
+        puddle = tuple(sorted({self._cell("puddle", c) for c in self.puddle}))
+        if not goal:
+            raise ValueError("goal = (), expected at least one goal cell")
+        both = set(goal) & set(puddle)
+        if both:
+            raise ValueError(f"cell {min(both)} is both a goal and a puddle cell")
+        if self.start in goal:
+            raise ValueError(f"start = {self.start} is a goal cell, expected a non-goal cell")
+        object.__setattr__(self, "goal", goal)
+        object.__setattr__(self, "puddle", puddle)
+
+    def _cell(self, name: str, c: object) -> Cell:
+        try:
+            x, y = (int(v) for v in c)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} cell {c!r} is not a pair (x, y) of integers") from None
+        if not (0 <= x < self.width and 0 <= y < self.height):
+            raise ValueError(
+                f"{name} cell {(x, y)} lies outside the {self.width} x {self.height} grid"
+            )
+        return (x, y)
+
+    @property
+    def S(self) -> int:
+        """Number of states, ``width * height``."""
+        return self.width * self.height
+
+    def state_of(self, x: int, y: int) -> int:
+        """State index of cell ``(x, y)``: ``y * width + x``."""
+        x, y = self._cell("(x, y)", (x, y))
+        return y * self.width + x
+
+    def xy_of(self, s: int) -> Cell:
+        """Cell ``(x, y)`` of state ``s``."""
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 0 <= s < self.S:
+            raise ValueError(f"s = {s!r}, expected a state index in [0, {self.S})")
+        return (int(s) % self.width, int(s) // self.width)
+
+    @property
+    def start_state(self) -> int:
+        """State index of the start cell."""
+        return self.state_of(*self.start)
+
+    def coords(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, y)``: two (S,) int arrays, the cell of every state."""
+        s = np.arange(self.S)
+        return s % self.width, s // self.width
+
+    def mask(self, cells: tuple[Cell, ...]) -> np.ndarray:
+        """(S,) bool, true at the states of ``cells``."""
+        m = np.zeros(self.S, dtype=bool)
+        for c in cells:
+            m[self.state_of(*c)] = True
+        return m
+
+    @property
+    def goal_mask(self) -> np.ndarray:
+        """(S,) bool, the goal (terminal) states."""
+        return self.mask(self.goal)
+
+    @property
+    def puddle_mask(self) -> np.ndarray:
+        """(S,) bool, the puddle states."""
+        return self.mask(self.puddle)
+
+    def distance_from_start(self) -> np.ndarray:
+        """(S,) int Manhattan distance ``d(s, s_0)`` to the start (the paper's heatmap time)."""
+        x, y = self.coords()
+        return np.abs(x - self.start[0]) + np.abs(y - self.start[1])
+
+    def to_grid(self, v: np.ndarray) -> np.ndarray:
+        """Reshape per-state values (..., S) to an image (..., height, width) indexed ``[y, x]``."""
+        v = np.asarray(v)
+        if v.shape[-1:] != (self.S,):
+            raise ValueError(f"v has shape {v.shape}, expected (..., S) with S = {self.S}")
+        return v.reshape(v.shape[:-1] + (self.height, self.width))
+
+    def cell_rewards(self, r_step: float, r_puddle: float, r_goal: float) -> np.ndarray:
+        """(S,) reward of each cell: ``r_goal`` on goal cells, ``r_puddle`` on puddle cells,
+        ``r_step`` elsewhere."""
+        r = np.full(self.S, _check_finite("r_step", r_step))
+        r[self.puddle_mask] = _check_finite("r_puddle", r_puddle)
+        r[self.goal_mask] = _check_finite("r_goal", r_goal)
+        return r
+
+    def transitions(self, slip: float = 0.0) -> np.ndarray:
+        """P: (S, 4, S) for the moves :data:`GRID_ACTIONS`; walls stop the move, goals absorb.
+
+        With probability ``slip`` the intended move is replaced by one of the four moves drawn
+        uniformly (so the intended one still happens with probability ``1 - 3 slip / 4``).
+        """
+        slip = _check_prob("slip", slip)
+        x, y = self.coords()
+        nx = np.clip(x[:, None] + GRID_MOVES[None, :, 0], 0, self.width - 1)
+        ny = np.clip(y[:, None] + GRID_MOVES[None, :, 1], 0, self.height - 1)
+        nxt = np.where(self.goal_mask[:, None], np.arange(self.S)[:, None], ny * self.width + nx)
+        P = np.zeros((self.S, len(GRID_ACTIONS), self.S))
+        np.put_along_axis(P, nxt[..., None], 1.0, axis=2)
+        return (1.0 - slip) * P + slip * P.mean(axis=1, keepdims=True)
+
+
+def paper_puddle_grid(
+    width: int = 8,
+    height: int = 8,
+    puddle_x: tuple[int, int] = (2, 4),
+    puddle_y: tuple[int, int] = (1, 3),
+    start: Cell = (0, 0),
+) -> GridSpec:
+    """The paper's puddle-world geometry (Sec. 5.1): goal = the right wall ``x = width - 1``.
+
+    The puddle is the rectangle ``puddle_x[0] <= x <= puddle_x[1]``,
+    ``puddle_y[0] <= y <= puddle_y[1]`` (bounds inclusive); the start is the bottom-left cell.
+    The defaults (8 x 8, puddle x in 2..4, y in 1..3) reproduce the paper's numbers with
+    :func:`puddle_world`'s defaults.
+    """
+    width = _check_int("width", width, 2)
+    height = _check_int("height", height, 1)
+    goal = tuple((width - 1, y) for y in range(height))
+    return GridSpec(width, height, start, goal, _rectangle(puddle_x, puddle_y))
+
+
+def authors_puddle_grid(
+    width: int = 6,
+    height: int = 6,
+    puddle_center: Cell = (2, 1),
+    puddle_radius: int = 1,
+    start: Cell = (0, 0),
+) -> GridSpec:
+    """The geometry of the authors' public code: goal = the whole top row ``y = height - 1``,
+    a ``(2 r + 1)``-square puddle centred at ``puddle_center`` (cut at the grid's edges)."""
+    width = _check_int("width", width, 1)
+    height = _check_int("height", height, 2)
+    r = _check_int("puddle_radius", puddle_radius, 0)
+    cx, cy = puddle_center
+    puddle = tuple(
+        c
+        for c in _rectangle((cx - r, cx + r), (cy - r, cy + r))
+        if 0 <= c[0] < width and 0 <= c[1] < height
+    )
+    goal = tuple((x, height - 1) for x in range(width))
+    return GridSpec(width, height, start, goal, puddle)
+
+
+def _rectangle(xs: tuple[int, int], ys: tuple[int, int]) -> tuple[Cell, ...]:
+    (x0, x1), (y0, y1) = xs, ys
+    if x0 > x1 or y0 > y1:
+        raise ValueError(f"puddle rectangle x in {xs}, y in {ys} is empty, expected low <= high")
+    return tuple((x, y) for x in range(x0, x1 + 1) for y in range(y0, y1 + 1))
+
+
+# ---------------------------------------------------------------------------------- worlds
+def grid_world(
+    grid: GridSpec,
+    T: int,
+    *,
+    r_step: float = -1.0,
+    r_puddle: float = -0.5,
+    r_goal: float = 0.0,
+    slip: float = 0.0,
+    reward_timing: RewardTiming = "state",
+) -> MDP:
+    """A grid world on ``grid`` with horizon ``T`` (moves) and start ``grid.start``.
+
+    Parameters
+    ----------
+    grid : the geometry.
+    T : number of moves (decisions).
+    r_step, r_puddle, r_goal : reward of an ordinary, a puddle and a goal cell.
+    slip : probability that a uniformly drawn move replaces the intended one.
+    reward_timing : ``"state"`` (paper: ``r(s_t)`` for t = 0..T, an (S,) state reward) or
+        ``"arrival"`` (authors: each move earns the entered cell's reward,
+        ``r(s, a) = sum_s' P[s, a, s'] r(s')``, (S, A), ``R_T = 0``).
+    """
+    P = grid.transitions(slip)
+    r_cell = grid.cell_rewards(r_step, r_puddle, r_goal)
+    mu = np.zeros(grid.S)
+    mu[grid.start_state] = 1.0
+    if reward_timing == "state":
+        return MDP.create(P, r_cell, T, mu, terminal=grid.goal_mask, reward_kind="state")
+    if reward_timing == "arrival":
+        r_sa = np.tensordot(P, r_cell, axes=([2], [0]))
+        return MDP.create(P, r_sa, T, mu, terminal=grid.goal_mask, reward_kind="state_action")
+    raise ValueError(f"reward_timing = {reward_timing!r}, expected 'state' or 'arrival'")
+
+
+def puddle_world(
+    grid: GridSpec | None = None,
+    T: int = 18,
+    *,
+    r_step: float = -1.0,
+    r_puddle: float = -0.5,
+    r_goal: float = 0.0,
+    slip: float = 0.0,
+    reward_timing: RewardTiming = "state",
+) -> MDP:
+    """The paper's puddle world (Sec. 5.1), by default in a geometry reproducing its numbers.
+
+    Defaults: :func:`paper_puddle_grid` (8 x 8, puddle x in 2..4, y in 1..3, start (0, 0),
+    goal = the right wall, absorbing), ``T = 18`` moves, step -1, puddle -0.5, goal 0, the
+    paper's objective ``sum_{t=0}^{T} r(s_t)`` (start cell counted).  Exact values: optimal
+    total -6.5 (three puddle cells, then two ordinary cells, then the wall); a gamma-optimal
+    agent with ``gamma < gamma_crit = 0.71131365955506`` enters the puddle at t = 3 and stays
+    there: -11.  At ``gamma = 0`` every action ties (the state reward ``r(s_t)`` does not
+    depend on ``a_t``), and for ``gamma`` below about 1.5e-3 differences such as
+    ``0.5 gamma^3`` fall under :data:`rt.tabular.solve.TIE_RTOL` and spurious ties appear.
+    See :func:`grid_world` for the parameters.
+    """
+    return grid_world(
+        paper_puddle_grid() if grid is None else grid,
+        T,
+        r_step=r_step,
+        r_puddle=r_puddle,
+        r_goal=r_goal,
+        slip=slip,
+        reward_timing=reward_timing,
+    )
+
+
+def puddle_world_authors(
+    grid: GridSpec | None = None,
+    T: int = 19,
+    *,
+    r_step: float = -1.0,
+    r_puddle: float = -0.5,
+    r_goal: float = 0.0,
+    slip: float = 0.0,
+) -> MDP:
+    """The authors' public puddle world: :func:`authors_puddle_grid` (6 x 6, goal = top row,
+    3 x 3 puddle centred at (2, 1)), ``T = 19`` moves, each move earning the entered cell's
+    reward (``reward_timing="arrival"``).
+
+    Exact values: optimal total -3.5, puddle-staying total -9.5 (not the paper's -6.5 and -11),
+    ``gamma_crit = 0.70853161903910``; the myopic agent (``gamma = 0``) enters the puddle at
+    once and stays (-9.5) without ties, because arrival rewards depend on the action.
+    """
+    return grid_world(
+        authors_puddle_grid() if grid is None else grid,
+        T,
+        r_step=r_step,
+        r_puddle=r_puddle,
+        r_goal=r_goal,
+        slip=slip,
+        reward_timing="arrival",
+    )
+
+
+def four_state_mdp(r_a: float = 0.5, r_b: float = 0.0, r_c: float = 2.0) -> MDP:
+    """The 4-state MDP of the paper's Sec. 3 figure (left), horizon ``T = 2``, start ``s``.
+
+    States :data:`FOUR_STATE_STATES` = (s, a, b, c), actions :data:`FOUR_STATE_ACTIONS` =
+    (left, right).  ``s --left--> a --any--> a`` and ``s --right--> b --any--> c``; ``a`` and
+    ``c`` loop on themselves.  Rewards on arrival, ``r(s, a) = sum_s' P(s' | s, a) r(s')``
+    with ``r(s) = 0``, ``R_T = 0``: going left is worth ``(1 + gamma) r_a``, right
+    ``r_b + gamma r_c``, so right is gamma-optimal iff ``gamma > (r_a - r_b) / (r_c - r_a)``
+    (when ``r_c > r_a``): ``gamma_crit = 1/3`` for the defaults.
+    """
+    r_state = np.array([0.0, _check_finite("r_a", r_a), _check_finite("r_b", r_b),
+                        _check_finite("r_c", r_c)])
+    s, a, b, c = range(4)
+    nxt = np.array([[a, b], [a, a], [c, c], [c, c]])
+    P = np.zeros((4, 2, 4))
+    np.put_along_axis(P, nxt[..., None], 1.0, axis=2)
+    r_sa = np.tensordot(P, r_state, axes=([2], [0]))
+    mu = np.eye(4)[s]
+    return MDP.create(P, r_sa, 2, mu, reward_kind="state_action")
+
+
+def chain_mdp(
+    N: int,
+    T: int,
+    *,
+    step_reward: float = -1.0,
+    goal_reward: float = 0.0,
+    slip: float = 0.0,
+) -> MDP:
+    """The chain MDP of length ``N`` (paper, Sec. 3 figure, right): reach ``S_N`` fast.
+
+    States ``S_1..S_N`` are indices ``0..N-1``; the start is ``S_1``; ``S_N`` is terminal
+    (absorbing, reward 0).  Actions :data:`CHAIN_ACTIONS`: ``forward`` (``S_i -> S_{i+1}``) and
+    ``back`` (``S_i -> S_{i-1}``; stays at ``S_1``).  With probability ``slip`` an action
+    fails and the agent stays where it is.
+
+    Reward (state-action, ``R_T = 0``): each step from a non-terminal state earns
+    ``step_reward``, plus ``goal_reward`` when it reaches ``S_N``.  The paper asks for "reach
+    ``S_N`` as fast as possible", which is the default true objective (``step_reward = -1``,
+    ``goal_reward = 0``: total = minus the number of steps spent outside ``S_N``; optimal
+    ``-(N - 1)`` when ``T >= N - 1``).  ``step_reward = 0, goal_reward = 1`` is the paper's
+    sparse reward ("r(s) = 0 except r(S_N) > 0 is a solution for gamma > 0"): for every
+    gamma in (0, 1) only ``forward`` is gamma-optimal (where ``S_N`` is reachable in time);
+    at gamma = 1 it does not reward speed (every policy reaching ``S_N`` by ``T`` ties) and
+    at gamma = 0 every action ties except ``forward`` in ``S_{N-1}``.  Numerically the action
+    gap ``d`` steps from ``S_N`` is of order ``gamma^d``: below
+    :data:`rt.tabular.solve.TIE_RTOL` (relative 1e-9) backward induction reports ties (e.g.
+    ``N = 10``, ``gamma = 0.1``).
+    """
+    N = _check_int("N", N, 2)
+    slip = _check_prob("slip", slip)
+    step_reward = _check_finite("step_reward", step_reward)
+    goal_reward = _check_finite("goal_reward", goal_reward)
+    s = np.arange(N)
+    goal = N - 1
+    fwd = np.where(s == goal, goal, np.minimum(s + 1, goal))
+    back = np.where(s == goal, goal, np.maximum(s - 1, 0))
+    P = np.zeros((N, 2, N))
+    np.put_along_axis(P, np.stack([fwd, back], axis=1)[..., None], 1.0, axis=2)
+    P = (1.0 - slip) * P
+    P[s, :, s] += slip
+    r = step_reward + goal_reward * P[:, :, goal]
+    r[goal] = 0.0
+    terminal = s == goal
+    return MDP.create(P, r, T, np.eye(N)[0], terminal=terminal, reward_kind="state_action")
