@@ -19,9 +19,11 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
         "figures": ("rt.tabular.commands.figures", "write the paper's tabular figures as PNG"),
         "critical": ("rt.tabular.commands.critical", "exact gamma_crit and the good discounts"),
         "theory": ("rt.tabular.commands.theory", "check Sec. 3's theorems on the paper's examples"),
+        "tweak": ("rt.tabular.commands.tweak", "Algorithm 1: learn r~ from ranked trajectories"),
     },
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
+        "testbed": ("rt.deep.commands.testbed", "continuous puddle: TD3 vs TD3 + tweaking"),
     },
     "": {
         "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),

@@ -216,3 +216,17 @@ def test_large_sparse_ring_matches_small_copy():
     idx = np.r_[0:50, 49_990:50_010, 99_950:100_000]
     np.testing.assert_allclose(vb[:, idx], vs[:, idx % K], rtol=0, atol=1e-9)
     assert np.ptp(vb[0]) > 0.1  # values depend on the state: a real check
+
+
+def test_total_reward_of_a_surrogates_gamma_optimal_policy_uses_the_true_reward():
+    from rt.tabular.surrogate import kappa_pi_surrogate
+    from rt.tabular.worlds import four_state_mdp, puddle_world
+
+    m = four_state_mdp()
+    sur = kappa_pi_surrogate(m, 0.2)
+    assert total_reward_of_gamma_optimal(m, 0.2) == 1.0
+    assert total_reward_of_gamma_optimal(m, 0.2, surrogate=sur) == 2.0
+    p = puddle_world()
+    assert total_reward_of_gamma_optimal(p, 0.5, kappa_pi_surrogate(p, 0.5, form="state")) == -6.5
+    with pytest.raises(ValueError, match="surrogate"):
+        total_reward_of_gamma_optimal(m, 0.2, surrogate=p)

@@ -345,3 +345,19 @@ def test_cli_solve_prints_the_total_of_the_gamma_optimal_policy(capsys):
     assert "s -> a -> a" in out and "left left" in out
     with pytest.raises(ValueError, match="gamma = 1.5"):
         main(["tabular", "solve", "--world", "chain", "--gamma", "1.5"])
+
+
+def test_chain_with_a_distractor_back_step():
+    """back_reward = -0.5: pacing at S_1 is the myopic choice, forward the total-optimal one."""
+    from rt.tabular.critical import critical_discount
+
+    N, T = 12, 30
+    mdp = chain_mdp(N, T, back_reward=-0.5)
+    assert backward_induction(mdp, 1.0).value(mdp) == -(N - 1)
+    for g in (0.3, 0.5, 0.9):
+        assert total_reward_of_gamma_optimal(mdp, g) == -0.5 * T
+    # gamma_crit: forward's value -(1 - g^(N-1))/(1 - g) equals pacing's -0.5 (1 - g^T)/(1 - g)
+    root = brentq(lambda g: (1 - g ** (N - 1)) - 0.5 * (1 - g**T), 0.5, 0.999)
+    assert critical_discount(mdp).gamma_crit == pytest.approx(root, abs=1e-9)
+    default = chain_mdp(N, T)
+    np.testing.assert_array_equal(chain_mdp(N, T, back_reward=-1.0).R, default.R)

@@ -363,7 +363,8 @@ class MDP:
         if self.is_sparse:
             order = np.arange(self.S * self.A).reshape(self.S, self.A).T.ravel()
             return sp.csr_array(self.P[order])
-        return np.ascontiguousarray(np.transpose(self.P, (1, 0, 2))).reshape(self.A * self.S, self.S)
+        P_asn = np.ascontiguousarray(np.transpose(self.P, (1, 0, 2)))
+        return P_asn.reshape(self.A * self.S, self.S)
 
     def expect_action_major(self, v: np.ndarray) -> np.ndarray:
         """``(P v)[a, s] = sum_s' P[s, a, s'] v[s']`` as an (A, S) array, for v: (S,).

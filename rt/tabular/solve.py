@@ -154,12 +154,23 @@ def policy_value(mdp: MDP, policy: np.ndarray, gamma: float = 1.0) -> float:
     return float(mdp.mu @ evaluate(mdp, policy, gamma)[0])
 
 
-def total_reward_of_gamma_optimal(mdp: MDP, gamma: float) -> float:
+def total_reward_of_gamma_optimal(
+    mdp: MDP, gamma: float, surrogate: MDP | None = None
+) -> float:
     """``v_1^{pi_gamma}``: total (undiscounted) reward from ``mu`` of the gamma-optimal policy.
 
-    ``pi_gamma`` is :func:`backward_induction`'s greedy policy (smallest-index tie rule).
+    ``pi_gamma`` is :func:`backward_induction`'s greedy policy (smallest-index tie rule) for
+    ``surrogate`` if given (an MDP with the same dynamics and a surrogate reward r~, e.g.
+    from :mod:`rt.tabular.surrogate`), else for ``mdp``; its total reward is always measured
+    with ``mdp``'s (true) reward.
     """
-    return policy_value(mdp, backward_induction(mdp, gamma).policy, 1.0)
+    planner = mdp if surrogate is None else surrogate
+    if planner.S != mdp.S or planner.A != mdp.A or planner.T != mdp.T:
+        raise ValueError(
+            f"surrogate has (S, A, T) = {(planner.S, planner.A, planner.T)}, "
+            f"expected {(mdp.S, mdp.A, mdp.T)} as in mdp"
+        )
+    return policy_value(mdp, backward_induction(planner, gamma).policy, 1.0)
 
 
 def total_reward_range_of_gamma_optimal(mdp: MDP, gamma: float) -> tuple[float, float]:

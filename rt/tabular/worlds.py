@@ -370,6 +370,7 @@ def chain_mdp(
     step_reward: float = -1.0,
     goal_reward: float = 0.0,
     slip: float = 0.0,
+    back_reward: float | None = None,
 ) -> MDP:
     """The chain MDP of length ``N`` (paper, Sec. 3 figure, right): reach ``S_N`` fast.
 
@@ -382,8 +383,13 @@ def chain_mdp(
     ``step_reward``, plus ``goal_reward`` when it reaches ``S_N``.  The paper asks for "reach
     ``S_N`` as fast as possible", which is the default true objective (``step_reward = -1``,
     ``goal_reward = 0``: total = minus the number of steps spent outside ``S_N``; optimal
-    ``-(N - 1)`` when ``T >= N - 1``).  ``step_reward = 0, goal_reward = 1`` is the paper's
-    sparse reward ("r(s) = 0 except r(S_N) > 0 is a solution for gamma > 0"): for every
+    ``-(N - 1)`` when ``T >= N - 1``).  ``back_reward`` (default: ``step_reward``) replaces the step
+    reward of ``back``: ``back_reward = -0.5`` makes a distractor like the puddle's, a cheaper
+    step that leads nowhere, so that a gamma-agent with ``gamma^(N-1)`` small prefers to pace
+    at ``S_1`` (total ``-0.5 T``) although going forward is total-optimal when
+    ``N - 1 < 0.5 T`` ("N large against T" puts ``gamma_crit`` close to 1).
+    ``step_reward = 0, goal_reward = 1`` is the paper's sparse reward ("r(s) = 0 except
+    r(S_N) > 0 is a solution for gamma > 0"): for every
     gamma in (0, 1) only ``forward`` is gamma-optimal (where ``S_N`` is reachable in time);
     at gamma = 1 it does not reward speed (every policy reaching ``S_N`` by ``T`` ties) and
     at gamma = 0 every action ties except ``forward`` in ``S_{N-1}``.  Numerically the action
@@ -403,7 +409,8 @@ def chain_mdp(
     np.put_along_axis(P, np.stack([fwd, back], axis=1)[..., None], 1.0, axis=2)
     P = (1.0 - slip) * P
     P[s, :, s] += slip
-    r = step_reward + goal_reward * P[:, :, goal]
+    back_reward = step_reward if back_reward is None else _check_finite("back_reward", back_reward)
+    r = np.array([step_reward, back_reward])[None, :] + goal_reward * P[:, :, goal]
     r[goal] = 0.0
     terminal = s == goal
     return MDP.create(P, r, T, np.eye(N)[0], terminal=terminal, reward_kind="state_action")

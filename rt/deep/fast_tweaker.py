@@ -1,0 +1,118 @@
+"""Fast tweaker update: :func:`rt.deep.tweaker.tweaker_update` with bf16 on AMX CPUs.
+
+Same semantics as the reference (paper Sec. 4, eq. (loss), Algorithm 1 "Minimize
+sum L(r~; ...)"): the same ranking pairs are drawn from the same ``generator`` (the draw is
+:func:`rt.deep.tweaker.draw_pairs` inside :func:`rt.deep.tweaker.ranking_loss`), the loss is
+the same float32 computation, the optimizer is the caller's.  What changes is how
+``r~(s)`` is evaluated on the packed real states of the segments (``M`` rows):
+
+* ``fp32``: the reference computation, unchanged (bit-identical results; its speed comes
+  from :func:`rt.deep.cpu.tune_allocator`, applied process-wide).
+* ``bf16``: the MLP runs under ``torch.autocast("cpu", torch.bfloat16)`` (fp32 master
+  weights, the caller's fp32 optimizer); its output is cast to float32 before the ranking
+  loss.  The packed row count ``M`` is rounded up to a multiple of ``bucket`` with zero rows
+  whose outputs are dropped (they get zero gradient): oneDNN builds one AMX kernel per
+  matrix shape (about 1.4 ms per new shape per product) and a fresh ``M`` every update
+  would rebuild all of them.
+
+See ``docs/profile.md`` for where the time goes and ``docs/benchmarks.md`` for numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from rt.deep.buffer import Segments
+from rt.deep.cpu import resolve_precision
+from rt.deep.tweaker import RankingStats, RewardTweaker, ranking_loss
+
+__all__ = ["auto_bucket", "bucket_rows", "evaluate_packed", "fast_tweaker_update"]
+
+
+def auto_bucket(capacity: int) -> int:
+    """Row bucket for at most ``capacity`` packed states (``n_segments * max_len``).
+
+    A multiple of 256 such that at most about 32 distinct bucketed row counts occur, so the
+    oneDNN primitives stay in its cache (1024 entries by default): 256 up to 8192 rows,
+    1024 at the paper's 25600.
+    """
+    if capacity < 1:
+        raise ValueError(f"capacity={capacity}, expected >= 1")
+    return 256 * max(1, math.ceil(capacity / (256 * 32)))
+
+
+def bucket_rows(m: int, bucket: int) -> int:
+    """``m`` rounded up to a multiple of ``bucket`` (``bucket = 1``: ``m`` itself)."""
+    if bucket < 1:
+        raise ValueError(f"bucket={bucket}, expected >= 1")
+    if m < 1:
+        raise ValueError(f"m={m}, expected >= 1")
+    return -(-m // bucket) * bucket
+
+
+def evaluate_packed(
+    tweaker: RewardTweaker,
+    segments: Segments,
+    *,
+    precision: str = "auto",
+    bucket: int | None = None,
+) -> Tensor:
+    """``r~`` on the real states of ``segments``, as float32 (N, Lmax) with 0 in padding.
+
+    ``precision="fp32"`` is exactly :func:`rt.deep.tweaker.evaluate_on_segments`.
+    ``"bf16"`` runs the MLP under autocast on ``bucket_rows(M, bucket)`` rows (``bucket``
+    defaults to :func:`auto_bucket` of ``N * Lmax``); ``"auto"`` picks bf16 on AMX CPUs.
+    Differentiable with respect to the tweaker's parameters.
+    """
+    prec = resolve_precision(precision)
+    mask = segments.mask
+    packed = segments.obs[mask]  # (M, obs_dim)
+    if prec == "fp32":
+        r_packed = tweaker(packed)
+    else:
+        m = packed.shape[0]
+        b = auto_bucket(mask.numel()) if bucket is None else bucket
+        rows = bucket_rows(m, b)
+        if rows > m:
+            packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            r_packed = tweaker(packed)
+        r_packed = r_packed[:m].float()
+    r_tilde = r_packed.new_zeros(mask.shape)
+    return r_tilde.masked_scatter(mask, r_packed)
+
+
+def fast_tweaker_update(
+    tweaker: RewardTweaker,
+    optimizer: torch.optim.Optimizer,
+    segments: Segments,
+    gamma: float,
+    n_pairs: int,
+    generator: torch.Generator,
+    *,
+    precision: str = "auto",
+    bucket: int | None = None,
+) -> RankingStats:
+    """One ranking step, as :func:`rt.deep.tweaker.tweaker_update` (same pairs, same loss).
+
+    Parameters
+    ----------
+    tweaker, optimizer, segments, gamma, n_pairs, generator : as the reference.
+    precision : ``"auto"`` (bf16 on AMX CPUs, else fp32), ``"fp32"`` (bit-identical to the
+        reference) or ``"bf16"`` (forced; slow on CPUs without AMX).
+    bucket : row bucket of the bf16 path (None: :func:`auto_bucket`).
+
+    Returns
+    -------
+    :class:`rt.deep.tweaker.RankingStats` (loss and U in float32 from the bf16 r~).
+    """
+    r_tilde = evaluate_packed(tweaker, segments, precision=precision, bucket=bucket)
+    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
+    if stats.n_pairs > 0:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return stats

@@ -1,0 +1,138 @@
+"""Training loop: Hopper smoke run with tweaking, run folder, determinism, resume.
+
+Tiny configurations (16-32 unit networks, small batches, learning from step 100-200) so the
+file runs in well under a minute on one core.
+"""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from rt.cli import main as cli_main
+from rt.deep import runs
+from rt.deep.envs import PUDDLE_ID
+from rt.deep.train import TrainConfig, Trainer, train
+
+torch.set_num_threads(1)
+
+TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=600, start_steps=150, hidden=(16, 16),
+            batch_size=32, eval_every=200, eval_episodes=2, final_episodes=2, tweak=True,
+            tweak_every=4, tweak_segments=8, tweak_max_len=10, tweak_pairs=64,
+            tweak_hidden=(16,), tweak_warmup=300, checkpoint_every=300, progress=False)
+
+
+def final_params(run_dir):
+    state = runs.load(run_dir / runs.CHECKPOINT)
+    return state["step"], state["agent"], state["tweaker"]
+
+
+def assert_same_params(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
+    run_dir = tmp_path / "hopper"
+    rc = cli_main(["deep", "train", "--env", "Hopper-v5", "--gamma", "0.97", "--tweak",
+                   "--total-steps", "300", "--start-steps", "100", "--hidden", "16", "16",
+                   "--batch-size", "16", "--eval-every", "150", "--eval-episodes", "2",
+                   "--final-episodes", "2", "--tweak-segments", "8", "--tweak-max-len", "20",
+                   "--tweak-pairs", "64", "--tweak-hidden", "16", "--tweak-warmup", "150",
+                   "--checkpoint-every", "150", "--no-progress", "--run-dir", str(run_dir)])
+    assert rc == 0
+    config = json.loads((run_dir / runs.CONFIG).read_text())
+    assert config["config"]["env"] == "Hopper-v5" and config["config"]["tweak"] is True
+    assert set(config["versions"]) >= {"gymnasium", "mujoco", "torch", "rt"}
+    rows = runs.read_evals(run_dir)
+    assert [r["step"] for r in rows] == [150.0, 300.0]
+    for r in rows:  # the ranking diagnostics are there and are numbers in range
+        assert 0.0 <= r["rank_accuracy"] <= 1.0 and 0.0 <= r["tie_fraction"] <= 1.0
+        assert -1.0 <= r["return_correlation"] <= 1.0
+        assert r["return_min"] <= r["return_mean"] <= r["return_max"]
+    assert (run_dir / runs.CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / runs.TB).iterdir())
+    final = json.loads((run_dir / runs.FINAL).read_text())
+    assert final["best"]["episodes"] == final["last"]["episodes"] == 2
+    assert final["best"]["step"] in (150, 300)
+    state = runs.load(run_dir / runs.CHECKPOINT)
+    assert state["step"] == 300
+    # Hopper observation 11 + time feature; the buffer holds every transition.
+    assert state["buffer"]["obs"].shape == (300, 12)
+    assert state["tweaker"] is not None
+
+
+def test_same_seed_same_run_and_other_seed_differs(tmp_path):
+    a = train(TrainConfig(**TINY, seed=3, run_dir=str(tmp_path / "a")))
+    b = train(TrainConfig(**TINY, seed=3, run_dir=str(tmp_path / "b")))
+    c = train(TrainConfig(**TINY, seed=4, run_dir=str(tmp_path / "c")))
+    assert (a / runs.EVALS).read_text() == (b / runs.EVALS).read_text()
+    sa, agent_a, tw_a = final_params(a)
+    sb, agent_b, tw_b = final_params(b)
+    assert sa == sb == TINY["total_steps"]
+    assert_same_params(agent_a, agent_b)
+    assert_same_params(tw_a, tw_b)
+    _, agent_c, _ = final_params(c)
+    assert not torch.equal(agent_a["actor.net.0.weight"], agent_c["actor.net.0.weight"])
+
+
+def test_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
+    full = train(TrainConfig(**TINY, seed=5, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig(**TINY, seed=5, run_dir=str(tmp_path / "killed"))
+    # "Kill" 150 steps after the checkpoint at step 300: mid-episode, after the evaluation
+    # row of step 400 was written; resume must drop that row and redo steps 300..450.
+    train(cfg, stop_at=450)
+    assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 300
+    assert [r["step"] for r in runs.read_evals(tmp_path / "killed")] == [200.0, 400.0]
+    resumed = train(dataclasses.replace(cfg, resume=True))
+    assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+    assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
+    _, agent_f, tw_f = final_params(full)
+    _, agent_r, tw_r = final_params(resumed)
+    assert_same_params(agent_f, agent_r)
+    assert_same_params(tw_f, tw_r)
+
+
+def test_resume_rejects_a_changed_config(tmp_path):
+    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    train(cfg, stop_at=310)
+    with pytest.raises(ValueError, match="gamma: saved 0.9 vs now 0.5"):
+        train(dataclasses.replace(cfg, gamma=0.5, resume=True))
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="mode='episodic'"):
+        TrainConfig(mode="episodic")
+    with pytest.raises(ValueError, match="gamma=1.2"):
+        TrainConfig(gamma=1.2)
+    with pytest.raises(ValueError, match="eval_every=0"):
+        TrainConfig(eval_every=0)
+
+
+def test_hopper_checkpoint_restores_the_mid_episode_state(tmp_path):
+    """The env state is rebuilt from the episode's reset seed and actions (no env pickling)."""
+    cfg = TrainConfig(env="Hopper-v5", total_steps=1000, start_steps=1000, hidden=(8,),
+                      progress=False)
+    a = Trainer(cfg, tmp_path)
+    for _ in range(40):
+        a.env_step()
+        a.step += 1
+    assert a.ep_len > 0  # mid-episode
+    b = Trainer(dataclasses.replace(cfg, seed=1), tmp_path)
+    b.load_state_dict(a.state_dict())
+    assert (b.ep_len, b.ep_return, b.ep_seed) == (a.ep_len, a.ep_return, a.ep_seed)
+    assert torch.equal(torch.as_tensor(b.obs), torch.as_tensor(a.obs))
+    for _ in range(20):
+        a.env_step()
+        b.env_step()
+    assert torch.equal(torch.as_tensor(b.obs), torch.as_tensor(a.obs))
+    assert b.ep_return == a.ep_return
+
+
+def test_refuses_to_overwrite_a_run(tmp_path):
+    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    train(cfg, stop_at=310)
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(cfg)
