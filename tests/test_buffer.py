@@ -214,3 +214,34 @@ def test_bad_input_raises():
         buf.sample_segments(4, 0, rng)
     with pytest.raises(ValueError, match="capacity"):
         EpisodeReplayBuffer(4, 1, capacity=0)
+
+
+def test_heldout_split_separates_episodes_and_covers_each_side_uniformly():
+    buf = EpisodeReplayBuffer(4, 1, capacity=500, time_feature=True, time_limit=T)
+    fill(buf, [7, 3, 12, 5, 9, 4, 11, 6] * 6, end_last=False)  # wraps the ring
+    rng = np.random.default_rng(0)
+    k = 3
+    ep_of_train = buf.sample_segments(4000, 5, rng, split="train", holdout_every=k).obs[..., 0]
+    held = buf.sample_segments(4000, 5, rng, split="heldout", holdout_every=k)
+    ep_of_held = held.obs[..., 0]
+    train_mask = buf.sample_segments(4000, 5, rng, split="train", holdout_every=k).mask
+    assert train_mask.any()
+    starts_train = ep_of_train[:, 0].long()
+    starts_held = ep_of_held[:, 0].long()
+    assert torch.all(starts_train % k != 0) and torch.all(starts_held % k == 0)
+    # segments still stay inside their episode
+    assert torch.all((ep_of_held == ep_of_held[:, :1]) | ~held.mask)
+    # uniform over the split's stored transitions: compare with the stored counts
+    stored = buf.episode if buf.size == buf.capacity else buf.episode[: buf.size]
+    for ep in np.unique(stored[stored % k == 0])[:5]:
+        expected = (stored == ep).sum() / (stored % k == 0).sum()
+        observed = float((starts_held == ep).float().mean())
+        assert abs(observed - expected) < 4 * np.sqrt(expected * (1 - expected) / 4000) + 1e-3
+    with pytest.raises(ValueError, match="holdout_every"):
+        buf.sample_segments(4, 5, rng, split="heldout")
+    with pytest.raises(ValueError, match="split"):
+        buf.sample_segments(4, 5, rng, split="test", holdout_every=k)
+    empty = EpisodeReplayBuffer(4, 1, capacity=50)
+    fill(empty, [4], end_last=False)  # only episode 0, which is held out for every k
+    with pytest.raises(ValueError, match="no stored transition"):
+        empty.sample_segments(4, 5, rng, split="train", holdout_every=k)

@@ -60,7 +60,9 @@ def test_seeded_and_validated():
 
 
 def test_cli_prints_plain_and_tweaked_totals(capsys):
-    assert main(["tabular", "tweak", "--world", "chain", "--gamma", "0.5", "--seed", "1"]) == 0
+    argv = ["tabular", "tweak", "--world", "chain", "--gamma", "0.5", "--seeds", "1", "0"]
+    assert main(argv) == 0
     out = capsys.readouterr().out
-    row = next(line for line in out.splitlines() if line.strip().startswith("0.5"))
-    assert row.split()[1:4] == ["14", "19", "30"]
+    rows = [line.split() for line in out.splitlines() if line.strip().startswith("0.5 ")]
+    assert [r[1:5] for r in rows] == [["1", "14", "19", "30"], ["0", "14", "18", "-"]]
+    assert "reached the optimum 19 in 1 of 2 seeds" in out

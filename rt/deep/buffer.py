@@ -229,20 +229,41 @@ class EpisodeReplayBuffer:
             not_done=self._tensor(self.not_done[idx]),
         )
 
-    def sample_segments(self, n: int, max_len: int, rng: np.random.Generator) -> Segments:
+    def sample_segments(
+        self,
+        n: int,
+        max_len: int,
+        rng: np.random.Generator,
+        *,
+        split: str = "all",
+        holdout_every: int = 0,
+    ) -> Segments:
         """``n`` segments of up to ``max_len`` consecutive transitions of one episode each.
 
         Start and length are drawn as in the module docstring; vectorized gather, no loop
         over segments or steps.  Returns :class:`Segments` padded to ``Lmax = max(length)``.
+
+        Held-out episodes: with ``holdout_every = k > 0``, the episodes whose id is a multiple
+        of ``k`` form the held-out split.  ``split="train"`` draws starts only from the other
+        episodes, ``split="heldout"`` only from those (rejection sampling: the start is drawn
+        uniformly among the stored transitions of the split); ``"all"`` ignores the split.
+        Raises ``ValueError`` if the split holds no stored transition.
         """
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
         if max_len < 1:
             raise ValueError(f"max_len must be >= 1, got {max_len}")
+        if split not in ("all", "train", "heldout"):
+            raise ValueError(f"split={split!r}, expected 'all', 'train' or 'heldout'")
+        if holdout_every < 0 or (split != "all" and holdout_every < 1):
+            raise ValueError(f"holdout_every={holdout_every}, expected >= 1 for split={split!r}")
         self._check_nonempty()
         cap = self.capacity
         oldest = self.total - self.size
-        g0 = oldest + rng.integers(0, self.size, size=n)  # absolute start indices (n,)
+        if split == "all":
+            g0 = oldest + rng.integers(0, self.size, size=n)  # absolute start indices (n,)
+        else:
+            g0 = self._split_starts(n, rng, split == "heldout", holdout_every)
         window = g0[:, None] + np.arange(max_len)  # (n, max_len) absolute indices
         slots = window % cap
         # Same episode as the start and not past the newest transition.  Episodes are
@@ -265,6 +286,25 @@ class EpisodeReplayBuffer:
             length=self._tensor(length.astype(np.int64, copy=False)),
             mask=self._tensor(mask),
         )
+
+    def _split_starts(
+        self, n: int, rng: np.random.Generator, heldout: bool, k: int
+    ) -> np.ndarray:
+        """(n,) absolute start indices drawn uniformly among the split's stored transitions."""
+        oldest = self.total - self.size
+        stored = self.episode[: self.size] if self.size < self.capacity else self.episode
+        in_split = (stored % k == 0) == heldout
+        frac = float(in_split.mean())
+        if frac == 0.0:
+            name = "heldout" if heldout else "train"
+            raise ValueError(f"split={name!r}: no stored transition (holdout_every={k})")
+        out = np.empty(0, dtype=np.int64)
+        while out.size < n:  # a few rounds: each draws about 2n accepted candidates
+            m = int(np.ceil(2 * (n - out.size) / frac)) + 8
+            g = oldest + rng.integers(0, self.size, size=m)
+            ok = (self.episode[g % self.capacity] % k == 0) == heldout
+            out = np.concatenate([out, g[ok]])
+        return out[:n]
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

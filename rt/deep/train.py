@@ -75,6 +75,9 @@ class TrainConfig:
     tweak_hidden: tuple[int, ...] = field(default=(256, 256, 256), metadata=_h("tweaker widths"))
     tweak_warmup: int = field(default=50_000, metadata=_h(
         "env step from which r~(s_t) replaces r_t in the critic target"))
+    tweak_holdout_every: int = field(default=10, metadata=_h(
+        "every k-th episode is held out of the tweaker's training; its segments give the "
+        "held-out ranking diagnostics (0: no hold-out, diagnostics on training data)"))
     tweak_precision: str = field(default="auto", metadata=_h(
         "tweaker update arithmetic: auto (bf16 autocast where the CPU has AMX, else fp32), "
         "fp32 (bit-identical to the reference update) or bf16 (forced)",
@@ -95,7 +98,7 @@ class TrainConfig:
                      "tweak_pairs", "checkpoint_every", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)}, expected >= 1")
-        for name in ("start_steps", "tweak_warmup", "final_episodes"):
+        for name in ("start_steps", "tweak_warmup", "final_episodes", "tweak_holdout_every"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}, expected >= 0")
 
@@ -233,7 +236,10 @@ class Trainer:
                                    update_actor=self.n_updates % cfg.policy_delay == 0,
                                    generator=self.gen)
         if self.tweaker is not None and self.step % cfg.tweak_every == 0:
-            segs = self.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len, self.rng)
+            segs = self.buffer.sample_segments(
+                cfg.tweak_segments, cfg.tweak_max_len, self.rng,
+                split="train" if cfg.tweak_holdout_every else "all",
+                holdout_every=cfg.tweak_holdout_every)
             st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma,
                                      cfg.tweak_pairs, self.gen, precision=cfg.tweak_precision)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
@@ -249,10 +255,7 @@ class Trainer:
                "critic_loss": self.last_td3.get("critic_loss", math.nan),
                "q1": self.last_td3.get("q1", math.nan)}
         if self.tweaker is not None:
-            segs = self.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len, self.rng)
-            st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, cfg.tweak_pairs, self.gen)
-            row.update(rank_loss=st.loss, rank_accuracy=st.accuracy,
-                       tie_fraction=st.tie_fraction, return_correlation=st.return_correlation)
+            row.update(self.heldout_diagnostics())
         self.evals.append(row)
         if row["return_mean"] > self.best:
             self.best = row["return_mean"]
@@ -261,6 +264,24 @@ class Trainer:
                                "step": self.step, "return_mean": self.best}
             runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
+
+    def heldout_diagnostics(self) -> dict[str, float]:
+        """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
+
+        With ``tweak_holdout_every = 0`` they come from the training data instead.
+        """
+        cfg = self.cfg
+        split = "heldout" if cfg.tweak_holdout_every else "all"
+        try:
+            segs = self.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len, self.rng,
+                                               split=split,
+                                               holdout_every=cfg.tweak_holdout_every)
+        except ValueError:  # no held-out episode stored yet
+            return dict.fromkeys(("rank_loss", "rank_accuracy", "tie_fraction",
+                                  "return_correlation"), math.nan)
+        st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, cfg.tweak_pairs, self.gen)
+        return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
+                "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

@@ -28,7 +28,7 @@ class Config:
         },
     )
     fit: str = field(default="lp", metadata={"help": "r~ fit", "choices": ("lp", "logistic")})
-    seed: int = field(default=0, metadata={"help": "random seed"})
+    seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "random seeds, one run each"})
     chain_n: int = field(default=12, metadata={"help": "chain length N (world 'chain')"})
     horizon: int = field(default=16, metadata={"help": "chain horizon T (world 'chain')"})
     chain_step_reward: float = field(default=1.0, metadata={"help": "chain step reward"})
@@ -53,23 +53,30 @@ def build_world(cfg: Config) -> MDP:
 def run(cfg: Config) -> int:
     mdp = build_world(cfg)
     opt = backward_induction(mdp, 1.0).value(mdp)
-    tcfg = TweakConfig(
-        n_iterations=cfg.iterations,
-        trajectories_per_iteration=cfg.per_iteration,
-        epsilon=cfg.epsilon,
-        explore=cfg.explore,
-        fit=cfg.fit,
-        seed=cfg.seed,
-        stop_when_optimal=cfg.stop_when_optimal,
-    )
     print(f"world={cfg.world} {mdp!r} optimal total={opt:g}")
-    print(f"{'gamma':>6} {'plain':>8} {'tweaked':>8} {'episodes':>9} {'margin':>8} {'acc':>6}")
+    print(f"{'gamma':>6} {'seed':>5} {'plain':>8} {'tweaked':>8} {'episodes':>9} {'margin':>8} "
+          f"{'acc':>6}")
     for g in cfg.gamma:
-        res = reward_tweaking(mdp, g, tcfg, optimal_total=opt)
-        last = res.log[-1]
-        reach = res.trajectories_to_reach(opt)
-        print(
-            f"{g:>6.3g} {res.plain_total:>8.3g} {last.total:>8.3g} "
-            f"{'-' if reach is None else reach:>9} {last.margin:>8.3g} {last.accuracy:>6.3f}"
-        )
+        reached = []
+        for seed in cfg.seeds:
+            tcfg = TweakConfig(
+                n_iterations=cfg.iterations,
+                trajectories_per_iteration=cfg.per_iteration,
+                epsilon=cfg.epsilon,
+                explore=cfg.explore,
+                fit=cfg.fit,
+                seed=seed,
+                stop_when_optimal=cfg.stop_when_optimal,
+            )
+            res = reward_tweaking(mdp, g, tcfg, optimal_total=opt)
+            last = res.log[-1]
+            reach = res.trajectories_to_reach(opt)
+            reached.append(reach is not None)
+            print(
+                f"{g:>6.3g} {seed:>5} {res.plain_total:>8.3g} {last.total:>8.3g} "
+                f"{'-' if reach is None else reach:>9} {last.margin:>8.3g} {last.accuracy:>6.3f}"
+            )
+        if len(cfg.seeds) > 1:
+            print(f"gamma={g:g}: reward tweaking reached the optimum {opt:g} in "
+                  f"{sum(reached)} of {len(reached)} seeds")
     return 0
