@@ -1,25 +1,29 @@
 """Benchmark: the deep path on this CPU, side by side in one process, one torch thread.
 
-Parts (``--parts``, default all):
+Parts (``--parts``, default all but ``profile``):
 
 * ``tweaker``: one reward-tweaker update at the paper's size (``--segments`` x 100 states,
   every segment full length, MLP |s|-256-256-256-1, 4096 pairs): the reference
   :func:`rt.deep.tweaker.tweaker_update` with glibc's default allocator, then (after
-  :func:`rt.deep.cpu.tune_allocator`) the reference again, the fast fp32 path and the fast
-  bf16 path; achieved GFLOP/s next to a plain (M x 256) x (256 x 256) matmul of the same
-  dtype measured in the same run.
+  :func:`rt.deep.cpu.tune_allocator`) the reference again, the fast fp32 path, the fast
+  bf16 path and the compiled bf16 path; achieved GFLOP/s next to a plain
+  (M x 256) x (256 x 256) matmul of the same dtype measured in the same run.
 * ``td3``: environment steps/s on Hopper-v5 over ``--steps`` steps after learning starts
-  (``--learning-starts`` random steps first, not timed), one TD3 update per step, batch
-  256, 256-256 networks, the TD3 paper's hyper-parameters: Stable-Baselines3's TD3, our
-  plain finite-horizon TD3 (``rt.deep.train.Trainer``, reference update), and the same
-  loop with :class:`rt.deep.fast_td3.FastTD3` (eager fp32; with ``--compile`` also
-  compiled fp32 and compiled bf16 -- bf16 TD3 is experimental, not a default).
+  (``--learning-starts`` random steps and 3 learning steps first, not timed; their time,
+  which holds the compile, is printed), one TD3 update per step, batch 256, 256-256
+  networks, the TD3 paper's hyper-parameters: Stable-Baselines3's TD3, then
+  ``rt.deep.train.Trainer`` (the loop of ``rt deep train``) with ``td3_impl`` reference /
+  fused, ``td3_precision`` fp32 / bf16, ``compile`` off / on (bf16 TD3 is experimental).
 * ``tweak``: steps/s of TD3 + reward tweaking (one tweaker update every 4 steps, the
-  paper's 4096 pairs, segments of up to 100 states at the buffer's natural lengths) with
-  256, 64 and 32 segments per update: reference (TD3 + tweaker) versus fast (FastTD3 fp32 +
-  bf16 tweaker on AMX CPUs).
-* ``profile`` (not in the default set): torch.profiler tables of the four updates
-  (source of ``docs/profile.md``).
+  paper's 4096 pairs, segments of up to 100 states) with 256, 64 and 32 segments per
+  update, at the natural segment lengths of the Hopper episodes and with every segment
+  (almost) 100 states long ('full': ``--prefill`` synthetic transitions in 10,000-step
+  episodes are stored first); the mean segment length seen by the timed updates is
+  printed.  Variants: reference (reference TD3, fp32 tweaker), fused fp32 + bf16 tweaker,
+  compiled fp32 + compiled bf16 tweaker, compiled bf16 TD3 + compiled bf16 tweaker.
+* ``compile``: first-call seconds of the compiled paths in fresh processes, cold (empty
+  inductor cache) and warm (same cache directory again).
+* ``profile``: torch.profiler tables of the updates (source of ``docs/profile.md``).
 
 Timings are best-of / medians within this run; the machine may be shared, so compare the
 ratios printed by one run, not absolute numbers across runs.
@@ -28,7 +32,7 @@ Usage::
 
     python benchmarks/deep.py                       # everything, defaults
     python benchmarks/deep.py --parts tweaker       # the tweaker micro-benchmark only
-    python benchmarks/deep.py --steps 3000 --compile
+    python benchmarks/deep.py --steps 3000 --tweak-steps 600 --no-compile
     python benchmarks/deep.py --parts profile       # where the time goes (tuned malloc)
 """
 
@@ -96,17 +100,20 @@ def bench_tweaker(n_seg: int, length: int, obs_dim: int, repeat: int) -> None:
     def ref():
         tweaker_update(tw, opt, segs, 0.99, 4096, gen)
 
-    def fast(prec):
-        return lambda: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision=prec)
+    def fast(prec, comp=False):
+        return lambda: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision=prec,
+                                           compile=comp)
 
     rows.append(("reference, default malloc", _timeit(ref, repeat)))
     tuned = tune_allocator()
     # the rest interleaved round by round, so that load from other processes hits all alike
     variants = {f"reference, tuned malloc ({tuned})": ref, "fast fp32": fast("fp32"),
-                "fast bf16": fast("bf16")}
+                "fast bf16": fast("bf16"), "fast bf16 compiled": fast("bf16", True)}
     times: dict[str, list[float]] = {k: [] for k in variants}
-    for fn in variants.values():
-        fn(), fn()  # warm-up (oneDNN kernels, allocator)
+    for name, fn in variants.items():
+        t0 = time.perf_counter()
+        fn(), fn()  # warm-up (oneDNN kernels, allocator, compile)
+        print(f"  {name}: first two calls {time.perf_counter() - t0:.2f} s")
     for _ in range(repeat):
         for name, fn in variants.items():
             t0 = time.perf_counter()
@@ -126,113 +133,196 @@ def bench_tweaker(n_seg: int, length: int, obs_dim: int, repeat: int) -> None:
               f"{mm_flops / med / 1e9:.0f} GFLOP/s")
 
 
-def _sb3_steps_per_s(steps: int, learning_starts: int, seed: int) -> float:
-    import gymnasium as gym
-    from stable_baselines3 import TD3
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.noise import NormalActionNoise
+class _SB3Runner:
+    """Stable-Baselines3 TD3 with our hyper-parameters, advanced in timed chunks."""
 
-    class Clock(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.t0 = None
+    def __init__(self, steps: int, learning_starts: int, seed: int) -> None:
+        import gymnasium as gym
+        from stable_baselines3 import TD3
+        from stable_baselines3.common.noise import NormalActionNoise
 
-        def _on_step(self) -> bool:
-            if self.num_timesteps == learning_starts:
-                self.t0 = time.perf_counter()
-            return True
+        env = gym.make("Hopper-v5")
+        k = env.action_space.shape[0]
+        self.learning_starts = learning_starts
+        self.model = TD3("MlpPolicy", env, learning_rate=3e-4,
+                         buffer_size=learning_starts + steps + WARM + 10,
+                         learning_starts=learning_starts, batch_size=256, tau=0.005,
+                         gamma=0.99, train_freq=1, gradient_steps=1, policy_delay=2,
+                         target_policy_noise=0.2, target_noise_clip=0.5,
+                         action_noise=NormalActionNoise(np.zeros(k), 0.1 * np.ones(k)),
+                         policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=seed,
+                         verbose=0)
 
-    env = gym.make("Hopper-v5")
-    k = env.action_space.shape[0]
-    model = TD3("MlpPolicy", env, learning_rate=3e-4, buffer_size=learning_starts + steps,
-                learning_starts=learning_starts, batch_size=256, tau=0.005, gamma=0.99,
-                train_freq=1, gradient_steps=1, policy_delay=2, target_policy_noise=0.2,
-                target_noise_clip=0.5, action_noise=NormalActionNoise(np.zeros(k),
-                                                                      0.1 * np.ones(k)),
-                policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=seed, verbose=0)
-    clock = Clock()
-    model.learn(total_timesteps=learning_starts + steps, callback=clock)
-    return steps / (time.perf_counter() - clock.t0)
+    def prepare(self) -> float:
+        self.model.learn(total_timesteps=self.learning_starts)
+        t0 = time.perf_counter()
+        self.model.learn(total_timesteps=WARM, reset_num_timesteps=False)
+        return time.perf_counter() - t0
+
+    def run(self, k: int) -> float:
+        t0 = time.perf_counter()
+        self.model.learn(total_timesteps=k, reset_num_timesteps=False)
+        return time.perf_counter() - t0
 
 
-def _make_trainer(steps: int, learning_starts: int, seed: int, tweak: bool,
-                  n_seg: int = 256) -> Trainer:
-    cfg = TrainConfig(env="Hopper-v5", mode="finite", total_steps=learning_starts + steps,
+class _TrainerRunner:
+    """A :class:`Trainer` advanced in timed chunks (env step + learn, as ``rt deep train``)."""
+
+    def __init__(self, trainer: Trainer) -> None:
+        self.tr = trainer
+        self.lengths: list[float] = []
+
+    def _steps(self, k: int) -> float:
+        tr = self.tr
+        t0 = time.perf_counter()
+        for _ in range(k):
+            tr.env_step()
+            tr.learn()
+            tr.step += 1
+        return time.perf_counter() - t0
+
+    def prepare(self) -> float:
+        self._steps(self.tr.cfg.start_steps - self.tr.step)
+        first = self._steps(WARM)
+        if self.tr.tweaker is not None:  # record the segment lengths the updates really saw
+            sample = self.tr.buffer.sample_segments
+
+            def spy(*a, **k):
+                segs = sample(*a, **k)
+                self.lengths.append(float(segs.length.float().mean()))
+                return segs
+
+            self.tr.buffer.sample_segments = spy  # type: ignore[method-assign]
+        return first
+
+    def run(self, k: int) -> float:
+        return self._steps(k)
+
+
+def _interleaved(runners: dict[str, object], steps: int, rounds: int
+                 ) -> dict[str, tuple[float, float]]:
+    """{name: (steps/s, first-steps seconds)}: all runners prepared, then ``rounds`` rounds
+    of ``steps / rounds`` timed steps each, runner after runner, so that load from other
+    processes hits every variant alike."""
+    first = {name: r.prepare() for name, r in runners.items()}
+    spent = dict.fromkeys(runners, 0.0)
+    chunk = max(1, steps // rounds)
+    for _ in range(rounds):
+        for name, r in runners.items():
+            spent[name] += r.run(chunk)
+    return {name: (chunk * rounds / spent[name], first[name]) for name in runners}
+
+
+def _make_trainer(steps: int, learning_starts: int, seed: int, tweak: bool, n_seg: int = 256,
+                  prefill: int = 0, **fast) -> Trainer:
+    """A Hopper-v5 :class:`Trainer` (finite mode) with room for ``prefill`` extra transitions;
+    ``fast``: ``td3_impl``, ``td3_precision``, ``compile``, ``tweak_precision``."""
+    cfg = TrainConfig(env="Hopper-v5", mode="finite",
+                      total_steps=prefill + learning_starts + steps + WARM + 10,
                       start_steps=learning_starts, seed=seed, eval_every=10**9,
                       checkpoint_every=10**9, progress=False, tweak=tweak,
-                      tweak_segments=n_seg, tweak_warmup=learning_starts)
-    return Trainer(cfg, run_dir=None)  # type: ignore[arg-type]  # run_dir unused here
+                      tweak_segments=n_seg, tweak_warmup=learning_starts, **fast)
+    tr = Trainer(cfg, run_dir=None)  # type: ignore[arg-type]  # run_dir unused here
+    if prefill:
+        _prefill_long_episodes(tr, prefill)
+    return tr
 
 
-def fast_learn(trainer: Trainer, fast: FastTD3, precision: str) -> None:
-    """``Trainer.learn`` with :class:`FastTD3` and :func:`fast_tweaker_update` (the hook)."""
-    cfg = trainer.cfg
-    if trainer.step < cfg.start_steps:
-        return
-    batch = trainer.buffer.sample(cfg.batch_size, trainer.rng)
-    reward = None
-    if trainer.tweaker is not None and trainer.step >= cfg.tweak_warmup:
-        with torch.no_grad():
-            reward = trainer.tweaker(batch.obs)
-    trainer.n_updates += 1
-    trainer.last_td3 = fast.update(batch, cfg.gamma, reward,
-                                   update_actor=trainer.n_updates % cfg.policy_delay == 0,
-                                   generator=trainer.gen)
-    if trainer.tweaker is not None and trainer.step % cfg.tweak_every == 0:
-        segs = trainer.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len, trainer.rng)
-        fast_tweaker_update(trainer.tweaker, trainer.tweak_opt, segs, cfg.gamma, cfg.tweak_pairs,
-                            trainer.gen, precision=precision)
+WARM = 3  # untimed learning steps after learning starts (first calls: oneDNN, compile)
+EP_LEN = 10_000  # synthetic episode length of --full-segments prefills
 
 
-def _trainer_steps_per_s(trainer: Trainer, learn) -> tuple[float, float]:
-    """(steps/s after learning starts, mean tweaker segment length seen or nan)."""
-    cfg = trainer.cfg
-    while trainer.step < cfg.start_steps:
-        trainer.env_step()
-        learn()
-        trainer.step += 1
-    t0 = time.perf_counter()
-    while trainer.step < cfg.total_steps:
-        trainer.env_step()
-        learn()
-        trainer.step += 1
-    sps = (cfg.total_steps - cfg.start_steps) / (time.perf_counter() - t0)
-    mean_len = float("nan")
-    if trainer.tweaker is not None:
-        segs = trainer.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len,
-                                              np.random.default_rng(0))
-        mean_len = float(segs.length.float().mean())
-    return sps, mean_len
+def _prefill_long_episodes(tr: Trainer, n: int) -> None:
+    """Store ``n`` synthetic transitions in episodes of ``EP_LEN`` steps, so that almost
+    every tweaker segment (start drawn uniformly) has the full ``tweak_max_len`` states."""
+    rng = np.random.default_rng(123)
+    obs = rng.standard_normal((n + 1, tr.obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, (n, tr.act_dim)).astype(np.float32)
+    rew = rng.standard_normal(n)
+    for i in range(n):
+        end = (i + 1) % EP_LEN == 0 or i == n - 1
+        tr.buffer.add(obs[i], act[i], float(rew[i]), obs[i + 1], terminated=end,
+                      episode_end=end)
 
 
-def bench_td3(steps: int, learning_starts: int, seed: int, compile_: bool) -> None:
-    print(f"\n== TD3 on Hopper-v5: steps/s over {steps} steps after {learning_starts} random "
-          "steps, batch 256, 256-256 ==")
-    res = {"Stable-Baselines3 TD3": _sb3_steps_per_s(steps, learning_starts, seed)}
-    tr = _make_trainer(steps, learning_starts, seed, tweak=False)
-    res["rt TD3, reference update"] = _trainer_steps_per_s(tr, tr.learn)[0]
-    variants = [("rt TD3, FastTD3 fp32 eager", "fp32", False)]
-    if compile_:
-        variants += [("rt TD3, FastTD3 fp32 compiled", "fp32", True),
-                     ("rt TD3, FastTD3 bf16 compiled (exp.)", "bf16", True)]
-    for name, prec, comp in variants:
-        tr = _make_trainer(steps, learning_starts, seed, tweak=False)
-        fast = FastTD3(tr.agent, precision=prec, compile=comp)
-        if comp:  # compile outside the timed window, on a copy (state unchanged)
-            warm = FastTD3(copy.deepcopy(tr.agent), precision=prec, compile=False)
-            warm._critic_grads, warm._actor_grads = fast._critic_grads, fast._actor_grads
-            b = _warm_batch(tr)
-            t0 = time.perf_counter()
-            warm.update(b, 0.99, update_actor=True, generator=torch.Generator())
-            warm.update(b, 0.99, update_actor=False, generator=torch.Generator())
-            print(f"  {name}: first-call compile {time.perf_counter() - t0:.1f} s")
-        res[name] = _trainer_steps_per_s(tr, lambda tr=tr, fast=fast, prec=prec:
-                                         fast_learn(tr, fast, prec))[0]
-    sb3 = res["Stable-Baselines3 TD3"]
-    ref = res["rt TD3, reference update"]
-    print(f"{'variant':<40}{'steps/s':>9}{'/ SB3':>8}{'/ ref':>8}")
-    for name, sps in res.items():
-        print(f"{name:<40}{sps:>9.1f}{sps / sb3:>8.2f}{sps / ref:>8.2f}")
+TD3_VARIANTS = [  # (name, TrainConfig fields)
+    ("rt TD3, reference update", dict(td3_impl="reference")),
+    ("rt TD3, fused fp32 eager", dict(td3_impl="fused")),
+    ("rt TD3, fused bf16 eager (exp.)", dict(td3_impl="fused", td3_precision="bf16")),
+    ("rt TD3, fused fp32 compiled", dict(td3_impl="fused", compile=True)),
+    ("rt TD3, fused bf16 compiled (exp.)", dict(td3_impl="fused", td3_precision="bf16",
+                                                compile=True)),
+]
+
+
+_COMPILE_SNIPPET = """
+import time, torch
+torch.set_num_threads(1)
+from rt.deep.buffer import Batch, Segments
+from rt.deep.fast_td3 import FastTD3
+from rt.deep.fast_tweaker import fast_tweaker_update
+from rt.deep.td3 import TD3Agent
+from rt.deep.tweaker import RewardTweaker
+what = {what!r}
+t0 = time.perf_counter()
+if what == "tweaker":
+    tw = RewardTweaker(12)
+    opt = torch.optim.Adam(tw.parameters())
+    segs = Segments(torch.randn(256, 100, 12), torch.randn(256, 100),
+                    torch.full((256,), 100), torch.ones(256, 100, dtype=torch.bool))
+    g = torch.Generator().manual_seed(0)
+    fast_tweaker_update(tw, opt, segs, 0.99, 4096, g, precision="bf16", compile=True)
+else:
+    f = FastTD3(TD3Agent(12, 3), precision=what, compile=True)
+    b = Batch(torch.randn(256, 12), torch.zeros(256, 3), torch.zeros(256),
+              torch.randn(256, 12), torch.ones(256))
+    f.update(b, 0.99, update_actor=True)
+    f.update(b, 0.99, update_actor=False)
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_compile() -> None:
+    """First-call seconds of each compiled path in fresh processes: cold (empty
+    TORCHINDUCTOR_CACHE_DIR) then warm (the same, now filled, cache directory)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    print("\n== compile time: first calls in a fresh process (cold: empty inductor cache; "
+          "warm: second process, same cache dir) ==")
+    print(f"{'compiled path':<44}{'cold s':>8}{'warm s':>8}")
+    for what, name in (("fp32", "FastTD3 fp32 (critic step + actor step)"),
+                       ("bf16", "FastTD3 bf16 (critic step + actor step)"),
+                       ("tweaker", "tweaker bf16 MLP, 256 x 100 rows")):
+        env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=tempfile.mkdtemp(prefix="rt-ind-"))
+        times = []
+        for _ in range(2):
+            out = subprocess.run([sys.executable, "-c", _COMPILE_SNIPPET.format(what=what)],
+                                 env=env, capture_output=True, text=True, check=True)
+            times.append(float(out.stdout.strip().splitlines()[-1]))
+        print(f"{name:<44}{times[0]:>8.1f}{times[1]:>8.1f}", flush=True)
+
+
+def bench_td3(steps: int, learning_starts: int, seed: int, compile_: bool,
+              rounds: int) -> None:
+    print(f"\n== TD3 on Hopper-v5: steps/s over {steps} steps ({rounds} interleaved rounds) "
+          f"after {learning_starts} random + {WARM} untimed learning steps, batch 256, "
+          "256-256; rt = rt deep train's Trainer ==")
+    runners: dict[str, object] = {"Stable-Baselines3 TD3": _SB3Runner(steps, learning_starts,
+                                                                      seed)}
+    for name, fields in TD3_VARIANTS:
+        if fields.get("compile") and not compile_:
+            continue
+        runners[name] = _TrainerRunner(_make_trainer(steps, learning_starts, seed,
+                                                     tweak=False, **fields))
+    res = _interleaved(runners, steps, rounds)
+    sb3 = res["Stable-Baselines3 TD3"][0]
+    ref = res["rt TD3, reference update"][0]
+    print(f"{'variant':<40}{'steps/s':>9}{'/ SB3':>8}{'/ ref':>8}{'first 3 steps s':>17}")
+    for name, (sps, first) in res.items():
+        print(f"{name:<40}{sps:>9.1f}{sps / sb3:>8.2f}{sps / ref:>8.2f}{first:>17.2f}",
+              flush=True)
 
 
 def _warm_batch(tr: Trainer):
@@ -243,23 +333,46 @@ def _warm_batch(tr: Trainer):
                  torch.randn(B, tr.obs_dim), torch.ones(B))
 
 
-def bench_tweak(steps: int, learning_starts: int, seed: int, seg_counts: list[int]) -> None:
+def tweak_variants(compile_: bool) -> list[tuple[str, dict]]:
     prec = resolve_precision("auto")
+    out = [("reference", dict(td3_impl="reference", tweak_precision="fp32")),
+           (f"fused fp32 + tw {prec}", dict(td3_impl="fused", tweak_precision=prec))]
+    if compile_:
+        out += [(f"compiled fp32 + tw {prec}", dict(td3_impl="fused", tweak_precision=prec,
+                                                    compile=True)),
+                (f"compiled bf16 + tw {prec} (exp.)",
+                 dict(td3_impl="fused", td3_precision="bf16", tweak_precision=prec,
+                      compile=True))]
+    return out
+
+
+def bench_tweak(steps: int, learning_starts: int, seed: int, seg_counts: list[int],
+                compile_: bool, prefill: int, rounds: int) -> None:
+    variants = tweak_variants(compile_)
     print(f"\n== TD3 + reward tweaking on Hopper-v5: steps/s over {steps} steps after "
-          f"{learning_starts} random steps; tweaker every 4 steps, natural segment lengths; "
-          f"fast = FastTD3 fp32 + tweaker {prec} ==")
-    print(f"{'segments':>9}{'mean len':>10}{'ref steps/s':>13}{'fast steps/s':>14}{'ratio':>8}")
+          f"{learning_starts} random + {WARM} untimed learning steps ({rounds} interleaved "
+          "rounds); one tweaker update "
+          "(4096 pairs, segments of up to 100 states) every 4 steps. 'natural': segments of "
+          f"the real Hopper episodes; 'full': {prefill} synthetic transitions in episodes of "
+          f"{EP_LEN} stored first, so (almost) every segment has 100 states ==")
+    head = "".join(f"{name:>32}" for name, _ in variants)
+    print(f"{'segments':>9}{'lengths':>9}{'mean len':>9}{head}")
     for n in seg_counts:
-        tr = _make_trainer(steps, learning_starts, seed, tweak=True, n_seg=n)
-        ref, mean_len = _trainer_steps_per_s(tr, tr.learn)
-        tr = _make_trainer(steps, learning_starts, seed, tweak=True, n_seg=n)
-        fast = FastTD3(tr.agent)
-        fst, _ = _trainer_steps_per_s(tr, lambda tr=tr, fast=fast: fast_learn(tr, fast, prec))
-        print(f"{n:>9}{mean_len:>10.1f}{ref:>13.1f}{fst:>14.1f}{fst / ref:>8.2f}")
+        for kind in ("natural", "full"):
+            runners = {name: _TrainerRunner(_make_trainer(
+                steps, learning_starts, seed, tweak=True, n_seg=n,
+                prefill=prefill if kind == "full" else 0, **fields))
+                for name, fields in variants}
+            res = _interleaved(runners, steps, rounds)
+            row = [res[name][0] for name, _ in variants]
+            lengths = [x for r in runners.values() for x in r.lengths]
+            cells = "".join(f"{v:>32.1f}" if i == 0 else f"{f'{v:.1f} ({v / row[0]:.2f}x)':>32}"
+                            for i, v in enumerate(row))
+            print(f"{n:>9}{kind:>9}{np.mean(lengths):>9.1f}{cells}", flush=True)
 
 
 def profile_updates(n_seg: int) -> None:
-    """torch.profiler tables (self CPU time) of the four updates, 3 tweaker / 50 TD3 calls."""
+    """torch.profiler tables (self CPU time) of the updates, 3 tweaker / 50 TD3 calls each."""
     from torch.profiler import profile
 
     from rt.deep.buffer import Batch
@@ -277,40 +390,63 @@ def profile_updates(n_seg: int) -> None:
                   torch.ones(B))
     agent = TD3Agent(d, 3)
     fast = FastTD3(copy.deepcopy(agent))
+    fast_c32 = FastTD3(copy.deepcopy(agent), compile=True)
+    fast_c16 = FastTD3(copy.deepcopy(agent), precision="bf16", compile=True)
     cases = [
         ("reference tweaker_update", 3,
          lambda i: tweaker_update(tw, opt, segs, 0.99, 4096, gen)),
         ("fast_tweaker_update bf16", 3,
          lambda i: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16")),
+        ("fast_tweaker_update bf16 compiled", 3,
+         lambda i: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16",
+                                       compile=True)),
         ("reference td3_update", 50,
          lambda i: td3_update(agent, batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
         ("FastTD3.update fp32 eager", 50,
          lambda i: fast.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
+        ("FastTD3.update fp32 compiled", 50,
+         lambda i: fast_c32.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
+        ("FastTD3.update bf16 compiled", 50,
+         lambda i: fast_c16.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
     ]
     for name, n, fn in cases:
         for i in range(4):
             fn(i)
+        t0 = time.perf_counter()
         with profile() as prof:
             for i in range(n):
                 fn(i)
-        print(f"\n== profile: {name}, {n} calls ==")
+        per_call = (time.perf_counter() - t0) / n * 1e3
+        print(f"\n== profile: {name}, {n} calls, {per_call:.2f} ms per call under the profiler ==")
         print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--parts", nargs="+", default=["tweaker", "td3", "tweak"],
-                   choices=["tweaker", "td3", "tweak", "profile"])
+    p.add_argument("--parts", nargs="+", default=["tweaker", "td3", "tweak", "compile"],
+                   choices=["tweaker", "td3", "tweak", "compile", "profile"])
     p.add_argument("--steps", type=int, default=3000, help="timed env steps per TD3 variant")
     p.add_argument("--tweak-steps", type=int, default=400,
                    help="timed env steps per TD3 + tweaker variant")
     p.add_argument("--learning-starts", type=int, default=1000)
     p.add_argument("--segments", type=int, default=256, help="tweaker micro-benchmark size")
     p.add_argument("--repeat", type=int, default=7)
-    p.add_argument("--compile", action="store_true", help="also time compiled FastTD3")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="also time the compiled variants (default: yes)")
+    p.add_argument("--prefill", type=int, default=60_000,
+                   help="synthetic transitions stored before the 'full'-segment tweak runs")
+    p.add_argument("--cold-cache", action="store_true",
+                   help="fresh TORCHINDUCTOR_CACHE_DIR: the first compile times are cold")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rounds", type=int, default=5,
+                   help="interleaved timing rounds of the end-to-end variants")
     args = p.parse_args()
-    for name in ("steps", "tweak_steps", "learning_starts", "segments", "repeat"):
+    if args.cold_cache:
+        import tempfile
+
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="rt-inductor-")
+    for name in ("steps", "tweak_steps", "learning_starts", "segments", "repeat", "prefill",
+                 "rounds"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)}, expected >= 1")
     torch.set_num_threads(1)
@@ -321,9 +457,12 @@ def main() -> int:
         bench_tweaker(args.segments, 100, 12, args.repeat)
     tune_allocator()  # all end-to-end variants run with the tuned allocator
     if "td3" in args.parts:
-        bench_td3(args.steps, args.learning_starts, args.seed, args.compile)
+        bench_td3(args.steps, args.learning_starts, args.seed, args.compile, args.rounds)
     if "tweak" in args.parts:
-        bench_tweak(args.tweak_steps, args.learning_starts, args.seed, [256, 64, 32])
+        bench_tweak(args.tweak_steps, args.learning_starts, args.seed, [256, 64, 32],
+                    args.compile, args.prefill, args.rounds)
+    if "compile" in args.parts:
+        bench_compile()
     if "profile" in args.parts:
         profile_updates(args.segments)
     print(f"\nload average at the end {os.getloadavg()}")

@@ -6,22 +6,31 @@
   held-out ranking accuracy (within 0.03) as fp32 training on a synthetic ranking task.
 * fp32 FastTD3 == reference ``td3_update`` (params within 1e-5 after 8 steps, with terminal
   transitions, a tweaked reward and delayed actor updates), including continuing from an
-  agent that already has Adam state and writing everything back with ``sync_to_agent``.
+  agent that already has Adam state and writing everything back with ``sync_to_agent``;
+  the same for the ``torch.compile``-d step.
+* bf16 tweaker compiled (``compile=True``): the same bf16 tolerances and held-out accuracy.
+* Wired into training (``TrainConfig.td3_impl="fused"``): a Trainer run tracks the
+  reference Trainer within float rounding; a killed and resumed fused run ends bit for bit
+  with the uninterrupted run's numbers, with complete Adam state in the checkpoint.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
 import torch
 
+from rt.deep import runs
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
+from rt.deep.envs import PUDDLE_ID
 from rt.deep.fast_td3 import FastTD3, fused_q, stack_critic
 from rt.deep.fast_tweaker import auto_bucket, bucket_rows, evaluate_packed, fast_tweaker_update
-from rt.deep.td3 import TD3Agent, td3_update
+from rt.deep.td3 import TD3Agent, TD3Config, td3_update
+from rt.deep.train import TrainConfig, Trainer, train
 from rt.deep.tweaker import RewardTweaker, evaluate_on_segments, ranking_loss, tweaker_update
 
 pytestmark = pytest.mark.deep
@@ -107,30 +116,32 @@ def test_fp32_fast_tweaker_equals_reference_exactly():
     assert torch.equal(g_r.get_state(), g_f.get_state())
 
 
-def _loss_and_grad(tw: RewardTweaker, segs: Segments, precision: str, bucket=None):
+def _loss_and_grad(tw: RewardTweaker, segs: Segments, precision: str, bucket=None,
+                   compile=False):
     tw.zero_grad(set_to_none=True)
     g = torch.Generator().manual_seed(3)
-    r = evaluate_packed(tw, segs, precision=precision, bucket=bucket)
+    r = evaluate_packed(tw, segs, precision=precision, bucket=bucket, compile=compile)
     loss, _ = ranking_loss(r, segs.reward, segs.mask, 0.95, 2048, g)
     loss.backward()
     return loss.item(), torch.cat([p.grad.reshape(-1) for p in tw.parameters()]), r.detach()
 
 
-def test_bf16_tweaker_close_to_fp32():
+@pytest.mark.parametrize("compile", [False, True])
+def test_bf16_tweaker_close_to_fp32(compile):
     buf = _buffer(1)
     segs = buf.sample_segments(64, 60, np.random.default_rng(2))
     torch.manual_seed(1)
     tw = RewardTweaker(OBS)
     l32, g32, r32 = _loss_and_grad(tw, segs, "fp32")
     assert torch.equal(r32, evaluate_on_segments(tw, segs).detach())
-    l16, g16, r16 = _loss_and_grad(tw, segs, "bf16")
+    l16, g16, r16 = _loss_and_grad(tw, segs, "bf16", compile=compile)
     assert abs(l16 - l32) <= 1e-2 * abs(l32)
     cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0).item()
     assert cos > 0.99, cos
     assert r16.dtype == torch.float32
     assert torch.all(r16[~segs.mask] == 0)
     # padding rows change nothing beyond kernel rounding: bucket 1 vs the default bucket
-    _, _, r16_nopad = _loss_and_grad(tw, segs, "bf16", bucket=1)
+    _, _, r16_nopad = _loss_and_grad(tw, segs, "bf16", bucket=1, compile=compile)
     torch.testing.assert_close(r16, r16_nopad, rtol=2e-2, atol=2e-3)
 
 
@@ -142,20 +153,22 @@ def test_bf16_training_reaches_fp32_heldout_accuracy():
     torch.manual_seed(2)
     init = RewardTweaker(OBS, hidden=(64, 64))
     acc = {}
-    for prec in ("fp32", "bf16"):
+    for prec, compile in (("fp32", False), ("bf16", False), ("bf16", True)):
         tw = copy.deepcopy(init)
         opt = torch.optim.Adam(tw.parameters(), lr=3e-3)
         g, rng = torch.Generator().manual_seed(4), np.random.default_rng(4)
         for _ in range(60):
             segs = buf_train.sample_segments(32, 30, rng)
-            fast_tweaker_update(tw, opt, segs, 0.95, 1024, g, precision=prec, bucket=256)
+            fast_tweaker_update(tw, opt, segs, 0.95, 1024, g, precision=prec, bucket=256,
+                                compile=compile)
         with torch.no_grad():
             r = evaluate_on_segments(tw, test_segs)
         _, st = ranking_loss(r, test_segs.reward, test_segs.mask, 0.95, 4096,
                              torch.Generator().manual_seed(11))
-        acc[prec] = st.accuracy
+        acc[prec + ("-compiled" if compile else "")] = st.accuracy
     assert acc["fp32"] > 0.85, acc
     assert abs(acc["bf16"] - acc["fp32"]) <= 0.03, acc
+    assert abs(acc["bf16-compiled"] - acc["fp32"]) <= 0.03, acc
 
 
 # ---------------------------------------------------------------------- TD3
@@ -247,3 +260,77 @@ def test_bf16_td3_close_to_fp32_and_validation():
         f.update(b, 0.99, reward=torch.zeros(3))
     with pytest.raises(ValueError, match="gamma=1.5"):
         f.update(b, 1.5)
+
+
+def test_compiled_fp32_fast_td3_equals_reference():
+    """The torch.compile-d step (one graph per step kind, Adam inside) keeps the numbers."""
+    torch.manual_seed(8)
+    ref = TD3Agent(OBS, ACT, TD3Config(hidden=(32, 32)))
+    mine = copy.deepcopy(ref)
+    fast = FastTD3(mine, compile=True)
+    _run_both(ref, fast, steps=6, seed=2)
+    fast.sync_to_agent()
+    _assert_agents_close(ref, mine)
+
+
+# ---------------------------------------------------------------------- wired into training
+TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=500, start_steps=150, hidden=(16, 16),
+            batch_size=32, eval_every=200, eval_episodes=2, final_episodes=2, tweak=True,
+            tweak_every=4, tweak_segments=8, tweak_max_len=10, tweak_pairs=64,
+            tweak_hidden=(16,), tweak_warmup=250, checkpoint_every=250, progress=False)
+
+
+def test_trainer_fused_td3_tracks_the_reference(tmp_path):
+    """Same run, td3_impl fused vs reference: same numbers within float rounding."""
+    trainers = {impl: Trainer(TrainConfig(**{**TINY, "tweak": False}, td3_impl=impl, seed=1),
+                              tmp_path / impl) for impl in ("fused", "reference")}
+    for tr in trainers.values():
+        for _ in range(230):  # 80 updates
+            tr.env_step()
+            tr.learn()
+            tr.step += 1
+    f, r = trainers["fused"], trainers["reference"]
+    assert f.fast is not None and r.fast is None and f.n_updates == r.n_updates == 80
+    assert f.last_td3.keys() == r.last_td3.keys()
+    for k in r.last_td3:
+        assert f.last_td3[k] == pytest.approx(r.last_td3[k], rel=1e-4, abs=1e-5), k
+    fd, rd = f.state_dict(), r.state_dict()  # state_dict syncs the fused state back
+    for k, v in rd["agent"].items():
+        torch.testing.assert_close(fd["agent"][k], v, rtol=1e-4, atol=1e-5, msg=k)
+    for opt in ("actor_opt", "critic_opt"):
+        sf, sr = fd["agent_optim"][opt]["state"], rd["agent_optim"][opt]["state"]
+        assert sf.keys() == sr.keys()
+        assert {float(s["step"]) for s in sf.values()} == {float(s["step"]) for s in sr.values()}
+
+
+def test_fused_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
+    """Checkpoints of the fused path are complete: kill after the step-250 checkpoint,
+    resume, end with the uninterrupted run's numbers bit for bit."""
+    base = dict(TINY, seed=2, td3_impl="fused")
+    full = train(TrainConfig(**base, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig(**base, run_dir=str(tmp_path / "killed"))
+    train(cfg, stop_at=380)
+    assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 250
+    resumed = train(dataclasses.replace(cfg, resume=True))
+    assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+    a, b = runs.load(full / runs.CHECKPOINT), runs.load(resumed / runs.CHECKPOINT)
+    for k, v in a["agent"].items():
+        assert torch.equal(b["agent"][k], v), k
+    for opt, n_params in (("actor_opt", 6), ("critic_opt", 12)):
+        sa, sb = a["agent_optim"][opt]["state"], b["agent_optim"][opt]["state"]
+        assert len(sa) == n_params and sa.keys() == sb.keys()  # every parameter has state
+        for i in sa:
+            for key in ("step", "exp_avg", "exp_avg_sq"):
+                assert torch.equal(sa[i][key], sb[i][key]), (opt, i, key)
+    n_updates = TINY["total_steps"] - TINY["start_steps"]
+    assert {float(s["step"]) for s in a["agent_optim"]["critic_opt"]["state"].values()} == {
+        float(n_updates)}
+
+
+def test_train_config_td3_options_validation():
+    with pytest.raises(ValueError, match="td3_impl='fast'"):
+        TrainConfig(td3_impl="fast")
+    with pytest.raises(ValueError, match="td3_precision='fp16'"):
+        TrainConfig(td3_precision="fp16")
+    with pytest.raises(ValueError, match="td3_impl='reference' runs fp32 only"):
+        TrainConfig(td3_impl="reference", td3_precision="bf16")

@@ -136,3 +136,22 @@ def test_refuses_to_overwrite_a_run(tmp_path):
     train(cfg, stop_at=310)
     with pytest.raises(ValueError, match="already holds a run"):
         train(cfg)
+
+
+def test_resume_check_treats_options_missing_from_an_old_config_as_defaults(tmp_path):
+    import json
+
+    from rt.deep import runs
+
+    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    run_dir = tmp_path / "r"
+    run_dir.mkdir()
+    runs.write_config(run_dir, cfg)
+    payload = json.loads((run_dir / runs.CONFIG).read_text())
+    del payload["config"]["td3_precision"]  # as if written before the option existed
+    (run_dir / runs.CONFIG).write_text(json.dumps(payload))
+    runs.check_resumable(run_dir, cfg)  # the default "fp32" is what the old run used
+    changed = TrainConfig(**{**TINY, "td3_impl": "fused", "td3_precision": "bf16"}, seed=0,
+                          run_dir=str(run_dir))
+    with pytest.raises(ValueError, match="td3_precision: saved 'fp32' vs now 'bf16'"):
+        runs.check_resumable(run_dir, changed)

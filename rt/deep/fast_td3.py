@@ -16,14 +16,23 @@ What changes:
 * optional ``precision="bf16"``: forward/backward under ``torch.autocast`` (fp32 master
   weights, fp32 Adam).  Not the default: whether bf16 TD3 learns as well has not been
   shown with learning curves;
-* optional ``compile=True``: the critic step and the actor step are ``torch.compile``-d
-  (first call compiles; see ``docs/benchmarks.md`` for the compile time).
+* optional ``compile=True``: the whole step -- critic gradients, critic Adam, actor
+  gradients, actor Adam, Polyak averaging -- is one ``torch.compile``-d function
+  (:meth:`FastTD3._step_eager`; ``torch.autograd.grad`` traced with
+  ``torch._dynamo.config.trace_autograd_ops``), one graph per step kind (with / without
+  the actor step).  Adam's step count stays a Python int; its bias corrections enter the
+  graph as 0-dim tensors (a step count held as a tensor and incremented inside the graph
+  was not written back by torch 2.13's compiled code: NaN updates), so no recompilation
+  per step.  The first call compiles (about 25 s cold, 5 s with a warm on-disk cache, see
+  ``docs/benchmarks.md``).  The noise draw stays outside, so the generator's stream is the
+  reference's.
 
 :class:`FastTD3` wraps a :class:`rt.deep.td3.TD3Agent`: the actor parameters are the
 agent's own tensors (so ``agent.act`` always uses the current policy); the fused critic,
 targets and Adam moments live in :class:`FastTD3` and :meth:`FastTD3.sync_to_agent` copies
 them back into the agent (critic, critic target, both torch Adam states) before a
-checkpoint or an evaluation of the critic.
+checkpoint or an evaluation of the critic; :meth:`FastTD3.load_from_agent` reads them
+again, in place, after the agent was loaded from a checkpoint (``rt deep train --resume``).
 """
 
 from __future__ import annotations
@@ -77,7 +86,10 @@ def _mlp(params: list[Tensor], x: Tensor, out_tanh: bool) -> Tensor:
 class _Adam:
     """Adam (Kingma & Ba) as foreach tensor ops; torch.optim.Adam's formula and defaults.
 
-    ``theta -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)``.
+    ``theta -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)``.  The step count
+    ``t`` is a Python int; the two bias-correction scalars are computed from it in float64
+    (as torch.optim.Adam does) by :meth:`advance` and handed to the step as 0-dim tensors,
+    so that a compiled step needs no recompilation per ``t``.
     """
 
     def __init__(self, params: list[Tensor], lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
@@ -86,19 +98,39 @@ class _Adam:
         self.exp_avg = [torch.zeros_like(p) for p in params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in params]
         self.step = 0
+        self.step_size = torch.zeros(())  # lr / (1 - beta1^t)
+        self.bc2_sqrt = torch.ones(())  # sqrt(1 - beta2^t)
 
-    @torch.no_grad()
-    def update(self, grads: list[Tensor]) -> None:
+    def advance(self) -> None:
+        """``t += 1`` and refresh the bias-correction tensors (in place)."""
         self.step += 1
-        torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
-        torch._foreach_mul_(self.exp_avg_sq, self.beta2)
-        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, 1 - self.beta2)
-        bc1 = 1 - self.beta1**self.step
-        bc2_sqrt = (1 - self.beta2**self.step) ** 0.5
-        denom = torch._foreach_sqrt(self.exp_avg_sq)
-        torch._foreach_div_(denom, bc2_sqrt)
-        torch._foreach_add_(denom, self.eps)
-        torch._foreach_addcdiv_(self.params, self.exp_avg, denom, -self.lr / bc1)
+        self.step_size.fill_(self.lr / (1 - self.beta1**self.step))
+        self.bc2_sqrt.fill_((1 - self.beta2**self.step) ** 0.5)
+
+    def apply(self, grads: list[Tensor]) -> None:
+        """The parameter update for the current :meth:`advance`-d step."""
+        _adam_(self.params, grads, self.exp_avg, self.exp_avg_sq, self.step_size,
+               self.bc2_sqrt, self.beta1, self.beta2, self.eps)
+
+    def update(self, grads: list[Tensor]) -> None:
+        self.advance()
+        self.apply(grads)
+
+
+@torch.no_grad()
+def _adam_(params: list[Tensor], grads: list[Tensor], exp_avg: list[Tensor],
+           exp_avg_sq: list[Tensor], step_size: Tensor, bc2_sqrt: Tensor, beta1: float,
+           beta2: float, eps: float) -> None:
+    """One in-place Adam step on ``params``; pure tensor ops (compilable)."""
+    torch._foreach_lerp_(exp_avg, grads, 1 - beta1)
+    torch._foreach_mul_(exp_avg_sq, beta2)
+    torch._foreach_addcmul_(exp_avg_sq, grads, grads, 1 - beta2)
+    denom = torch._foreach_sqrt(exp_avg_sq)
+    torch._foreach_div_(denom, bc2_sqrt)
+    torch._foreach_add_(denom, eps)
+    upd = torch._foreach_div(exp_avg, denom)
+    torch._foreach_mul_(upd, step_size)
+    torch._foreach_sub_(params, upd)
 
 
 class FastTD3:
@@ -131,12 +163,13 @@ class FastTD3:
         self._load_opt_state(agent.critic_opt, self.critic_opt, stacked=True)
         self._critic_grads = self._critic_grads_eager
         self._actor_grads = self._actor_grads_eager
+        self._step = self._step_eager
         if compile:
             import torch._dynamo
 
+            # torch.autograd.grad inside the graph (no graph break): one graph per step kind
             torch._dynamo.config.trace_autograd_ops = True
-            self._critic_grads = torch.compile(self._critic_grads_eager, dynamic=False)
-            self._actor_grads = torch.compile(self._actor_grads_eager, dynamic=False)
+            self._step = torch.compile(self._step_eager, dynamic=False)
 
     # ------------------------------------------------------------------ state transfer
     def _torch_params(self, opt: torch.optim.Optimizer) -> list[Tensor]:
@@ -211,6 +244,31 @@ class FastTD3:
         self._store_opt_state(a.critic_opt, self.critic_opt, stacked=True)
         return a
 
+    @torch.no_grad()
+    def load_from_agent(self) -> None:
+        """Re-read critic, targets and both Adam states from the agent, in place.
+
+        After ``agent.load_state_dict`` / ``load_optim_state_dict`` (a resume): the tensors
+        keep their identity, so a compiled step stays valid.  The actor tensors are the
+        agent's own and need nothing.
+        """
+        a = self.agent
+        for dst, src in zip(self.critic, stack_critic(a.critic.q1, a.critic.q2), strict=True):
+            dst.copy_(src)
+        for dst, src in zip(self.critic_target,
+                            stack_critic(a.critic_target.q1, a.critic_target.q2), strict=True):
+            dst.copy_(src)
+        for dst, src in zip(self.actor_target, a.actor_target.parameters(), strict=True):
+            dst.copy_(src)
+        for opt, mine, stacked in ((a.actor_opt, self.actor_opt, False),
+                                   (a.critic_opt, self.critic_opt, True)):
+            tmp = _Adam(mine.params, mine.lr, (mine.beta1, mine.beta2), mine.eps)  # zeros
+            self._load_opt_state(opt, tmp, stacked)  # no state in opt: stays zero, step 0
+            for dst, src in zip(mine.exp_avg + mine.exp_avg_sq, tmp.exp_avg + tmp.exp_avg_sq,
+                                strict=True):
+                dst.copy_(src)
+            mine.step = tmp.step
+
     # ------------------------------------------------------------------ the math
     def _autocast(self):
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.precision == "bf16")
@@ -250,6 +308,28 @@ class FastTD3:
         grads = torch.autograd.grad(actor_loss, actor)
         return list(grads), actor_loss.detach()
 
+    def _step_eager(
+        self, obs: Tensor, action: Tensor, r: Tensor, next_obs: Tensor, not_done: Tensor,
+        noise: Tensor, gamma: float, update_actor: bool,
+    ) -> Tensor:
+        """Critic step, then (``update_actor``) actor step and Polyak averaging, all in place.
+
+        Returns the float32 stats ``[critic_loss, mean Q1, mean y(, actor_loss)]``.
+        """
+        grads, critic_loss, q1_mean, y_mean = self._critic_grads_eager(
+            self.critic, self.critic_target, self.actor_target, obs, action, r, next_obs,
+            not_done, noise, gamma)
+        self.critic_opt.apply(grads)
+        stats = [critic_loss, q1_mean, y_mean]
+        if update_actor:
+            agrads, actor_loss = self._actor_grads_eager(self.actor, self.critic, obs)
+            self.actor_opt.apply(agrads)
+            with torch.no_grad():
+                torch._foreach_lerp_(self.critic_target, self.critic, self.cfg.tau)
+                torch._foreach_lerp_(self.actor_target, self.actor, self.cfg.tau)
+            stats.append(actor_loss)
+        return torch.stack(stats)
+
     def update(
         self,
         batch,
@@ -273,17 +353,12 @@ class FastTD3:
             )
         noise = torch.randn(batch.action.shape, generator=generator) * cfg.policy_noise
         noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip)
-        grads, critic_loss, q1_mean, y_mean = self._critic_grads(
-            self.critic, self.critic_target, self.actor_target, batch.obs, batch.action,
-            r.detach(), batch.next_obs, batch.not_done, noise, float(gamma))
-        self.critic_opt.update(grads)
-        info = {"critic_loss": float(critic_loss), "q1": float(q1_mean),
-                "target": float(y_mean)}
+        self.critic_opt.advance()
         if update_actor:
-            agrads, actor_loss = self._actor_grads(self.actor, self.critic, batch.obs)
-            self.actor_opt.update(agrads)
-            with torch.no_grad():
-                torch._foreach_lerp_(self.critic_target, self.critic, cfg.tau)
-                torch._foreach_lerp_(self.actor_target, self.actor, cfg.tau)
-            info["actor_loss"] = float(actor_loss)
+            self.actor_opt.advance()
+        stats = self._step(batch.obs, batch.action, r.detach(), batch.next_obs, batch.not_done,
+                           noise, float(gamma), bool(update_actor)).tolist()
+        info = {"critic_loss": stats[0], "q1": stats[1], "target": stats[2]}
+        if update_actor:
+            info["actor_loss"] = stats[3]
         return info

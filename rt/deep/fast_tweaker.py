@@ -15,6 +15,13 @@ the same float32 computation, the optimizer is the caller's.  What changes is ho
   matrix shape (about 1.4 ms per new shape per product) and a fresh ``M`` every update
   would rebuild all of them.
 
+* ``compile=True`` (bf16 only): the autocast MLP is ``torch.compile``-d with a dynamic row
+  count (one graph for every bucket; a new row count costs no recompilation).  Inductor
+  fuses bias + ReLU (+ the bf16 casts) into one pass after each matmul and ReLU backward
+  with the bias-gradient reduction, the element-wise half of the eager bf16 update (paper
+  size: 65 -> 49 ms).  The first call compiles (a fresh process: about 15 s with an empty
+  inductor cache, 4 s with a warm one).  fp32 is never compiled (it did not pay).
+
 See ``docs/profile.md`` for where the time goes and ``docs/benchmarks.md`` for numbers.
 """
 
@@ -53,19 +60,36 @@ def bucket_rows(m: int, bucket: int) -> int:
     return -(-m // bucket) * bucket
 
 
+def _forward_bf16(tweaker: RewardTweaker, x: Tensor) -> Tensor:
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        return tweaker(x).float()
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _compiled_forward_bf16():
+    """The process-wide compiled :func:`_forward_bf16` (created on first use)."""
+    if "bf16" not in _COMPILED:
+        _COMPILED["bf16"] = torch.compile(_forward_bf16, dynamic=True)
+    return _COMPILED["bf16"]
+
+
 def evaluate_packed(
     tweaker: RewardTweaker,
     segments: Segments,
     *,
     precision: str = "auto",
     bucket: int | None = None,
+    compile: bool = False,
 ) -> Tensor:
     """``r~`` on the real states of ``segments``, as float32 (N, Lmax) with 0 in padding.
 
     ``precision="fp32"`` is exactly :func:`rt.deep.tweaker.evaluate_on_segments`.
     ``"bf16"`` runs the MLP under autocast on ``bucket_rows(M, bucket)`` rows (``bucket``
     defaults to :func:`auto_bucket` of ``N * Lmax``); ``"auto"`` picks bf16 on AMX CPUs.
-    Differentiable with respect to the tweaker's parameters.
+    ``compile`` uses the compiled bf16 MLP (ignored in fp32).  Differentiable with respect
+    to the tweaker's parameters.
     """
     prec = resolve_precision(precision)
     mask = segments.mask
@@ -78,9 +102,8 @@ def evaluate_packed(
         rows = bucket_rows(m, b)
         if rows > m:
             packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            r_packed = tweaker(packed)
-        r_packed = r_packed[:m].float()
+        forward = _compiled_forward_bf16() if compile else _forward_bf16
+        r_packed = forward(tweaker, packed)[:m]
     r_tilde = r_packed.new_zeros(mask.shape)
     return r_tilde.masked_scatter(mask, r_packed)
 
@@ -95,6 +118,7 @@ def fast_tweaker_update(
     *,
     precision: str = "auto",
     bucket: int | None = None,
+    compile: bool = False,
 ) -> RankingStats:
     """One ranking step, as :func:`rt.deep.tweaker.tweaker_update` (same pairs, same loss).
 
@@ -104,12 +128,14 @@ def fast_tweaker_update(
     precision : ``"auto"`` (bf16 on AMX CPUs, else fp32), ``"fp32"`` (bit-identical to the
         reference) or ``"bf16"`` (forced; slow on CPUs without AMX).
     bucket : row bucket of the bf16 path (None: :func:`auto_bucket`).
+    compile : ``torch.compile`` the bf16 MLP (forward and backward); no effect in fp32.
 
     Returns
     -------
     :class:`rt.deep.tweaker.RankingStats` (loss and U in float32 from the bf16 r~).
     """
-    r_tilde = evaluate_packed(tweaker, segments, precision=precision, bucket=bucket)
+    r_tilde = evaluate_packed(tweaker, segments, precision=precision, bucket=bucket,
+                              compile=compile)
     loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
     if stats.n_pairs > 0:
         optimizer.zero_grad(set_to_none=True)

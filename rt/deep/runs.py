@@ -60,11 +60,16 @@ def read_config(run_dir: Path) -> dict:
 
 
 def check_resumable(run_dir: Path, cfg: Any, ignore: Sequence[str] = ("resume", "run_dir")) -> None:
-    """Raise ``ValueError`` if ``run_dir``'s saved config differs from ``cfg`` (bar ``ignore``)."""
+    """Raise ``ValueError`` if ``run_dir``'s saved config differs from ``cfg`` (bar ``ignore``).
+
+    An option missing from the saved config (a run started before the option existed) counts
+    as its default value.
+    """
     saved = read_config(run_dir)
     now = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-    diff = {k: (saved.get(k), v) for k, v in now.items()
-            if k not in ignore and saved.get(k) != v}
+    default = json.loads(json.dumps(dataclasses.asdict(type(cfg)()), default=str))
+    diff = {k: (saved.get(k, default.get(k)), v) for k, v in now.items()
+            if k not in ignore and saved.get(k, default.get(k)) != v}
     if diff:
         detail = ", ".join(f"{k}: saved {a!r} vs now {b!r}" for k, (a, b) in diff.items())
         raise ValueError(f"--resume in {run_dir}: config differs ({detail})")

@@ -31,9 +31,12 @@ import torch
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
+from rt.deep.fast_td3 import FastTD3
 from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.td3 import TD3Agent, TD3Config, td3_update
 from rt.deep.tweaker import RewardTweaker, ranking_diagnostics
+
+TD3_IMPLS: tuple[str, ...] = ("reference", "fused")
 
 
 def _h(text: str, **kw) -> dict:
@@ -82,6 +85,19 @@ class TrainConfig:
         "tweaker update arithmetic: auto (bf16 autocast where the CPU has AMX, else fp32), "
         "fp32 (bit-identical to the reference update) or bf16 (forced)",
         choices=("auto", "fp32", "bf16")))
+    td3_impl: str = field(default="reference", metadata=_h(
+        "TD3 update: reference (rt.deep.td3.td3_update) or fused (rt.deep.fast_td3.FastTD3: "
+        "stacked twin critics, foreach Adam, one functional step; equal to the reference "
+        "within float rounding; uncompiled fp32 it is only 0-5%% faster end to end, its "
+        "gains come with --compile and --td3-precision bf16)", choices=TD3_IMPLS))
+    td3_precision: str = field(default="fp32", metadata=_h(
+        "fused TD3 arithmetic: fp32, or bf16 autocast with fp32 master weights and Adam "
+        "(experimental: not shown to learn as well; gradients differ ~5%%)",
+        choices=("fp32", "bf16")))
+    compile: bool = field(default=False, metadata=_h(
+        "torch.compile the fused TD3 step (td3_impl fused; about 25 s cold, 5 s with a warm "
+        "inductor cache; Hopper steps/s 1.24x the reference in fp32, 1.8x in bf16) and the "
+        "bf16 tweaker MLP (15 s cold, 4 s warm; update 1.3x faster)"))
     run_dir: str = field(default="", metadata=_h(
         "run folder (default runs/<env>-g<gamma>-<mode>[-rt]-s<seed>)"))
     resume: bool = field(default=False, metadata=_h("continue from run_dir/checkpoint.pt"))
@@ -98,6 +114,13 @@ class TrainConfig:
                      "tweak_pairs", "checkpoint_every", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)}, expected >= 1")
+        if self.td3_impl not in TD3_IMPLS:
+            raise ValueError(f"td3_impl={self.td3_impl!r}, expected one of {TD3_IMPLS}")
+        if self.td3_precision not in ("fp32", "bf16"):
+            raise ValueError(f"td3_precision={self.td3_precision!r}, expected 'fp32' or 'bf16'")
+        if self.td3_impl == "reference" and self.td3_precision != "fp32":
+            raise ValueError("td3_impl='reference' runs fp32 only: td3_precision="
+                             f"{self.td3_precision!r}")
         for name in ("start_steps", "tweak_warmup", "final_episodes", "tweak_holdout_every"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}, expected >= 0")
@@ -167,6 +190,9 @@ class Trainer:
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.act_dim = int(np.prod(self.env.action_space.shape))
         self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3())
+        # the fused path owns critic, targets and Adam states; state_dict() syncs them back
+        self.fast = (FastTD3(self.agent, precision=cfg.td3_precision, compile=cfg.compile)
+                     if cfg.td3_impl == "fused" else None)
         self.tweaker = RewardTweaker(self.obs_dim, tuple(cfg.tweak_hidden)) if cfg.tweak else None
         self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=cfg.tweak_lr)
                           if self.tweaker is not None else None)
@@ -232,16 +258,21 @@ class Trainer:
             with torch.no_grad():
                 reward = self.tweaker(batch.obs)  # r~(s_t), the contract of rt.deep.tweaker
         self.n_updates += 1
-        self.last_td3 = td3_update(self.agent, batch, cfg.gamma, reward,
-                                   update_actor=self.n_updates % cfg.policy_delay == 0,
-                                   generator=self.gen)
+        actor_step = self.n_updates % cfg.policy_delay == 0
+        if self.fast is None:
+            self.last_td3 = td3_update(self.agent, batch, cfg.gamma, reward,
+                                       update_actor=actor_step, generator=self.gen)
+        else:
+            self.last_td3 = self.fast.update(batch, cfg.gamma, reward, update_actor=actor_step,
+                                             generator=self.gen)
         if self.tweaker is not None and self.step % cfg.tweak_every == 0:
             segs = self.buffer.sample_segments(
                 cfg.tweak_segments, cfg.tweak_max_len, self.rng,
                 split="train" if cfg.tweak_holdout_every else "all",
                 holdout_every=cfg.tweak_holdout_every)
             st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma,
-                                     cfg.tweak_pairs, self.gen, precision=cfg.tweak_precision)
+                                     cfg.tweak_pairs, self.gen, precision=cfg.tweak_precision,
+                                     compile=cfg.compile)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
 
     # ------------------------------------------------------------------ evaluation
@@ -285,6 +316,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
+        if self.fast is not None:
+            self.fast.sync_to_agent()  # fused critic, targets, Adam states -> the agent
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
             "agent": self.agent.state_dict(), "agent_optim": self.agent.optim_state_dict(),
@@ -304,6 +337,8 @@ class Trainer:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
         self.agent.load_state_dict(d["agent"])
         self.agent.load_optim_state_dict(d["agent_optim"])
+        if self.fast is not None:
+            self.fast.load_from_agent()
         if self.tweaker is not None:
             self.tweaker.load_state_dict(d["tweaker"])
             self.tweak_opt.load_state_dict(d["tweak_opt"])
