@@ -155,3 +155,32 @@ def test_resume_check_treats_options_missing_from_an_old_config_as_defaults(tmp_
                           run_dir=str(run_dir))
     with pytest.raises(ValueError, match="td3_precision: saved 'fp32' vs now 'bf16'"):
         runs.check_resumable(run_dir, changed)
+
+
+def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypatch, capsys):
+    import os
+    import signal
+
+    from rt.deep import train as train_mod
+
+    full = train(TrainConfig(**TINY, seed=7, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig(**TINY, seed=7, run_dir=str(tmp_path / "term"))
+    real_step = train_mod.Trainer.env_step
+
+    def env_step_then_sigterm_at_437(self):
+        real_step(self)
+        if self.step == 436:  # counted after this call: SIGTERM arrives during step 437
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(train_mod.Trainer, "env_step", env_step_then_sigterm_at_437)
+    train(cfg)  # returns instead of dying; the last periodic checkpoint was at step 300
+    assert runs.load(tmp_path / "term" / runs.CHECKPOINT)["step"] == 437
+    assert not (tmp_path / "term" / runs.FINAL).exists()
+    assert "stopped by signal 15 at step 437" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
+    monkeypatch.setattr(train_mod.Trainer, "env_step", real_step)
+    resumed = train(dataclasses.replace(cfg, resume=True))
+    assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+    assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
+    assert_same_params(final_params(full)[1], final_params(resumed)[1])
+    assert_same_params(final_params(full)[2], final_params(resumed)[2])

@@ -19,8 +19,12 @@ episode's seed and actions and a resume replays them, so no env RNG needs pickli
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -396,27 +400,20 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.progress,
                unit="step", dynamic_ncols=True, smoothing=0.05)
     t0, s0 = time.perf_counter(), trainer.step
-    while trainer.step < cfg.total_steps:
-        if stop_at is not None and trainer.step >= stop_at:
-            bar.close()
-            writer.close()
-            return run_dir
-        trainer.env_step()
-        trainer.learn()
-        trainer.step += 1
-        bar.update(1)
-        if trainer.step % cfg.eval_every == 0 or trainer.step == cfg.total_steps:
-            row = trainer.evaluate_now()
-            runs.write_evals(run_dir, trainer.evals)
-            runs.plot_learning_curve(run_dir, trainer.evals, title)
-            sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
-            for k, v in row.items():
-                if k != "step" and not math.isnan(v):
-                    writer.add_scalar(f"eval/{k}", v, trainer.step)
-            writer.add_scalar("charts/steps_per_second", sps, trainer.step)
-            bar.set_postfix(ret=f"{row['return_mean']:.1f}", best=f"{trainer.best:.1f}")
-        if trainer.step % cfg.checkpoint_every == 0:
-            trainer.save_checkpoint()
+    with _signals_as_flag() as stop:
+        while trainer.step < cfg.total_steps:
+            if stop_at is not None and trainer.step >= stop_at:
+                bar.close()
+                writer.close()
+                return run_dir
+            if stop:  # SIGTERM / SIGINT: checkpoint now, so that --resume loses nothing
+                path = trainer.save_checkpoint()
+                bar.close()
+                writer.close()
+                print(f"[rt] stopped by signal {stop[0]} at step {trainer.step}; checkpoint "
+                      f"{path}; continue with --resume", file=sys.stderr)
+                return run_dir
+            _train_step(trainer, cfg, run_dir, writer, bar, title, t0, s0)
     bar.close()
 
     final = final_evaluation(trainer)
@@ -426,6 +423,44 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     writer.close()
     trainer.save_checkpoint()
     return run_dir
+
+
+def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, title: str,
+                t0: float, s0: int) -> None:
+    """One environment step of the loop: act, learn, and evaluate / checkpoint when due."""
+    trainer.env_step()
+    trainer.learn()
+    trainer.step += 1
+    bar.update(1)
+    if trainer.step % cfg.eval_every == 0 or trainer.step == cfg.total_steps:
+        row = trainer.evaluate_now()
+        runs.write_evals(run_dir, trainer.evals)
+        runs.plot_learning_curve(run_dir, trainer.evals, title)
+        sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
+        for k, v in row.items():
+            if k != "step" and not math.isnan(v):
+                writer.add_scalar(f"eval/{k}", v, trainer.step)
+        writer.add_scalar("charts/steps_per_second", sps, trainer.step)
+        bar.set_postfix(ret=f"{row['return_mean']:.1f}", best=f"{trainer.best:.1f}")
+    if trainer.step % cfg.checkpoint_every == 0:
+        trainer.save_checkpoint()
+
+
+@contextlib.contextmanager
+def _signals_as_flag():
+    """While training, SIGTERM and SIGINT append their number to the yielded list instead of
+    killing the process; the loop then writes a checkpoint and returns (main thread only)."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
+                for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield caught
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def final_evaluation(trainer: Trainer) -> dict:
