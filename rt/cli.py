@@ -24,6 +24,7 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
         "testbed": ("rt.deep.commands.testbed", "continuous puddle: TD3 vs TD3 + tweaking"),
+        "compare": ("rt.deep.commands.compare", "learning curves and a table of run folders"),
     },
     "": {
         "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),
