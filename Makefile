@@ -24,9 +24,12 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check rt tests benchmarks
 
+# The benchmarks (minutes each; see benchmarks/README.md and docs/benchmarks.md).
 bench: $(STAMP)
 	$(PY) -m pip install -e ".[bench]"
 	$(PY) benchmarks/tabular.py
+	$(PY) benchmarks/maxmargin.py
+	$(PY) benchmarks/deep.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis
