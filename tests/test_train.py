@@ -46,6 +46,7 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
     config = json.loads((run_dir / runs.CONFIG).read_text())
     assert config["config"]["env"] == "Hopper-v5" and config["config"]["tweak"] is True
     assert set(config["versions"]) >= {"gymnasium", "mujoco", "torch", "rt"}
+    assert config["machine"]["auto_precision"] in ("fp32", "bf16")
     rows = runs.read_evals(run_dir)
     assert [r["step"] for r in rows] == [150.0, 300.0]
     for r in rows:  # the ranking diagnostics are there and are numbers in range

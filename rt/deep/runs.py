@@ -46,10 +46,18 @@ def versions() -> dict[str, str]:
     return out
 
 
+def machine() -> dict[str, object]:
+    """What the arithmetic depends on: CPU, AMX bf16 support and what ``auto`` resolves to."""
+    from rt.deep.cpu import has_amx_bf16, resolve_precision
+
+    return {"platform": platform.platform(), "processor": platform.machine(),
+            "amx_bf16": has_amx_bf16(), "auto_precision": resolve_precision("auto")}
+
+
 def write_config(run_dir: Path, cfg: Any) -> Path:
-    """Write ``config.json`` (the dataclass ``cfg`` plus :func:`versions`)."""
+    """Write ``config.json``: the dataclass ``cfg``, :func:`versions` and :func:`machine`."""
     path = run_dir / CONFIG
-    payload = {"config": dataclasses.asdict(cfg), "versions": versions()}
+    payload = {"config": dataclasses.asdict(cfg), "versions": versions(), "machine": machine()}
     _atomic_write_text(path, json.dumps(payload, indent=2, default=str) + "\n")
     return path
 
