@@ -27,6 +27,7 @@ See ``docs/profile.md`` for where the time goes and ``docs/benchmarks.md`` for n
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -34,7 +35,7 @@ from torch import Tensor
 
 from rt.deep.buffer import Segments
 from rt.deep.cpu import resolve_precision
-from rt.deep.tweaker import RankingStats, RewardTweaker, ranking_loss
+from rt.deep.tweaker import RankingStats, RewardTweaker, evaluate_on_segments, tweaker_update
 
 __all__ = ["auto_bucket", "bucket_rows", "evaluate_packed", "fast_tweaker_update"]
 
@@ -91,19 +92,17 @@ def evaluate_packed(
     ``compile`` uses the compiled bf16 MLP (ignored in fp32).  Differentiable with respect
     to the tweaker's parameters.
     """
-    prec = resolve_precision(precision)
+    if resolve_precision(precision) == "fp32":
+        return evaluate_on_segments(tweaker, segments)
     mask = segments.mask
     packed = segments.obs[mask]  # (M, obs_dim)
-    if prec == "fp32":
-        r_packed = tweaker(packed)
-    else:
-        m = packed.shape[0]
-        b = auto_bucket(mask.numel()) if bucket is None else bucket
-        rows = bucket_rows(m, b)
-        if rows > m:
-            packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
-        forward = _compiled_forward_bf16() if compile else _forward_bf16
-        r_packed = forward(tweaker, packed)[:m]
+    m = packed.shape[0]
+    b = auto_bucket(mask.numel()) if bucket is None else bucket
+    rows = bucket_rows(m, b)
+    if rows > m:
+        packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
+    forward = _compiled_forward_bf16() if compile else _forward_bf16
+    r_packed = forward(tweaker, packed)[:m]
     r_tilde = r_packed.new_zeros(mask.shape)
     return r_tilde.masked_scatter(mask, r_packed)
 
@@ -134,11 +133,7 @@ def fast_tweaker_update(
     -------
     :class:`rt.deep.tweaker.RankingStats` (loss and U in float32 from the bf16 r~).
     """
-    r_tilde = evaluate_packed(tweaker, segments, precision=precision, bucket=bucket,
-                              compile=compile)
-    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
-    if stats.n_pairs > 0:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-    return stats
+    evaluate = functools.partial(evaluate_packed, precision=precision, bucket=bucket,
+                                 compile=compile)
+    return tweaker_update(tweaker, optimizer, segments, gamma, n_pairs, generator,
+                          evaluate=evaluate)

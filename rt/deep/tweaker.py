@@ -23,6 +23,7 @@ non-tied pairs -- a Monte-Carlo estimate of eq. (diff objective).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -304,13 +305,17 @@ def tweaker_update(
     gamma: float,
     n_pairs: int,
     generator: torch.Generator,
+    *,
+    evaluate: Callable[[RewardTweaker, Segments], Tensor] | None = None,
 ) -> RankingStats:
     """One gradient step of the ranking loss (Algorithm 1, "Minimize sum L(r~; ...)").
 
     Forward r~ over the packed real states, :func:`ranking_loss`, backward, ``optimizer.step``.
-    When every drawn pair is tied (``stats.n_pairs == 0``) no step is taken.
+    When every drawn pair is tied (``stats.n_pairs == 0``) no step is taken.  ``evaluate``
+    (default :func:`evaluate_on_segments`) computes r~ (N, Lmax) on the segments; the fast
+    path (:mod:`rt.deep.fast_tweaker`) passes its bf16 evaluation here.
     """
-    r_tilde = evaluate_on_segments(tweaker, segments)
+    r_tilde = (evaluate or evaluate_on_segments)(tweaker, segments)
     loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
     if stats.n_pairs > 0:
         optimizer.zero_grad(set_to_none=True)
