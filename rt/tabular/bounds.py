@@ -39,7 +39,7 @@ from typing import Literal
 
 import numpy as np
 
-from rt.tabular.mdp import MDP, RewardKind, check_gamma
+from rt.tabular.mdp import MDP, RewardKind, check_finite, check_gamma
 from rt.tabular.solve import evaluate
 
 Norm = Literal["l1", "max"]
@@ -52,13 +52,6 @@ def _nonneg(name: str, x: float) -> float:
     v = float(x)
     if not (np.isfinite(v) and v >= 0):
         raise ValueError(f"{name} = {x!r}, expected a finite number >= 0")
-    return v
-
-
-def _finite(name: str, x: float) -> float:
-    v = float(x)
-    if not np.isfinite(v):
-        raise ValueError(f"{name} = {x!r}, expected a finite number")
     return v
 
 
@@ -88,7 +81,7 @@ def paper_simulation_bound(gamma: float, T: int, R_max: float, eps_P: float) -> 
     """
     g = check_gamma(gamma)
     T = _int_at_least("T", T, 0)
-    R_max = _finite("R_max", R_max)
+    R_max = check_finite("R_max", R_max)
     eps = _nonneg("eps_P", eps_P)
     c = R_max * eps
     if g == 1.0:

@@ -53,6 +53,14 @@ def _finite_or_raise(name: str, x: np.ndarray) -> None:
         )
 
 
+def check_finite(name: str, value: float) -> float:
+    """Return ``float(value)`` or raise ``ValueError`` naming ``name`` if it is not finite."""
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} = {value!r}, expected a finite number")
+    return v
+
+
 def check_gamma(gamma: float, name: str = "gamma") -> float:
     """Return ``float(gamma)`` or raise ``ValueError`` if it is not a number in [0, 1]."""
     try:

@@ -35,7 +35,7 @@ from typing import Literal
 
 import numpy as np
 
-from rt.tabular.mdp import MDP
+from rt.tabular.mdp import MDP, check_finite
 
 Cell = tuple[int, int]
 RewardTiming = Literal["state", "arrival"]
@@ -62,13 +62,6 @@ def _check_prob(name: str, value: float) -> float:
     v = float(value)
     if not (0.0 <= v <= 1.0):
         raise ValueError(f"{name} = {value!r}, expected a probability in [0, 1]")
-    return v
-
-
-def _check_finite(name: str, value: float) -> float:
-    v = float(value)
-    if not np.isfinite(v):
-        raise ValueError(f"{name} = {value!r}, expected a finite number")
     return v
 
 
@@ -176,9 +169,9 @@ class GridSpec:
     def cell_rewards(self, r_step: float, r_puddle: float, r_goal: float) -> np.ndarray:
         """(S,) reward of each cell: ``r_goal`` on goal cells, ``r_puddle`` on puddle cells,
         ``r_step`` elsewhere."""
-        r = np.full(self.S, _check_finite("r_step", r_step))
-        r[self.puddle_mask] = _check_finite("r_puddle", r_puddle)
-        r[self.goal_mask] = _check_finite("r_goal", r_goal)
+        r = np.full(self.S, check_finite("r_step", r_step))
+        r[self.puddle_mask] = check_finite("r_puddle", r_puddle)
+        r[self.goal_mask] = check_finite("r_goal", r_goal)
         return r
 
     def transitions(self, slip: float = 0.0) -> np.ndarray:
@@ -352,8 +345,8 @@ def four_state_mdp(r_a: float = 0.5, r_b: float = 0.0, r_c: float = 2.0) -> MDP:
     ``r_b + gamma r_c``, so right is gamma-optimal iff ``gamma > (r_a - r_b) / (r_c - r_a)``
     (when ``r_c > r_a``): ``gamma_crit = 1/3`` for the defaults.
     """
-    r_state = np.array([0.0, _check_finite("r_a", r_a), _check_finite("r_b", r_b),
-                        _check_finite("r_c", r_c)])
+    r_state = np.array([0.0, check_finite("r_a", r_a), check_finite("r_b", r_b),
+                        check_finite("r_c", r_c)])
     s, a, b, c = range(4)
     nxt = np.array([[a, b], [a, a], [c, c], [c, c]])
     P = np.zeros((4, 2, 4))
@@ -399,8 +392,8 @@ def chain_mdp(
     """
     N = _check_int("N", N, 2)
     slip = _check_prob("slip", slip)
-    step_reward = _check_finite("step_reward", step_reward)
-    goal_reward = _check_finite("goal_reward", goal_reward)
+    step_reward = check_finite("step_reward", step_reward)
+    goal_reward = check_finite("goal_reward", goal_reward)
     s = np.arange(N)
     goal = N - 1
     fwd = np.where(s == goal, goal, np.minimum(s + 1, goal))
@@ -409,7 +402,7 @@ def chain_mdp(
     np.put_along_axis(P, np.stack([fwd, back], axis=1)[..., None], 1.0, axis=2)
     P = (1.0 - slip) * P
     P[s, :, s] += slip
-    back_reward = step_reward if back_reward is None else _check_finite("back_reward", back_reward)
+    back_reward = step_reward if back_reward is None else check_finite("back_reward", back_reward)
     r = np.array([step_reward, back_reward])[None, :] + goal_reward * P[:, :, goal]
     r[goal] = 0.0
     terminal = s == goal
