@@ -24,6 +24,8 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
         "testbed": ("rt.deep.commands.testbed", "continuous puddle: TD3 vs TD3 + tweaking"),
+        "sweep": ("rt.deep.commands.sweep",
+                  "rt deep train over gammas x {with, without r~} x seeds"),
         "compare": ("rt.deep.commands.compare", "learning curves and a table of run folders"),
     },
     "": {

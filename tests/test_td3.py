@@ -14,7 +14,7 @@ from gymnasium.wrappers import TimeLimit
 
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.envs import PUDDLE_ID, RemainingTime, bootstrap_mask
-from rt.deep.td3 import TD3Agent, TD3Config, td3_update
+from rt.deep.td3 import TD3Agent, TD3Config, policy_action, td3_update
 from rt.deep.train import TrainConfig, train
 
 torch.set_num_threads(1)
@@ -157,3 +157,21 @@ def test_td3_learns_the_puddle_testbed(tmp_path):
 
     final = json.loads((run_dir / "final.json").read_text())
     assert final["last"]["mean"] >= -10.0 > random_return + 50
+
+
+@pytest.mark.parametrize("hidden", [(8,), (16, 16), (32, 8, 4)])
+def test_policy_action_is_the_actor_module(hidden):
+    """The per-step fast path gives exactly the module's numbers, also after an update."""
+    torch.manual_seed(0)
+    agent = TD3Agent(5, 2, TD3Config(hidden=hidden))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs = rng.standard_normal(5)  # float64, as gymnasium returns it
+        with torch.no_grad():
+            want = agent.actor(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy()
+        got = policy_action(agent.actor, obs)
+        assert got.dtype == np.float32 and got.shape == (2,)
+        np.testing.assert_array_equal(got, want)
+        with torch.no_grad():  # parameters change in place between steps, as in training
+            for p in agent.actor.parameters():
+                p.add_(0.1 * torch.randn_like(p))

@@ -53,6 +53,28 @@ class Actor(nn.Module):
         return self.net(obs)
 
 
+def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
+    """``pi(s)`` for one observation ``obs: (d,)`` -> ``(k,)`` float32, as ``actor(obs)``.
+
+    The layers are applied as ``F.linear`` / ``relu`` / ``tanh`` under
+    ``torch.inference_mode``: the same kernels as the module call, so the same numbers, at
+    about half the per-step cost (no module dispatch, no autograd bookkeeping; this runs once
+    per environment step).
+    """
+    x = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(1, -1))
+    with torch.inference_mode():
+        for layer in actor.net:
+            if isinstance(layer, nn.Linear):
+                x = F.linear(x, layer.weight, layer.bias)
+            elif isinstance(layer, nn.ReLU):
+                x = torch.relu(x)
+            elif isinstance(layer, nn.Tanh):
+                x = torch.tanh(x)
+            else:  # an actor built some other way: the plain module call
+                x = layer(x)
+        return x[0].numpy()
+
+
 class Critic(nn.Module):
     """Twin critics ``Q_1, Q_2``; ``(obs (B, d), action (B, k)) -> ((B,), (B,))``."""
 
@@ -84,14 +106,13 @@ class TD3Agent(nn.Module):
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
         """``clip(pi(s) + noise, -1, 1)`` for one observation ``obs: (d,)`` -> ``(k,)``.
 
         ``noise`` (k,) is drawn by the caller (the run's Generator), e.g.
         ``expl_noise * rng.standard_normal(k)``; ``None`` gives the deterministic policy.
         """
-        a = self.actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+        a = policy_action(self.actor, obs)
         if noise is not None:
             a = np.clip(a + noise, -1.0, 1.0)
         return a.astype(np.float32)

@@ -37,7 +37,7 @@ from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
 from rt.deep.fast_td3 import FastTD3
 from rt.deep.fast_tweaker import fast_tweaker_update
-from rt.deep.td3 import TD3Agent, TD3Config, td3_update
+from rt.deep.td3 import Actor, TD3Agent, TD3Config, policy_action, td3_update
 from rt.deep.tweaker import RewardTweaker, ranking_diagnostics
 
 TD3_IMPLS: tuple[str, ...] = ("reference", "fused")
@@ -153,7 +153,7 @@ class ActionScale:
         return (self.mid + self.half * a).astype(np.float32)
 
 
-def evaluate(actor: torch.nn.Module, env, scale: ActionScale, seeds: list[int]) -> np.ndarray:
+def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int]) -> np.ndarray:
     """True total reward of the deterministic policy ``actor``, one episode per reset seed.
 
     Returns (len(seeds),) episode returns (undiscounted sums of the env's rewards).
@@ -163,8 +163,7 @@ def evaluate(actor: torch.nn.Module, env, scale: ActionScale, seeds: list[int]) 
         obs, _ = env.reset(seed=int(s))
         total, done = 0.0, False
         while not done:
-            with torch.no_grad():
-                a = actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+            a = policy_action(actor, obs)
             obs, r, terminated, truncated, _ = env.step(scale(a))
             total += float(r)
             done = terminated or truncated
