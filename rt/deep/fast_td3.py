@@ -23,7 +23,9 @@ What changes:
   the actor step).  Adam's step count stays a Python int; its bias corrections enter the
   graph as 0-dim tensors (a step count held as a tensor and incremented inside the graph
   was not written back by torch 2.13's compiled code: NaN updates), so no recompilation
-  per step.  The first call compiles (about 25 s cold, 5 s with a warm on-disk cache, see
+  per step.  Inductor's C++ wrapper (``cpp_wrapper``) calls the graph's kernels: the
+  default Python wrapper costs a few microseconds per kernel, 2-8% of a bf16 step here.
+  The first call compiles (about 25 s cold, 5 s with a warm on-disk cache, see
   ``docs/benchmarks.md``).  The noise draw stays outside, so the generator's stream is the
   reference's.
 
@@ -43,6 +45,10 @@ from torch import Tensor, nn
 from rt.deep.td3 import TD3Agent
 
 __all__ = ["FastTD3", "stack_critic", "fused_q"]
+
+
+#: Inductor options of the compiled step (see module docstring).
+COMPILE_OPTIONS = {"cpp_wrapper": True}
 
 
 def _linears(seq: nn.Sequential) -> list[nn.Linear]:
@@ -169,7 +175,8 @@ class FastTD3:
 
             # torch.autograd.grad inside the graph (no graph break): one graph per step kind
             torch._dynamo.config.trace_autograd_ops = True
-            self._step = torch.compile(self._step_eager, dynamic=False)
+            self._step = torch.compile(self._step_eager, dynamic=False,
+                                       options=COMPILE_OPTIONS)
 
     # ------------------------------------------------------------------ state transfer
     def _torch_params(self, opt: torch.optim.Optimizer) -> list[Tensor]:
