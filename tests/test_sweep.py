@@ -104,3 +104,16 @@ def test_dry_run_runs_nothing(tmp_path, capsys):
     assert "4 runs" in text and text.count("   new  rt deep train") == 4
     assert "--gamma 0.9 --seed 1 --no-tweak" in text
     assert not out.exists()
+
+
+def test_command_line_takes_train_args_as_one_string(tmp_path, capsys):
+    from rt.cli import main as cli_main
+
+    out = tmp_path / "out"
+    assert cli_main(["deep", "sweep", "--gammas", "0.97", "--seeds", "5", "--tweak", "on",
+                     "--train-args", "--td3-impl fused --batch-size 64", "--out", str(out),
+                     "--dry-run"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "rt deep train" in ln]
+    assert len(lines) == 1
+    assert "--gamma 0.97 --seed 5 --tweak" in lines[0]
+    assert lines[0].endswith("--td3-impl fused --batch-size 64")
