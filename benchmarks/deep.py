@@ -12,15 +12,16 @@ Parts (``--parts``, default all but ``profile``):
   (``--learning-starts`` random steps and 3 learning steps first, not timed; their time,
   which holds the compile, is printed), one TD3 update per step, batch 256, 256-256
   networks, the TD3 paper's hyper-parameters: Stable-Baselines3's TD3, then
-  ``rt.deep.train.Trainer`` (the loop of ``rt deep train``) with ``td3_impl`` reference /
-  fused, ``td3_precision`` fp32 / bf16, ``compile`` off / on (bf16 TD3 is experimental).
+  ``rt.deep.train.Trainer`` (the loop of ``rt deep train``; :class:`rt.deep.td3.TD3Agent`)
+  with ``--td3-precision`` fp32 / bf16 and ``--td3-compile`` off / on (bf16 TD3 is
+  experimental).  Needs Stable-Baselines3: ``pip install -e ".[bench]"``.
 * ``tweak``: steps/s of TD3 + reward tweaking (one tweaker update every 4 steps, the
   paper's 4096 pairs, segments of up to 100 states) with 256, 64 and 32 segments per
   update, at the natural segment lengths of the Hopper episodes and with every segment
   (almost) 100 states long ('full': ``--prefill`` synthetic transitions in 10,000-step
   episodes are stored first); the mean segment length seen by the timed updates is
-  printed.  Variants: reference (reference TD3, fp32 tweaker), fused fp32 + bf16 tweaker,
-  compiled fp32 + compiled bf16 tweaker, compiled bf16 TD3 + compiled bf16 tweaker.
+  printed.  Variants: fp32 TD3 + fp32 tweaker, fp32 TD3 + bf16 tweaker (``auto``),
+  compiled fp32 TD3 + compiled bf16 tweaker, compiled bf16 TD3 + compiled bf16 tweaker.
 * ``compile``: first-call seconds of the compiled paths in fresh processes, cold (empty
   inductor cache) and warm (same cache directory again).
 * ``profile``: torch.profiler tables of the updates (source of ``docs/profile.md``).
@@ -44,17 +45,19 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import copy  # noqa: E402
+import importlib.util  # noqa: E402
 import platform  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from sb3_td3_hopper import MISSING  # noqa: E402  (benchmarks/, this script's folder)
 
 from rt.deep.buffer import Segments  # noqa: E402
 from rt.deep.cpu import has_amx_bf16, resolve_precision, tune_allocator  # noqa: E402
-from rt.deep.fast_td3 import FastTD3  # noqa: E402
 from rt.deep.fast_tweaker import fast_tweaker_update  # noqa: E402
+from rt.deep.td3 import TD3Agent, TD3Config  # noqa: E402
 from rt.deep.train import TrainConfig, Trainer  # noqa: E402
 from rt.deep.tweaker import RewardTweaker, tweaker_update  # noqa: E402
 
@@ -138,20 +141,11 @@ class _SB3Runner:
 
     def __init__(self, steps: int, learning_starts: int, seed: int) -> None:
         import gymnasium as gym
-        from stable_baselines3 import TD3
-        from stable_baselines3.common.noise import NormalActionNoise
+        from sb3_td3_hopper import make_td3  # benchmarks/ (this script's folder)
 
-        env = gym.make("Hopper-v5")
-        k = env.action_space.shape[0]
         self.learning_starts = learning_starts
-        self.model = TD3("MlpPolicy", env, learning_rate=3e-4,
-                         buffer_size=learning_starts + steps + WARM + 10,
-                         learning_starts=learning_starts, batch_size=256, tau=0.005,
-                         gamma=0.99, train_freq=1, gradient_steps=1, policy_delay=2,
-                         target_policy_noise=0.2, target_noise_clip=0.5,
-                         action_noise=NormalActionNoise(np.zeros(k), 0.1 * np.ones(k)),
-                         policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=seed,
-                         verbose=0)
+        self.model = make_td3(gym.make("Hopper-v5"), buffer_size=learning_starts + steps + WARM
+                              + 10, learning_starts=learning_starts, seed=seed)
 
     def prepare(self) -> float:
         self.model.learn(total_timesteps=self.learning_starts)
@@ -214,14 +208,15 @@ def _interleaved(runners: dict[str, object], steps: int, rounds: int
 
 
 def _make_trainer(steps: int, learning_starts: int, seed: int, tweak: bool, n_seg: int = 256,
-                  prefill: int = 0, **fast) -> Trainer:
+                  prefill: int = 0, **options) -> Trainer:
     """A Hopper-v5 :class:`Trainer` (finite mode) with room for ``prefill`` extra transitions;
-    ``fast``: ``td3_impl``, ``td3_precision``, ``compile``, ``tweak_precision``."""
-    cfg = TrainConfig(env="Hopper-v5", mode="finite",
-                      total_steps=prefill + learning_starts + steps + WARM + 10,
-                      start_steps=learning_starts, seed=seed, eval_every=10**9,
-                      checkpoint_every=10**9, progress=False, tweak=tweak,
-                      tweak_segments=n_seg, tweak_warmup=learning_starts, **fast)
+    ``options``: ``rt deep train``'s flat names (``td3_precision``, ``td3_compile``,
+    ``tweak_precision``, ``tweak_compile``)."""
+    cfg = TrainConfig.flat(env="Hopper-v5", mode="finite",
+                           total_steps=prefill + learning_starts + steps + WARM + 10,
+                           start_steps=learning_starts, seed=seed, eval_every=10**9,
+                           checkpoint_every=10**9, progress=False, tweak=tweak,
+                           tweak_segments=n_seg, tweak_warmup=learning_starts, **options)
     tr = Trainer(cfg, run_dir=None)  # type: ignore[arg-type]  # run_dir unused here
     if prefill:
         _prefill_long_episodes(tr, prefill)
@@ -245,23 +240,21 @@ def _prefill_long_episodes(tr: Trainer, n: int) -> None:
                       episode_end=end)
 
 
-TD3_VARIANTS = [  # (name, TrainConfig fields)
-    ("rt TD3, reference update", dict(td3_impl="reference")),
-    ("rt TD3, fused fp32 eager", dict(td3_impl="fused")),
-    ("rt TD3, fused bf16 eager (exp.)", dict(td3_impl="fused", td3_precision="bf16")),
-    ("rt TD3, fused fp32 compiled", dict(td3_impl="fused", compile=True)),
-    ("rt TD3, fused bf16 compiled (exp.)", dict(td3_impl="fused", td3_precision="bf16",
-                                                compile=True)),
+TD3_VARIANTS = [  # (name, TrainConfig flat options)
+    ("rt TD3, fp32 eager", dict()),
+    ("rt TD3, bf16 eager (exp.)", dict(td3_precision="bf16")),
+    ("rt TD3, fp32 compiled", dict(td3_compile=True)),
+    ("rt TD3, bf16 compiled (exp.)", dict(td3_precision="bf16", td3_compile=True)),
 ]
+BASE = TD3_VARIANTS[0][0]
 
 
 _COMPILE_SNIPPET = """
 import time, torch
 torch.set_num_threads(1)
 from rt.deep.buffer import Batch, Segments
-from rt.deep.fast_td3 import FastTD3
 from rt.deep.fast_tweaker import fast_tweaker_update
-from rt.deep.td3 import TD3Agent
+from rt.deep.td3 import TD3Agent, TD3Config
 from rt.deep.tweaker import RewardTweaker
 what = {what!r}
 t0 = time.perf_counter()
@@ -273,7 +266,7 @@ if what == "tweaker":
     g = torch.Generator().manual_seed(0)
     fast_tweaker_update(tw, opt, segs, 0.99, 4096, g, precision="bf16", compile=True)
 else:
-    f = FastTD3(TD3Agent(12, 3), precision=what, compile=True)
+    f = TD3Agent(12, 3, TD3Config(precision=what, compile=True))
     b = Batch(torch.randn(256, 12), torch.zeros(256, 3), torch.zeros(256),
               torch.randn(256, 12), torch.ones(256))
     f.update(b, 0.99, update_actor=True)
@@ -292,8 +285,8 @@ def bench_compile() -> None:
     print("\n== compile time: first calls in a fresh process (cold: empty inductor cache; "
           "warm: second process, same cache dir) ==")
     print(f"{'compiled path':<44}{'cold s':>8}{'warm s':>8}")
-    for what, name in (("fp32", "FastTD3 fp32 (critic step + actor step)"),
-                       ("bf16", "FastTD3 bf16 (critic step + actor step)"),
+    for what, name in (("fp32", "TD3Agent fp32 (critic step + actor step)"),
+                       ("bf16", "TD3Agent bf16 (critic step + actor step)"),
                        ("tweaker", "tweaker bf16 MLP, 256 x 100 rows")):
         env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=tempfile.mkdtemp(prefix="rt-ind-"))
         times = []
@@ -312,14 +305,14 @@ def bench_td3(steps: int, learning_starts: int, seed: int, compile_: bool,
     runners: dict[str, object] = {"Stable-Baselines3 TD3": _SB3Runner(steps, learning_starts,
                                                                       seed)}
     for name, fields in TD3_VARIANTS:
-        if fields.get("compile") and not compile_:
+        if fields.get("td3_compile") and not compile_:
             continue
         runners[name] = _TrainerRunner(_make_trainer(steps, learning_starts, seed,
                                                      tweak=False, **fields))
     res = _interleaved(runners, steps, rounds)
     sb3 = res["Stable-Baselines3 TD3"][0]
-    ref = res["rt TD3, reference update"][0]
-    print(f"{'variant':<40}{'steps/s':>9}{'/ SB3':>8}{'/ ref':>8}{'first 3 steps s':>17}")
+    ref = res[BASE][0]
+    print(f"{'variant':<40}{'steps/s':>9}{'/ SB3':>8}{'/ fp32':>8}{'first 3 steps s':>17}")
     for name, (sps, first) in res.items():
         print(f"{name:<40}{sps:>9.1f}{sps / sb3:>8.2f}{sps / ref:>8.2f}{first:>17.2f}",
               flush=True)
@@ -335,14 +328,14 @@ def _warm_batch(tr: Trainer):
 
 def tweak_variants(compile_: bool) -> list[tuple[str, dict]]:
     prec = resolve_precision("auto")
-    out = [("reference", dict(td3_impl="reference", tweak_precision="fp32")),
-           (f"fused fp32 + tw {prec}", dict(td3_impl="fused", tweak_precision=prec))]
+    out = [("fp32 + tw fp32", dict(tweak_precision="fp32")),
+           (f"fp32 + tw {prec}", dict(tweak_precision=prec))]
     if compile_:
-        out += [(f"compiled fp32 + tw {prec}", dict(td3_impl="fused", tweak_precision=prec,
-                                                    compile=True)),
+        out += [(f"compiled fp32 + tw {prec}", dict(tweak_precision=prec, td3_compile=True,
+                                                    tweak_compile=True)),
                 (f"compiled bf16 + tw {prec} (exp.)",
-                 dict(td3_impl="fused", td3_precision="bf16", tweak_precision=prec,
-                      compile=True))]
+                 dict(td3_precision="bf16", tweak_precision=prec, td3_compile=True,
+                      tweak_compile=True))]
     return out
 
 
@@ -376,7 +369,6 @@ def profile_updates(n_seg: int) -> None:
     from torch.profiler import profile
 
     from rt.deep.buffer import Batch
-    from rt.deep.td3 import TD3Agent, td3_update
 
     torch.manual_seed(0)
     d, L = 12, 100
@@ -388,10 +380,9 @@ def profile_updates(n_seg: int) -> None:
     B = 256
     batch = Batch(torch.randn(B, d), torch.rand(B, 3) * 2 - 1, torch.randn(B), torch.randn(B, d),
                   torch.ones(B))
-    agent = TD3Agent(d, 3)
-    fast = FastTD3(copy.deepcopy(agent))
-    fast_c32 = FastTD3(copy.deepcopy(agent), compile=True)
-    fast_c16 = FastTD3(copy.deepcopy(agent), precision="bf16", compile=True)
+    agents = {f"TD3Agent.update {p} {'compiled' if c else 'eager'}":
+              TD3Agent(d, 3, TD3Config(precision=p, compile=c))
+              for p, c in (("fp32", False), ("fp32", True), ("bf16", True))}
     cases = [
         ("reference tweaker_update", 3,
          lambda i: tweaker_update(tw, opt, segs, 0.99, 4096, gen)),
@@ -400,15 +391,8 @@ def profile_updates(n_seg: int) -> None:
         ("fast_tweaker_update bf16 compiled", 3,
          lambda i: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16",
                                        compile=True)),
-        ("reference td3_update", 50,
-         lambda i: td3_update(agent, batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
-        ("FastTD3.update fp32 eager", 50,
-         lambda i: fast.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
-        ("FastTD3.update fp32 compiled", 50,
-         lambda i: fast_c32.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
-        ("FastTD3.update bf16 compiled", 50,
-         lambda i: fast_c16.update(batch, 0.99, update_actor=i % 2 == 0, generator=gen)),
-    ]
+    ] + [(name, 50, lambda i, a=a: a.update(batch, 0.99, update_actor=i % 2 == 0,
+                                             generator=gen)) for name, a in agents.items()]
     for name, n, fn in cases:
         for i in range(4):
             fn(i)
@@ -441,6 +425,10 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=5,
                    help="interleaved timing rounds of the end-to-end variants")
     args = p.parse_args()
+    if "td3" in args.parts and importlib.util.find_spec("stable_baselines3") is None:
+        print(f"benchmarks/deep.py --parts td3 compares with Stable-Baselines3. {MISSING}; or "
+              "leave the comparison out: --parts tweaker tweak compile", file=sys.stderr)
+        return 2
     if args.cold_cache:
         import tempfile
 

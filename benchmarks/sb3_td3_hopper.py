@@ -12,17 +12,33 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3 import TD3
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import NormalActionNoise
+
+MISSING = ('Stable-Baselines3 is not installed: pip install -e ".[bench]" '
+           "(from the repository root)")
 
 
-def main() -> None:
+def make_td3(env, *, buffer_size: int, learning_starts: int, seed: int):
+    """Stable-Baselines3's TD3 with the TD3 paper's settings (those of ``rt deep train``):
+    lr 3e-4, batch 256, tau 0.005, gamma 0.99, one update per step, policy delay 2, target
+    noise 0.2 clipped at 0.5, exploration noise 0.1, 256-256 networks, CPU."""
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    k = env.action_space.shape[0]
+    return TD3("MlpPolicy", env, learning_rate=3e-4, buffer_size=buffer_size,
+               learning_starts=learning_starts, batch_size=256, tau=0.005, gamma=0.99,
+               train_freq=1, gradient_steps=1, policy_delay=2, target_policy_noise=0.2,
+               target_noise_clip=0.5,
+               action_noise=NormalActionNoise(np.zeros(k), 0.1 * np.ones(k)),
+               policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=seed, verbose=0)
+
+
+def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=100_000)
@@ -30,16 +46,18 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--out", default="runs/sb3-check/sb3-td3-infinite-s0")
     args = p.parse_args()
+    try:
+        from stable_baselines3.common.callbacks import BaseCallback
+    except ModuleNotFoundError:
+        print(MISSING, file=sys.stderr)
+        return 2
+    import gymnasium as gym
+
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env, eval_env = gym.make("Hopper-v5"), gym.make("Hopper-v5")
-    k = env.action_space.shape[0]
-    model = TD3("MlpPolicy", env, learning_rate=3e-4, buffer_size=1_000_000,
-                learning_starts=25_000, batch_size=256, tau=0.005, gamma=0.99, train_freq=1,
-                gradient_steps=1, action_noise=NormalActionNoise(np.zeros(k), 0.1 * np.ones(k)),
-                policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
-                policy_kwargs=dict(net_arch=[256, 256]), seed=args.seed, device="cpu")
+    model = make_td3(env, buffer_size=1_000_000, learning_starts=25_000, seed=args.seed)
     rows: list[tuple[int, float, float]] = []
 
     class Evaluate(BaseCallback):
@@ -64,7 +82,8 @@ def main() -> None:
             return True
 
     model.learn(args.steps, callback=Evaluate())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # The chain MDP (paper, Sec. 3 figure, right)
 #
-# Reach S_N as fast as possible: -1 per step until S_N (`chain_mdp(N, T)`).  Theorem 1's r~
+# Reach S_N as fast as possible: -1 per step until S_N (`make_world("chain")`).  Theorem 1's r~
 # turns the flat -1 reward into a gradient toward S_N as gamma falls; at gamma = 0 it is Q*.
 # The paper's alternative, the sparse reward (1 on reaching S_N), is a solution for every
 # gamma in (0, 1) but gives the gamma-agent a signal that fades like gamma^(N-2).
@@ -26,8 +26,9 @@ import numpy as np
 from rt.tabular import figures, plot
 from rt.tabular.solve import backward_induction
 from rt.tabular.surrogate import kappa_pi_surrogate
+from rt.tabular.worlds import make_world
 
-chain = figures.chain_world()  # N = 10, T = 12
+chain = make_world("chain")  # the registry's chain: N = 10, T = 2 N = 20
 fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
 for ax, g in zip(axes, (1.0, 0.5, 0.0), strict=True):
     plot.plot_chain_surrogate(figures.chain_surrogate_forward(chain, g), gamma=g, ax=ax)

@@ -3,12 +3,19 @@
 Every sub-command is a module with a ``Config`` dataclass and a ``run(cfg)`` function,
 registered in :data:`COMMANDS` as ``group -> name -> (module, one-line help)``. Modules are
 imported only when their command runs, so ``rt tabular`` never imports torch.
+
+:func:`main` is the Python entry (errors propagate as exceptions); :func:`console_main` is
+the ``rt`` program: a ``ValueError`` (bad input) becomes one line ``rt: error: ...`` and exit
+status 2, an ``OSError`` (a full disk, say) one line and status 1, a closed pipe
+(``rt ... | head``) a quiet exit with status 141 (as a process killed by SIGPIPE). Set
+``RT_TRACEBACK=1`` to see the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from rt.config import add_dataclass_args, from_namespace
@@ -35,16 +42,17 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rt", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rt", description=__doc__.splitlines()[0],
+                                     allow_abbrev=False)
     top = parser.add_subparsers(dest="group", required=True, metavar="COMMAND")
     for group, cmds in COMMANDS.items():
         if group == "":
             sub = top
         else:
-            gp = top.add_parser(group, help=f"{group} sub-commands")
+            gp = top.add_parser(group, help=f"{group} sub-commands", allow_abbrev=False)
             sub = gp.add_subparsers(dest="command", required=True, metavar="COMMAND")
         for name, (module, help_) in cmds.items():
-            p = sub.add_parser(name, help=help_, description=help_)
+            p = sub.add_parser(name, help=help_, description=help_, allow_abbrev=False)
             p.set_defaults(_module=module)
     return parser
 
@@ -85,5 +93,30 @@ def _subparser_for(parser: argparse.ArgumentParser, argv: list[str]) -> argparse
     return action.choices[argv[1]]
 
 
+def console_main(argv: list[str] | None = None) -> int:
+    """The ``rt`` program: :func:`main` with one-line errors (see the module docstring)."""
+    if os.environ.get("RT_TRACEBACK"):
+        return main(argv)
+    try:
+        return main(argv)
+    except BrokenPipeError:
+        # the reader of our stdout went away: point stdout at /dev/null so that the
+        # interpreter's final flush does not raise again, and exit as SIGPIPE would
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except ValueError as e:
+        print(f"rt: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"rt: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return text or type(e).__name__
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(console_main())

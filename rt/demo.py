@@ -57,11 +57,10 @@ def sections(cfg: Config) -> list[tuple[str, list[str]]]:
         ("The paper's theorems and propositions, checked on its examples",
          ["tabular", "theory"]),
         ("Algorithm 1 (adaptive reward tweaking) in puddle world",
-         ["tabular", "tweak", "--world", "puddle", "--gamma", "0.3", "0.5", "--seeds", "0",
-          "1", "2"]),
+         ["tabular", "tweak", "--world", "puddle", "--gamma", "0.3", "0.5", "--n-seeds", "3"]),
         ("Algorithm 1 in the chain MDP (N = 12, T = 16, step +1, goal +3)",
-         ["tabular", "tweak", "--world", "chain", "--gamma", "0.5", "--seeds", "0", "1", "2",
-          "3", "4"]),
+         ["tabular", "tweak", "--world", "chain", "--world-param", "N=12", "T=16",
+          "step_reward=1", "goal_reward=3", "--gamma", "0.5", "--n-seeds", "5"]),
         ("Figures", ["tabular", "figures", "--out", str(out / "figures")]),
     ]
     if cfg.deep:

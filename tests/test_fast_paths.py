@@ -1,23 +1,26 @@
-"""Fast deep paths (rt.deep.fast_tweaker, rt.deep.fast_td3, rt.deep.cpu) against the references.
+"""Fast deep paths (rt.deep.fast_tweaker, rt.deep.td3's options, rt.deep.cpu) against references.
 
 * fp32 fast tweaker update == reference ``tweaker_update`` bit for bit (same pairs, same
   parameters after several steps) on variable-length segments from a real replay buffer.
 * bf16 tweaker: loss within 1e-2 relative and gradient cosine > 0.99 of fp32; the same
   held-out ranking accuracy (within 0.03) as fp32 training on a synthetic ranking task.
-* fp32 FastTD3 == reference ``td3_update`` (params within 1e-5 after 8 steps, with terminal
-  transitions, a tweaked reward and delayed actor updates), including continuing from an
-  agent that already has Adam state and writing everything back with ``sync_to_agent``;
-  the same for the ``torch.compile``-d step.
 * bf16 tweaker compiled (``compile=True``): the same bf16 tolerances and held-out accuracy.
-* Wired into training (``TrainConfig.td3_impl="fused"``): a Trainer run tracks the
-  reference Trainer within float rounding; a killed and resumed fused run ends bit for bit
-  with the uninterrupted run's numbers, with complete Adam state in the checkpoint.
+* TD3 (:class:`rt.deep.td3.TD3Agent`, stacked twin critic) against the per-network oracle
+  ``tests/td3_reference.py`` (the earlier two-critic agent, ``loss.backward()`` and two
+  ``torch.optim.Adam``): the same seeded initialisation; fp32 eager within 1e-5 after 8
+  steps with terminal transitions, a tweaked reward and delayed actor updates, also
+  continuing from an oracle checkpoint in the earlier layout (``set_state`` converts it);
+  the compiled step equals the eager one (same tolerance); bf16 (eager and compiled)
+  gradients have cosine > 0.99 with fp32's.
+* Resume: ``get_state`` -> ``torch.save`` / ``torch.load(weights_only=True)`` ->
+  ``set_state`` continues bit for bit (fp32, bf16; compiled: in place); wired into
+  training, a killed and resumed bf16 run ends with the uninterrupted run's numbers.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
+import io
 
 import numpy as np
 import pytest
@@ -27,11 +30,12 @@ from rt.deep import runs
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
 from rt.deep.envs import PUDDLE_ID
-from rt.deep.fast_td3 import FastTD3, fused_q, stack_critic
 from rt.deep.fast_tweaker import auto_bucket, bucket_rows, evaluate_packed, fast_tweaker_update
-from rt.deep.td3 import TD3Agent, TD3Config, td3_update
-from rt.deep.train import TrainConfig, Trainer, train
+from rt.deep.nets import TwinCritic, stacked_mlp
+from rt.deep.td3 import TD3Agent, TD3Config
+from rt.deep.train import TrainConfig, train
 from rt.deep.tweaker import RewardTweaker, evaluate_on_segments, ranking_loss, tweaker_update
+from tests import td3_reference as oracle
 
 pytestmark = pytest.mark.deep
 
@@ -179,98 +183,215 @@ def _batch(rng: np.random.Generator, B: int = 64) -> Batch:
         not_done=torch.from_numpy((rng.uniform(size=B) > 0.2).astype(np.float32)))
 
 
-def test_fused_q_equals_twin_critics():
-    torch.manual_seed(3)
-    agent = TD3Agent(OBS, ACT)
-    sa = torch.randn(17, OBS + ACT)
-    q = fused_q(stack_critic(agent.critic.q1, agent.critic.q2), sa)
-    q1, q2 = agent.critic(sa[:, :OBS], sa[:, OBS:])
-    torch.testing.assert_close(q[0], q1, rtol=1e-6, atol=1e-6)
-    torch.testing.assert_close(q[1], q2, rtol=1e-6, atol=1e-6)
+def _oracle(seed: int, hidden=(256, 256)) -> oracle.TD3Agent:
+    torch.manual_seed(seed)
+    return oracle.TD3Agent(OBS, ACT, oracle.TD3Config(hidden=hidden))
 
 
-def _run_both(ref: TD3Agent, fast: FastTD3, steps: int, seed: int, n0: int = 0):
+def _from_oracle(ref: oracle.TD3Agent, **options) -> TD3Agent:
+    """A TD3Agent in the oracle's state, through the earlier checkpoint layout on disk."""
+    agent = TD3Agent(OBS, ACT, TD3Config(hidden=ref.cfg.hidden, **options))
+    agent.set_state(_save_load(oracle.legacy_checkpoint(ref)))
+    return agent
+
+
+def _save_load(d: dict) -> dict:
+    buf = io.BytesIO()
+    torch.save(d, buf)
+    buf.seek(0)
+    return torch.load(buf, weights_only=True)
+
+
+def _assert_states_close(got: dict, want: dict, tol: float = 1e-5, exact: bool = False):
+    assert got.keys() == want.keys()
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        assert got[net].keys() == want[net].keys()
+        for k, v in want[net].items():
+            if exact:
+                assert torch.equal(got[net][k], v), (net, k)
+            else:
+                torch.testing.assert_close(got[net][k], v, rtol=tol, atol=tol, msg=f"{net}.{k}")
+    for opt in ("actor_opt", "critic_opt"):
+        assert got[opt]["step"] == want[opt]["step"], opt
+        for m in ("exp_avg", "exp_avg_sq"):
+            for k, v in want[opt][m].items():
+                if exact:
+                    assert torch.equal(got[opt][m][k], v), (opt, m, k)
+                else:
+                    torch.testing.assert_close(got[opt][m][k], v, rtol=1e-4, atol=1e-9,
+                                               msg=f"{opt}.{m}.{k}")
+
+
+def _oracle_state(ref: oracle.TD3Agent) -> dict:
+    return _from_oracle(ref).get_state()
+
+
+def _tweaked(b: Batch, k: int) -> torch.Tensor | None:
+    return b.reward.tanh() if k % 3 == 0 else None  # r~(s_t) in place of r_t
+
+
+def _run_both(ref: oracle.TD3Agent, agent: TD3Agent, steps: int, seed: int, n0: int = 0,
+              rel: float = 1e-5):
     rng = np.random.default_rng(seed)
-    g_r, g_f = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+    g_r, g_a = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
     for k in range(n0, n0 + steps):
         b = _batch(rng)
-        tweaked = b.reward.tanh() if k % 3 == 0 else None  # r~(s_t) in place of r_t
-        info_r = td3_update(ref, b, 0.97, tweaked, update_actor=k % 2 == 1, generator=g_r)
-        info_f = fast.update(b, 0.97, tweaked, update_actor=k % 2 == 1, generator=g_f)
-        assert info_r.keys() == info_f.keys()
+        info_r = oracle.td3_update(ref, b, 0.97, _tweaked(b, k), update_actor=k % 2 == 1,
+                                   generator=g_r)
+        info_a = agent.update(b, 0.97, _tweaked(b, k), update_actor=k % 2 == 1, generator=g_a)
+        assert info_r.keys() == info_a.keys()
         for key in info_r:
-            assert info_f[key] == pytest.approx(info_r[key], rel=1e-5, abs=1e-6), key
+            assert info_a[key] == pytest.approx(info_r[key], rel=rel, abs=1e-6), (k, key)
+    assert torch.equal(g_r.get_state(), g_a.get_state())  # the same random draws
 
 
-def _assert_agents_close(a: TD3Agent, b: TD3Agent, tol: float = 1e-5):
-    for (name, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
-        torch.testing.assert_close(y, x, rtol=tol, atol=tol, msg=name)
-    for oa, ob in ((a.actor_opt, b.actor_opt), (a.critic_opt, b.critic_opt)):
-        sa, sb = oa.state_dict()["state"], ob.state_dict()["state"]
-        assert sa.keys() == sb.keys()
-        for i in sa:
-            assert float(sa[i]["step"]) == float(sb[i]["step"])
-            for key in ("exp_avg", "exp_avg_sq"):
-                torch.testing.assert_close(sb[i][key], sa[i][key], rtol=1e-4, atol=1e-9)
+def _run(agent: TD3Agent, steps: int, seed: int, n0: int = 0,
+         gen: torch.Generator | None = None) -> list[dict]:
+    rng = np.random.default_rng(seed + n0)
+    gen = torch.Generator().manual_seed(seed) if gen is None else gen
+    out = []
+    for k in range(n0, n0 + steps):
+        b = _batch(rng)
+        out.append(agent.update(b, 0.97, _tweaked(b, k), update_actor=k % 2 == 1,
+                                generator=gen))
+    return out
 
 
-def test_fp32_fast_td3_equals_reference_over_steps():
-    torch.manual_seed(4)
-    ref = TD3Agent(OBS, ACT)
-    mine = copy.deepcopy(ref)
-    fast = FastTD3(mine)
-    _run_both(ref, fast, steps=8, seed=0)
-    fast.sync_to_agent()
-    _assert_agents_close(ref, mine)
+def test_twin_critic_equals_two_critics():
+    ref = _oracle(3)
+    agent = _from_oracle(ref)
+    obs, act = torch.randn(17, OBS), torch.rand(17, ACT) * 2 - 1
+    q = agent.q_values(obs, act)
+    q1, q2 = ref.critic(obs, act)
+    assert q.shape == (2, 17)
+    torch.testing.assert_close(q[0], q1, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(q[1], q2, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(agent.critic.q1(obs, act), q1, rtol=1e-6, atol=1e-6)
+    c = agent.critic
+    one = stacked_mlp([w[1:] for w in c.weights], [b[1:] for b in c.biases],
+                      torch.cat([obs, act], -1))
+    torch.testing.assert_close(one[0, :, 0], q2, rtol=1e-6, atol=1e-6)
 
 
-def test_fast_td3_continues_an_agent_with_optimizer_state():
-    """Reference steps first, then hand over to FastTD3 (Adam moments and step carried)."""
-    torch.manual_seed(5)
-    ref = TD3Agent(OBS, ACT)
+def test_same_seed_same_initialisation_as_the_reference():
+    """Created in the oracle's order (actor, Q_1, Q_2): a seed gives the earlier agent's nets."""
+    ref = _oracle(11)
+    torch.manual_seed(11)
+    agent = TD3Agent(OBS, ACT)
+    _assert_states_close(agent.get_state(), _oracle_state(ref), exact=True)
+    assert isinstance(agent.critic, TwinCritic)
+    assert [k for k in agent.actor.state_dict()] == [k for k in ref.actor.state_dict()]
+
+
+def test_fp32_td3_equals_reference_over_steps():
+    ref = _oracle(4)
+    agent = _from_oracle(ref)
+    _run_both(ref, agent, steps=8, seed=0)
+    _assert_states_close(agent.get_state(), _oracle_state(ref))
+
+
+def test_legacy_checkpoint_with_adam_state_continues_the_reference():
+    """Oracle steps first (torch Adam state, step 3 / 1), then its checkpoint in the earlier
+    layout is loaded into a TD3Agent: the next updates are the oracle's."""
+    ref = _oracle(5)
     rng, g = np.random.default_rng(7), torch.Generator().manual_seed(7)
     for k in range(3):
-        td3_update(ref, _batch(rng), 0.97, update_actor=k % 2 == 1, generator=g)
-    mine = copy.deepcopy(ref)
-    fast = FastTD3(mine)
-    _run_both(ref, fast, steps=4, seed=1, n0=3)
-    fast.sync_to_agent()
-    _assert_agents_close(ref, mine)
+        oracle.td3_update(ref, _batch(rng), 0.97, update_actor=k % 2 == 1, generator=g)
+    agent = _from_oracle(ref)
+    assert agent.get_state()["critic_opt"]["step"] == 3
+    assert agent.get_state()["actor_opt"]["step"] == 1
+    _run_both(ref, agent, steps=4, seed=1, n0=3)
+    _assert_states_close(agent.get_state(), _oracle_state(ref))
 
 
-def test_bf16_td3_close_to_fp32_and_validation():
-    torch.manual_seed(6)
-    agent = TD3Agent(OBS, ACT)
+def test_set_state_names_what_is_missing_or_mismatched():
+    ref = _oracle(6, hidden=(16, 16))
+    agent = TD3Agent(OBS, ACT, TD3Config(hidden=(16, 16)))
+    before = agent.get_state()
+    legacy = oracle.legacy_checkpoint(ref)
+    bad = {"agent": {k: v for k, v in legacy["agent"].items() if k != "critic.q2.2.bias"},
+           "agent_optim": legacy["agent_optim"]}
+    with pytest.raises(ValueError, match="agent.critic.q2.2.bias"):
+        agent.set_state(bad)
+    with pytest.raises(ValueError, match="agent_optim"):
+        agent.set_state({"agent": legacy["agent"]})
+    with pytest.raises(ValueError, match="critic_target"):
+        agent.set_state({k: v for k, v in before.items() if k != "critic_target"})
+    wide = TD3Agent(OBS, ACT, TD3Config(hidden=(16, 32))).get_state()
+    with pytest.raises(ValueError, match=r"actor.net.2.weight: shape \(32, 16\)"):
+        agent.set_state(wide)
+    with pytest.raises(ValueError, match="critic_opt: missing key 'step'"):
+        agent.set_state({**before, "critic_opt": {"exp_avg": {}, "exp_avg_sq": {}}})
+    _assert_states_close(agent.get_state(), before, exact=True)  # nothing half-loaded
+
+
+@pytest.mark.parametrize("options", [dict(), dict(precision="bf16")], ids=["fp32", "bf16"])
+def test_resume_continues_bit_for_bit(options):
+    """get_state mid-run -> disk -> set_state of a fresh, differently initialised agent:
+    the uninterrupted run's numbers and state, bit for bit."""
+    torch.manual_seed(7)
+    full = TD3Agent(OBS, ACT, TD3Config(**options))
+    start = _save_load(full.get_state())
+    g = torch.Generator().manual_seed(3)
+    want = _run(full, 3, seed=3, gen=g) + _run(full, 3, seed=3, n0=3, gen=g)
+    torch.manual_seed(99)
+    first = TD3Agent(OBS, ACT, TD3Config(**options))
+    first.set_state(start)
+    g = torch.Generator().manual_seed(3)
+    got = _run(first, 3, seed=3, gen=g)
+    mid, g_state = _save_load(first.get_state()), g.get_state()
+    torch.manual_seed(98)
+    resumed = TD3Agent(OBS, ACT, TD3Config(**options))
+    resumed.set_state(mid)
+    g = torch.Generator()
+    g.set_state(g_state)
+    got += _run(resumed, 3, seed=3, n0=3, gen=g)
+    assert got == want
+    _assert_states_close(resumed.get_state(), full.get_state(), exact=True)
+
+
+def test_compiled_td3_equals_eager_and_set_state_keeps_it_valid():
+    """The torch.compile-d step (one graph per step kind, Adam inside) keeps the numbers of
+    the eager step; set_state in place mid-run leaves the compiled step valid."""
+    ref = _oracle(8, hidden=(32, 32))
+    eager, comp = _from_oracle(ref), _from_oracle(ref, compile=True)
+    g_e, g_c = torch.Generator().manual_seed(2), torch.Generator().manual_seed(2)
+    info_e = _run(eager, 4, seed=2, gen=g_e)
+    info_c = _run(comp, 4, seed=2, gen=g_c)
+    for a, b in zip(info_e, info_c, strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert b[key] == pytest.approx(a[key], rel=1e-5, abs=1e-6), key
+    _assert_states_close(comp.get_state(), eager.get_state())
+    # in place: rewind the compiled agent to a snapshot, run the same steps again
+    snap, g_snap = comp.get_state(), g_c.get_state()
+    first = _run(comp, 2, seed=2, n0=4, gen=g_c)
+    end = comp.get_state()
+    comp.set_state(snap)
+    g_c.set_state(g_snap)
+    assert _run(comp, 2, seed=2, n0=4, gen=g_c) == first
+    _assert_states_close(comp.get_state(), end, exact=True)
+
+
+@pytest.mark.parametrize("compile", [False, True], ids=["eager", "compiled"])
+def test_bf16_td3_close_to_fp32(compile):
+    """One update from the same state: after Adam's first step ``exp_avg = (1 - beta1) g``,
+    so the moments compare the gradients of bf16 and fp32."""
+    ref = _oracle(6)
     b = _batch(np.random.default_rng(0), B=256)
     out = {}
     for prec in ("fp32", "bf16"):
-        f = FastTD3(copy.deepcopy(agent), precision=prec)
-        noise = torch.zeros(b.action.shape)
-        grads, loss, _, _ = f._critic_grads(f.critic, f.critic_target, f.actor_target, b.obs,
-                                            b.action, b.reward, b.next_obs, b.not_done, noise,
-                                            0.99)
-        out[prec] = (torch.cat([x.reshape(-1) for x in grads]), loss.item())
-    cos = torch.nn.functional.cosine_similarity(out["bf16"][0], out["fp32"][0], dim=0).item()
-    assert cos > 0.99, cos
-    assert out["bf16"][1] == pytest.approx(out["fp32"][1], rel=2e-2)
-    with pytest.raises(ValueError, match="precision='fp16'"):
-        FastTD3(agent, precision="fp16")
-    f = FastTD3(agent)
-    with pytest.raises(ValueError, match="reward has shape"):
-        f.update(b, 0.99, reward=torch.zeros(3))
-    with pytest.raises(ValueError, match="gamma=1.5"):
-        f.update(b, 1.5)
-
-
-def test_compiled_fp32_fast_td3_equals_reference():
-    """The torch.compile-d step (one graph per step kind, Adam inside) keeps the numbers."""
-    torch.manual_seed(8)
-    ref = TD3Agent(OBS, ACT, TD3Config(hidden=(32, 32)))
-    mine = copy.deepcopy(ref)
-    fast = FastTD3(mine, compile=True)
-    _run_both(ref, fast, steps=6, seed=2)
-    fast.sync_to_agent()
-    _assert_agents_close(ref, mine)
+        agent = _from_oracle(ref, precision=prec, compile=compile and prec == "bf16")
+        info = agent.update(b, 0.99, update_actor=True, generator=torch.Generator().manual_seed(1))
+        st = agent.get_state()
+        out[prec] = (info, {opt: torch.cat([v.reshape(-1) for v in st[opt]["exp_avg"].values()])
+                            for opt in ("actor_opt", "critic_opt")})
+    for opt in ("actor_opt", "critic_opt"):
+        cos = torch.nn.functional.cosine_similarity(out["bf16"][1][opt], out["fp32"][1][opt],
+                                                    dim=0).item()
+        assert cos > 0.99, (opt, cos)
+    for key in ("critic_loss", "q1", "target"):
+        assert out["bf16"][0][key] == pytest.approx(out["fp32"][0][key], rel=2e-2, abs=1e-3), key
 
 
 # ---------------------------------------------------------------------- wired into training
@@ -280,57 +401,58 @@ TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=500, start_steps=150, hidden=(
             tweak_hidden=(16,), tweak_warmup=250, checkpoint_every=250, progress=False)
 
 
-def test_trainer_fused_td3_tracks_the_reference(tmp_path):
-    """Same run, td3_impl fused vs reference: same numbers within float rounding."""
-    trainers = {impl: Trainer(TrainConfig(**{**TINY, "tweak": False}, td3_impl=impl, seed=1),
-                              tmp_path / impl) for impl in ("fused", "reference")}
-    for tr in trainers.values():
-        for _ in range(230):  # 80 updates
-            tr.env_step()
-            tr.learn()
-            tr.step += 1
-    f, r = trainers["fused"], trainers["reference"]
-    assert f.fast is not None and r.fast is None and f.n_updates == r.n_updates == 80
-    assert f.last_td3.keys() == r.last_td3.keys()
-    for k in r.last_td3:
-        assert f.last_td3[k] == pytest.approx(r.last_td3[k], rel=1e-4, abs=1e-5), k
-    fd, rd = f.state_dict(), r.state_dict()  # state_dict syncs the fused state back
-    for k, v in rd["agent"].items():
-        torch.testing.assert_close(fd["agent"][k], v, rtol=1e-4, atol=1e-5, msg=k)
-    for opt in ("actor_opt", "critic_opt"):
-        sf, sr = fd["agent_optim"][opt]["state"], rd["agent_optim"][opt]["state"]
-        assert sf.keys() == sr.keys()
-        assert {float(s["step"]) for s in sf.values()} == {float(s["step"]) for s in sr.values()}
-
-
-def test_fused_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
-    """Checkpoints of the fused path are complete: kill after the step-250 checkpoint,
-    resume, end with the uninterrupted run's numbers bit for bit."""
-    base = dict(TINY, seed=2, td3_impl="fused")
-    full = train(TrainConfig(**base, run_dir=str(tmp_path / "full")))
-    cfg = TrainConfig(**base, run_dir=str(tmp_path / "killed"))
+def test_bf16_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
+    """Checkpoints hold the whole TD3 state (``TD3Agent.get_state``): kill after the
+    step-250 checkpoint, resume, end with the uninterrupted run's numbers bit for bit."""
+    base = dict(TINY, seed=2, td3_precision="bf16")
+    full = train(TrainConfig.flat(**base, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig.flat(**base, run_dir=str(tmp_path / "killed"))
     train(cfg, stop_at=380)
     assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 250
-    resumed = train(dataclasses.replace(cfg, resume=True))
+    resumed = train(TrainConfig.flat(**base, run_dir=str(tmp_path / "killed"), resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
-    a, b = runs.load(full / runs.CHECKPOINT), runs.load(resumed / runs.CHECKPOINT)
-    for k, v in a["agent"].items():
-        assert torch.equal(b["agent"][k], v), k
-    for opt, n_params in (("actor_opt", 6), ("critic_opt", 12)):
-        sa, sb = a["agent_optim"][opt]["state"], b["agent_optim"][opt]["state"]
-        assert len(sa) == n_params and sa.keys() == sb.keys()  # every parameter has state
-        for i in sa:
-            for key in ("step", "exp_avg", "exp_avg_sq"):
-                assert torch.equal(sa[i][key], sb[i][key]), (opt, i, key)
+    a, b = runs.load(full / runs.CHECKPOINT)["td3"], runs.load(resumed / runs.CHECKPOINT)["td3"]
+    _assert_states_close(b, a, exact=True)
     n_updates = TINY["total_steps"] - TINY["start_steps"]
-    assert {float(s["step"]) for s in a["agent_optim"]["critic_opt"]["state"].values()} == {
-        float(n_updates)}
+    assert a["critic_opt"]["step"] == n_updates
+    assert a["actor_opt"]["step"] == n_updates // 2
 
 
 def test_train_config_td3_options_validation():
-    with pytest.raises(ValueError, match="td3_impl='fast'"):
-        TrainConfig(td3_impl="fast")
-    with pytest.raises(ValueError, match="td3_precision='fp16'"):
-        TrainConfig(td3_precision="fp16")
-    with pytest.raises(ValueError, match="td3_impl='reference' runs fp32 only"):
-        TrainConfig(td3_impl="reference", td3_precision="bf16")
+    with pytest.raises(ValueError, match="precision='fp16'"):
+        TrainConfig.flat(td3_precision="fp16")
+    with pytest.raises(ValueError, match="compile='yes'"):
+        TrainConfig.flat(td3_compile="yes")
+    assert TrainConfig.flat(td3_precision="bf16", td3_compile=True).td3 == TD3Config(
+        precision="bf16", compile=True)
+
+
+_WITHOUT_SB3 = """
+import runpy, sys
+class Hide:  # as if Stable-Baselines3 were not installed
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "stable_baselines3":
+            raise ModuleNotFoundError(name)
+sys.meta_path.insert(0, Hide())
+import importlib.util
+find_spec = importlib.util.find_spec
+importlib.util.find_spec = lambda n, *a: None if n == "stable_baselines3" else find_spec(n, *a)
+sys.argv = [sys.argv[1], *sys.argv[2:]]
+sys.path.insert(0, "benchmarks")
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize("argv", [["benchmarks/deep.py", "--parts", "td3"],
+                                  ["benchmarks/sb3_td3_hopper.py", "--steps", "1"]])
+def test_benchmarks_without_sb3_say_how_to_install_it(argv):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", _WITHOUT_SB3, *argv], cwd=root,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert 'pip install -e ".[bench]"' in out.stderr
+    assert "Traceback" not in out.stderr

@@ -43,12 +43,12 @@ def test_sweep_runs_equal_direct_train_runs(swept, tmp_path):
     assert names == ["g0.9-no-tweak-s3", "g0.9-tweak-s3"]
     for tweak in (True, False):
         name = f"g0.9-{'tweak' if tweak else 'no-tweak'}-s3"
-        direct = train(TrainConfig(env=PUDDLE_ID, gamma=0.9, seed=3, tweak=tweak,
+        direct = train(TrainConfig.flat(env=PUDDLE_ID, gamma=0.9, seed=3, tweak=tweak,
                                    total_steps=600, progress=False,
                                    run_dir=str(tmp_path / name), **TINY))
         assert (swept / name / runs.EVALS).read_text() == (direct / runs.EVALS).read_text()
         saved = json.loads((swept / name / runs.CONFIG).read_text())["config"]
-        assert saved["tweak"] is tweak and saved["hidden"] == [16, 16]
+        assert saved["tweak"] is tweak and saved["td3"]["hidden"] == [16, 16]
         assert (swept / "logs" / f"{name}.log").exists()
     assert json.loads((swept / "sweep.json").read_text())["train_args"] == TRAIN_ARGS
     assert (swept / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
@@ -111,9 +111,9 @@ def test_command_line_takes_train_args_as_one_string(tmp_path, capsys):
 
     out = tmp_path / "out"
     assert cli_main(["deep", "sweep", "--gammas", "0.97", "--seeds", "5", "--tweak", "on",
-                     "--train-args", "--td3-impl fused --batch-size 64", "--out", str(out),
+                     "--train-args", "--td3-compile --batch-size 64", "--out", str(out),
                      "--dry-run"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if "rt deep train" in ln]
     assert len(lines) == 1
     assert "--gamma 0.97 --seed 5 --tweak" in lines[0]
-    assert lines[0].endswith("--td3-impl fused --batch-size 64")
+    assert lines[0].endswith("--td3-compile --batch-size 64")

@@ -1,8 +1,10 @@
-"""TD3 update: the bootstrap contract at the time limit, the reward override, learning.
+"""TD3 update: the bootstrap contract at the time limit, the reward override, learning,
+validation of every option.
 
 Small networks (32-32), batch 64, lr 2e-3 and Polyak rate 0.1 (paper: 256-256, 256, 3e-4,
-0.005) in the critic-fit tests so that
-they run in seconds; the update itself is the production ``td3_update``.
+0.005) in the critic-fit tests so that they run in seconds; the update itself is the
+production ``TD3Agent.update`` (called through the ``td3_update`` alias).  Equality with the
+per-network reference (``tests/td3_reference.py``) is in ``tests/test_fast_paths.py``.
 """
 
 import gymnasium as gym
@@ -67,12 +69,11 @@ def fit_critic(mode: str, gamma: float, T: int, updates: int, reward_scale: floa
     return agent
 
 
-@torch.no_grad()
 def critic_at(agent, obs: np.ndarray) -> np.ndarray:
     o = torch.as_tensor(obs, dtype=torch.float32)
-    a = torch.zeros(len(o), 1)
-    q1, q2 = agent.critic(o, a)
-    return torch.min(q1, q2).numpy()
+    q = agent.q_values(o, torch.zeros(len(o), 1))
+    assert q.shape == (2, len(o))
+    return torch.min(q[0], q[1]).numpy()
 
 
 @pytest.mark.parametrize("reward_scale", [1.0, 0.5])
@@ -98,22 +99,36 @@ def test_infinite_horizon_critic_bootstraps_through_time_limit():
     np.testing.assert_allclose(critic_at(agent, np.zeros((1, 1))), [1 / (1 - gamma)], atol=0.3)
 
 
+def _flat_state(agent: TD3Agent) -> dict[str, torch.Tensor]:
+    st = agent.get_state()
+    out = {f"{net}.{k}": v for net in ("actor", "critic", "actor_target", "critic_target")
+           for k, v in st[net].items()}
+    for opt in ("actor_opt", "critic_opt"):
+        out[f"{opt}.step"] = torch.tensor(st[opt]["step"])
+        for m in ("exp_avg", "exp_avg_sq"):
+            out.update({f"{opt}.{m}.{k}": v for k, v in st[opt][m].items()})
+    return out
+
+
 def test_policy_delay_only_touches_actor_and_targets_when_asked():
     torch.manual_seed(0)
     buf, d = filled_buffer("finite", 5, episodes=4)
     agent = TD3Agent(d, 1, TD3Config(hidden=(16, 16)))
     rng = np.random.default_rng(0)
-    snap = {k: v.clone() for k, v in agent.state_dict().items()}
+    snap = _flat_state(agent)
     info = td3_update(agent, buf.sample(32, rng), 0.9, update_actor=False)
     assert "actor_loss" not in info
-    now = agent.state_dict()
-    changed = {k for k in snap if not torch.equal(snap[k], now[k])}
-    assert changed and all(k.startswith("critic.") for k in changed)
-    info = td3_update(agent, buf.sample(32, rng), 0.9, update_actor=True)
-    assert "actor_loss" in info
-    now = agent.state_dict()
+    now = _flat_state(agent)
     changed = {k.split(".")[0] for k in snap if not torch.equal(snap[k], now[k])}
-    assert changed == {"actor", "critic", "actor_target", "critic_target"}
+    assert changed == {"critic", "critic_opt"}
+    info = agent.update(buf.sample(32, rng), 0.9, update_actor=True)
+    assert "actor_loss" in info
+    now = _flat_state(agent)
+    changed = {k.split(".")[0] for k in snap if not torch.equal(snap[k], now[k])}
+    assert changed == {"actor", "critic", "actor_target", "critic_target", "actor_opt",
+                       "critic_opt"}
+    assert agent.get_state()["critic_opt"]["step"] == 2
+    assert agent.get_state()["actor_opt"]["step"] == 1
 
 
 def test_td3_update_validates():
@@ -123,9 +138,40 @@ def test_td3_update_validates():
     with pytest.raises(ValueError, match="gamma=1.5"):
         td3_update(agent, batch, 1.5)
     with pytest.raises(ValueError, match=r"reward has shape \(3,\)"):
-        td3_update(agent, batch, 0.9, reward=torch.ones(3))
-    with pytest.raises(ValueError, match="policy_delay=0"):
-        TD3Agent(d, 1, TD3Config(policy_delay=0))
+        agent.update(batch, 0.9, reward=torch.ones(3))
+    with pytest.raises(ValueError, match="obs_dim=0"):
+        TD3Agent(0, 1)
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(hidden=()), "hidden=()"),
+    (dict(hidden=(32, 0)), "hidden=0"),
+    (dict(hidden=(32, 1.5)), "hidden=1.5"),
+    (dict(lr=0.0), "lr=0.0"),
+    (dict(lr=float("nan")), "lr=nan"),
+    (dict(tau=2.0), r"tau=2.0, expected 0.0 < tau <= 1.0"),
+    (dict(tau=0.0), "tau=0.0"),
+    (dict(policy_noise=-0.1), "policy_noise=-0.1"),
+    (dict(policy_noise=float("inf")), "policy_noise=inf"),
+    (dict(noise_clip=-1.0), "noise_clip=-1.0"),
+    (dict(expl_noise=float("-inf")), "expl_noise=-inf"),
+    (dict(policy_delay=0), "policy_delay=0"),
+    (dict(policy_delay=2.0), "policy_delay=2.0"),
+    (dict(precision="fp16"), "precision='fp16'"),
+    (dict(compile=1), "compile=1"),
+])
+def test_td3_config_validates_every_option(options, message):
+    with pytest.raises(ValueError, match=message):
+        TD3Config(**options)
+
+
+def test_td3_config_defaults_are_the_td3_papers():
+    cfg = TD3Config(hidden=[64, 64])  # a list (command line) becomes a tuple
+    assert cfg.hidden == (64, 64)
+    d = TD3Config()
+    assert (d.hidden, d.lr, d.tau, d.policy_noise, d.noise_clip, d.policy_delay,
+            d.expl_noise, d.precision, d.compile) == ((256, 256), 3e-4, 0.005, 0.2, 0.5, 2,
+                                                      0.1, "fp32", False)
 
 
 def random_policy_return(episodes: int = 50) -> float:
@@ -148,10 +194,10 @@ def test_td3_learns_the_puddle_testbed(tmp_path):
     Random actions score about -80; the best path -4.5, straight along the bottom -7."""
     random_return = random_policy_return()
     assert random_return < -60
-    cfg = TrainConfig(env=PUDDLE_ID, gamma=0.99, total_steps=4000, start_steps=500,
-                      hidden=(32, 32), batch_size=64, eval_every=1000, eval_episodes=1,
-                      final_episodes=2, run_dir=str(tmp_path / "run"), progress=False,
-                      checkpoint_every=10_000)
+    cfg = TrainConfig.flat(env=PUDDLE_ID, gamma=0.99, total_steps=4000, start_steps=500,
+                           hidden=(32, 32), batch_size=64, eval_every=1000,
+                           eval_episodes=1, final_episodes=2, run_dir=str(tmp_path / "run"),
+                           progress=False, checkpoint_every=10_000)
     run_dir = train(cfg)
     import json
 

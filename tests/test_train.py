@@ -4,7 +4,6 @@ Tiny configurations (16-32 unit networks, small batches, learning from step 100-
 file runs in well under a minute on one core.
 """
 
-import dataclasses
 import json
 
 import pytest
@@ -25,13 +24,24 @@ TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=600, start_steps=150, hidden=(
 
 def final_params(run_dir):
     state = runs.load(run_dir / runs.CHECKPOINT)
-    return state["step"], state["agent"], state["tweaker"]
+    return state["step"], state["td3"], state["tweaker"]
 
 
-def assert_same_params(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
+def assert_same_params(a, b, path=""):
+    """Equal nested dicts of tensors / numbers (a TD3 state, a state_dict)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            assert_same_params(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    else:
+        assert a == b, path
+
+
+def first_actor_weight(td3_state):
+    """The actor's first weight matrix in a TD3 state (``TD3Agent.get_state``)."""
+    return td3_state["actor"]["net.0.weight"]
 
 
 def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
@@ -66,9 +76,9 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
 
 
 def test_same_seed_same_run_and_other_seed_differs(tmp_path):
-    a = train(TrainConfig(**TINY, seed=3, run_dir=str(tmp_path / "a")))
-    b = train(TrainConfig(**TINY, seed=3, run_dir=str(tmp_path / "b")))
-    c = train(TrainConfig(**TINY, seed=4, run_dir=str(tmp_path / "c")))
+    a = train(TrainConfig.flat(**TINY, seed=3, run_dir=str(tmp_path / "a")))
+    b = train(TrainConfig.flat(**TINY, seed=3, run_dir=str(tmp_path / "b")))
+    c = train(TrainConfig.flat(**TINY, seed=4, run_dir=str(tmp_path / "c")))
     assert (a / runs.EVALS).read_text() == (b / runs.EVALS).read_text()
     sa, agent_a, tw_a = final_params(a)
     sb, agent_b, tw_b = final_params(b)
@@ -76,18 +86,18 @@ def test_same_seed_same_run_and_other_seed_differs(tmp_path):
     assert_same_params(agent_a, agent_b)
     assert_same_params(tw_a, tw_b)
     _, agent_c, _ = final_params(c)
-    assert not torch.equal(agent_a["actor.net.0.weight"], agent_c["actor.net.0.weight"])
+    assert not torch.equal(first_actor_weight(agent_a), first_actor_weight(agent_c))
 
 
 def test_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
-    full = train(TrainConfig(**TINY, seed=5, run_dir=str(tmp_path / "full")))
-    cfg = TrainConfig(**TINY, seed=5, run_dir=str(tmp_path / "killed"))
+    full = train(TrainConfig.flat(**TINY, seed=5, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig.flat(**TINY, seed=5, run_dir=str(tmp_path / "killed"))
     # "Kill" 150 steps after the checkpoint at step 300: mid-episode, after the evaluation
     # row of step 400 was written; resume must drop that row and redo steps 300..450.
     train(cfg, stop_at=450)
     assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 300
     assert [r["step"] for r in runs.read_evals(tmp_path / "killed")] == [200.0, 400.0]
-    resumed = train(dataclasses.replace(cfg, resume=True))
+    resumed = train(cfg.replace(resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
     assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
     _, agent_f, tw_f = final_params(full)
@@ -97,10 +107,10 @@ def test_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
 
 
 def test_resume_rejects_a_changed_config(tmp_path):
-    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    cfg = TrainConfig.flat(**TINY, seed=0, run_dir=str(tmp_path / "r"))
     train(cfg, stop_at=310)
     with pytest.raises(ValueError, match="gamma: saved 0.9 vs now 0.5"):
-        train(dataclasses.replace(cfg, gamma=0.5, resume=True))
+        train(cfg.replace(gamma=0.5, resume=True))
 
 
 def test_config_validation():
@@ -109,19 +119,19 @@ def test_config_validation():
     with pytest.raises(ValueError, match="gamma=1.2"):
         TrainConfig(gamma=1.2)
     with pytest.raises(ValueError, match="eval_every=0"):
-        TrainConfig(eval_every=0)
+        TrainConfig.flat(eval_every=0)
 
 
 def test_hopper_checkpoint_restores_the_mid_episode_state(tmp_path):
     """The env state is rebuilt from the episode's reset seed and actions (no env pickling)."""
-    cfg = TrainConfig(env="Hopper-v5", total_steps=1000, start_steps=1000, hidden=(8,),
-                      progress=False)
+    cfg = TrainConfig.flat(env="Hopper-v5", total_steps=1000, start_steps=1000, hidden=(8,),
+                           progress=False)
     a = Trainer(cfg, tmp_path)
     for _ in range(40):
         a.env_step()
         a.step += 1
     assert a.ep_len > 0  # mid-episode
-    b = Trainer(dataclasses.replace(cfg, seed=1), tmp_path)
+    b = Trainer(cfg.replace(seed=1), tmp_path)
     b.load_state_dict(a.state_dict())
     assert (b.ep_len, b.ep_return, b.ep_seed) == (a.ep_len, a.ep_return, a.ep_seed)
     assert torch.equal(torch.as_tensor(b.obs), torch.as_tensor(a.obs))
@@ -133,7 +143,7 @@ def test_hopper_checkpoint_restores_the_mid_episode_state(tmp_path):
 
 
 def test_refuses_to_overwrite_a_run(tmp_path):
-    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    cfg = TrainConfig.flat(**TINY, seed=0, run_dir=str(tmp_path / "r"))
     train(cfg, stop_at=310)
     with pytest.raises(ValueError, match="already holds a run"):
         train(cfg)
@@ -144,16 +154,16 @@ def test_resume_check_treats_options_missing_from_an_old_config_as_defaults(tmp_
 
     from rt.deep import runs
 
-    cfg = TrainConfig(**TINY, seed=0, run_dir=str(tmp_path / "r"))
+    cfg = TrainConfig.flat(**TINY, seed=0, run_dir=str(tmp_path / "r"))
     run_dir = tmp_path / "r"
     run_dir.mkdir()
     runs.write_config(run_dir, cfg)
     payload = json.loads((run_dir / runs.CONFIG).read_text())
-    del payload["config"]["td3_precision"]  # as if written before the option existed
+    del payload["config"]["td3"]["precision"]  # as if written before the option existed
     (run_dir / runs.CONFIG).write_text(json.dumps(payload))
     runs.check_resumable(run_dir, cfg)  # the default "fp32" is what the old run used
-    changed = TrainConfig(**{**TINY, "td3_impl": "fused", "td3_precision": "bf16"}, seed=0,
-                          run_dir=str(run_dir))
+    changed = TrainConfig.flat(**{**TINY, "td3_precision": "bf16"}, seed=0,
+                               run_dir=str(run_dir))
     with pytest.raises(ValueError, match="td3_precision: saved 'fp32' vs now 'bf16'"):
         runs.check_resumable(run_dir, changed)
 
@@ -164,8 +174,8 @@ def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypa
 
     from rt.deep import train as train_mod
 
-    full = train(TrainConfig(**TINY, seed=7, run_dir=str(tmp_path / "full")))
-    cfg = TrainConfig(**TINY, seed=7, run_dir=str(tmp_path / "term"))
+    full = train(TrainConfig.flat(**TINY, seed=7, run_dir=str(tmp_path / "full")))
+    cfg = TrainConfig.flat(**TINY, seed=7, run_dir=str(tmp_path / "term"))
     real_step = train_mod.Trainer.env_step
 
     def env_step_then_sigterm_at_437(self):
@@ -180,7 +190,7 @@ def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypa
     assert "stopped by signal 15 at step 437" in capsys.readouterr().err
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
     monkeypatch.setattr(train_mod.Trainer, "env_step", real_step)
-    resumed = train(dataclasses.replace(cfg, resume=True))
+    resumed = train(cfg.replace(resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
     assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
     assert_same_params(final_params(full)[1], final_params(resumed)[1])

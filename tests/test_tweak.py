@@ -7,6 +7,7 @@ import pytest
 
 from rt.cli import main
 from rt.tabular.solve import backward_induction, policy_value, total_reward_of_gamma_optimal
+from rt.tabular.surrogate import gamma_optimal_policy
 from rt.tabular.tweak import TweakConfig, epsilon_greedy, reward_tweaking
 from rt.tabular.worlds import chain_mdp, puddle_world
 
@@ -25,6 +26,7 @@ def test_puddle_world_reward_tweaking_reaches_the_optimum(gamma):
     sur = mdp.with_reward(res.r_tilde, reward_kind="time_state")
     pi = backward_induction(sur, gamma).policy
     assert policy_value(mdp, pi, 1.0) == pytest.approx(-6.5)
+    np.testing.assert_array_equal(gamma_optimal_policy(mdp, res.r_tilde, gamma), pi)
     # the log is honest: each logged total is the exact value of the greedy policy
     np.testing.assert_array_equal(res.policy, pi)
     assert res.log[-1].margin > 0 and 0 < res.log[-1].accuracy <= 1
@@ -60,9 +62,45 @@ def test_seeded_and_validated():
 
 
 def test_cli_prints_plain_and_tweaked_totals(capsys):
-    argv = ["tabular", "tweak", "--world", "chain", "--gamma", "0.5", "--seeds", "1", "0"]
+    argv = ["tabular", "tweak", "--world", "chain", "--world-param", "N=12", "T=16",
+            "step_reward=1", "goal_reward=3", "--gamma", "0.5", "--n-seeds", "2"]
     assert main(argv) == 0
     out = capsys.readouterr().out
     rows = [line.split() for line in out.splitlines() if line.strip().startswith("0.5 ")]
-    assert [r[1:5] for r in rows] == [["1", "14", "19", "30"], ["0", "14", "18", "-"]]
+    assert [r[1:5] for r in rows] == [["0", "14", "18", "-"], ["1", "14", "19", "30"]]
     assert "reached the optimum 19 in 1 of 2 seeds" in out
+
+
+def test_cli_and_python_api_take_the_same_words_and_defaults(capsys):
+    """The command nests TweakConfig: same field names, same defaults, same result."""
+    from rt.config import flatten, leaves
+    from rt.tabular.commands import tweak as command
+
+    cfg = command.Config()
+    assert cfg.tweak == TweakConfig()  # one set of defaults
+    flat = flatten(cfg)
+    for name, value in flatten(TweakConfig()).items():
+        assert flat[name] == value  # one set of names: --n-iterations, --seed, ...
+    assert {lf.flat for lf in leaves(command.Config)} >= {"n_iterations", "seed", "world"}
+    mdp = chain_mdp(6, 8, step_reward=1.0, goal_reward=2.0)
+    words = dict(n_iterations=3, trajectories_per_iteration=2, seed=5)
+    res = reward_tweaking(mdp, 0.5, TweakConfig(**words),
+                          optimal_total=backward_induction(mdp, 1.0).value(mdp))
+    argv = ["tabular", "tweak", "--world", "chain", "--world-param", "N=6", "T=8",
+            "step_reward=1", "goal_reward=2", "--gamma", "0.5"]
+    for k, v in words.items():
+        argv += ["--" + k.replace("_", "-"), str(v)]
+    assert main(argv) == 0
+    row = next(line.split() for line in capsys.readouterr().out.splitlines()
+               if line.strip().startswith("0.5 "))
+    reach = res.trajectories_to_reach(res.log[-1].total)
+    assert row[1:5] == ["5", f"{res.plain_total:.3g}", f"{res.log[-1].total:.3g}",
+                        "-" if res.log[-1].total < backward_induction(mdp, 1.0).value(mdp)
+                        else str(reach)]
+
+
+def test_cli_rejects_bad_seed_count():
+    from rt.tabular.commands import tweak as command
+
+    with pytest.raises(ValueError, match="n_seeds = 0"):
+        command.Config(n_seeds=0)

@@ -1,24 +1,41 @@
-"""Run folders: config, evaluation log, learning curve, atomic checkpoints.
+"""Run folders: their names, files, lock, config, evaluation log, checksummed checkpoints.
 
-Layout of a run directory::
+Layout of a run directory (the file names below are the only place they are spelled)::
 
-    config.json          the TrainConfig and library versions
+    config.json          the TrainConfig (nested, see rt.deep.train), library versions, machine
     evals.csv            one row per evaluation (deterministic columns only: no wall time)
     learning_curve.png   mean +- std of the evaluation return against env steps
-    final.json           re-evaluation of the best and of the last policy
+    final.json           re-evaluation of the best and of the last policy (the run finished)
     checkpoint.pt        latest full training state (networks, optimizers, buffer, RNGs)
+    checkpoint.prev.pt   the checkpoint before it (the way back if checkpoint.pt is damaged)
     best_actor.pt        actor weights of the best evaluation so far
     tb/                  TensorBoard events
+    .lock                held (flock) by the process training in the folder
+
+Safety rules (tested in ``tests/test_run_folder_safety.py``):
+
+* a fresh run refuses a folder that holds a run's files unless ``overwrite`` is given
+  (:func:`prepare_fresh`); a run holds :class:`RunLock` for as long as it writes;
+* every file is written to a per-process temporary file and renamed over the old one
+  (:func:`save_atomic`, :func:`write_text_atomic`): a kill leaves the old or the new file;
+* ``.pt`` files carry a sha256 of their content (:data:`MAGIC`, digest, torch payload),
+  checked by :func:`load`: a damaged file raises :class:`CheckpointError` naming the file and
+  the way out, never loads silently.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import errno
+import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import platform
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,8 +48,116 @@ EVALS = "evals.csv"
 CURVE = "learning_curve.png"
 FINAL = "final.json"
 CHECKPOINT = "checkpoint.pt"
+PREVIOUS = "checkpoint.prev.pt"
 BEST = "best_actor.pt"
 TB = "tb"
+LOCK = ".lock"
+#: The files (and folder) that make a folder a run folder.
+RUN_FILES = (CONFIG, EVALS, FINAL, CHECKPOINT, PREVIOUS, BEST, CURVE, TB)
+#: First bytes of a checksummed ``.pt`` file; a sha256 digest (32 bytes) follows, then the
+#: ``torch.save`` payload.
+MAGIC = b"RTCKPT1\n"
+
+
+class RunFolderError(ValueError):
+    """A run folder cannot be used as asked (holds another run, is locked, is damaged)."""
+
+
+class CheckpointError(RunFolderError):
+    """A checkpoint file is missing, damaged or not one of ours."""
+
+
+# ---------------------------------------------------------------------------- names
+def run_name(gamma: float, tweak: bool, seed: int, *, prefix: str = "", tag: str = "") -> str:
+    """The one naming scheme of run folders.
+
+    ``[<prefix>-]g<gamma>-<tweak|no-tweak>[-<tag>]-s<seed>``, e.g. ``g0.95-tweak-s0``.
+
+    Used by ``rt deep train``'s default folder, ``rt deep sweep`` and ``rt deep testbed``;
+    ``rt deep compare`` groups runs by the name without its ``-s<seed>`` suffix.
+    """
+    parts = [prefix] if prefix else []
+    parts += [f"g{float(gamma)!r}", "tweak" if tweak else "no-tweak"]
+    if tag:
+        parts.append(tag)
+    return "-".join([*parts, f"s{int(seed)}"])
+
+
+def options_tag(options: dict[str, Any]) -> str:
+    """``h`` + 8 hex digits of a hash of ``options`` (``""`` if empty): two runs that differ
+    in an option not spelled in their name still get different folders."""
+    if not options:
+        return ""
+    text = json.dumps(options, sort_keys=True, default=str)
+    return "h" + hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def existing_run_files(run_dir: Path) -> list[str]:
+    """The names of :data:`RUN_FILES` present in ``run_dir``."""
+    return [name for name in RUN_FILES if (run_dir / name).exists()]
+
+
+def prepare_fresh(run_dir: Path, overwrite: bool) -> None:
+    """Make ``run_dir`` ready for a new run.
+
+    Raises :class:`RunFolderError` if it holds any of :data:`RUN_FILES` and ``overwrite`` is
+    false; with ``overwrite`` those files are deleted (other files are left alone).
+    """
+    found = existing_run_files(run_dir)
+    if found and not overwrite:
+        raise RunFolderError(
+            f"run_dir={str(run_dir)!r} already holds a run ({', '.join(found)}): pass --resume "
+            "to continue it, --overwrite to replace it, or choose another --run-dir")
+    for name in found:
+        p = run_dir / name
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
+class RunLock:
+    """An exclusive lock on ``run_dir/.lock`` (``fcntl.flock``), held while a run writes.
+
+    The kernel releases it when the process dies, so a killed run never leaves a stale
+    lock. Raises :class:`RunFolderError` naming the holder's pid if another process has it.
+    Where ``fcntl`` does not exist (Windows) the lock is a no-op.
+    """
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = Path(run_dir) / LOCK
+        self._file = None
+
+    def acquire(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = self.path.open("a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            f.close()
+            raise RunFolderError(
+                f"run_dir={str(self.path.parent)!r} is in use by another process (pid "
+                f"{holder}): wait for it to finish or stop it (SIGTERM checkpoints it)") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._file = f
+        return self
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()  # closing releases the flock
+            self._file = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def versions() -> dict[str, str]:
@@ -58,29 +183,45 @@ def write_config(run_dir: Path, cfg: Any) -> Path:
     """Write ``config.json``: the dataclass ``cfg``, :func:`versions` and :func:`machine`."""
     path = run_dir / CONFIG
     payload = {"config": dataclasses.asdict(cfg), "versions": versions(), "machine": machine()}
-    _atomic_write_text(path, json.dumps(payload, indent=2, default=str) + "\n")
+    write_text_atomic(path, json.dumps(payload, indent=2, default=str) + "\n")
     return path
 
 
 def read_config(run_dir: Path) -> dict:
-    """The ``config`` part of ``config.json``."""
-    return json.loads((run_dir / CONFIG).read_text())["config"]
+    """The ``config`` part of ``config.json``; :class:`RunFolderError` naming the file if it
+    is missing or not valid JSON."""
+    path = Path(run_dir) / CONFIG
+    try:
+        payload = json.loads(path.read_text())
+        return payload["config"]
+    except FileNotFoundError:
+        raise RunFolderError(f"{path} does not exist: not a run folder") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise RunFolderError(f"{path} is damaged ({type(e).__name__}: {e}): restore it, or "
+                             "start the run afresh with --overwrite") from None
 
 
 def check_resumable(run_dir: Path, cfg: Any, ignore: Sequence[str] = ("resume", "run_dir")) -> None:
     """Raise ``ValueError`` if ``run_dir``'s saved config differs from ``cfg`` (bar ``ignore``).
 
-    An option missing from the saved config (a run started before the option existed) counts
-    as its default value.
+    Configs are compared by their flat option names (:func:`rt.config.flatten`); the saved
+    one is read with ``type(cfg).from_saved`` where it exists (old layouts, options that did
+    not exist yet count as their default).
     """
-    saved = read_config(run_dir)
-    now = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-    default = json.loads(json.dumps(dataclasses.asdict(type(cfg)()), default=str))
-    diff = {k: (saved.get(k, default.get(k)), v) for k, v in now.items()
-            if k not in ignore and saved.get(k, default.get(k)) != v}
+    from rt.config import flatten, from_flat
+
+    saved_dict = read_config(run_dir)
+    reader = getattr(type(cfg), "from_saved", None)
+    try:
+        saved = reader(saved_dict) if reader else from_flat(type(cfg), saved_dict)
+    except (ValueError, TypeError) as e:
+        raise RunFolderError(f"{Path(run_dir) / CONFIG}: saved config cannot be read ({e})") \
+            from None
+    a, b = flatten(saved), flatten(cfg)
+    diff = {k: (a[k], b[k]) for k in b if k not in ignore and a[k] != b[k]}
     if diff:
-        detail = ", ".join(f"{k}: saved {a!r} vs now {b!r}" for k, (a, b) in diff.items())
-        raise ValueError(f"--resume in {run_dir}: config differs ({detail})")
+        detail = ", ".join(f"{k}: saved {x!r} vs now {y!r}" for k, (x, y) in diff.items())
+        raise RunFolderError(f"--resume in {run_dir}: config differs ({detail})")
 
 
 def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
@@ -90,20 +231,20 @@ def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
     if not rows:
         return path
     fields = list(rows[0].keys())
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: _fmt(row[k]) for k in fields})
-    os.replace(tmp, path)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: _fmt(row[k]) for k in fields})
+    write_text_atomic(path, buf.getvalue())
     return path
 
 
 def read_evals(run_dir: Path) -> list[dict[str, float]]:
-    """Rows of ``evals.csv`` as floats."""
+    """Rows of ``evals.csv`` as floats (an empty field reads as NaN)."""
     with (run_dir / EVALS).open() as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: float(v) if v != "" else float("nan") for k, v in row.items()}
+                for row in csv.DictReader(f)]
 
 
 def _fmt(v: Any) -> str:
@@ -129,33 +270,115 @@ def plot_learning_curve(run_dir: Path, rows: list[dict[str, float]], title: str)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
+    return path
+
+
+def _tmp_path(path: Path) -> Path:
+    """A temporary file beside ``path``, private to this process (two writers never share
+    one)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def write_bytes_atomic(path: Path, data: bytes | memoryview, *, fsync: bool = False) -> Path:
+    """Write ``data`` to a per-process temporary file beside ``path``, then ``os.replace``.
+
+    A reader (or a resume after a kill) sees the old or the new file, never half of one.
+    A failed write (full disk, ``ulimit -f``) removes the temporary file and raises
+    ``OSError`` naming ``path`` and the size; the old file is left as it was.
+    """
+    path = Path(path)
+    tmp = _tmp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            if fsync:
+                os.fsync(f.fileno())
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        reason = {errno.ENOSPC: "no space left on the device",
+                  errno.EFBIG: "file size limit exceeded",
+                  errno.EDQUOT: "disk quota exceeded"}.get(e.errno, e.strerror or str(e))
+        raise OSError(e.errno, f"could not write {path} ({len(data) / 1e6:.1f} MB): {reason}; "
+                      f"the previous {path.name} (if any) is unchanged") from None
     os.replace(tmp, path)
     return path
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def write_text_atomic(path: Path, text: str) -> Path:
+    """:func:`write_bytes_atomic` of UTF-8 text."""
+    return write_bytes_atomic(path, text.encode())
 
 
-def save_atomic(obj: Any, path: Path) -> Path:
-    """``torch.save(obj)`` to a temporary file in the same folder, then ``os.replace``: a
-    reader (or a resume after a kill) sees either the old or the new file, never half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-    return path
+def save_atomic(obj: Any, path: Path, *, keep_previous: bool = False) -> Path:
+    """``torch.save(obj)`` with a sha256 checksum, written atomically to ``path``.
+
+    The file is :data:`MAGIC`, the 32-byte sha256 digest of the payload, then the payload
+    (``torch.save`` bytes). With ``keep_previous`` the file it replaces is kept as
+    :data:`PREVIOUS` beside it (a hard link, so ``path`` exists at every moment).
+    """
+    path = Path(path)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    payload = buf.getbuffer()
+    data = MAGIC + hashlib.sha256(payload).digest() + bytes(payload)
+    if keep_previous and path.exists():
+        prev = path.with_name(PREVIOUS)
+        link = _tmp_path(prev)
+        with contextlib.suppress(FileNotFoundError):
+            link.unlink()
+        os.link(path, link)
+        os.replace(link, prev)
+    return write_bytes_atomic(path, data, fsync=True)
+
+
+def _way_out(path: Path) -> str:
+    prev = path.with_name(PREVIOUS)
+    if path.name == CHECKPOINT and prev.exists():
+        return (f"the previous checkpoint is {prev}: `mv {prev} {path}` and --resume again "
+                "(it is one checkpoint interval older), or start afresh with --overwrite")
+    if path.name == CHECKPOINT:
+        return "start the run afresh with --overwrite"
+    return "delete it, or start the run afresh with --overwrite"
 
 
 def load(path: Path) -> Any:
-    """Load a file written by :func:`save_atomic` (tensors, numbers, strings, containers)."""
-    if not path.exists():
-        raise ValueError(f"checkpoint {path} does not exist")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """Load a file written by :func:`save_atomic`, checking its sha256.
+
+    Files from before checksums (a plain ``torch.save`` zip) load unchecked. A missing,
+    empty, truncated, damaged or foreign file raises :class:`CheckpointError` naming it and
+    the way out.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path} does not exist") from None
+    head = len(MAGIC) + 32
+    if data.startswith(MAGIC):
+        if len(data) < head:
+            raise CheckpointError(f"{path} is truncated ({len(data)} bytes): {_way_out(path)}")
+        digest, payload = data[len(MAGIC):head], memoryview(data)[head:]
+        if hashlib.sha256(payload).digest() != digest:
+            raise CheckpointError(
+                f"{path} is damaged: its content ({len(data)} bytes) does not match its sha256 "
+                f"(truncated, or bytes changed on disk): {_way_out(path)}")
+    elif data.startswith(b"PK\x03\x04"):  # written before checksums: a plain torch zip
+        payload = memoryview(data)
+    else:
+        what = "empty" if not data else "not an rt checkpoint (unknown header)"
+        raise CheckpointError(f"{path} is {what}: {_way_out(path)}")
+    try:
+        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise CheckpointError(f"{path} cannot be read ({type(e).__name__}: {first[:200]}): "
+                              f"{_way_out(path)}") from None
 
 
 def arrays_to_tensors(d: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -168,5 +391,16 @@ def tensors_to_arrays(d: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
 
 
 def write_json(path: Path, payload: dict) -> Path:
-    _atomic_write_text(path, json.dumps(payload, indent=2, default=float) + "\n")
-    return path
+    """Write ``payload`` as JSON atomically (NaN written as ``NaN``)."""
+    return write_text_atomic(path, json.dumps(payload, indent=2, default=float) + "\n")
+
+
+def read_json(path: Path) -> dict:
+    """A JSON file of a run folder; :class:`RunFolderError` naming it if damaged."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"{path} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise RunFolderError(f"{path} is damaged ({type(e).__name__}: {e})") from None

@@ -1,111 +1,237 @@
 """TD3 (Fujimoto, van Hoof & Meger 2018, Algorithm 1), optionally on a tweaked reward.
 
 The agent acts in the normalized action box [-1, 1]^k; the training loop maps actions to
-the environment's bounds. :func:`td3_update` is the whole learning step, one function so
-that it can be benchmarked alone. With reward tweaking (paper Sec. 4, Algorithm 2) the
-critic target uses ``r~(s_t)`` in place of ``r_t``: pass it as ``reward``.
+the environment's bounds.  :meth:`TD3Agent.update` is the whole learning step.  With reward
+tweaking (Tessler & Mannor, Sec. 4, Algorithm 2) the critic target uses ``r~(s_t)`` in
+place of ``r_t``: pass it as ``reward``.
+
+One agent, one update, options of the same object (:class:`TD3Config`):
+
+* the twin critics are one :class:`rt.deep.nets.TwinCritic` (parameters stacked along a
+  leading axis of size 2, one ``baddbmm`` per layer for both);
+* gradients come from ``torch.autograd.grad`` and Adam (Kingma & Ba; ``torch.optim.Adam``'s
+  formula and defaults) is :class:`Adam`, ``torch._foreach_*`` ops over the parameter list;
+* ``precision="bf16"``: forward and backward under ``torch.autocast`` (fp32 master weights,
+  fp32 Adam, losses and targets in fp32).  Whether bf16 TD3 learns as well as fp32 is a
+  question for learning curves (``docs/results.md``);
+* ``compile=True``: the same step function (:meth:`TD3Agent._step`) under
+  ``torch.compile``, one graph per step kind (with / without the actor step), ``autograd.grad``
+  traced (``torch._dynamo.config.trace_autograd_ops``).  torch 2.13 workaround: Adam's step
+  count is a Python int and the two bias corrections enter the graph as 0-dim tensors
+  refreshed outside it (:meth:`Adam.advance`) -- a tensor step count incremented inside the
+  compiled graph was not written back by torch 2.13's compiled code (NaN updates), and a
+  Python number inside the graph would recompile every step.  Inductor's C++ wrapper
+  (:data:`COMPILE_OPTIONS`) calls the graph's kernels: the default Python wrapper costs a
+  few microseconds per kernel, 2-8% of a bf16 step.  The first call compiles (tens of
+  seconds cold, a few with a warm on-disk cache, ``docs/benchmarks.md``).  The
+  target-policy noise is drawn outside the graph, so the generator's stream does not depend
+  on ``compile``.
 """
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor
 from torch.nn import functional as F
+
+from rt.config import check_int, check_range
+from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
+
+__all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD3Config",
+           "TwinCritic", "mlp", "policy_action", "td3_update"]
+
+#: Inductor options of the compiled step (see module docstring).
+COMPILE_OPTIONS = {"cpp_wrapper": True}
+TD3_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+#: ``--td3-compile``'s help (numbers: ``docs/benchmarks.md``, Hopper-v5, one thread).
+COMPILE_HELP = (
+    "torch.compile the TD3 update step (first call about 15-30 s cold, a few s with a warm "
+    "inductor cache; Hopper steps/s about 1.4x Stable-Baselines3 in fp32, 2.2x with "
+    "--td3-precision bf16, against 1.1x / 1.3x uncompiled)")
+
+
+def _h(text: str, **kw) -> dict:
+    return {"help": text, **kw}
 
 
 @dataclass(frozen=True)
 class TD3Config:
-    """TD3 hyper-parameters; defaults are the TD3 paper's (and sfujim/TD3's)."""
+    """TD3 hyper-parameters (defaults: the TD3 paper's and sfujim/TD3's) and how to compute.
 
-    hidden: tuple[int, ...] = (256, 256)
-    lr: float = 3e-4
-    tau: float = 0.005
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
-    policy_delay: int = 2
-    expl_noise: float = 0.1
+    Attributes
+    ----------
+    hidden : hidden layer widths of actor and critics.
+    lr : Adam step size of actor and critics.
+    tau : Polyak rate of the target networks, ``theta' <- tau theta + (1 - tau) theta'``.
+    policy_noise, noise_clip : target policy smoothing ``clip(N(0, policy_noise), +-noise_clip)``.
+    policy_delay : one actor (and target) update per ``policy_delay`` critic updates (the
+        caller passes ``update_actor``).
+    expl_noise : std of the Gaussian exploration noise (drawn by the training loop).
+    precision : ``"fp32"`` or ``"bf16"`` (autocast, fp32 master weights and Adam).
+    compile : ``torch.compile`` the update step.
 
-
-def mlp(sizes: tuple[int, ...], out_act: nn.Module | None = None) -> nn.Sequential:
-    """Fully connected ReLU network with layer sizes ``sizes`` (input first, output last)."""
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    if out_act is not None:
-        layers.append(out_act)
-    return nn.Sequential(*layers)
-
-
-class Actor(nn.Module):
-    """Deterministic policy ``pi(s) in [-1, 1]^k``; ``obs: (B, d) -> (B, k)``."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
-        super().__init__()
-        self.net = mlp((obs_dim, *hidden, act_dim), nn.Tanh())
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
-
-
-def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
-    """``pi(s)`` for one observation ``obs: (d,)`` -> ``(k,)`` float32, as ``actor(obs)``.
-
-    The layers are applied as ``F.linear`` / ``relu`` / ``tanh`` under
-    ``torch.inference_mode``: the same kernels as the module call, so the same numbers, at
-    about half the per-step cost (no module dispatch, no autograd bookkeeping; this runs once
-    per environment step).
+    The ``help`` metadata is the command line's (``rt deep train``, via :mod:`rt.config`).
+    Every field is validated; a ``ValueError`` names the field and its value.
     """
-    x = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(1, -1))
-    with torch.inference_mode():
-        for layer in actor.net:
-            if isinstance(layer, nn.Linear):
-                x = F.linear(x, layer.weight, layer.bias)
-            elif isinstance(layer, nn.ReLU):
-                x = torch.relu(x)
-            elif isinstance(layer, nn.Tanh):
-                x = torch.tanh(x)
-            else:  # an actor built some other way: the plain module call
-                x = layer(x)
-        return x[0].numpy()
+
+    hidden: tuple[int, ...] = field(default=(256, 256), metadata=_h("actor / critic widths"))
+    lr: float = field(default=3e-4, metadata=_h("actor and critic Adam learning rate"))
+    tau: float = field(default=0.005, metadata=_h("target network Polyak rate"))
+    policy_noise: float = field(default=0.2, metadata=_h("target policy smoothing noise std"))
+    noise_clip: float = field(default=0.5, metadata=_h("target policy noise clip"))
+    policy_delay: int = field(default=2, metadata=_h("critic updates per actor update"))
+    expl_noise: float = field(default=0.1, metadata=_h("exploration noise std (action units)"))
+    precision: str = field(default="fp32", metadata=_h(
+        "TD3 arithmetic: fp32, or bf16 autocast with fp32 master weights and Adam "
+        "(experimental: not shown to learn as well; gradients differ ~5%%)",
+        choices=TD3_PRECISIONS))
+    compile: bool = field(default=False, metadata=_h(COMPILE_HELP))
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.hidden, (tuple, list)) or len(self.hidden) == 0:
+            raise ValueError(f"hidden={self.hidden!r}, expected a non-empty tuple of widths")
+        for h in self.hidden:
+            check_int("hidden", h, 1)
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        check_range("lr", self.lr, 0.0, low_open=True)
+        check_range("tau", self.tau, 0.0, 1.0, low_open=True)
+        for name in ("policy_noise", "noise_clip", "expl_noise"):
+            check_range(name, getattr(self, name), 0.0)
+        check_int("policy_delay", self.policy_delay, 1)
+        if self.precision not in TD3_PRECISIONS:
+            raise ValueError(f"precision={self.precision!r}, expected one of {TD3_PRECISIONS}")
+        if not isinstance(self.compile, bool):
+            raise ValueError(f"compile={self.compile!r}, expected True or False")
 
 
-class Critic(nn.Module):
-    """Twin critics ``Q_1, Q_2``; ``(obs (B, d), action (B, k)) -> ((B,), (B,))``."""
+class Adam:
+    """Adam (Kingma & Ba 2015) on a list of tensors, in place; ``torch.optim.Adam``'s formula.
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
-        super().__init__()
-        self.q1 = mlp((obs_dim + act_dim, *hidden, 1))
-        self.q2 = mlp((obs_dim + act_dim, *hidden, 1))
+    ``m <- b1 m + (1 - b1) g``, ``v <- b2 v + (1 - b2) g^2``,
+    ``theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)``.
+    The step count ``t`` is a Python int; :meth:`advance` computes the two bias corrections
+    from it in float64 (as ``torch.optim.Adam``) into 0-dim tensors, which the (compilable)
+    :meth:`apply` reads -- the torch 2.13 workaround of the module docstring.
+    """
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor):
-        sa = torch.cat([obs, action], dim=-1)
-        return self.q1(sa).squeeze(-1), self.q2(sa).squeeze(-1)
+    def __init__(self, named_params: dict[str, Tensor], lr: float, betas=(0.9, 0.999),
+                 eps: float = 1e-8):
+        self.names, self.params = list(named_params), list(named_params.values())
+        self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
+        self.exp_avg = [torch.zeros_like(p, requires_grad=False) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p, requires_grad=False) for p in self.params]
+        self.step = 0
+        self.step_size = torch.zeros(())  # lr / (1 - beta1^t)
+        self.bc2_sqrt = torch.ones(())  # sqrt(1 - beta2^t)
+
+    def advance(self) -> None:
+        """``t += 1`` and refresh the bias-correction tensors (in place, outside a graph)."""
+        self.set_step(self.step + 1)
+
+    def set_step(self, t: int) -> None:
+        """Step count ``t`` (0: no step yet) and its bias corrections, in place."""
+        self.step = int(t)
+        self.step_size.fill_(self.lr / (1 - self.beta1**self.step) if self.step else 0.0)
+        self.bc2_sqrt.fill_((1 - self.beta2**self.step) ** 0.5 if self.step else 1.0)
+
+    @torch.no_grad()
+    def apply(self, grads: list[Tensor]) -> None:
+        """The parameter update of the current (:meth:`advance`-d) step; tensor ops only."""
+        torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
+        torch._foreach_mul_(self.exp_avg_sq, self.beta2)
+        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, 1 - self.beta2)
+        denom = torch._foreach_sqrt(self.exp_avg_sq)
+        torch._foreach_div_(denom, self.bc2_sqrt)
+        torch._foreach_add_(denom, self.eps)
+        upd = torch._foreach_div(self.exp_avg, denom)
+        torch._foreach_mul_(upd, self.step_size)
+        torch._foreach_sub_(self.params, upd)
+
+    def get_state(self) -> dict:
+        """``{"step": int, "exp_avg": {name: tensor}, "exp_avg_sq": {name: tensor}}`` (copies)."""
+        return {"step": self.step,
+                "exp_avg": {n: t.clone() for n, t in zip(self.names, self.exp_avg, strict=True)},
+                "exp_avg_sq": {n: t.clone() for n, t in zip(self.names, self.exp_avg_sq,
+                                                            strict=True)}}
+
+    def check_state(self, d: dict, name: str) -> None:
+        """Raise ``ValueError`` naming the first missing or mismatched entry of ``d``."""
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            if key not in d:
+                raise ValueError(f"{name}: missing key {key!r}")
+        step = d["step"]
+        if isinstance(step, Tensor):
+            step = step.item()
+        if float(step) != int(step) or int(step) < 0:
+            raise ValueError(f"{name}.step={step!r}, expected an int >= 0")
+        for key in ("exp_avg", "exp_avg_sq"):
+            _check_named(dict(zip(self.names, self.params, strict=True)), d[key],
+                         f"{name}.{key}")
+
+    @torch.no_grad()
+    def set_state(self, d: dict) -> None:
+        """Load :meth:`get_state`'s dict in place (check it first with :meth:`check_state`)."""
+        for key in ("exp_avg", "exp_avg_sq"):
+            for n, t in zip(self.names, getattr(self, key), strict=True):
+                t.copy_(d[key][n])
+        self.set_step(int(d["step"]))
 
 
-class TD3Agent(nn.Module):
-    """Actor, twin critics, their target copies and Adam optimizers (the state of TD3)."""
+def _check_named(own: dict[str, Tensor], src: dict, name: str) -> None:
+    if not isinstance(src, dict) or set(src) != set(own):
+        keys = set(src) if isinstance(src, dict) else set()
+        raise ValueError(f"{name}: missing keys {sorted(set(own) - keys)}, unexpected keys "
+                         f"{sorted(keys - set(own))}")
+    for k, v in own.items():
+        if tuple(src[k].shape) != tuple(v.shape):
+            raise ValueError(f"{name}.{k}: shape {tuple(src[k].shape)}, expected "
+                             f"{tuple(v.shape)}")
+
+
+_NETS = ("actor", "critic", "actor_target", "critic_target")
+_OPTS = ("actor_opt", "critic_opt")
+
+
+class TD3Agent:
+    """The state of TD3 -- actor, twin critic, their targets, two Adams -- and its update.
+
+    Parameters
+    ----------
+    obs_dim, act_dim : ``d`` and ``k`` (actions in ``[-1, 1]^k``).
+    cfg : :class:`TD3Config` (hyper-parameters, ``precision``, ``compile``).
+
+    Attributes
+    ----------
+    actor, actor_target : :class:`rt.deep.nets.Actor`, ``(B, d) -> (B, k)``.
+    critic, critic_target : :class:`rt.deep.nets.TwinCritic`, ``(B, d), (B, k) -> (2, B)``.
+    actor_opt, critic_opt : :class:`Adam` over the actor's / critic's parameters.
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: TD3Config = TD3Config()):
-        super().__init__()
-        if obs_dim < 1 or act_dim < 1:
-            raise ValueError(f"obs_dim={obs_dim}, act_dim={act_dim}: both must be >= 1")
-        if cfg.policy_delay < 1:
-            raise ValueError(f"policy_delay={cfg.policy_delay}, expected >= 1")
-        self.cfg = cfg
-        self.obs_dim, self.act_dim = obs_dim, act_dim
+        for name, v in (("obs_dim", obs_dim), ("act_dim", act_dim)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}={v!r}, expected an int >= 1")
+        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        # creation order (actor, Q_1, Q_2) = the seeded initialisation of the earlier agents
         self.actor = Actor(obs_dim, act_dim, cfg.hidden)
-        self.critic = Critic(obs_dim, act_dim, cfg.hidden)
+        self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr)
+        self.actor_opt = Adam(dict(self.actor.named_parameters()), cfg.lr)
+        self.critic_opt = Adam(dict(self.critic.named_parameters()), cfg.lr)
+        self._run = self._step
+        if cfg.compile:
+            import torch._dynamo
 
+            # torch.autograd.grad inside the graph (no graph break): one graph per step kind
+            torch._dynamo.config.trace_autograd_ops = True
+            self._run = torch.compile(self._step, dynamic=False, options=COMPILE_OPTIONS)
+
+    # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
         """``clip(pi(s) + noise, -1, 1)`` for one observation ``obs: (d,)`` -> ``(k,)``.
 
@@ -117,73 +243,197 @@ class TD3Agent(nn.Module):
             a = np.clip(a + noise, -1.0, 1.0)
         return a.astype(np.float32)
 
-    def optim_state_dict(self) -> dict:
-        return {
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-        }
+    @torch.no_grad()
+    def q_values(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``."""
+        return self.critic(obs, action)
 
-    def load_optim_state_dict(self, d: dict) -> None:
-        self.actor_opt.load_state_dict(d["actor_opt"])
-        self.critic_opt.load_state_dict(d["critic_opt"])
+    # ------------------------------------------------------------------ learning
+    def _autocast(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
+    def _step(self, obs: Tensor, action: Tensor, r: Tensor, next_obs: Tensor,
+              not_done: Tensor, noise: Tensor, gamma: float, update_actor: bool) -> Tensor:
+        """TD3 Algorithm 1, one iteration after sampling, in place; shapes as :meth:`update`.
 
-@torch.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """Polyak averaging ``theta' <- tau theta + (1 - tau) theta'``."""
-    for tp, sp in zip(target.parameters(), source.parameters(), strict=True):
-        tp.lerp_(sp, tau)
+        Returns the fp32 stats ``[critic_loss, mean Q_1(s, a), mean y(, actor_loss)]``.
+        """
+        # 1. target policy smoothing  a' = clip(pi'(s') + noise, -1, 1)
+        # 2. clipped double-Q target  y = r + gamma * not_done * min(Q_1', Q_2')(s', a')
+        with torch.no_grad(), self._autocast():
+            next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+            q_next = self.critic_target(next_obs, next_action).float()
+            y = r + gamma * not_done * torch.min(q_next[0], q_next[1])
+        # 3. critic regression  mse(Q_1(s, a), y) + mse(Q_2(s, a), y)
+        with self._autocast():
+            q = self.critic(obs, action).float()
+        critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
+        self.critic_opt.apply(torch.autograd.grad(critic_loss, self.critic_opt.params))
+        stats = [critic_loss.detach(), q[0].detach().mean(), y.mean()]
+        if update_actor:
+            # 4. delayed policy update: ascend Q_1(s, pi(s)), then Polyak-average the targets
+            with self._autocast():
+                actor_loss = -self.critic.q1(obs, self.actor(obs)).float().mean()
+            self.actor_opt.apply(torch.autograd.grad(actor_loss, self.actor_opt.params))
+            with torch.no_grad():
+                tau = self.cfg.tau
+                torch._foreach_lerp_(list(self.critic_target.parameters()),
+                                     self.critic_opt.params, tau)
+                torch._foreach_lerp_(list(self.actor_target.parameters()),
+                                     self.actor_opt.params, tau)
+            stats.append(actor_loss.detach())
+        return torch.stack(stats)
 
+    def update(self, batch, gamma: float, reward: Tensor | None = None,
+               update_actor: bool = True, generator: torch.Generator | None = None
+               ) -> dict[str, float]:
+        """One TD3 step on ``batch`` (a ``rt.deep.buffer.Batch``; obs (B, d), action (B, k),
+        reward (B,), next_obs (B, d), not_done (B,)).
 
-def td3_update(
-    agent: TD3Agent,
-    batch,
-    gamma: float,
-    reward: torch.Tensor | None = None,
-    update_actor: bool = True,
-    generator: torch.Generator | None = None,
-) -> dict[str, float]:
-    """One TD3 step on ``batch`` (a ``rt.deep.buffer.Batch``; obs (B, d), action (B, k),
-    reward (B,), next_obs (B, d), not_done (B,)).
+        1. Target policy smoothing: ``a' = clip(pi'(s') + clip(N(0, sigma), -c, c), -1, 1)``
+           (the noise ``(B, k)`` is drawn from ``generator`` first, always the same draw).
+        2. Clipped double-Q target: ``y = r + gamma * not_done * min(Q1'(s', a'), Q2'(s', a'))``
+           with ``r = reward`` if given (reward tweaking, Algorithm 2: ``r~(s_t)``, shape
+           (B,)), else ``batch.reward``.  ``not_done`` comes from
+           :func:`rt.deep.envs.bootstrap_mask`.
+        3. Critic regression ``mse(Q1(s, a), y) + mse(Q2(s, a), y)``, one Adam step.
+        4. If ``update_actor`` (every ``policy_delay`` steps): ascend ``Q1(s, pi(s))`` (one
+           Adam step), then soft-update both target networks.
 
-    1. Target policy smoothing: ``a' = clip(pi'(s') + clip(N(0, sigma), -c, c), -1, 1)``.
-    2. Clipped double-Q target: ``y = r + gamma * not_done * min(Q1'(s', a'), Q2'(s', a'))``
-       with ``r = reward`` if given (reward tweaking: ``r~(s_t)``, shape (B,)), else
-       ``batch.reward``. ``not_done`` comes from :func:`rt.deep.envs.bootstrap_mask`.
-    3. Critic regression ``(Q1(s, a) - y)^2 + (Q2(s, a) - y)^2``.
-    4. If ``update_actor`` (every ``policy_delay`` steps): ascend ``Q1(s, pi(s))``, then
-       soft-update both target networks.
-
-    Returns floats: ``critic_loss``, ``q1`` (mean Q1(s, a)), ``target`` (mean y) and, when
-    the actor was updated, ``actor_loss``.
-    """
-    if not 0.0 <= gamma <= 1.0:
-        raise ValueError(f"gamma={gamma}, expected in [0, 1]")
-    cfg = agent.cfg
-    r = batch.reward if reward is None else reward
-    if r.shape != batch.reward.shape:
-        raise ValueError(f"reward has shape {tuple(r.shape)}, expected {tuple(batch.reward.shape)}")
-
-    with torch.no_grad():
+        Returns floats: ``critic_loss``, ``q1`` (mean Q1(s, a)), ``target`` (mean y) and, when
+        the actor was updated, ``actor_loss``.
+        """
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma={gamma}, expected in [0, 1]")
+        cfg = self.cfg
+        r = batch.reward if reward is None else reward
+        if r.shape != batch.reward.shape:
+            raise ValueError(
+                f"reward has shape {tuple(r.shape)}, expected {tuple(batch.reward.shape)}")
         noise = torch.randn(batch.action.shape, generator=generator) * cfg.policy_noise
         noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip)
-        next_action = (agent.actor_target(batch.next_obs) + noise).clamp(-1.0, 1.0)
-        q1_next, q2_next = agent.critic_target(batch.next_obs, next_action)
-        y = r + gamma * batch.not_done * torch.min(q1_next, q2_next)
+        self.critic_opt.advance()
+        if update_actor:
+            self.actor_opt.advance()
+        stats = self._run(batch.obs, batch.action, r.detach(), batch.next_obs, batch.not_done,
+                          noise, float(gamma), bool(update_actor)).tolist()
+        info = {"critic_loss": stats[0], "q1": stats[1], "target": stats[2]}
+        if update_actor:
+            info["actor_loss"] = stats[3]
+        return info
 
-    q1, q2 = agent.critic(batch.obs, batch.action)
-    critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-    agent.critic_opt.zero_grad(set_to_none=True)
-    critic_loss.backward()
-    agent.critic_opt.step()
-    info = {"critic_loss": critic_loss.item(), "q1": q1.mean().item(), "target": y.mean().item()}
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict:
+        """Copies of everything: ``actor``, ``critic``, ``actor_target``, ``critic_target``
+        (module state dicts) and ``actor_opt``, ``critic_opt`` (``step``: int, ``exp_avg``,
+        ``exp_avg_sq``: ``{parameter name: tensor}``).  Tensors and numbers only,
+        loadable with ``torch.load(..., weights_only=True)``."""
+        out: dict = {n: {k: v.detach().clone() for k, v in getattr(self, n).state_dict().items()}
+                     for n in _NETS}
+        out.update({n: getattr(self, n).get_state() for n in _OPTS})
+        return out
 
-    if update_actor:
-        actor_loss = -agent.critic.q1(torch.cat([batch.obs, agent.actor(batch.obs)], -1)).mean()
-        agent.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        agent.actor_opt.step()
-        soft_update(agent.critic_target, agent.critic, cfg.tau)
-        soft_update(agent.actor_target, agent.actor, cfg.tau)
-        info["actor_loss"] = actor_loss.item()
-    return info
+    @torch.no_grad()
+    def set_state(self, d: dict) -> None:
+        """Load :meth:`get_state`'s dict in place (a compiled step stays valid).
+
+        Also accepts the checkpoint layout of the earlier two-critic agent
+        (``{"agent": ..., "agent_optim": {"actor_opt": ..., "critic_opt": ...}}``, see
+        :func:`_from_legacy`).  Raises ``ValueError`` naming a missing or mismatched key.
+        """
+        if "agent" in d or "agent_optim" in d:
+            d = _from_legacy(d)
+        for n in (*_NETS, *_OPTS):
+            if n not in d:
+                raise ValueError(f"agent state: missing key {n!r}")
+        for n in _NETS:
+            _check_named(getattr(self, n).state_dict(), d[n], n)
+        for n in _OPTS:
+            getattr(self, n).check_state(d[n], n)
+        for n in _NETS:  # everything checked first: a bad dict changes nothing
+            for k, v in getattr(self, n).state_dict().items():
+                v.copy_(d[n][k])
+        for n in _OPTS:
+            getattr(self, n).set_state(d[n])
+
+
+def _from_legacy(d: dict) -> dict:
+    """The earlier checkpoint layout -> :meth:`TD3Agent.get_state`'s.
+
+    ``d["agent"]``: the ``nn.Module.state_dict()`` of the earlier agent (``actor.*``,
+    ``actor_target.*``, ``critic.q1.<i>.weight`` (out, in) / ``.bias`` (out,), the same for
+    ``critic.q2`` and ``critic_target``); ``d["agent_optim"]``: ``{"actor_opt",
+    "critic_opt"}``, ``torch.optim.Adam`` state dicts whose parameter order is the actor's
+    layers, resp. ``Q_1``'s layers then ``Q_2``'s (empty ``state`` before the first step).
+    """
+    for key in ("agent", "agent_optim"):
+        if key not in d:
+            raise ValueError(f"legacy agent checkpoint: missing key {key!r}")
+    sd, optim = d["agent"], d["agent_optim"]
+
+    def take(prefix: str) -> dict:
+        out = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
+        if not out:
+            raise ValueError(f"legacy agent checkpoint: no keys 'agent.{prefix}*'")
+        return out
+
+    def layers(prefix: str) -> list[tuple[Tensor, Tensor]]:
+        sub = take(prefix)
+        idx = sorted({int(k.split(".")[0]) for k in sub})
+        for i in idx:
+            for p in ("weight", "bias"):
+                if f"{i}.{p}" not in sub:
+                    raise ValueError("legacy agent checkpoint: missing key "
+                                     f"'agent.{prefix}{i}.{p}'")
+        return [(sub[f"{i}.weight"], sub[f"{i}.bias"]) for i in idx]
+
+    def stacked(prefix: str) -> dict:
+        q1, q2 = layers(prefix + "q1."), layers(prefix + "q2.")
+        if len(q1) != len(q2):
+            raise ValueError(f"legacy agent checkpoint: {prefix}q1 and {prefix}q2 differ in depth")
+        out = {}
+        for i, ((w1, b1), (w2, b2)) in enumerate(zip(q1, q2, strict=True)):
+            out[f"weights.{i}"] = torch.stack([w1.t(), w2.t()]).contiguous()
+            out[f"biases.{i}"] = torch.stack([b1, b2]).unsqueeze(1).contiguous()
+        return out
+
+    new: dict = {"actor": take("actor."), "actor_target": take("actor_target."),
+                 "critic": stacked("critic."), "critic_target": stacked("critic_target.")}
+    for name, net in (("actor_opt", "actor"), ("critic_opt", "critic")):
+        if name not in optim:
+            raise ValueError(f"legacy agent checkpoint: missing key 'agent_optim.{name}'")
+        state = optim[name].get("state", {})
+        if not state:  # before the first update: zero moments, step 0
+            zeros = {k: torch.zeros_like(v) for k, v in new[net].items()}
+            new[name] = {"step": 0, "exp_avg": zeros,
+                         "exp_avg_sq": {k: z.clone() for k, z in zeros.items()}}
+            continue
+        n = 2 * len(layers("actor.net.")) if net == "actor" else 4 * len(layers("critic.q1."))
+        if sorted(state) != list(range(n)):
+            raise ValueError(f"legacy agent checkpoint: agent_optim.{name} has state for "
+                             f"parameters {sorted(state)}, expected 0..{n - 1}")
+        steps = {float(s["step"]) for s in state.values()}
+        if len(steps) != 1:
+            raise ValueError(f"legacy agent checkpoint: agent_optim.{name} step counts {steps}")
+        moments = {}
+        for key in ("exp_avg", "exp_avg_sq"):
+            ts = [state[i][key] for i in range(n)]  # parameter order: (W, b) per layer
+            if net == "actor":
+                moments[key] = dict(zip(new["actor"], ts, strict=True))
+            else:  # [Q_1 W, b, ..., Q_2 W, b, ...] -> stacked, named as the TwinCritic's
+                h = n // 2
+                moments[key] = {}
+                for i in range(h // 2):
+                    w1, b1, w2, b2 = ts[2 * i], ts[2 * i + 1], ts[h + 2 * i], ts[h + 2 * i + 1]
+                    moments[key][f"weights.{i}"] = torch.stack([w1.t(), w2.t()]).contiguous()
+                    moments[key][f"biases.{i}"] = torch.stack([b1, b2]).unsqueeze(1).contiguous()
+        new[name] = {"step": int(steps.pop()), **moments}
+    return new
+
+
+def td3_update(agent: TD3Agent, batch, gamma: float, reward: Tensor | None = None,
+               update_actor: bool = True, generator: torch.Generator | None = None
+               ) -> dict[str, float]:
+    """``agent.update(batch, gamma, reward, update_actor, generator)`` (for existing callers)."""
+    return agent.update(batch, gamma, reward, update_actor=update_actor, generator=generator)
+

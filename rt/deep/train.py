@@ -20,7 +20,7 @@ episode's seed and actions and a resume replays them, so no env RNG needs pickli
 from __future__ import annotations
 
 import contextlib
-import dataclasses
+import copy
 import math
 import signal
 import sys
@@ -32,24 +32,61 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rt.config import check_int, check_range, flatten, from_flat, leaves, to_argv
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
+from rt.deep.cpu import setup_cpu
 from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
-from rt.deep.fast_td3 import FastTD3
 from rt.deep.fast_tweaker import fast_tweaker_update
-from rt.deep.td3 import Actor, TD3Agent, TD3Config, policy_action, td3_update
-from rt.deep.tweaker import RewardTweaker, ranking_diagnostics
-
-TD3_IMPLS: tuple[str, ...] = ("reference", "fused")
+from rt.deep.td3 import Actor, TD3Agent, TD3Config, policy_action
+from rt.deep.tweaker import RewardTweaker, TweakerConfig, ranking_diagnostics
 
 
 def _h(text: str, **kw) -> dict:
     return {"help": text, **kw}
 
 
-@dataclass
+@dataclass(frozen=True)
+class RunConfig:
+    """Where a run writes, how often it evaluates and checkpoints, how it shows progress."""
+
+    run_dir: str = field(default="", metadata=_h(
+        "run folder (default runs/<env>-<mode>-g<gamma>-<tweak|no-tweak>[-h<hash of the other "
+        "non-default options>]-s<seed>)"))
+    resume: bool = field(default=False, metadata=_h("continue from run_dir/checkpoint.pt"))
+    overwrite: bool = field(default=False, metadata=_h(
+        "start afresh in a run_dir that holds a run, deleting its files"))
+    eval_every: int = field(default=5000, metadata=_h("evaluate every this many steps"))
+    eval_episodes: int = field(default=10, metadata=_h("deterministic episodes per evaluation"))
+    final_episodes: int = field(default=100, metadata=_h(
+        "episodes of the final re-evaluation of the best and of the last policy"))
+    checkpoint_every: int = field(default=50_000, metadata=_h("full checkpoint every k steps"))
+    threads: int = field(default=1, metadata=_h("torch threads"))
+    progress: bool = field(default=True, metadata=_h("show a tqdm progress bar"))
+
+    def __post_init__(self) -> None:
+        for name in ("eval_every", "eval_episodes", "checkpoint_every", "threads"):
+            check_int(name, getattr(self, name), 1)
+        check_int("final_episodes", self.final_episodes, 0)
+        if self.resume and self.overwrite:
+            raise ValueError("resume=True and overwrite=True: choose one")
+
+
+#: Options that say where and how a run is shown, not what it computes: they may differ
+#: between a run and its resume, and they do not enter the default folder name.
+RUN_ONLY = ("run_dir", "resume", "overwrite", "progress")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
-    """All options of ``rt deep train`` (defaults: TD3 paper and reward-tweaking appendix)."""
+    """All options of ``rt deep train`` (defaults: TD3 paper and reward-tweaking appendix).
+
+    Nested: ``td3`` (:class:`rt.deep.td3.TD3Config`, flags without prefix, e.g. ``--lr``,
+    but ``--td3-precision`` / ``--td3-compile``), ``tweaker``
+    (:class:`rt.deep.tweaker.TweakerConfig`, flags ``--tweak-*``) and ``run``
+    (:class:`RunConfig`, flags without prefix). From Python with the flags' names:
+    ``TrainConfig.flat(gamma=0.9, lr=1e-3, tweak_lr=1e-5, run_dir="runs/x")``.
+    """
 
     env: str = field(default="Hopper-v5", metadata=_h("gymnasium environment id"))
     gamma: float = field(default=0.99, metadata=_h("discount of the TD3 critic"))
@@ -57,87 +94,100 @@ class TrainConfig:
         "finite: time limit ends the return, remaining time in the state (paper); "
         "infinite: time limit bootstraps, no time feature (sfujim TD3)", choices=MODES))
     total_steps: int = field(default=1_000_000, metadata=_h("environment steps"))
-    seed: int = field(default=0, metadata=_h("random seed"))
+    seed: int = field(default=0, metadata=_h("random seed (>= 0)"))
     start_steps: int = field(default=25_000, metadata=_h(
         "uniformly random actions before this step; learning starts here"))
     batch_size: int = field(default=256, metadata=_h("TD3 minibatch size"))
-    hidden: tuple[int, ...] = field(default=(256, 256), metadata=_h("actor / critic widths"))
-    lr: float = field(default=3e-4, metadata=_h("actor and critic Adam learning rate"))
-    tau: float = field(default=0.005, metadata=_h("target network Polyak rate"))
-    policy_noise: float = field(default=0.2, metadata=_h("target policy smoothing noise std"))
-    noise_clip: float = field(default=0.5, metadata=_h("target policy noise clip"))
-    policy_delay: int = field(default=2, metadata=_h("critic updates per actor update"))
-    expl_noise: float = field(default=0.1, metadata=_h("exploration noise std (action units)"))
     buffer_size: int = field(default=1_000_000, metadata=_h("replay capacity (transitions)"))
-    eval_every: int = field(default=5000, metadata=_h("evaluate every this many steps"))
-    eval_episodes: int = field(default=10, metadata=_h("deterministic episodes per evaluation"))
-    final_episodes: int = field(default=100, metadata=_h(
-        "episodes of the final re-evaluation of the best and of the last policy"))
     tweak: bool = field(default=False, metadata=_h("learn r~ and use it in the critic target"))
-    tweak_every: int = field(default=4, metadata=_h("env steps between tweaker updates"))
-    tweak_segments: int = field(default=256, metadata=_h("segments per tweaker update"))
-    tweak_max_len: int = field(default=100, metadata=_h("max states per segment (L)"))
-    tweak_pairs: int = field(default=4096, metadata=_h("ranking pairs per tweaker update"))
-    tweak_lr: float = field(default=3e-4, metadata=_h("tweaker Adam learning rate"))
-    tweak_hidden: tuple[int, ...] = field(default=(256, 256, 256), metadata=_h("tweaker widths"))
-    tweak_warmup: int = field(default=50_000, metadata=_h(
-        "env step from which r~(s_t) replaces r_t in the critic target"))
-    tweak_holdout_every: int = field(default=10, metadata=_h(
-        "every k-th episode is held out of the tweaker's training; its segments give the "
-        "held-out ranking diagnostics (0: no hold-out, diagnostics on training data)"))
-    tweak_precision: str = field(default="auto", metadata=_h(
-        "tweaker update arithmetic: auto (bf16 autocast where the CPU has AMX, else fp32), "
-        "fp32 (bit-identical to the reference update) or bf16 (forced)",
-        choices=("auto", "fp32", "bf16")))
-    td3_impl: str = field(default="reference", metadata=_h(
-        "TD3 update: reference (rt.deep.td3.td3_update) or fused (rt.deep.fast_td3.FastTD3: "
-        "stacked twin critics, foreach Adam, one functional step; equal to the reference "
-        "within float rounding; uncompiled fp32 it is only 0-5%% faster end to end, its "
-        "gains come with --compile and --td3-precision bf16)", choices=TD3_IMPLS))
-    td3_precision: str = field(default="fp32", metadata=_h(
-        "fused TD3 arithmetic: fp32, or bf16 autocast with fp32 master weights and Adam "
-        "(experimental: not shown to learn as well; gradients differ ~5%%)",
-        choices=("fp32", "bf16")))
-    compile: bool = field(default=False, metadata=_h(
-        "torch.compile the fused TD3 step (td3_impl fused; about 25 s cold, 5 s with a warm "
-        "inductor cache; Hopper steps/s 1.24x the reference in fp32, 1.8x in bf16) and the "
-        "bf16 tweaker MLP (15 s cold, 4 s warm; update 1.3x faster)"))
-    run_dir: str = field(default="", metadata=_h(
-        "run folder (default runs/<env>-g<gamma>-<mode>[-rt]-s<seed>)"))
-    resume: bool = field(default=False, metadata=_h("continue from run_dir/checkpoint.pt"))
-    checkpoint_every: int = field(default=50_000, metadata=_h("full checkpoint every k steps"))
-    threads: int = field(default=1, metadata=_h("torch threads"))
-    progress: bool = field(default=True, metadata=_h("show a tqdm progress bar"))
+    td3: TD3Config = field(default_factory=TD3Config, metadata={
+        "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
+    tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
+    run: RunConfig = field(default_factory=RunConfig, metadata={"prefix": ""})
 
     def __post_init__(self) -> None:
+        if not isinstance(self.env, str) or not self.env:
+            raise ValueError(f"env={self.env!r}, expected a gymnasium environment id")
+        check_range("gamma", self.gamma, 0.0, 1.0)
         check_mode(self.mode)
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma={self.gamma}, expected in [0, 1]")
-        for name in ("total_steps", "batch_size", "policy_delay", "buffer_size", "eval_every",
-                     "eval_episodes", "tweak_every", "tweak_segments", "tweak_max_len",
-                     "tweak_pairs", "checkpoint_every", "threads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}={getattr(self, name)}, expected >= 1")
-        if self.td3_impl not in TD3_IMPLS:
-            raise ValueError(f"td3_impl={self.td3_impl!r}, expected one of {TD3_IMPLS}")
-        if self.td3_precision not in ("fp32", "bf16"):
-            raise ValueError(f"td3_precision={self.td3_precision!r}, expected 'fp32' or 'bf16'")
-        if self.td3_impl == "reference" and self.td3_precision != "fp32":
-            raise ValueError("td3_impl='reference' runs fp32 only: td3_precision="
-                             f"{self.td3_precision!r}")
-        for name in ("start_steps", "tweak_warmup", "final_episodes", "tweak_holdout_every"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}={getattr(self, name)}, expected >= 0")
+        for name in ("total_steps", "batch_size", "buffer_size"):
+            check_int(name, getattr(self, name), 1)
+        for name in ("seed", "start_steps"):
+            check_int(name, getattr(self, name), 0)
+        if not isinstance(self.tweak, bool):
+            raise ValueError(f"tweak={self.tweak!r}, expected True or False")
+        for name, cls in (("td3", TD3Config), ("tweaker", TweakerConfig), ("run", RunConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name}={getattr(self, name)!r}, expected a {cls.__name__}")
 
-    def td3(self) -> TD3Config:
-        return TD3Config(hidden=tuple(self.hidden), lr=self.lr, tau=self.tau,
-                         policy_noise=self.policy_noise, noise_clip=self.noise_clip,
-                         policy_delay=self.policy_delay, expl_noise=self.expl_noise)
+    @classmethod
+    def flat(cls, **options) -> TrainConfig:
+        """Build from the command line's option names (``hidden``, ``tweak_lr``, ``run_dir``)."""
+        return from_flat(cls, options)
+
+    def replace(self, **options) -> TrainConfig:
+        """A copy with some options changed, by their flat names (``cfg.replace(resume=True)``)."""
+        return from_flat(type(self), {**flatten(self), **options})
+
+    @classmethod
+    def from_saved(cls, saved: dict) -> TrainConfig:
+        """The config of a ``config.json``: nested (this version) or flat (runs before the
+        nested configs; ``compile`` then meant both ``td3_compile`` and ``tweak_compile``,
+        and ``td3_impl`` chose between two equal TD3 updates, now one). Options missing from
+        the file count as their default; an unknown one raises ``ValueError`` naming it."""
+        if isinstance(saved.get("td3"), dict):  # nested
+            flat, used = {}, set()
+            for leaf in leaves(cls):
+                d = saved
+                for name in leaf.path[:-1]:
+                    d = d.get(name, {})
+                if leaf.path[-1] in d:
+                    flat[leaf.flat] = d[leaf.path[-1]]
+                used.add(leaf.path[0])
+            unknown = set(saved) - used
+            if unknown:
+                raise ValueError(f"saved config has unknown option {sorted(unknown)[0]!r}")
+        else:  # the flat layout of earlier versions
+            flat = {k: v for k, v in saved.items() if k != "td3_impl"}
+            if "compile" in flat:
+                flat["td3_compile"] = flat["tweak_compile"] = flat.pop("compile")
+        flat = {k: tuple(v) if isinstance(v, list) else v for k, v in flat.items()}
+        return from_flat(cls, flat)
 
     def default_run_dir(self) -> Path:
-        name = self.env.replace("/", "_")
-        tag = "-rt" if self.tweak else ""
-        return Path("runs") / f"{name}-g{self.gamma}-{self.mode}{tag}-s{self.seed}"
+        """``runs/<env>-<mode>-g<gamma>-<tweak|no-tweak>[-h<hash>]-s<seed>``: the hash covers
+        every other option that differs from its default (:func:`rt.deep.runs.options_tag`)."""
+        named = ("env", "mode", "gamma", "tweak", "seed", *RUN_ONLY)
+        default = flatten(TrainConfig())
+        other = {k: v for k, v in flatten(self).items() if k not in named and v != default[k]}
+        prefix = f"{self.env.replace('/', '_')}-{self.mode}"
+        return Path("runs") / runs.run_name(self.gamma, self.tweak, self.seed, prefix=prefix,
+                                            tag=runs.options_tag(other))
+
+    def command(self, run_dir: Path | None = None, *, resume: bool = False) -> str:
+        """The ``rt deep train`` command line of this config (defaults left out)."""
+        import shlex
+
+        argv = to_argv(self, skip=("run_dir", "resume", "overwrite"))
+        if run_dir is not None:
+            argv += ["--run-dir", str(run_dir)]
+        if resume:
+            argv.append("--resume")
+        return shlex.join(["rt", "deep", "train", *argv])
+
+
+def check_env(env_id: str) -> None:
+    """``ValueError`` naming ``env_id`` if gymnasium does not know it (before any folder is
+    made)."""
+    import gymnasium as gym
+
+    import rt.deep.envs  # noqa: F401 - registers the continuous puddle testbed
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        raise ValueError(f"env={env_id!r} is not a registered gymnasium environment: {e}") \
+            from None
 
 
 class ActionScale:
@@ -188,16 +238,15 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.env = make_env(cfg.env, cfg.mode)
         self.eval_env = make_env(cfg.env, cfg.mode)
+        _check_spaces(cfg.env, self.env)
         self.T = time_limit(self.env)
         self.scale = ActionScale(self.env.action_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.act_dim = int(np.prod(self.env.action_space.shape))
-        self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3())
-        # the fused path owns critic, targets and Adam states; state_dict() syncs them back
-        self.fast = (FastTD3(self.agent, precision=cfg.td3_precision, compile=cfg.compile)
-                     if cfg.td3_impl == "fused" else None)
-        self.tweaker = RewardTweaker(self.obs_dim, tuple(cfg.tweak_hidden)) if cfg.tweak else None
-        self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=cfg.tweak_lr)
+        self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3)
+        tw = cfg.tweaker
+        self.tweaker = RewardTweaker(self.obs_dim, tw.hidden) if cfg.tweak else None
+        self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr)
                           if self.tweaker is not None else None)
         self.buffer = EpisodeReplayBuffer(
             self.obs_dim, self.act_dim, min(cfg.buffer_size, cfg.total_steps),
@@ -237,7 +286,8 @@ class Trainer:
         if self.step < cfg.start_steps:
             a = self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
         else:
-            a = self.agent.act(self.obs, cfg.expl_noise * self.rng.standard_normal(self.act_dim))
+            a = self.agent.act(self.obs,
+                               cfg.td3.expl_noise * self.rng.standard_normal(self.act_dim))
         next_obs, r, terminated, truncated, _ = self.env.step(self.scale(a))
         self.ep_actions.append(a)
         no_bootstrap = bootstrap_mask(terminated, truncated, cfg.mode) == 0.0
@@ -252,37 +302,31 @@ class Trainer:
 
     def learn(self) -> None:
         """TD3 update (r or r~) and, every ``tweak_every`` steps, one tweaker update."""
-        cfg = self.cfg
+        cfg, tw = self.cfg, self.cfg.tweaker
         if self.step < cfg.start_steps:
             return
         batch = self.buffer.sample(cfg.batch_size, self.rng)
         reward = None
-        if self.tweaker is not None and self.step >= cfg.tweak_warmup:
+        if self.tweaker is not None and self.step >= tw.warmup:
             with torch.no_grad():
                 reward = self.tweaker(batch.obs)  # r~(s_t), the contract of rt.deep.tweaker
         self.n_updates += 1
-        actor_step = self.n_updates % cfg.policy_delay == 0
-        if self.fast is None:
-            self.last_td3 = td3_update(self.agent, batch, cfg.gamma, reward,
-                                       update_actor=actor_step, generator=self.gen)
-        else:
-            self.last_td3 = self.fast.update(batch, cfg.gamma, reward, update_actor=actor_step,
-                                             generator=self.gen)
-        if self.tweaker is not None and self.step % cfg.tweak_every == 0:
+        actor_step = self.n_updates % cfg.td3.policy_delay == 0
+        self.last_td3 = self.agent.update(batch, cfg.gamma, reward, update_actor=actor_step,
+                                          generator=self.gen)
+        if self.tweaker is not None and self.step % tw.every == 0:
             segs = self.buffer.sample_segments(
-                cfg.tweak_segments, cfg.tweak_max_len, self.rng,
-                split="train" if cfg.tweak_holdout_every else "all",
-                holdout_every=cfg.tweak_holdout_every)
-            st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma,
-                                     cfg.tweak_pairs, self.gen, precision=cfg.tweak_precision,
-                                     compile=cfg.compile)
+                tw.segments, tw.max_len, self.rng,
+                split="train" if tw.holdout_every else "all", holdout_every=tw.holdout_every)
+            st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
+                                     self.gen, precision=tw.precision, compile=tw.compile)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
 
     # ------------------------------------------------------------------ evaluation
     def evaluate_now(self) -> dict[str, float]:
         cfg = self.cfg
         returns = evaluate(self.agent.actor, self.eval_env, self.scale,
-                           eval_seeds(cfg.seed, cfg.eval_episodes))
+                           eval_seeds(cfg.seed, cfg.run.eval_episodes))
         row = {"step": float(self.step), "return_mean": float(returns.mean()),
                "return_std": float(returns.std()), "return_min": float(returns.min()),
                "return_max": float(returns.max()), "episodes": float(self.episodes),
@@ -304,26 +348,23 @@ class Trainer:
 
         With ``tweak_holdout_every = 0`` they come from the training data instead.
         """
-        cfg = self.cfg
-        split = "heldout" if cfg.tweak_holdout_every else "all"
+        cfg, tw = self.cfg, self.cfg.tweaker
+        split = "heldout" if tw.holdout_every else "all"
         try:
-            segs = self.buffer.sample_segments(cfg.tweak_segments, cfg.tweak_max_len, self.rng,
-                                               split=split,
-                                               holdout_every=cfg.tweak_holdout_every)
+            segs = self.buffer.sample_segments(tw.segments, tw.max_len, self.rng, split=split,
+                                               holdout_every=tw.holdout_every)
         except ValueError:  # no held-out episode stored yet
             return dict.fromkeys(("rank_loss", "rank_accuracy", "tie_fraction",
                                   "return_correlation"), math.nan)
-        st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, cfg.tweak_pairs, self.gen)
+        st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.gen)
         return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
                 "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        if self.fast is not None:
-            self.fast.sync_to_agent()  # fused critic, targets, Adam states -> the agent
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
-            "agent": self.agent.state_dict(), "agent_optim": self.agent.optim_state_dict(),
+            "td3": self.agent.get_state(),
             "tweaker": None if self.tweaker is None else self.tweaker.state_dict(),
             "tweak_opt": None if self.tweak_opt is None else self.tweak_opt.state_dict(),
             "buffer": runs.arrays_to_tensors(self.buffer.state_dict()),
@@ -338,10 +379,10 @@ class Trainer:
 
     def load_state_dict(self, d: dict) -> None:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
-        self.agent.load_state_dict(d["agent"])
-        self.agent.load_optim_state_dict(d["agent_optim"])
-        if self.fast is not None:
-            self.fast.load_from_agent()
+        if "td3" in d:
+            self.agent.set_state(d["td3"])
+        else:  # a checkpoint of the two-critic TD3 before rt.deep.td3 was one module
+            self.agent.set_state({"agent": d["agent"], "agent_optim": d["agent_optim"]})
         if self.tweaker is not None:
             self.tweaker.load_state_dict(d["tweaker"])
             self.tweak_opt.load_state_dict(d["tweak_opt"])
@@ -359,16 +400,23 @@ class Trainer:
         self._replay_episode()
 
     def save_checkpoint(self) -> Path:
-        return runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT)
+        return runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
+                                keep_previous=True)
 
 
 def _hparam_table(cfg: TrainConfig) -> str:
-    rows = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(cfg).items())
+    rows = "\n".join(f"|{k}|{v}|" for k, v in flatten(cfg).items())
     return "|param|value|\n|-|-|\n" + rows
 
 
 def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     """Run (or resume) training; returns the run folder.
+
+    Before anything is written: the env is made and checked, and the folder is locked
+    (:class:`rt.deep.runs.RunLock`). A fresh run refuses a folder that holds a run unless
+    ``run.overwrite``; ``run.resume`` continues from the checkpoint (a finished run is only
+    reported). SIGTERM / SIGINT write a checkpoint and return (``final.json`` not written);
+    the resume command is printed.
 
     ``stop_at`` (tests only) returns after that many env steps without the final
     evaluation, as if the process had been killed there.
@@ -376,52 +424,74 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
-    torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else cfg.default_run_dir()
+    setup_cpu(cfg.run.threads)  # the set-up the benchmarks measure with (rt.deep.cpu)
+    check_env(cfg.env)
+    run_dir = Path(cfg.run.run_dir) if cfg.run.run_dir else cfg.default_run_dir()
+    trainer = Trainer(cfg, run_dir)  # env, spaces and networks built: nothing on disk yet
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(cfg, run_dir)
-    if cfg.resume:
-        if not (run_dir / runs.CHECKPOINT).exists():
-            raise ValueError(f"--resume: no {runs.CHECKPOINT} in {run_dir}")
-        runs.check_resumable(run_dir, cfg, ignore=("resume", "run_dir", "progress"))
-        trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
-        runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
-    else:
-        if (run_dir / runs.CHECKPOINT).exists():
-            raise ValueError(f"run_dir={str(run_dir)!r} already holds a run: pass --resume "
-                             "or choose another --run-dir")
-        runs.write_config(run_dir, cfg)
-    writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
-    if not cfg.resume:
-        writer.add_text("hyperparameters", _hparam_table(cfg))
-    title = f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{' +RT' if cfg.tweak else ''}"
-
-    bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.progress,
-               unit="step", dynamic_ncols=True, smoothing=0.05)
-    t0, s0 = time.perf_counter(), trainer.step
-    with _signals_as_flag() as stop:
-        while trainer.step < cfg.total_steps:
-            if stop_at is not None and trainer.step >= stop_at:
-                bar.close()
-                writer.close()
+    with runs.RunLock(run_dir):
+        if cfg.run.resume:
+            runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+            if (run_dir / runs.FINAL).exists():
+                print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
                 return run_dir
-            if stop:  # SIGTERM / SIGINT: checkpoint now, so that --resume loses nothing
-                path = trainer.save_checkpoint()
-                bar.close()
-                writer.close()
-                print(f"[rt] stopped by signal {stop[0]} at step {trainer.step}; checkpoint "
-                      f"{path}; continue with --resume", file=sys.stderr)
-                return run_dir
-            _train_step(trainer, cfg, run_dir, writer, bar, title, t0, s0)
-    bar.close()
+            if not (run_dir / runs.CHECKPOINT).exists():
+                raise runs.CheckpointError(f"--resume: no {runs.CHECKPOINT} in {run_dir}")
+            trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
+            runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
+        else:
+            runs.prepare_fresh(run_dir, cfg.run.overwrite)
+            runs.write_config(run_dir, cfg)
+        writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
+        if not cfg.run.resume:
+            writer.add_text("hyperparameters", _hparam_table(cfg))
+        title = f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{' +RT' if cfg.tweak else ''}"
 
-    final = final_evaluation(trainer)
-    runs.write_json(run_dir / runs.FINAL, final)
-    writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
-    writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
-    writer.close()
-    trainer.save_checkpoint()
+        bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.run.progress,
+                   unit="step", dynamic_ncols=True, smoothing=0.05)
+        t0, s0 = time.perf_counter(), trainer.step
+        with _signals_as_flag() as stop:
+            while trainer.step < cfg.total_steps:
+                if stop_at is not None and trainer.step >= stop_at:
+                    bar.close()
+                    writer.close()
+                    return run_dir
+                if stop:  # SIGTERM / SIGINT: checkpoint now, so that --resume loses nothing
+                    path = trainer.save_checkpoint()
+                    bar.close()
+                    writer.close()
+                    print(f"[rt] stopped by signal {stop[0]} at step {trainer.step}; checkpoint "
+                          f"{path}; continue with:\n  {cfg.command(run_dir, resume=True)}",
+                          file=sys.stderr)
+                    return run_dir
+                _train_step(trainer, cfg, run_dir, writer, bar, title, t0, s0)
+        bar.close()
+
+        final = final_evaluation(trainer)
+        trainer.save_checkpoint()
+        runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
+        writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
+        writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
+        writer.close()
     return run_dir
+
+
+def finished(run_dir: Path) -> bool:
+    """Whether the run in ``run_dir`` finished (its ``final.json`` exists)."""
+    return (Path(run_dir) / runs.FINAL).exists()
+
+
+def _check_spaces(env_id: str, env) -> None:
+    """``ValueError`` naming the space unless observations and actions are bounded-or-not
+    ``Box`` spaces with finite action bounds (what TD3 needs)."""
+    from gymnasium import spaces
+
+    if not isinstance(env.action_space, spaces.Box):
+        raise ValueError(f"env={env_id!r} has action space {env.action_space}: rt deep train "
+                         "needs a continuous Box action space (TD3)")
+    if not isinstance(env.observation_space, spaces.Box):
+        raise ValueError(f"env={env_id!r} has observation space {env.observation_space}: "
+                         "rt deep train needs a Box observation space")
 
 
 def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, title: str,
@@ -431,7 +501,7 @@ def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, 
     trainer.learn()
     trainer.step += 1
     bar.update(1)
-    if trainer.step % cfg.eval_every == 0 or trainer.step == cfg.total_steps:
+    if trainer.step % cfg.run.eval_every == 0 or trainer.step == cfg.total_steps:
         row = trainer.evaluate_now()
         runs.write_evals(run_dir, trainer.evals)
         runs.plot_learning_curve(run_dir, trainer.evals, title)
@@ -441,7 +511,7 @@ def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, 
                 writer.add_scalar(f"eval/{k}", v, trainer.step)
         writer.add_scalar("charts/steps_per_second", sps, trainer.step)
         bar.set_postfix(ret=f"{row['return_mean']:.1f}", best=f"{trainer.best:.1f}")
-    if trainer.step % cfg.checkpoint_every == 0:
+    if trainer.step % cfg.run.checkpoint_every == 0:
         trainer.save_checkpoint()
 
 
@@ -467,11 +537,11 @@ def final_evaluation(trainer: Trainer) -> dict:
     episodes (paper: "we re-evaluate (over 100 episodes) the policy believed to be best")."""
     cfg = trainer.cfg
     out: dict = {}
-    seeds = eval_seeds(cfg.seed, cfg.final_episodes, final=True)
-    if cfg.final_episodes == 0:
+    seeds = eval_seeds(cfg.seed, cfg.run.final_episodes, final=True)
+    if cfg.run.final_episodes == 0:
         return {"best": {"mean": math.nan}, "last": {"mean": math.nan}}
     best_state = runs.load(trainer.run_dir / runs.BEST)
-    best_actor = TD3Agent(trainer.obs_dim, trainer.act_dim, cfg.td3()).actor
+    best_actor = copy.deepcopy(trainer.agent.actor)
     best_actor.load_state_dict(best_state["actor"])
     for name, actor in (("best", best_actor), ("last", trainer.agent.actor)):
         ret = evaluate(actor, trainer.eval_env, trainer.scale, seeds)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -33,6 +33,7 @@ from torch import Tensor, nn
 from rt.deep.buffer import Segments
 
 __all__ = [
+    "TweakerConfig",
     "RewardTweaker",
     "RankingStats",
     "discounted_suffix_sums",
@@ -44,6 +45,57 @@ __all__ = [
     "ranking_diagnostics",
     "evaluate_on_segments",
 ]
+
+
+PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
+
+
+def _h(text: str, **kw) -> dict:
+    return {"help": text, **kw}
+
+
+@dataclass(frozen=True)
+class TweakerConfig:
+    """Options of the reward tweaker r~ and its ranking updates (paper Sec. 4, appendix).
+
+    On the command line of ``rt deep train`` each field has the prefix ``tweak``
+    (``--tweak-lr``); whether r~ is learned at all is ``--tweak``.
+    """
+
+    every: int = field(default=4, metadata=_h("env steps between tweaker updates"))
+    segments: int = field(default=256, metadata=_h("segments per tweaker update"))
+    max_len: int = field(default=100, metadata=_h("max states per segment (L)"))
+    pairs: int = field(default=4096, metadata=_h("ranking pairs per tweaker update"))
+    lr: float = field(default=3e-4, metadata=_h("tweaker Adam learning rate"))
+    hidden: tuple[int, ...] = field(default=(256, 256, 256), metadata=_h("tweaker widths"))
+    warmup: int = field(default=50_000, metadata=_h(
+        "env step from which r~(s_t) replaces r_t in the critic target"))
+    holdout_every: int = field(default=10, metadata=_h(
+        "every k-th episode is held out of the tweaker's training; its segments give the "
+        "held-out ranking diagnostics (0: no hold-out, diagnostics on training data)"))
+    precision: str = field(default="auto", metadata=_h(
+        "tweaker update arithmetic: auto (bf16 autocast where the CPU has AMX, else fp32), "
+        "fp32 (bit-identical to the reference update) or bf16 (forced)", choices=PRECISIONS))
+    compile: bool = field(default=False, metadata=_h(
+        "torch.compile the bf16 tweaker MLP (about 15 s cold, 4 s with a warm inductor cache; "
+        "no effect in fp32; see docs/benchmarks.md)"))
+
+    def __post_init__(self) -> None:
+        from rt.config import check_int, check_range
+
+        for name in ("every", "segments", "max_len", "pairs"):
+            check_int(f"tweak_{name}", getattr(self, name), 1)
+        for name in ("warmup", "holdout_every"):
+            check_int(f"tweak_{name}", getattr(self, name), 0)
+        check_range("tweak_lr", self.lr, 0.0, low_open=True)
+        if not isinstance(self.hidden, tuple):
+            raise ValueError(f"tweak_hidden={self.hidden!r}, expected a tuple of widths")
+        for h in self.hidden:
+            check_int("tweak_hidden", h, 1)
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"tweak_precision={self.precision!r}, expected one of {PRECISIONS}")
+        if not isinstance(self.compile, bool):
+            raise ValueError(f"tweak_compile={self.compile!r}, expected True or False")
 
 
 class RewardTweaker(nn.Module):

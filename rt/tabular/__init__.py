@@ -1,11 +1,10 @@
-"""Exact finite-horizon MDP toolkit for reward tweaking (never imports torch).
+"""Exact finite-horizon MDP toolkit for reward tweaking (never imports torch or gymnasium).
 
-Importing it registers the worlds as gymnasium environments (``rt/PuddleWorld-v0``,
-``rt/PuddleWorldAuthors-v0``, ``rt/Chain-v0``, ``rt/FourState-v0``; see
-:mod:`rt.tabular.envs`).
+The worlds of the paper are in :mod:`rt.tabular.worlds` (the registry ``WORLDS``); importing
+:mod:`rt.tabular.envs` registers them as gymnasium environments (``rt/PuddleWorld-v0``, ...),
+which ``import rt.tabular`` does not do, so that the exact core stays free of gymnasium.
 """
 
-from rt.tabular import envs as _envs  # noqa: F401  (registers the gymnasium ids)
 from rt.tabular.mdp import MDP, make_mdp
 from rt.tabular.solve import (
     Solution,

@@ -29,10 +29,20 @@ with cvxpy and HiGHS.  Closed forms (checked in ``tests/test_counterexample.py``
   ``t >= 1``.  The reward is recovered as ``r~ = u / gamma^t``.
 * each state of these trajectories is visited at one time only, so the stationary LP has
   the same margin as the time-dependent one.
+
+An independent check, on purpose
+--------------------------------
+:func:`proposition_margin` is a second, deliberately separate implementation of a max-margin
+LP: its own features (:func:`occupancy`), pairs (:func:`ranked_pairs`) and cvxpy model, sharing
+no code with :mod:`rt.tabular.maxmargin` (the general solver used by Algorithm 1).  That
+independence is what makes it the oracle for :func:`rt.tabular.maxmargin.max_margin` on these
+three trajectories (``tests/test_maxmargin.py``); its names (:class:`PropositionMargin`,
+:class:`PropositionLPFailure`) say which LP they belong to and do not shadow maxmargin's.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -51,13 +61,13 @@ Parametrization = Literal["r", "u"]
 RewardForm = Literal["time", "stationary"]
 
 
-class SolverFailure(RuntimeError):
-    """The LP solver returned a status other than the one the problem must have."""
+class PropositionLPFailure(RuntimeError):
+    """HiGHS returned a status other than the one the Proposition's LP must have."""
 
 
 @dataclass(frozen=True)
-class MarginResult:
-    """Solution of :func:`max_margin`.
+class PropositionMargin:
+    """Solution of :func:`proposition_margin`.
 
     Attributes
     ----------
@@ -153,15 +163,18 @@ def _lp_data(
     return D, dead, disc
 
 
-def max_margin(
+def proposition_margin(
     gamma: float,
     *,
     reward: RewardForm = "time",
     parametrization: Parametrization = "r",
     bound: float = 1.0,
     include_start: bool = True,
-) -> MarginResult:
+) -> PropositionMargin:
     """Solve the Proposition's max-margin LP (module docstring) with HiGHS.
+
+    An independent implementation (no code shared with :mod:`rt.tabular.maxmargin`, whose
+    oracle it is on these three trajectories).
 
     Parameters
     ----------
@@ -174,7 +187,7 @@ def max_margin(
 
     Raises
     ------
-    SolverFailure
+    PropositionLPFailure
         If HiGHS does not report ``optimal`` (the LP is always feasible and bounded).
     """
     if not (np.isfinite(bound) and bound > 0):
@@ -188,7 +201,7 @@ def max_margin(
     prob = cp.Problem(cp.Maximize(m), cons)
     prob.solve(solver=cp.HIGHS)
     if prob.status != cp.OPTIMAL:
-        raise SolverFailure(
+        raise PropositionLPFailure(
             f"HiGHS returned status {prob.status!r} for the max-margin LP at gamma = {gamma!r} "
             f"(reward={reward!r}, parametrization={parametrization!r}); expected 'optimal'"
         )
@@ -203,7 +216,7 @@ def max_margin(
         u = val.reshape(3, len(STATES))
         with np.errstate(divide="ignore", invalid="ignore"):
             r_tilde = np.where(disc[:, None] > 0, u / np.where(disc > 0, disc, 1.0)[:, None], 0.0)
-    return MarginResult(
+    return PropositionMargin(
         margin=float(m.value) + 0.0,  # no -0.0
         r_tilde=r_tilde,
         u=u,
@@ -230,7 +243,7 @@ def strict_order_feasible(
 
     Raises
     ------
-    SolverFailure
+    PropositionLPFailure
         For any other status.
     """
     D, dead, _ = _lp_data(gamma, reward, parametrization, include_start)
@@ -244,7 +257,7 @@ def strict_order_feasible(
         return True
     if prob.status == cp.INFEASIBLE:
         return False
-    raise SolverFailure(
+    raise PropositionLPFailure(
         f"HiGHS returned status {prob.status!r} for the strict-order feasibility LP at "
         f"gamma = {gamma!r}; expected 'optimal' or 'infeasible'"
     )
@@ -263,3 +276,23 @@ def closed_form_margin(
     if parametrization != "r":
         raise ValueError(f"parametrization = {parametrization!r}, expected 'r' or 'u'")
     return g**2 if include_start else g
+
+
+#: Former names, kept only while ``tests/test_maxmargin.py`` still calls
+#: ``counterexample.max_margin``: ``module.__getattr__`` resolves them with a
+#: ``DeprecationWarning`` (they are not in the module's namespace, so nothing shadows
+#: :mod:`rt.tabular.maxmargin`'s names).
+_RENAMED: dict[str, str] = {
+    "max_margin": "proposition_margin",
+    "MarginResult": "PropositionMargin",
+    "SolverFailure": "PropositionLPFailure",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _RENAMED:
+        new = _RENAMED[name]
+        warnings.warn(f"rt.tabular.counterexample.{name} is now {new}", DeprecationWarning,
+                      stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -66,7 +66,13 @@ from typing import Literal
 import numpy as np
 
 from rt.tabular.mdp import MDP
-from rt.tabular.solve import TIE_RTOL, as_stochastic, backward_induction
+from rt.tabular.solve import (
+    TIE_RTOL,
+    as_stochastic,
+    backward_induction,
+    tie_tolerance,
+    total_reward_range,
+)
 
 Over = Literal["mu", "all"]
 
@@ -82,6 +88,19 @@ IMAG_TOL = 1e-2
 MULT_RTOL = 1e-7
 #: Default largest horizon accepted by :func:`critical_discount`.
 MAX_T = 64
+#: Relative accuracy assumed for a located root when deciding that an action gap is
+#: certainly non-zero at a breakpoint.
+ROOT_ACCURACY = 1e-14
+EPS = float(np.finfo(float).eps)
+
+
+class CriticalPrecisionError(RuntimeError):
+    """:func:`critical_discount` cannot certify the result in float64 (message: what to do).
+
+    Raised when the action gaps at a test point are below their rounding-error bounds, i.e.
+    breakpoints lie closer together than float64 separates, or when a piece disagrees with
+    backward induction.  A ``RuntimeError``, so ``except RuntimeError`` keeps working.
+    """
 
 
 # ---------------------------------------------------------------------------- value objects
@@ -192,14 +211,20 @@ def value_polynomials(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndar
     if not np.issubdtype(pi.dtype, np.integer):
         raise ValueError(f"policy has dtype {pi.dtype}, expected integer actions (T, S) or (S,)")
     as_stochastic(mdp, pi)  # validates shape and range
-    pi = np.broadcast_to(pi, (mdp.T, mdp.S))
+    return _value_polynomials(mdp, np.broadcast_to(pi, (mdp.T, mdp.S)), mdp.R, mdp.R_T)
+
+
+def _value_polynomials(
+    mdp: MDP, pi: np.ndarray, R: np.ndarray, R_T: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`value_polynomials` for the (T, S) policy ``pi`` and rewards ``R``, ``R_T``."""
     T, S, A = mdp.T, mdp.S, mdp.A
     K = T + 1
     C_V = np.zeros((T + 1, S, K))
     C_Q = np.zeros((T, S, A, K))
-    C_V[T, :, 0] = mdp.R_T
+    C_V[T, :, 0] = R_T
     for t in range(T - 1, -1, -1):
-        C_Q[t, :, :, 0] = mdp.R[t]
+        C_Q[t, :, :, 0] = R[t]
         C_Q[t, :, :, 1:] = mdp.expect(C_V[t + 1][:, :-1])  # degree of V[t+1] is T - t - 1
         C_V[t] = np.take_along_axis(C_Q[t], pi[t][:, None, None], axis=1)[:, 0]
     return C_V, C_Q
@@ -307,6 +332,20 @@ class _Differences:
     inverse: np.ndarray  # (T, S, A) -> row index, -1 where D is identically zero
     owner: np.ndarray  # roots: owner row
     roots: np.ndarray  # roots: values in [0, 1]
+    err: np.ndarray  # (n, K) bounds on the coefficient errors of rows (rounding, COEF_RTOL)
+
+    def error_at(self, x: float) -> np.ndarray:
+        """(T, S, A) bound on ``|D(x) - D_float(x)|``: coefficient errors plus Horner's.
+
+        ``D(x)`` has a certain sign where ``|D_float(x)|`` exceeds it (0 where D == 0).
+        """
+        K = self.rows.shape[-1]
+        ax = abs(float(x))
+        row_err = _polyval(self.err, ax) + 2 * (K + 1) * EPS * _polyval(np.abs(self.rows), ax)
+        out = np.zeros(self.inverse.shape)
+        has = self.inverse >= 0
+        out[has] = row_err[self.inverse[has]]
+        return out
 
     def at(self, x: float) -> np.ndarray:
         """(T, S, A) values of ``D`` at ``x``."""
@@ -317,41 +356,54 @@ class _Differences:
 
     def tied_at(self, x: float) -> np.ndarray:
         """(T, S, A) bool: optimal actions at the breakpoint ``x`` (see module docstring)."""
-        Qx = _polyval(self.C_Q, x)
-        tol = TIE_RTOL * np.maximum(1.0, np.abs(Qx).max(axis=-1, keepdims=True))
+        tol = tie_tolerance(_polyval(self.C_Q, x))
         near_root = np.zeros(self.rows.shape[0], dtype=bool)
         near_root[self.owner[np.abs(self.roots - x) <= ROOT_CLUSTER]] = True
         has = self.inverse >= 0
         rooted = np.zeros(self.inverse.shape, dtype=bool)
         rooted[has] = near_root[self.inverse[has]]
-        return ~has | (rooted & (np.abs(self.at(x)) <= tol))
+        vals = np.abs(self.at(x))
+        # Certainly non-zero at x, even allowing x an error of ROOT_ACCURACY: not a tie.
+        slope = np.abs(self.slope_at(x))
+        nonzero = vals > 2 * self.error_at(x) + slope * ROOT_ACCURACY * max(1.0, abs(x))
+        return ~has | (rooted & (vals <= tol) & ~nonzero)
+
+    def slope_at(self, x: float) -> np.ndarray:
+        """(T, S, A) derivative ``D'(x)``."""
+        K = self.rows.shape[-1]
+        d_rows = self.rows[:, 1:] * np.arange(1, K)
+        vals = np.zeros(self.inverse.shape)
+        has = self.inverse >= 0
+        vals[has] = _polyval(d_rows, x)[self.inverse[has]]
+        return vals
 
 
 def _differences(mdp: MDP, policy: np.ndarray) -> _Differences:
     _, C_Q = value_polynomials(mdp, policy)
+    # The same recursion on |R| bounds the magnitudes summed into each coefficient, hence
+    # (standard summation bounds, rows of P summing to 1) its rounding error.
+    _, C_abs = _value_polynomials(mdp, np.broadcast_to(policy, (mdp.T, mdp.S)),
+                                  np.abs(mdp.R), np.abs(mdp.R_T))
     best = np.take_along_axis(C_Q, policy[:, :, None, None], axis=2)  # (T, S, 1, K)
+    best_abs = np.take_along_axis(C_abs, policy[:, :, None, None], axis=2)
     D = best - C_Q
+    K = D.shape[-1]
+    err = 4 * (K + 2) * EPS * (best_abs + C_abs)
     scale = np.maximum(1.0, np.abs(C_Q).max(axis=(2, 3), keepdims=True))
-    D = np.where(np.abs(D) <= COEF_RTOL * scale, 0.0, D)
-    flat = D.reshape(-1, D.shape[-1])
+    dropped = np.abs(D) <= COEF_RTOL * scale
+    err = err + np.where(dropped, np.abs(D), 0.0)
+    D = np.where(dropped, 0.0, D)
+    flat = D.reshape(-1, K)
     nonzero = np.any(flat != 0, axis=1)
     inverse = np.full(flat.shape[0], -1, dtype=np.int64)
     rows, inv = np.unique(flat[nonzero], axis=0, return_inverse=True)
-    inverse[nonzero] = inv.ravel()
+    inv = inv.ravel()
+    inverse[nonzero] = inv
+    row_err = np.zeros(rows.shape)
+    np.maximum.at(row_err, inv, err.reshape(-1, K)[nonzero])
     owner, roots = _real_roots(rows) if rows.size else (np.zeros(0, int), np.zeros(0))
     return _Differences(policy=policy, C_Q=C_Q, rows=rows, inverse=inverse.reshape(D.shape[:3]),
-                        owner=owner, roots=roots)
-
-
-# ---------------------------------------------------------------------------- goodness
-def _total_range(mdp: MDP, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(min, max) over policies restricted to ``allowed`` (T, S, A) of ``v_1^pi[0]``: (S,) each."""
-    lo = mdp.R_T.copy()
-    hi = mdp.R_T.copy()
-    for t in range(mdp.T - 1, -1, -1):
-        lo = np.where(allowed[t], mdp.R[t] + mdp.expect(lo), np.inf).min(axis=1)
-        hi = np.where(allowed[t], mdp.R[t] + mdp.expect(hi), -np.inf).max(axis=1)
-    return lo, hi
+                        owner=owner, roots=roots, err=row_err)
 
 
 # ---------------------------------------------------------------------------- main entry
@@ -415,7 +467,9 @@ def critical_discount(
     pieces = _merge_pieces(mdp, raw, v1, tol, over)
     good = _merge_intervals([p.interval for p in pieces if p.good])
     if not good or good[-1].hi != 1.0 or not good[-1].hi_closed:
-        raise RuntimeError("gamma = 1 is not good: numerical failure in critical_discount")
+        raise CriticalPrecisionError(
+            "gamma = 1 is not good: numerical failure in critical_discount; use a smaller T"
+        )
     return CriticalDiscount(
         gamma_crit=good[0].lo,
         gamma_crit_attained=good[0].lo_closed,
@@ -435,18 +489,33 @@ def _segment_policy(mdp: MDP, a: float, b: float) -> tuple[_Differences, float]:
     (numerically) a root or the solver's greedy policy (tie tolerance) is not exactly optimal.
     """
     m = 0.5 * (a + b)
+    uncertain = 0
     for _ in range(8):
-        diff = _differences(mdp, backward_induction(mdp, m).policy)
+        policy = backward_induction(mdp, m).policy
+        for _ in range(mdp.T + 1):  # exact policy improvement on the polynomial values at m
+            diff = _differences(mdp, policy)
+            vals, bound = diff.at(m), diff.error_at(m)
+            better = vals < -bound  # certainly better than pi's action at m
+            if not better.any():
+                break
+            policy = np.where(better.any(axis=-1), np.argmin(vals, axis=-1), policy)
         r = diff.roots[(diff.roots > a + ROOT_SNAP) & (diff.roots < b - ROOT_SNAP)]
-        Qm = _polyval(diff.C_Q, m)
-        noise = TIE_RTOL * np.maximum(1.0, np.abs(Qm).max(axis=-1, keepdims=True))
-        optimal = np.all(diff.at(m) >= -noise)  # no action better than pi's at m
-        if optimal and (r.size == 0 or np.abs(r - m).min() > 1e-6 * (b - a)):
+        # every non-identical action is certainly worse at m: pi is exactly optimal there
+        certain = bool(np.all((diff.inverse < 0) | (vals > bound)))
+        uncertain = int(np.sum((diff.inverse >= 0) & (np.abs(vals) <= bound)))
+        if certain and (r.size == 0 or np.abs(r - m).min() > 1e-6 * (b - a)):
             return diff, m
         pts = np.unique(np.concatenate([[a, b], r]))
         k = int(np.argmax(np.diff(pts)))
         m = 0.5 * (pts[k] + pts[k + 1])
-    raise RuntimeError(f"critical_discount: no stable gamma-optimal policy found in ({a}, {b})")
+    raise CriticalPrecisionError(
+        f"critical_discount: no gamma-optimal policy could be certified in ({a!r}, {b!r}) "
+        f"(T = {mdp.T}; {uncertain} action gaps at gamma = {m!r} are below their float64 "
+        "error bound): the gamma-optimal policy changes at breakpoints closer together than "
+        "float64 can separate. Use a smaller horizon T, or evaluate single discounts with "
+        "rt.tabular.solve.total_reward_range_of_gamma_optimal (its tie tolerance TIE_RTOL "
+        "counts such near-ties as ties)"
+    )
 
 
 def _verify(mdp: MDP, diff: _Differences, g: float) -> None:
@@ -456,9 +525,9 @@ def _verify(mdp: MDP, diff: _Differences, g: float) -> None:
     scale = max(1.0, float(np.abs(V).max()))
     err = float(np.abs(V - Vp).max())
     if err > 1e-8 * scale:
-        raise RuntimeError(
+        raise CriticalPrecisionError(
             f"critical_discount: polynomial values differ from backward induction by {err:.3g} "
-            f"at gamma = {g!r} (ill-conditioned roots; T = {mdp.T})"
+            f"at gamma = {g!r} (ill-conditioned roots; T = {mdp.T}); use a smaller horizon T"
         )
 
 
@@ -478,7 +547,7 @@ def _merge_pieces(
             merged.append((iv, mask))
     pieces = []
     for iv, mask in merged:
-        lo, hi = _total_range(mdp, mask)
+        lo, hi = total_reward_range(mdp, mask)
         good = (mdp.mu @ lo >= mdp.mu @ v1 - tol) if over == "mu" else bool(np.all(lo >= v1 - tol))
         pieces.append(Piece(interval=iv, optimal_actions=mask, policy=np.argmax(mask, axis=-1),
                             total_range=(float(mdp.mu @ lo), float(mdp.mu @ hi)),

@@ -1,17 +1,12 @@
 """Any finite-horizon :class:`~rt.tabular.mdp.MDP` as a gymnasium environment, and the paper's
 worlds registered under namespaced, versioned ids (paper, Sec. 3 and Sec. 5.1).
 
-Registered on ``import rt.tabular.envs`` (idempotent; also reachable without an import as
-``gymnasium.make("rt.tabular.envs:rt/PuddleWorld-v0")``):
-
-=============================  ===================================================
-id                             world (``gymnasium.make`` keyword arguments pass through)
-=============================  ===================================================
-``rt/PuddleWorld-v0``          :func:`~rt.tabular.worlds.puddle_world`, S = 64, A = 4
-``rt/PuddleWorldAuthors-v0``   :func:`~rt.tabular.worlds.puddle_world_authors`, S = 36, A = 4
-``rt/Chain-v0``                :func:`~rt.tabular.worlds.chain_mdp`, N = 10, T = 20, A = 2
-``rt/FourState-v0``            :func:`~rt.tabular.worlds.four_state_mdp`, S = 4, A = 2
-=============================  ===================================================
+Every world of the registry :data:`rt.tabular.worlds.WORLDS` is registered under its
+``World.env_id`` (e.g. ``rt/PuddleWorld-v0`` for ``puddle``; :data:`ENV_IDS`) when this module
+is imported (idempotent; ``import rt.tabular`` alone does not import gymnasium).  Without an
+import, the module-prefixed id imports it: ``gymnasium.make("rt.tabular.envs:rt/Chain-v0")``.
+The defaults are the world factories'; ``gymnasium.make`` keyword arguments override them by
+name (``gymnasium.make("rt/Chain-v0", N=5, slip=0.3)``).
 
 Observations are ``Discrete(S)`` state indices, actions ``Discrete(A)``.
 
@@ -47,15 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from rt.tabular.mdp import MDP
-from rt.tabular.worlds import (
-    GridSpec,
-    authors_puddle_grid,
-    chain_mdp,
-    four_state_mdp,
-    paper_puddle_grid,
-    puddle_world,
-    puddle_world_authors,
-)
+from rt.tabular.worlds import WORLDS, GridSpec, get_world
 
 
 class TabularMDPEnv(gym.Env[int, int]):
@@ -160,44 +147,23 @@ def _draw(cdf: np.ndarray, u: float) -> int:
 
 
 # ---------------------------------------------------------------------------------- registry
-def make_puddle_world_env(**kwargs: Any) -> TabularMDPEnv:
-    """``rt/PuddleWorld-v0``: :func:`~rt.tabular.worlds.puddle_world` (keyword arguments
-    pass through; ``grid`` defaults to :func:`~rt.tabular.worlds.paper_puddle_grid`)."""
-    grid = kwargs.pop("grid", None) or paper_puddle_grid()
-    return TabularMDPEnv(puddle_world(grid, **kwargs), grid=grid)
+def make_env(world: str, **kwargs: Any) -> TabularMDPEnv:
+    """The entry point of every id in :data:`ENV_IDS`: :data:`~rt.tabular.worlds.WORLDS`
+    ``[world]`` built with ``kwargs`` overriding its defaults (``gymnasium.make`` keyword
+    arguments pass through), with its grid for grid worlds."""
+    mdp, grid = get_world(world).build(**kwargs)
+    return TabularMDPEnv(mdp, grid=grid)
 
 
-def make_puddle_world_authors_env(**kwargs: Any) -> TabularMDPEnv:
-    """``rt/PuddleWorldAuthors-v0``: :func:`~rt.tabular.worlds.puddle_world_authors`."""
-    grid = kwargs.pop("grid", None) or authors_puddle_grid()
-    return TabularMDPEnv(puddle_world_authors(grid, **kwargs), grid=grid)
-
-
-def make_chain_env(N: int = 10, T: int = 20, **kwargs: Any) -> TabularMDPEnv:
-    """``rt/Chain-v0``: :func:`~rt.tabular.worlds.chain_mdp` with ``N = 10``, ``T = 20`` by
-    default."""
-    return TabularMDPEnv(chain_mdp(N, T, **kwargs))
-
-
-def make_four_state_env(**kwargs: Any) -> TabularMDPEnv:
-    """``rt/FourState-v0``: :func:`~rt.tabular.worlds.four_state_mdp`."""
-    return TabularMDPEnv(four_state_mdp(**kwargs))
-
-
-#: Registered ids and their entry points.
-ENV_IDS: dict[str, str] = {
-    "rt/PuddleWorld-v0": f"{__name__}:make_puddle_world_env",
-    "rt/PuddleWorldAuthors-v0": f"{__name__}:make_puddle_world_authors_env",
-    "rt/Chain-v0": f"{__name__}:make_chain_env",
-    "rt/FourState-v0": f"{__name__}:make_four_state_env",
-}
+#: Registered ids -> world names, one per entry of :data:`~rt.tabular.worlds.WORLDS`.
+ENV_IDS: dict[str, str] = {w.env_id: name for name, w in WORLDS.items()}
 
 
 def register_envs() -> None:
     """Register :data:`ENV_IDS` with gymnasium; ids already registered are left alone."""
-    for env_id, entry_point in ENV_IDS.items():
+    for env_id, world in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
+            gym.register(id=env_id, entry_point=f"{__name__}:make_env", kwargs={"world": world})
 
 
 register_envs()

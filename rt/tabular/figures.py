@@ -38,21 +38,15 @@ from rt.tabular.bounds import (
     simulation_bound,
     simulation_check,
 )
-from rt.tabular.counterexample import closed_form_margin
-from rt.tabular.counterexample import max_margin as proposition_margin
+from rt.tabular.counterexample import closed_form_margin, proposition_margin
 from rt.tabular.critical import critical_discount
 from rt.tabular.maxmargin import max_margin
 from rt.tabular.mdp import MDP
 from rt.tabular.solve import backward_induction, policy_value
-from rt.tabular.surrogate import kappa_pi_reward, kappa_pi_surrogate
+from rt.tabular.surrogate import gamma_optimal_policy, kappa_pi_reward, kappa_pi_surrogate
 from rt.tabular.trajectories import make_pairs, sample_trajectories
 from rt.tabular.tweak import TweakConfig, reward_tweaking
-from rt.tabular.worlds import (
-    chain_mdp,
-    four_state_mdp,
-    paper_puddle_grid,
-    puddle_world,
-)
+from rt.tabular.worlds import get_world, make_world
 
 #: File names written by :func:`write_figures`, in order.
 FIGURES: tuple[str, ...] = (
@@ -71,6 +65,9 @@ FIGURES: tuple[str, ...] = (
 KAPPA_GAMMAS: tuple[float, ...] = (1.0, 0.5, 0.0)
 #: Learned r~ needs gamma > 0 (the Proposition); the panels use 1, 0.5 and 0.3.
 LEARNED_GAMMAS: tuple[float, ...] = (1.0, 0.5, 0.3)
+#: The paper's alternative chain reward (Sec. 3, chain paragraph): 1 on reaching S_N, else 0
+#: (``make_world("chain", **SPARSE_CHAIN)``); the chain's own reward is -1 per step.
+SPARSE_CHAIN: dict[str, float] = {"step_reward": 0.0, "goal_reward": 1.0}
 #: Algorithm 1 settings used by the figures (5 episodes per iteration, stop at v_1^*).
 TWEAK_CONFIG = TweakConfig(n_iterations=60, trajectories_per_iteration=5, seed=0,
                            stop_when_optimal=True)
@@ -92,12 +89,12 @@ class Panel:
 # ----------------------------------------------------------------------------- puddle world
 def puddle_kappa_pi_panels(gammas: tuple[float, ...] = KAPPA_GAMMAS) -> list[Panel]:
     """Theorem 1's state-only r~ (T + 1, S) on the default puddle world for each gamma."""
-    mdp = puddle_world()
+    mdp = make_world("puddle")
     out = []
     for g in gammas:
         r, r_T = kappa_pi_reward(mdp, g, form="state")
         full = plot.full_reward(r, mdp.T, mdp.S, r_T)
-        pol = plot.gamma_optimal_policy(mdp, full, g) if g > 0 else None
+        pol = gamma_optimal_policy(mdp, full, g) if g > 0 else None
         total = policy_value(mdp, pol, 1.0) if pol is not None else float("nan")
         out.append(Panel(g, full, pol, total, "" if g > 0 else "all actions tie at gamma = 0"))
     return out
@@ -112,7 +109,7 @@ def puddle_maxmargin_panels(
     """One offline max-margin LP per gamma (u = gamma^t r~, |u| <= 1, HiGHS) on the same
     ``n_trajectories`` uniform-random-policy trajectories and ``max_pairs`` same-start pairs;
     unvisited (t, s) are fixed pessimistically at u = -1."""
-    mdp = puddle_world()
+    mdp = make_world("puddle")
     T, S, A = mdp.T, mdp.S, mdp.A
     rng = np.random.default_rng(seed)
     traj = sample_trajectories(mdp, np.full((T, S, A), 1.0 / A), n_trajectories, rng)
@@ -124,7 +121,7 @@ def puddle_maxmargin_panels(
         res = max_margin(traj, pairs, g, parametrization="u", fixed_mask=~visited,
                          fixed_values=np.full((T + 1, S), -1.0))
         full = res.r_tilde
-        pol = plot.gamma_optimal_policy(mdp, full, g)
+        pol = gamma_optimal_policy(mdp, full, g)
         out.append(Panel(g, full, pol, policy_value(mdp, pol, 1.0),
                          f"LP margin {res.margin:.3g} in u", ~visited))
     return out
@@ -132,14 +129,14 @@ def puddle_maxmargin_panels(
 
 def puddle_tweak_runs(gammas: tuple[float, ...], cfg: TweakConfig = TWEAK_CONFIG) -> dict:
     """``gamma -> TweakResult`` of Algorithm 1 on the default puddle world (stops at -6.5)."""
-    mdp = puddle_world()
+    mdp = make_world("puddle")
     v_star = backward_induction(mdp, 1.0).value(mdp)
     return {g: reward_tweaking(mdp, g, cfg, optimal_total=v_star) for g in gammas}
 
 
 def puddle_tweak_panels(runs: dict) -> list[Panel]:
     """Panels of Algorithm 1's r~ from :func:`puddle_tweak_runs`."""
-    mdp = puddle_world()
+    mdp = make_world("puddle")
     out = []
     for g, res in runs.items():
         n = res.log[-1].n_trajectories if res.log else 0
@@ -154,7 +151,7 @@ def puddle_total_reward_data(
     """Curves ``label -> (gammas, totals)`` of v_1^{pi_gamma} on the puddle world, gamma_crit
     and v_1^*.  Without tweaking and with Theorem 1's state-only r~ (exact); with Algorithm 1
     at the gammas of ``tweak_runs`` (if given)."""
-    mdp = puddle_world()
+    mdp = make_world("puddle")
     crit = critical_discount(mdp)
     # 1e-3: below ~1e-5 backward induction sees spurious ties (every action ties at 0)
     grid = np.unique(np.r_[np.linspace(0.0, 1.0, n_grid), 1e-3])
@@ -174,7 +171,7 @@ def puddle_total_reward_data(
 # ----------------------------------------------------------------------------- 4-state MDP
 def four_state_data(n_grid: int = 201) -> tuple[dict, float, float]:
     """(curves, gamma_crit, v_1^*) of the Sec. 3 4-state MDP, with and without Theorem 1."""
-    mdp = four_state_mdp()
+    mdp = make_world("four-state")
     crit = critical_discount(mdp)
     grid = np.linspace(0.0, 1.0, n_grid)
     curves = {
@@ -187,14 +184,6 @@ def four_state_data(n_grid: int = 201) -> tuple[dict, float, float]:
 
 
 # ----------------------------------------------------------------------------- chain
-def chain_world(N: int = 10, T: int = 12, sparse: bool = False) -> MDP:
-    """The chain of the figures: -1 per step until S_N ("reach S_N as fast as possible"), or
-    with ``sparse=True`` the paper's alternative reward (1 on reaching S_N, else 0)."""
-    if sparse:
-        return chain_mdp(N, T, step_reward=0.0, goal_reward=1.0)
-    return chain_mdp(N, T)
-
-
 def chain_surrogate_forward(mdp: MDP, gamma: float) -> np.ndarray:
     """(T + 1, S) Theorem 1's state-action r~ of the *forward* action (row T: r~_T)."""
     r, r_T = kappa_pi_reward(mdp, gamma, form="state_action")
@@ -217,8 +206,8 @@ def chain_tradeoff_data(
       learn as gamma falls: the margin shrinks with gamma);
     * ``horizon``: the effective planning horizon ``1 / (1 - gamma)`` (inf at 1).
     """
-    sparse = chain_world(N, T, sparse=True)
-    dense = chain_world(N, T)
+    sparse = make_world("chain", N=N, T=T, **SPARSE_CHAIN)
+    dense = make_world("chain", N=N, T=T)
     rng = np.random.default_rng(seed)
     traj = sample_trajectories(dense, np.full((T, dense.S, dense.A), 0.5), n_trajectories, rng)
     pairs = make_pairs(traj, max_pairs=max_pairs, rng=rng)
@@ -255,7 +244,7 @@ def simulation_data(
     bound :func:`~rt.tabular.bounds.simulation_bound` and the paper's formula with R~max =
     span.  World: the -1-per-step chain with slip 0.2 (so every row has two next states).
     """
-    mdp = chain_mdp(N, T, slip=0.2)
+    mdp = make_world("chain", N=N, T=T, slip=0.2)
     sur = kappa_pi_surrogate(mdp, gamma, form="state_action")
     pi = backward_induction(sur, gamma).policy
     span = reward_scale(sur.R, sur.R_T, "span")
@@ -285,7 +274,7 @@ def _panel_titles(panels: list[Panel], what: str) -> list[str]:
 def puddle_heatmap_figure(panels: list[Panel], what: str, suptitle: str,
                           scale: str = "linear") -> plt.Figure:
     """Three-panel heatmap figure of :class:`Panel` s on the default puddle world."""
-    mdp, grid = puddle_world(), paper_puddle_grid()
+    mdp, grid = get_world("puddle").build()
     return plot.plot_surrogate_panels(
         grid, mdp, [(p.gamma, p.r_full) for p in panels],
         policies=[p.policy for p in panels], titles=_panel_titles(panels, what),
@@ -333,15 +322,17 @@ def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
     curves, gc, v_star = four_state_data()
     fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
     plot.plot_total_reward_vs_gamma(curves, gamma_crit=gc, v_star=v_star, ax=ax,
-                                    title="4-state MDP (r_a = 0.5, r_b = 0, r_c = 2)")
+                                    title="4-state MDP ({})".format(", ".join(
+                                        f"{k} = {v:g}"
+                                        for k, v in get_world("four-state").defaults.items())))
     save(fig, FIGURES[4])
 
-    chain = chain_world()
+    chain = make_world("chain")
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2), layout="constrained")
     for ax, g in zip(axes[:3], KAPPA_GAMMAS, strict=True):
         plot.plot_chain_surrogate(chain_surrogate_forward(chain, g), gamma=g, ax=ax,
                                   title=f"Theorem 1 r~(s, t, fwd), gamma = {g:g}")
-    sparse = chain_world(sparse=True)
+    sparse = make_world("chain", **SPARSE_CHAIN)
     plot.plot_chain_surrogate(chain_surrogate_forward(sparse, 1.0), ax=axes[3],
                               title="sparse r: 1 on reaching S_N\n(a solution for gamma in (0, 1))")
     fig.suptitle(f"Chain (N = {chain.S}, T = {chain.T}, -1 per step until S_N): Theorem 1 r~ "

@@ -46,6 +46,10 @@ loss has no minimizer; the direction ``w / ||w||`` tends to the L2 max-margin di
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -56,7 +60,7 @@ import scipy.optimize
 import scipy.sparse as sp
 from scipy.special import expit
 
-from rt.tabular.mdp import check_gamma
+from rt.tabular.mdp import _finite_or_raise, check_finite, check_gamma, real_array
 from rt.tabular.trajectories import Pairs, Trajectories, discounted_utility, pair_differences
 
 Norm = Literal["linf", "l2", "l2_qp"]
@@ -71,6 +75,45 @@ MARGIN_TOL = 1e-9
 
 class MaxMarginError(RuntimeError):
     """The solver did not return an optimal solution (status and solver in the message)."""
+
+
+_HIGHS_QUIET = False
+
+
+def quiet_highs() -> None:
+    """Keep HiGHS's banner off stdout (call before the first HiGHS solve; idempotent).
+
+    highspy prints "Running HiGHS ... Copyright ..." on the first ``highspy.Highs()`` of a
+    process, before cvxpy can pass ``output_flag`` / ``log_to_console`` (cvxpy PR #2714 fixed
+    the order, but the banner moved to the constructor).  This constructs that first instance
+    with file descriptor 1 pointed at ``os.devnull``; later instances print nothing, and
+    cvxpy's ``verbose=False`` silences the solve log itself.
+    """
+    global _HIGHS_QUIET
+    if _HIGHS_QUIET:
+        return
+    _HIGHS_QUIET = True
+    try:
+        import highspy
+    except ImportError:  # pragma: no cover - highspy is a dependency
+        return
+    try:
+        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
+    except (AttributeError, OSError, ValueError):
+        fd = 1
+    with contextlib.suppress(OSError, ValueError):
+        sys.stdout.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        highspy.Highs()
+        with contextlib.suppress(OSError, AttributeError, TypeError):
+            ctypes.CDLL(None).fflush(None)  # C stdio buffers go to devnull, not later to fd
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
 
 
 def resolve_parametrization(param: Parametrization, gamma: float, time_dependent: bool) -> str:
@@ -106,6 +149,29 @@ def r_to_u(r: np.ndarray, gamma: float) -> np.ndarray:
     """``u(s, t) = gamma^t r~(s, t)`` for r~ (T + 1, S)."""
     g = check_gamma(gamma)
     return r * (g ** np.arange(r.shape[0], dtype=float))[:, None]
+
+
+def _real_sparse(name: str, x: sp.csr_array | np.ndarray) -> sp.csr_array:
+    """``x`` as a float CSR array with finite entries (``ValueError`` naming ``name``)."""
+    if sp.issparse(x):
+        if np.issubdtype(x.dtype, np.complexfloating):
+            raise ValueError(f"{name} has complex dtype {x.dtype}, expected real numbers")
+        out = sp.csr_array(x, dtype=float)
+    else:
+        arr = real_array(name, x)
+        if arr.ndim != 2:
+            raise ValueError(f"{name} has shape {arr.shape}, expected a 2-d (P, d) matrix")
+        out = sp.csr_array(arr)
+    out.sum_duplicates()
+    bad = ~np.isfinite(out.data)
+    if bad.any():
+        k = int(np.argmax(bad))
+        row = int(np.searchsorted(out.indptr, k, side="right") - 1)
+        raise ValueError(
+            f"{name}[{row}, {int(out.indices[k])}] is {float(out.data[k])!r}, "
+            "expected a finite number"
+        )
+    return out
 
 
 # ---------------------------------------------------------------------------------- design
@@ -242,7 +308,7 @@ def solve_max_margin(
     where ``info`` has the keys of :class:`MarginResult` except ``w``, ``gamma`` and
     ``parametrization``.  See the module docstring for statuses.
     """
-    D = sp.csr_array(D, dtype=float)
+    D = _real_sparse("D", D)
     P, d = D.shape
     if P == 0:
         raise ValueError("D has 0 rows, expected at least one strictly ranked pair")
@@ -255,15 +321,16 @@ def solve_max_margin(
         raise ValueError(
             f"solver = {solver!r} is not installed; installed: {cp.installed_solvers()}"
         )
-    E = sp.csr_array((0, d)) if E is None else sp.csr_array(E, dtype=float)
+    E = sp.csr_array((0, d)) if E is None else _real_sparse("E", E)
     if E.shape[1] != d:
         raise ValueError(f"E has {E.shape[1]} columns, expected d = {d}")
     mask = np.zeros(d, dtype=bool) if fixed_mask is None else np.asarray(fixed_mask, bool).ravel()
     if mask.shape != (d,):
         raise ValueError(f"fixed_mask has {mask.size} entries, expected d = {d}")
-    vals = np.zeros(d) if fixed_values is None else np.asarray(fixed_values, float).ravel()
+    vals = np.zeros(d) if fixed_values is None else real_array("fixed_values", fixed_values).ravel()
     if vals.shape != (d,):
         raise ValueError(f"fixed_values has {vals.size} entries, expected d = {d}")
+    _finite_or_raise("fixed_values", vals)
     if norm == "l2_qp" and mask.any():
         raise ValueError("norm = 'l2_qp' does not support fixed entries (use 'l2')")
     free = np.flatnonzero(~mask)
@@ -288,6 +355,8 @@ def solve_max_margin(
         if Ef.shape[0]:
             cons.append(Ef @ x + c_E == 0)
         prob = cp.Problem(cp.Maximize(t), cons)
+    if solver == "HIGHS":
+        quiet_highs()
     t0 = time.perf_counter()
     try:
         prob.solve(solver=solver, **(solver_options or {}))
@@ -480,17 +549,24 @@ def solve_logistic(
     Returns ``(w (d,), info)`` with the keys of :class:`LogisticResult` except ``w``, ``gamma``
     and ``parametrization``.
     """
-    D = sp.csr_array(D, dtype=float)
+    D = _real_sparse("D", D)
     P, d = D.shape
     if P == 0:
         raise ValueError("D has 0 rows, expected at least one strictly ranked pair")
     if isinstance(maxiter, bool) or not isinstance(maxiter, (int, np.integer)) or maxiter < 1:
         raise ValueError(f"maxiter = {maxiter!r}, expected an integer >= 1")
-    if not (l2 >= 0):
-        raise ValueError(f"l2 = {l2!r}, expected a number >= 0")
-    x0 = np.zeros(d) if w0 is None else np.asarray(w0, dtype=float).ravel()
+    if not (check_finite("l2", l2) >= 0):
+        raise ValueError(f"l2 = {l2!r}, expected a finite number >= 0")
+    if not (check_finite("gtol", gtol) >= 0):
+        raise ValueError(f"gtol = {gtol!r}, expected a finite number >= 0")
+    x0 = np.zeros(d) if w0 is None else real_array("w0", w0).ravel()
     if x0.shape != (d,):
         raise ValueError(f"w0 has {x0.size} entries, expected d = {d}")
+    _finite_or_raise("w0", x0)
+    c_arr = real_array("c", c)
+    if c_arr.shape not in ((), (P,)):
+        raise ValueError(f"c has shape {c_arr.shape}, expected a scalar or (P,) = {(P,)}")
+    _finite_or_raise("c", np.atleast_1d(c_arr))
 
     def fun(w: np.ndarray) -> tuple[float, np.ndarray]:
         f, g = logistic_loss(w, D, c)

@@ -42,6 +42,8 @@ RewardKind = Literal["auto", "state", "state_action", "time_state", "time_state_
 
 #: Tolerance on row sums of ``P`` and on ``mu`` summing to one.
 PROB_ATOL = 1e-8
+#: Largest value bound (:meth:`MDP.value_bound`) accepted by the solvers.
+VALUE_LIMIT = float(np.finfo(float).max) / 4
 
 
 def _finite_or_raise(name: str, x: np.ndarray) -> None:
@@ -53,8 +55,26 @@ def _finite_or_raise(name: str, x: np.ndarray) -> None:
         )
 
 
+def real_array(name: str, x: object) -> np.ndarray:
+    """``np.asarray(x, dtype=float)``, raising ``ValueError`` naming ``name`` for complex input.
+
+    numpy would silently drop the imaginary part (with only a ``ComplexWarning``).
+    """
+    arr = np.asarray(x)
+    if np.iscomplexobj(arr):
+        raise ValueError(f"{name} has complex dtype {arr.dtype}, expected real numbers")
+    try:
+        return np.asarray(arr, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} has dtype {arr.dtype} and cannot be read as real numbers"
+        ) from None
+
+
 def check_finite(name: str, value: float) -> float:
     """Return ``float(value)`` or raise ``ValueError`` naming ``name`` if it is not finite."""
+    if isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
+        raise ValueError(f"{name} = {value!r}, expected a finite real number")
     v = float(value)
     if not np.isfinite(v):
         raise ValueError(f"{name} = {value!r}, expected a finite number")
@@ -62,7 +82,12 @@ def check_finite(name: str, value: float) -> float:
 
 
 def check_gamma(gamma: float, name: str = "gamma") -> float:
-    """Return ``float(gamma)`` or raise ``ValueError`` if it is not a number in [0, 1]."""
+    """Return ``float(gamma)`` or raise ``ValueError`` if it is not a number in [0, 1].
+
+    Booleans are rejected (``gamma=True`` is almost certainly a mistake, not ``1.0``).
+    """
+    if isinstance(gamma, (bool, np.bool_)):
+        raise ValueError(f"{name} = {gamma!r} is a bool, expected a number in [0, 1]")
     try:
         g = float(gamma)
     except (TypeError, ValueError):
@@ -72,6 +97,23 @@ def check_gamma(gamma: float, name: str = "gamma") -> float:
     if not (0.0 <= g <= 1.0):  # also rejects NaN
         raise ValueError(f"{name} = {gamma!r}, expected a value in [0, 1]")
     return g
+
+
+def _check_atol(atol: object) -> float:
+    """``atol`` as a float, raising ``ValueError`` unless it is a finite number >= 0."""
+    try:
+        tol = check_finite("atol", atol)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"atol = {atol!r}, expected a finite number >= 0") from None
+    if tol < 0:
+        raise ValueError(f"atol = {atol!r}, expected a finite number >= 0")
+    return tol
+
+
+def _fmt_sum(x: float) -> str:
+    """A probability sum for an error message: 6 digits, or all of them if that reads as 1."""
+    short = f"{x:.6g}"
+    return repr(float(x)) if short == "1" else short
 
 
 def _check_horizon(T: object) -> int:
@@ -96,15 +138,19 @@ def _check_dense_P(P: np.ndarray, atol: float) -> np.ndarray:
     off = np.abs(sums - 1.0) > atol
     if off.any():
         s, a = (int(i) for i in np.argwhere(off)[0])
-        raise ValueError(f"P[s={s}, a={a}] sums to {sums[s, a]:.6g}, expected 1")
+        raise ValueError(f"P[s={s}, a={a}] sums to {_fmt_sum(sums[s, a])}, expected 1")
     return P
 
 
 def _check_sparse_P(P: sp.sparray | sp.spmatrix, A: int, atol: float) -> sp.csr_array:
+    if np.issubdtype(P.dtype, np.complexfloating):
+        raise ValueError(f"P has complex dtype {P.dtype}, expected real numbers")
     P = sp.csr_array(P, dtype=float)
     rows, S = P.shape
-    if A < 1 or rows != S * A:
-        raise ValueError(f"sparse P has shape {P.shape}, expected (S * A, S) with A = {A}")
+    if A < 1 or S < 1 or rows != S * A:
+        raise ValueError(
+            f"sparse P has shape {P.shape}, expected (S * A, S) with S >= 1 and A = {A} >= 1"
+        )
     P.sum_duplicates()
     if not np.all(np.isfinite(P.data)):
         k = int(np.argmax(~np.isfinite(P.data)))
@@ -124,7 +170,9 @@ def _check_sparse_P(P: sp.sparray | sp.spmatrix, A: int, atol: float) -> sp.csr_
     off = np.abs(sums - 1.0) > atol
     if off.any():
         row = int(np.argmax(off))
-        raise ValueError(f"P[s={row // A}, a={row % A}] sums to {sums[row]:.6g}, expected 1")
+        raise ValueError(
+            f"P[s={row // A}, a={row % A}] sums to {_fmt_sum(sums[row])}, expected 1"
+        )
     return P
 
 
@@ -141,7 +189,7 @@ def canonical_reward(
     See the module docstring for the accepted kinds.  Raises ``ValueError`` naming the field
     for a wrong shape, an ambiguous shape (pass ``reward_kind``) or a non-finite entry.
     """
-    r = np.array(r, dtype=float)  # a private copy: R may be a read-only broadcast view of it
+    r = np.array(real_array("r", r))  # a private copy: R may be a read-only broadcast view of it
     kind = reward_kind
     if kind == "auto":
         candidates = []
@@ -188,7 +236,7 @@ def canonical_reward(
     else:
         R = r.copy()
     if r_terminal is not None:
-        R_T = np.asarray(r_terminal, dtype=float)
+        R_T = real_array("r_terminal", r_terminal)
         if R_T.shape != (S,):
             raise ValueError(f"r_terminal has shape {R_T.shape}, expected (S,) = {(S,)}")
         _finite_or_raise("r_terminal", R_T)
@@ -253,7 +301,7 @@ class MDP:
         r_terminal : (S,) terminal reward overriding the one implied by ``r``.
         reward_kind : how to read ``r`` when its shape is ambiguous.
         n_actions : number of actions, required for a sparse ``P``.
-        atol : tolerance on probability sums.
+        atol : tolerance on probability sums, a finite number >= 0.
 
         Raises
         ------
@@ -261,13 +309,14 @@ class MDP:
             Naming the field, the index and the value of the first malformed entry.
         """
         T = _check_horizon(T)
+        atol = _check_atol(atol)
         if sp.issparse(P):
             if n_actions is None:
                 raise ValueError("n_actions is None, expected the number of actions for a sparse P")
             Pc: np.ndarray | sp.csr_array = _check_sparse_P(P, int(n_actions), atol)
             S, A = Pc.shape[1], int(n_actions)
         else:
-            Pd = np.asarray(P, dtype=float)
+            Pd = real_array("P", P)
             Pc = _check_dense_P(Pd, atol).copy()
             S, A = Pd.shape[0], Pd.shape[1]
             if n_actions is not None and n_actions != A:
@@ -276,7 +325,7 @@ class MDP:
         if mu is None:
             mu_arr = np.full(S, 1.0 / S)
         else:
-            mu_arr = np.asarray(mu, dtype=float)
+            mu_arr = real_array("mu", mu)
             if mu_arr.shape != (S,):
                 raise ValueError(f"mu has shape {mu_arr.shape}, expected (S,) = {(S,)}")
             _finite_or_raise("mu", mu_arr)
@@ -284,7 +333,7 @@ class MDP:
                 s = int(np.argmax(mu_arr < 0))
                 raise ValueError(f"mu[s={s}] = {float(mu_arr[s])!r}, expected a probability >= 0")
             if abs(mu_arr.sum() - 1.0) > atol:
-                raise ValueError(f"mu sums to {mu_arr.sum():.6g}, expected 1")
+                raise ValueError(f"mu sums to {_fmt_sum(mu_arr.sum())}, expected 1")
             mu_arr = mu_arr.copy()
         if terminal is None:
             term = np.zeros(S, dtype=bool)
@@ -348,6 +397,79 @@ class MDP:
     def is_sparse(self) -> bool:
         """Whether ``P`` is stored as a scipy sparse (S * A, S) matrix."""
         return sp.issparse(self.P)
+
+    # ------------------------------------------------------------------ checks
+    def value_bound(self, gamma: float = 1.0) -> float:
+        """Upper bound on ``|v_gamma^pi|`` over all policies, states and steps.
+
+        ``sum_{t<T} gamma^t max|R[t]| + gamma^T max|R_T|`` (``inf`` when it overflows
+        float64); every value and action value of backward induction is at most this.
+        """
+        g = check_gamma(gamma)
+        with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+            disc = g ** np.arange(self.T + 1, dtype=float)
+            bound = float(disc[:-1] @ self._reward_scale) + disc[-1] * self._terminal_scale
+        return bound if np.isfinite(bound) else float("inf")
+
+    def check_value_range(self, gamma: float = 1.0) -> None:
+        """Raise ``ValueError`` if the gamma-discounted values may overflow float64.
+
+        Values are bounded by :meth:`value_bound`; it must stay below
+        :data:`VALUE_LIMIT` (a quarter of the largest float, leaving room for the sums of
+        backward induction and its tie tolerance).
+        """
+        bound = self.value_bound(gamma)
+        if not bound <= VALUE_LIMIT:
+            raise ValueError(
+                f"values overflow float64: |r| * T = {float(self._reward_scale.max()):.3g} * "
+                f"{self.T} (+ |r_T| = {self._terminal_scale:.3g}) bounds |V| by {bound:.3g} at "
+                f"gamma = {float(gamma)!r}, expected <= {VALUE_LIMIT:.3g}; rescale the rewards"
+            )
+
+    @cached_property
+    def _reward_scale(self) -> np.ndarray:
+        """(T,) ``max_{s, a} |R[t, s, a]|`` (cached; no (T, S, A) temporary)."""
+        R = self.R
+        if R.strides[0] == 0:  # time-independent broadcast view
+            return np.full(self.T, float(np.abs(R[0]).max()))
+        return np.maximum(R.max(axis=(1, 2)), -R.min(axis=(1, 2)))
+
+    @cached_property
+    def _terminal_scale(self) -> float:
+        return float(np.abs(self.R_T).max())
+
+    def mismatch(
+        self, other: MDP, fields: tuple[str, ...] = ("T", "S", "A", "P", "mu")
+    ) -> list[str]:
+        """The ``fields`` in which ``other`` differs from this MDP, each with a description.
+
+        Compares ``T``, ``S``, ``A`` by value and the arrays ``P``, ``mu``, ``R``, ``R_T``,
+        ``terminal`` by exact equality (shared arrays are equal without a scan).  An empty
+        list means equal in every field asked for.
+        """
+        out: list[str] = []
+        for name in fields:
+            if name in ("T", "S", "A"):
+                a, b = getattr(self, name), getattr(other, name)
+                if a != b:
+                    out.append(f"{name} = {b} (expected {a})")
+                continue
+            if out and name in ("P", "mu", "R", "R_T", "terminal") and any(
+                d.split(" ")[0] in ("S", "A", "T") for d in out
+            ):
+                continue  # shapes already differ
+            x, y = getattr(self, name), getattr(other, name)
+            if x is y:
+                continue
+            if sp.issparse(x) and sp.issparse(y):
+                equal = x.shape == y.shape and (sp.csr_array(x) != sp.csr_array(y)).nnz == 0
+            elif name == "P" and (sp.issparse(x) or sp.issparse(y)):  # mixed storage
+                equal = np.array_equal(self.dense_P(), other.dense_P())
+            else:
+                equal = np.array_equal(np.asarray(x), np.asarray(y))
+            if not equal:
+                out.append(f"{name} differs")
+        return out
 
     # ------------------------------------------------------------------ operations
     def expect(self, v: np.ndarray) -> np.ndarray:

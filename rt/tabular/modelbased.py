@@ -31,7 +31,13 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
-from rt.tabular.maxmargin import MaxMarginError, r_to_u, resolve_parametrization, u_to_r
+from rt.tabular.maxmargin import (
+    MaxMarginError,
+    quiet_highs,
+    r_to_u,
+    resolve_parametrization,
+    u_to_r,
+)
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import backward_induction, optimal_action_mask
 
@@ -179,6 +185,8 @@ def max_gap_reward(
     if opt.all():  # every action is total-optimal everywhere: no gap to maximize
         cons.append(m == 0)
     prob = cp.Problem(cp.Maximize(m), cons)
+    if str(solver).upper() == "HIGHS":
+        quiet_highs()
     t0 = time.perf_counter()
     try:
         prob.solve(solver=solver)

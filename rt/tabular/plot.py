@@ -23,7 +23,8 @@ move into a wall keeps the agent in ``s``; ties go to the smallest action index,
 :func:`rt.tabular.solve.greedy`).  This is the gamma -> 0+ limit of the r~-optimal policy; for
 the Theorem 1 state-only surrogate at gamma = 0, ``r~_t = v*_t`` and the arrows are a
 total-optimal policy.  Optionally a second set of arrows shows a given policy (e.g. the
-gamma-optimal policy for ``r~``, :func:`gamma_optimal_policy`) at the same time index.
+gamma-optimal policy for ``r~``, :func:`rt.tabular.surrogate.gamma_optimal_policy`) at the
+same time index.
 Goal (terminal) cells have no arrows.
 
 Total reward against gamma (:func:`total_reward_curve`, :func:`plot_total_reward_vs_gamma`)
@@ -131,12 +132,6 @@ def myopic_actions(mdp: MDP, r_full: np.ndarray, t: np.ndarray) -> np.ndarray:
     return greedy(q)
 
 
-def gamma_optimal_policy(mdp: MDP, r_full: np.ndarray, gamma: float) -> np.ndarray:
-    """(T, S) gamma-optimal policy for the time-state reward ``r_full`` (T + 1, S) on ``mdp``."""
-    sur = mdp.with_reward(r_full, reward_kind="time_state")
-    return backward_induction(sur, gamma).policy
-
-
 def grid_arrows(grid: GridSpec, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(U, V) (S,) each: the move ``GRID_MOVES[a]`` of every state, 0 on goal cells."""
     a = np.asarray(actions, dtype=np.int64)
@@ -192,7 +187,7 @@ def plot_surrogate_heatmap(
     r_tilde : (T + 1, S), or (T, S) with ``r_tilde_T`` (S,): a time-state surrogate reward.
     gamma : the discount the surrogate was built for (shown in the title).
     policy : optional (T, S) policy drawn as a second set of arrows at ``t = d(s)`` (e.g.
-        :func:`gamma_optimal_policy`).
+        :func:`rt.tabular.surrogate.gamma_optimal_policy`).
     ax, title, colorbar, legend : figure options; ``annotate`` writes the value in each cell.
     hide : optional (T + 1, S) bool, entries not to colour (e.g. ``(t, s)`` never visited by
         the data a learned r~ was fitted on); shown grey (masked in the image).

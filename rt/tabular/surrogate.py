@@ -5,6 +5,9 @@
 * :func:`inverse_discount_reward` / :func:`inverse_discount_surrogate` -- Theorem 2,
   ``r~(s, t) = r(s) / gamma^t``.
 * :func:`scale_reward` -- the (appendix) non-uniqueness Lemma: ``alpha r~`` for ``alpha > 0``.
+* :func:`gamma_optimal_policy` -- the policy ``pi~_gamma`` of an agent that plans with a
+  time-state surrogate ``r~`` (T + 1, S) and discount gamma (the planning step of Algorithm 1,
+  and the arrows of the figures).
 
 Conventions are those of :mod:`rt.tabular.mdp`: the gamma-discounted objective is
 ``sum_{t<T} gamma^t R[t, s_t, a_t] + gamma^T R_T[s_T]``; ``v*_t`` (T + 1, S) is the optimal value
@@ -161,3 +164,16 @@ def scale_reward(mdp: MDP, alpha: float) -> MDP:
     if not (np.isfinite(a) and a > 0):
         raise ValueError(f"alpha = {alpha!r}, expected a finite number > 0")
     return mdp.with_reward(a * mdp.R, r_terminal=a * mdp.R_T, reward_kind="time_state_action")
+
+
+def gamma_optimal_policy(mdp: MDP, r_tilde: np.ndarray, gamma: float) -> np.ndarray:
+    """(T, S) the gamma-optimal policy ``pi~_gamma`` of ``mdp``'s dynamics for the time-state
+    surrogate reward ``r_tilde`` (T + 1, S), row ``T`` the terminal reward ``r~_T``.
+
+    This is the policy of "an agent maximizing r~ in the gamma-discounted setting" (Sec. 3),
+    the planning step of Algorithm 1 (``pi <- argmax`` of the r~-value with discount gamma),
+    computed exactly by backward induction with its greedy tie rule (smallest action index).
+    Its true total reward is ``policy_value(mdp, pi, 1.0)``.
+    """
+    sur = mdp.with_reward(r_tilde, reward_kind="time_state")
+    return backward_induction(sur, gamma).policy

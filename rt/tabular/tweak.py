@@ -5,7 +5,7 @@ Loop (:func:`reward_tweaking`), one iteration::
     play trajectories with the behaviour policy (epsilon-greedy, seeded)  -> buffer B
     pairs  <- same-start ranked sub-trajectory pairs of B (best-versus-rest by default)
     u      <- max-margin LP over the pairs (or the logistic loss), r~ = u / gamma^t
-    pi     <- backward_induction(mdp.with_reward(r~), gamma)        (exact, discount gamma)
+    pi     <- gamma_optimal_policy(mdp, r~, gamma)     (backward induction, exact)
     cutting planes: roll pi out; while its trajectory is worse than the best one in B with
         the same start, add it to B (with the pair (best, found)), refit and re-plan
 
@@ -33,8 +33,6 @@ LP margin, the number of pairs and of cuts.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
-
 import numpy as np
 
 from rt.tabular.maxmargin import (
@@ -46,6 +44,7 @@ from rt.tabular.maxmargin import (
 )
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import backward_induction, policy_value
+from rt.tabular.surrogate import gamma_optimal_policy
 from rt.tabular.trajectories import (
     Pairs,
     Trajectories,
@@ -59,7 +58,8 @@ RETURN_ATOL = 1e-9
 
 @dataclass(frozen=True)
 class TweakConfig:
-    """Settings of :func:`reward_tweaking`.
+    """Settings of :func:`reward_tweaking` (Algorithm 1), the same words and defaults as
+    ``rt tabular tweak`` (whose ``Config`` nests this one: ``--n-iterations``, ``--epsilon``, ...).
 
     Attributes
     ----------
@@ -78,23 +78,45 @@ class TweakConfig:
     n_holdout : held-out trajectories (uniform random policy) for the ranking accuracy.
     seed : seed of every random choice.
     stop_when_optimal : stop once the greedy policy's true total reaches ``optimal_total``
-        (only used when given to :func:`reward_tweaking`; for reporting sample counts).
+        (only when ``optimal_total`` is given to :func:`reward_tweaking`, which uses it for
+        nothing else: for reporting sample counts).
     """
 
-    n_iterations: int = 60
-    trajectories_per_iteration: int = 1
-    epsilon: float = 0.1
-    explore: Literal["optimistic", "pessimistic"] = "optimistic"
-    fit: Literal["lp", "logistic"] = "lp"
-    pairing: Literal["best", "all"] = "best"
-    max_pairs: int = 20_000
-    cutting_planes: bool = True
-    max_cuts: int = 30
-    bound: float = 1.0
-    logistic_maxiter: int = 200
-    n_holdout: int = 100
-    seed: int = 0
-    stop_when_optimal: bool = False
+    n_iterations: int = field(default=60, metadata={"help": "iterations of Algorithm 1"})
+    trajectories_per_iteration: int = field(
+        default=10, metadata={"help": "episodes played per iteration by the behaviour policy"}
+    )
+    epsilon: float = field(
+        default=0.1, metadata={"help": "probability of a random action of the behaviour policy"}
+    )
+    explore: str = field(
+        default="optimistic",
+        metadata={"help": "behaviour: optimistic (unvisited u = +bound) or pessimistic",
+                  "choices": ("optimistic", "pessimistic")},
+    )
+    fit: str = field(
+        default="lp", metadata={"help": "r~ fit", "choices": ("lp", "logistic")}
+    )
+    pairing: str = field(
+        default="best",
+        metadata={"help": "pairs: best-versus-rest per start, or all", "choices": ("best", "all")},
+    )
+    max_pairs: int = field(default=20_000, metadata={"help": "pairs per refit, at most"})
+    cutting_planes: bool = field(
+        default=True, metadata={"help": "add (best, found) when the greedy roll-out is worse"}
+    )
+    max_cuts: int = field(default=30, metadata={"help": "cutting-plane rounds per iteration"})
+    bound: float = field(default=1.0, metadata={"help": "box |u| <= bound"})
+    logistic_maxiter: int = field(
+        default=200, metadata={"help": "L-BFGS iterations per logistic refit"}
+    )
+    n_holdout: int = field(
+        default=100, metadata={"help": "held-out random-policy trajectories for the accuracy"}
+    )
+    seed: int = field(default=0, metadata={"help": "seed of every random choice"})
+    stop_when_optimal: bool = field(
+        default=True, metadata={"help": "stop once the greedy total reaches the (known) optimum"}
+    )
 
     def __post_init__(self) -> None:
         for name in ("n_iterations", "trajectories_per_iteration", "max_pairs", "n_holdout"):
@@ -185,12 +207,6 @@ def epsilon_greedy(policy: np.ndarray, A: int, epsilon: float) -> np.ndarray:
     probs = np.full(policy.shape + (A,), epsilon / A)
     np.put_along_axis(probs, policy[..., None], 1.0 - epsilon + epsilon / A, axis=-1)
     return probs
-
-
-def _plan(mdp: MDP, u: np.ndarray, gamma: float) -> np.ndarray:
-    """Greedy gamma-policy (T, S) for r~ = u / gamma^t."""
-    sur = mdp.with_reward(u_to_r(u, gamma), reward_kind="time_state")
-    return backward_induction(sur, gamma).policy
 
 
 def _fit(
@@ -293,7 +309,7 @@ def reward_tweaking(
                 break
             u, margin = _fit(buffer, pairs, g, visited, cfg)
             n_pairs = len(pairs)
-            greedy = _plan(mdp, u, g)
+            greedy = gamma_optimal_policy(mdp, u_to_r(u, g), g)
             if not cfg.cutting_planes or n_cuts >= cfg.max_cuts:
                 break
             found = sample_trajectories(mdp, greedy, 1, rng)
@@ -310,7 +326,11 @@ def reward_tweaking(
             # optimism for unvisited (t, s), with a small seeded jitter to break ties at random
             bonus = cfg.bound * (1.0 + 1e-3 * rng.random(u.shape))
             u_opt = np.where(buffer.visited(), u, bonus)
-            behaviour = _plan(mdp, u_opt, g) if cfg.explore == "optimistic" else greedy
+            behaviour = (
+                gamma_optimal_policy(mdp, u_to_r(u_opt, g), g)
+                if cfg.explore == "optimistic"
+                else greedy
+            )
         total = policy_value(mdp, greedy, 1.0)
         acc = (
             ranking_accuracy(holdout, hold_pairs, u_to_r(u, g), g)

@@ -11,6 +11,12 @@ Sec. 5.1).
 * :func:`puddle_world_authors`: the geometry of the authors' public code, a second configuration
   (optimal total -3.5, puddle-staying total -9.5, ``gamma_crit = 0.70853161903910``).
 
+The registry :data:`WORLDS` (``name -> World``: factory, gymnasium id, action and state
+names) is the one list of worlds: the ``rt tabular`` commands (``--world NAME``, ``--world-param
+KEY=VALUE``), :mod:`rt.tabular.envs` and :mod:`rt.tabular.figures` all build worlds through it
+(:func:`make_world`, :func:`get_world`), and the factories' keyword defaults are the worlds'
+only defaults.
+
 Grid conventions (:class:`GridSpec`)
 ------------------------------------
 Cells are ``(x, y)`` with ``x`` the column (0 = left) and ``y`` the row (0 = **bottom**).  The
@@ -30,8 +36,12 @@ reward ``r(s, a) = sum_s' P(s' | s, a) r(s')``.
 
 from __future__ import annotations
 
+import inspect
+import types
+import typing
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -46,6 +56,15 @@ GRID_MOVES: np.ndarray = np.array([(0, 1), (0, -1), (-1, 0), (1, 0)])
 
 #: Names of the chain's actions, in action-index order.
 CHAIN_ACTIONS: tuple[str, ...] = ("forward", "back")
+
+#: The chain's default horizon is ``T = CHAIN_HORIZON_PER_STATE * N``.  The paper (Sec. 3,
+#: chain figure) only says that the game ends at ``S_N`` or after ``T`` steps.  ``T`` must be
+#: at least ``N - 1`` for ``S_N`` to be reachable; ``2 N`` leaves ``N + 1`` spare steps, so a
+#: slow policy (one that paces with ``back``) still differs from the fastest one by a whole
+#: chain's length -- the distinction the sparse reward fails to make at gamma = 1 -- and the
+#: slack scales with ``N``.  It was already the horizon of ``rt/Chain-v0`` (N = 10, T = 20)
+#: and of ``rt tabular solve`` / ``critical``.
+CHAIN_HORIZON_PER_STATE = 2
 
 #: Names of the 4-state MDP's states and actions, in index order.
 FOUR_STATE_STATES: tuple[str, ...] = ("s", "a", "b", "c")
@@ -357,8 +376,8 @@ def four_state_mdp(r_a: float = 0.5, r_b: float = 0.0, r_c: float = 2.0) -> MDP:
 
 
 def chain_mdp(
-    N: int,
-    T: int,
+    N: int = 10,
+    T: int | None = None,
     *,
     step_reward: float = -1.0,
     goal_reward: float = 0.0,
@@ -368,7 +387,8 @@ def chain_mdp(
     """The chain MDP of length ``N`` (paper, Sec. 3 figure, right): reach ``S_N`` fast.
 
     States ``S_1..S_N`` are indices ``0..N-1``; the start is ``S_1``; ``S_N`` is terminal
-    (absorbing, reward 0).  Actions :data:`CHAIN_ACTIONS`: ``forward`` (``S_i -> S_{i+1}``) and
+    (absorbing, reward 0).  The horizon ``T`` defaults to :data:`CHAIN_HORIZON_PER_STATE`
+    ``* N = 2 N`` (the paper gives no number; see :data:`CHAIN_HORIZON_PER_STATE` for why).  Actions :data:`CHAIN_ACTIONS`: ``forward`` (``S_i -> S_{i+1}``) and
     ``back`` (``S_i -> S_{i-1}``; stays at ``S_1``).  With probability ``slip`` an action
     fails and the agent stays where it is.
 
@@ -391,6 +411,7 @@ def chain_mdp(
     ``N = 10``, ``gamma = 0.1``).
     """
     N = _check_int("N", N, 2)
+    T = CHAIN_HORIZON_PER_STATE * N if T is None else T
     slip = _check_prob("slip", slip)
     step_reward = check_finite("step_reward", step_reward)
     goal_reward = check_finite("goal_reward", goal_reward)
@@ -407,3 +428,148 @@ def chain_mdp(
     r[goal] = 0.0
     terminal = s == goal
     return MDP.create(P, r, T, np.eye(N)[0], terminal=terminal, reward_kind="state_action")
+
+
+# ---------------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class World:
+    """One entry of :data:`WORLDS`: a world's factory and how to name what it builds.
+
+    The factory's keyword defaults are the world's defaults, the only ones: every command,
+    :mod:`rt.tabular.envs` and :mod:`rt.tabular.figures` build the world through
+    :meth:`build` (or :func:`make_world`) and override single parameters by name.
+
+    Attributes
+    ----------
+    name : the world's name (``rt tabular ... --world NAME``).
+    make : the factory, ``make(**params) -> MDP``; :attr:`defaults` are its keyword defaults.
+    env_id : the gymnasium id under which :mod:`rt.tabular.envs` registers the world.
+    actions : action names, in action-index order.
+    summary : one line saying what the world is (paper section).
+    grid : for a grid world, the geometry ``make`` uses when ``grid`` is None (or not given);
+        None for other worlds.
+    states : fixed state names in index order, or None (grid cells ``(x, y)``, else
+        ``S_1 .. S_S``).
+    """
+
+    name: str
+    make: Callable[..., MDP]
+    env_id: str
+    actions: tuple[str, ...]
+    summary: str
+    grid: Callable[[], GridSpec] | None = None
+    states: tuple[str, ...] | None = None
+
+    @property
+    def defaults(self) -> dict[str, Any]:
+        """``{parameter: default}`` of :attr:`make` (every parameter has one)."""
+        return {p.name: p.default for p in inspect.signature(self.make).parameters.values()}
+
+    def build(self, **params: Any) -> tuple[MDP, GridSpec | None]:
+        """``(mdp, grid)``: the world with ``params`` overriding :attr:`defaults`.
+
+        ``grid`` is the geometry of a grid world (``params["grid"]`` or :attr:`grid`), None
+        otherwise.
+
+        Raises
+        ------
+        ValueError
+            For a parameter the factory does not take (naming it, its value and the world's
+            parameters), and for any bad value (raised by the factory).
+        """
+        self._check_names(params)
+        grid = None
+        if self.grid is not None:
+            grid = params.get("grid") or self.grid()
+            params = {**params, "grid": grid}
+        return self.make(**params), grid
+
+    def _check_names(self, params: dict[str, Any]) -> None:
+        unknown = sorted(set(params) - set(self.defaults))
+        if unknown:
+            raise ValueError(
+                f"{unknown[0]} = {params[unknown[0]]!r}: world {self.name!r} has no parameter "
+                f"{unknown[0]!r} (its parameters: {', '.join(self.defaults)})"
+            )
+
+    def state_names(self, mdp: MDP, grid: GridSpec | None = None) -> list[str]:
+        """Names of ``mdp``'s states: grid cells, :attr:`states`, or ``S_1 .. S_S``."""
+        if grid is not None:
+            return [str(grid.xy_of(s)) for s in range(grid.S)]
+        if self.states is not None:
+            return list(self.states)
+        return [f"S_{i + 1}" for i in range(mdp.S)]
+
+    def parse_params(self, items: Sequence[str]) -> dict[str, Any]:
+        """``["N=12", "slip=0.1"]`` -> ``{"N": 12, "slip": 0.1}``, typed by :attr:`make`'s
+        annotations (the command line's ``--world-param``).
+
+        Raises
+        ------
+        ValueError
+            For an item without ``=``, an unknown parameter, a value of the wrong type, or a
+            parameter that is not a number or a word (a :class:`GridSpec`).
+        """
+        hints = typing.get_type_hints(self.make)
+        out: dict[str, Any] = {}
+        for item in items:
+            key, sep, text = item.partition("=")
+            key = key.strip()
+            if not sep:
+                raise ValueError(f"world_param = {item!r}, expected KEY=VALUE")
+            self._check_names({key: text})
+            out[key] = _parse_value(key, text.strip(), hints[key])
+        return out
+
+
+def _parse_value(key: str, text: str, hint: Any) -> Any:
+    """``text`` as the type ``hint`` of parameter ``key`` (int, float, a Literal, or Optional)."""
+    options = [a for a in typing.get_args(hint) if a is not type(None)]
+    base = options[0] if typing.get_origin(hint) in (typing.Union, types.UnionType) else hint
+    if typing.get_origin(base) is Literal:
+        if text not in typing.get_args(base):
+            raise ValueError(f"{key} = {text!r}, expected one of {typing.get_args(base)}")
+        return text
+    if base in (int, float):
+        try:
+            return base(text)
+        except ValueError:
+            raise ValueError(f"{key} = {text!r}, expected {base.__name__}") from None
+    raise ValueError(f"{key} = {text!r}: a {base} cannot be given as text")
+
+
+#: The registry: world name -> :class:`World`.  Adding a world is adding one entry here.
+WORLDS: dict[str, World] = {
+    w.name: w
+    for w in (
+        World("four-state", four_state_mdp, "rt/FourState-v0", FOUR_STATE_ACTIONS,
+              "the 4-state MDP of the Sec. 3 figure (left)", states=FOUR_STATE_STATES),
+        World("chain", chain_mdp, "rt/Chain-v0", CHAIN_ACTIONS,
+              "the chain of the Sec. 3 figure (right): reach S_N as fast as possible"),
+        World("puddle", puddle_world, "rt/PuddleWorld-v0", GRID_ACTIONS,
+              "the puddle world of Sec. 5.1, in a geometry reproducing the paper's numbers",
+              grid=paper_puddle_grid),
+        World("puddle-authors", puddle_world_authors, "rt/PuddleWorldAuthors-v0", GRID_ACTIONS,
+              "the puddle world of the authors' public code", grid=authors_puddle_grid),
+    )
+}
+
+
+def get_world(name: str) -> World:
+    """The :class:`World` called ``name``.
+
+    Raises
+    ------
+    ValueError
+        If no world has that name (naming it and the known names).
+    """
+    try:
+        return WORLDS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"world = {name!r}, expected one of {tuple(WORLDS)}") from None
+
+
+def make_world(name: str, **params: Any) -> MDP:
+    """The world ``name`` as an :class:`MDP`, ``params`` overriding its defaults
+    (``make_world("chain", N=12)``); see :meth:`World.build`."""
+    return get_world(name).build(**params)[0]

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rt.deep import runs
+
 
 @dataclass
 class Config:
@@ -33,8 +35,6 @@ def group_label(run_dir: Path) -> str:
 
 def summarize(run_dir: Path, tail: int) -> dict:
     """Per-run numbers: steps, returns (array), last, tail mean, final best / last means."""
-    from rt.deep import runs
-
     rows = runs.read_evals(run_dir)
     if not rows:
         raise ValueError(f"{run_dir}: evals.csv has no rows")
@@ -59,8 +59,8 @@ def run(cfg: Config) -> int:
     groups: dict[str, list[tuple[Path, dict]]] = defaultdict(list)
     for r in cfg.runs:
         path = Path(r)
-        if not (path / "evals.csv").exists():
-            raise ValueError(f"runs: {r!r} has no evals.csv")
+        if not (path / runs.EVALS).exists():
+            raise ValueError(f"runs: {r!r} has no {runs.EVALS}")
         groups[group_label(path)].append((path, summarize(path, cfg.tail)))
     head = f"{'run':<34} {'steps':>8} {'last eval':>10} {'tail mean':>10} {'best (final)':>13} " \
            f"{'last (final)':>13}"

@@ -17,7 +17,7 @@ Re-running the same command is safe and is how a sweep is continued:
   before they exit (see ``rt deep train``); run the command again to continue.
 
 Options that are not part of the grid go to every run through ``--train-args`` (a string, as
-typed after ``rt deep train``), e.g. ``--train-args "--td3-impl fused --compile"``.
+typed after ``rt deep train``), e.g. ``--train-args "--td3-compile --tweak-compile"``.
 """
 
 from __future__ import annotations
@@ -36,14 +36,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rt.config import add_dataclass_args, from_namespace
-from rt.deep.train import TrainConfig
+from rt.deep import runs
+from rt.deep.train import RUN_ONLY, TrainConfig
 
 __all__ = ["Config", "Run", "plan", "run"]
 
 #: TrainConfig fields the sweep sets itself (not allowed in ``train_args``).
-GRID_FIELDS = ("env", "gamma", "seed", "tweak", "total_steps", "run_dir", "resume", "progress")
+GRID_FIELDS = ("env", "gamma", "seed", "tweak", "total_steps", "run_dir", "resume", "overwrite",
+               "progress")
 #: Fields that may differ between a saved run and the sweep's config of it.
-IGNORED = ("resume", "run_dir", "progress")
+IGNORED = RUN_ONLY
 
 
 @dataclass
@@ -59,7 +61,7 @@ class Config:
     jobs: int = field(default=2, metadata={
         "help": "runs at a time (one torch thread each; at most one per core)"})
     out: str = field(default="runs/sweep", metadata={"help": "folder for the run folders"})
-    train_args: str = field(default="--td3-impl fused --compile", metadata={
+    train_args: str = field(default="--td3-compile --tweak-compile", metadata={
         "help": "further rt deep train options for every run, as one string"})
     figure: str = field(default="", metadata={
         "help": "learning-curve figure (default <out>/learning_curves.png)"})
@@ -91,7 +93,8 @@ class Run:
 
 
 def _train_config(argv: list[str]) -> TrainConfig:
-    parser = argparse.ArgumentParser(prog="rt deep train", exit_on_error=False)
+    parser = argparse.ArgumentParser(prog="rt deep train", exit_on_error=False,
+                                     allow_abbrev=False)
     add_dataclass_args(parser, TrainConfig)
     try:
         ns, unknown = parser.parse_known_args(argv)
@@ -114,8 +117,6 @@ def _check_train_args(train_args: list[str]) -> None:
 
 
 def _status(run_dir: Path, cfg: TrainConfig) -> str:
-    from rt.deep import runs
-
     if (run_dir / runs.FINAL).exists():
         try:
             runs.check_resumable(run_dir, cfg, ignore=IGNORED)
@@ -142,7 +143,7 @@ def plan(cfg: Config) -> list[Run]:
     for gamma in cfg.gammas:
         for tweak in tweaks:
             for seed in cfg.seeds:
-                name = f"g{gamma}-{'tweak' if tweak else 'no-tweak'}-s{seed}"
+                name = runs.run_name(gamma, tweak, seed)
                 run_dir = Path(cfg.out) / name
                 argv = ["--env", cfg.env, "--gamma", repr(float(gamma)), "--seed", str(seed),
                         "--tweak" if tweak else "--no-tweak", "--total-steps",
@@ -174,10 +175,10 @@ def _lock(run_dir: Path):
 
 def _final_line(run_dir: Path) -> str:
     try:
-        final = json.loads((run_dir / "final.json").read_text())
+        final = json.loads((run_dir / runs.FINAL).read_text())
         return f"last {final['last']['mean']:.1f}, best {final['best']['mean']:.1f}"
     except (OSError, KeyError, ValueError):
-        return "no final.json"
+        return f"stopped before the end (no {runs.FINAL}; run the sweep again to continue)"
 
 
 def _raise_interrupt(signum, frame):
@@ -251,7 +252,7 @@ def run(cfg: Config) -> int:
         bar.close()
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
-    finished = [str(r.run_dir) for r in runs_ if (r.run_dir / "evals.csv").exists()]
+    finished = [str(r.run_dir) for r in runs_ if (r.run_dir / runs.EVALS).exists()]
     if finished:
         from rt.deep.commands import compare
 

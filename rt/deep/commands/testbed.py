@@ -11,7 +11,6 @@ core. Results for seeds 0-4 are in ``docs/results.md``.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -37,26 +36,27 @@ def run(cfg: Config) -> int:
     """Train both agents per seed and print their totals; returns 0."""
     import torch
 
+    from rt.deep import runs
     from rt.deep.envs import PUDDLE_ID
-    from rt.deep.train import TrainConfig, train
+    from rt.deep.train import TrainConfig, finished, train
 
     torch.set_num_threads(1)
     print(f"continuous puddle, gamma = {cfg.gamma}: optimal total -4.5, puddle-staying -50")
     print(f"{'seed':>4} {'agent':<16} {'last':>8} {'best':>8} {'wall (s)':>9}")
     for seed in cfg.seeds:
         for tweak in (False, True):
-            name = f"g{cfg.gamma}-{'rt' if tweak else 'td3'}-s{seed}"
-            run_dir = Path(cfg.out) / name
-            final_path = run_dir / "final.json"
+            run_dir = Path(cfg.out) / runs.run_name(cfg.gamma, tweak, seed)
             t0 = time.perf_counter()
-            if not final_path.exists():  # a finished run is reported, an unfinished one redone
+            if not finished(run_dir):  # a finished run is reported, an unfinished one redone
                 shutil.rmtree(run_dir, ignore_errors=True)
-                tc = TrainConfig(**{**SETTINGS, "total_steps": cfg.total_steps}, env=PUDDLE_ID,
-                                 gamma=cfg.gamma, seed=seed, tweak=tweak, run_dir=str(run_dir),
-                                 progress=cfg.progress)
+                tc = TrainConfig.flat(**{**SETTINGS, "total_steps": cfg.total_steps},
+                                      env=PUDDLE_ID, gamma=cfg.gamma, seed=seed, tweak=tweak,
+                                      run_dir=str(run_dir), progress=cfg.progress)
                 train(tc)
+                if not finished(run_dir):  # stopped by a signal: checkpointed, say so
+                    return 0
             wall = time.perf_counter() - t0
-            final = json.loads(final_path.read_text())
+            final = runs.read_json(run_dir / runs.FINAL)
             label = "TD3 + tweaking" if tweak else "TD3"
             print(f"{seed:>4} {label:<16} {final['last']['mean']:>8.2f} "
                   f"{final['best']['mean']:>8.2f} {wall:>9.0f}", flush=True)

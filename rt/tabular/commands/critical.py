@@ -8,19 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from rt.tabular.commands import WorldOptions, world_field
 from rt.tabular.critical import critical_discount
-from rt.tabular.mdp import MDP
 from rt.tabular.solve import total_reward_of_gamma_optimal, total_reward_range_of_gamma_optimal
-from rt.tabular.worlds import chain_mdp, four_state_mdp, puddle_world, puddle_world_authors
-
-WORLDS = ("four-state", "chain", "puddle", "puddle-authors")
 
 
 @dataclass(frozen=True)
 class Config:
-    world: str = field(
-        default="four-state", metadata={"help": "which world", "choices": WORLDS}
-    )
+    world: WorldOptions = world_field("four-state")
     over: str = field(
         default="mu",
         metadata={"help": "total-optimal from mu, or from every state", "choices": ("mu", "all")},
@@ -29,37 +24,15 @@ class Config:
         default=(0.0, 0.1, 0.2, 0.3, 1 / 3, 0.4, 0.5, 0.7, 0.9, 1.0),
         metadata={"help": "discounts for the table gamma -> v_1^{pi_gamma}"},
     )
-    horizon: int | None = field(
-        default=None, metadata={"help": "horizon T (default: the world's own; chain: 2 N)"}
-    )
-    chain_n: int = field(default=10, metadata={"help": "chain length N (world 'chain' only)"})
-    r_a: float = field(default=0.5, metadata={"help": "four-state: reward of state a"})
-    r_b: float = field(default=0.0, metadata={"help": "four-state: reward of state b"})
-    r_c: float = field(default=2.0, metadata={"help": "four-state: reward of state c"})
-
-
-def build_world(cfg: Config) -> MDP:
-    """The configured world as an :class:`MDP`."""
-    T = cfg.horizon
-    if cfg.world == "four-state":
-        if T is not None:
-            raise ValueError(f"horizon = {T}, but the four-state MDP has a fixed horizon 2")
-        return four_state_mdp(cfg.r_a, cfg.r_b, cfg.r_c)
-    if cfg.world == "chain":
-        return chain_mdp(cfg.chain_n, 2 * cfg.chain_n if T is None else T)
-    if cfg.world in ("puddle", "puddle-authors"):
-        make = puddle_world if cfg.world == "puddle" else puddle_world_authors
-        return make() if T is None else make(None, T)
-    raise ValueError(f"world = {cfg.world!r}, expected one of {WORLDS}")
 
 
 def run(cfg: Config) -> int:
     """Print the critical-discount report; returns 0."""
-    mdp = build_world(cfg)
+    world, mdp, _ = cfg.world.build()
     res = critical_discount(mdp, over=cfg.over)
     att = "attained" if res.gamma_crit_attained else "not attained"
     batt = "attained" if res.blackwell_attained else "not attained"
-    print(f"world {cfg.world}: {mdp!r}; optimal total reward v_1^* = {res.v_star:.12g}")
+    print(f"world {world.name}: {mdp!r}; optimal total reward v_1^* = {res.v_star:.12g}")
     print(f"gamma_crit = {res.gamma_crit:.15g} ({att}; total-optimal over {cfg.over!r})")
     print("good gammas: " + " U ".join(str(iv) for iv in res.good))
     print(f"blackwell = {res.blackwell:.15g} ({batt}): every gamma above it is good")

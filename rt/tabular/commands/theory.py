@@ -21,7 +21,7 @@ from rt.tabular import bounds, counterexample
 from rt.tabular.mdp import MDP
 from rt.tabular.solve import backward_induction, evaluate
 from rt.tabular.surrogate import inverse_discount_reward, kappa_pi_surrogate
-from rt.tabular.worlds import four_state_mdp, puddle_world
+from rt.tabular.worlds import make_world
 
 
 @dataclass(frozen=True)
@@ -101,9 +101,9 @@ def _proposition(gammas: tuple[float, ...], rep: _Report) -> None:
     print(f"  {'gamma':>6} {'margin r~(s,t)':>15} {'gamma^2':>9} {'margin r~(s)':>13} "
           f"{'margin |u|<=1':>14} {'strict order':>13}  check")
     for g in gammas:
-        m_t = counterexample.max_margin(g).margin
-        m_s = counterexample.max_margin(g, reward="stationary").margin
-        m_u = counterexample.max_margin(g, parametrization="u").margin
+        m_t = counterexample.proposition_margin(g).margin
+        m_s = counterexample.proposition_margin(g, reward="stationary").margin
+        m_u = counterexample.proposition_margin(g, parametrization="u").margin
         feas = counterexample.strict_order_feasible(g)
         cf = counterexample.closed_form_margin(g)
         ok = (abs(m_t - cf) <= 1e-6 * max(cf, 1e-6) and abs(m_s - cf) <= 1e-6 * max(cf, 1e-6)
@@ -134,7 +134,7 @@ def _bounds(cfg: Config, rep: _Report) -> None:
 
     print(f"\n[Simulation lemma] puddle world, kappa-PI r~, {cfg.n_perturbations} random + "
           f"1 adversarial L1 errors of radius {cfg.eps_p} per gamma: worst |v^ - v| at t = 0")
-    world = puddle_world()
+    world = make_world("puddle")
     rng = np.random.default_rng(cfg.seed)
     print(f"  {'gamma':>6} {'worst |v^-v|':>13} {'corrected':>10} {'printed(span)':>14}  check")
     for g in cfg.gamma:
@@ -158,7 +158,7 @@ def run(cfg: Config) -> int:
     if cfg.n_perturbations < 0:
         raise ValueError(f"n_perturbations = {cfg.n_perturbations}, expected an integer >= 0")
     rep = _Report()
-    worlds = [("4-state MDP", four_state_mdp()), ("puddle world", puddle_world())]
+    worlds = [("4-state MDP", make_world("four-state")), ("puddle world", make_world("puddle"))]
     for name, mdp in worlds:
         _theorem1(name, mdp, cfg.gamma, rep)
     for name, mdp in worlds:

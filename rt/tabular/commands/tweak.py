@@ -1,73 +1,50 @@
-"""``rt tabular tweak``: Algorithm 1 (reward tweaking) in a tabular world, per gamma: the plain
-gamma-agent's total, the total reached by reward tweaking, and the episodes it took."""
+"""``rt tabular tweak``: Algorithm 1 (reward tweaking, paper Sec. 4) in a tabular world, per
+gamma and seed: the plain gamma-agent's total, the total reached by reward tweaking, and the
+episodes it took.
+
+The settings of Algorithm 1 are :class:`rt.tabular.tweak.TweakConfig` itself, nested with its
+own names and defaults (``--n-iterations``, ``--trajectories-per-iteration``, ``--seed``, ...),
+so the command line and ``reward_tweaking(mdp, gamma, TweakConfig(...))`` take the same words
+and give the same results.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
-from rt.tabular.mdp import MDP
+from rt.tabular.commands import WorldOptions, world_field
 from rt.tabular.solve import backward_induction
 from rt.tabular.tweak import TweakConfig, reward_tweaking
-from rt.tabular.worlds import chain_mdp, puddle_world
-
-WORLDS = ("puddle", "chain")
 
 
 @dataclass(frozen=True)
 class Config:
-    world: str = field(default="puddle", metadata={"help": "world", "choices": WORLDS})
+    world: WorldOptions = world_field("puddle")
     gamma: tuple[float, ...] = field(default=(0.3, 0.5), metadata={"help": "discounts, in (0, 1]"})
-    iterations: int = field(default=60, metadata={"help": "iterations of Algorithm 1"})
-    per_iteration: int = field(default=10, metadata={"help": "episodes played per iteration"})
-    epsilon: float = field(default=0.1, metadata={"help": "epsilon of the behaviour policy"})
-    explore: str = field(
-        default="optimistic",
-        metadata={
-            "help": "behaviour: optimistic (unvisited u=+1) or pessimistic",
-            "choices": ("optimistic", "pessimistic"),
-        },
+    n_seeds: int = field(
+        default=1, metadata={"help": "runs per gamma, with seeds seed, seed + 1, ..."}
     )
-    fit: str = field(default="lp", metadata={"help": "r~ fit", "choices": ("lp", "logistic")})
-    seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "random seeds, one run each"})
-    chain_n: int = field(default=12, metadata={"help": "chain length N (world 'chain')"})
-    horizon: int = field(default=16, metadata={"help": "chain horizon T (world 'chain')"})
-    chain_step_reward: float = field(default=1.0, metadata={"help": "chain step reward"})
-    chain_goal_reward: float = field(default=3.0, metadata={"help": "chain goal reward"})
-    stop_when_optimal: bool = field(
-        default=True, metadata={"help": "stop once the greedy total reaches the (known) optimum"}
-    )
+    tweak: TweakConfig = field(default_factory=TweakConfig, metadata={"prefix": ""})
 
-
-def build_world(cfg: Config) -> MDP:
-    """The configured MDP (puddle: the paper's 8 x 8 geometry, T = 18)."""
-    if cfg.world == "puddle":
-        return puddle_world()
-    return chain_mdp(
-        cfg.chain_n,
-        cfg.horizon,
-        step_reward=cfg.chain_step_reward,
-        goal_reward=cfg.chain_goal_reward,
-    )
+    def __post_init__(self) -> None:
+        n = self.n_seeds
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n_seeds = {n!r}, expected an integer >= 1")
 
 
 def run(cfg: Config) -> int:
-    mdp = build_world(cfg)
+    """Print one row per (gamma, seed) and, with several seeds, a summary per gamma; returns 0."""
+    world, mdp, _ = cfg.world.build()
     opt = backward_induction(mdp, 1.0).value(mdp)
-    print(f"world={cfg.world} {mdp!r} optimal total={opt:g}")
+    print(f"world={world.name} {mdp!r} optimal total={opt:g}")
     print(f"{'gamma':>6} {'seed':>5} {'plain':>8} {'tweaked':>8} {'episodes':>9} {'margin':>8} "
           f"{'acc':>6}")
+    seeds = range(cfg.tweak.seed, cfg.tweak.seed + cfg.n_seeds)
     for g in cfg.gamma:
         reached = []
-        for seed in cfg.seeds:
-            tcfg = TweakConfig(
-                n_iterations=cfg.iterations,
-                trajectories_per_iteration=cfg.per_iteration,
-                epsilon=cfg.epsilon,
-                explore=cfg.explore,
-                fit=cfg.fit,
-                seed=seed,
-                stop_when_optimal=cfg.stop_when_optimal,
-            )
+        for seed in seeds:
+            tcfg = dataclasses.replace(cfg.tweak, seed=seed)
             res = reward_tweaking(mdp, g, tcfg, optimal_total=opt)
             last = res.log[-1]
             reach = res.trajectories_to_reach(opt)
@@ -76,7 +53,7 @@ def run(cfg: Config) -> int:
                 f"{g:>6.3g} {seed:>5} {res.plain_total:>8.3g} {last.total:>8.3g} "
                 f"{'-' if reach is None else reach:>9} {last.margin:>8.3g} {last.accuracy:>6.3f}"
             )
-        if len(cfg.seeds) > 1:
+        if cfg.n_seeds > 1:
             print(f"gamma={g:g}: reward tweaking reached the optimum {opt:g} in "
                   f"{sum(reached)} of {len(reached)} seeds")
     return 0

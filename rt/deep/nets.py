@@ -1,0 +1,125 @@
+"""The networks of TD3 (Fujimoto, van Hoof & Meger 2018): the actor and the twin critic.
+
+* :class:`Actor`: the deterministic policy ``pi(s) in [-1, 1]^k``, a ReLU MLP with a tanh
+  output (``actor.state_dict()`` keys ``net.0.weight``, ``net.0.bias``, ``net.2.weight``,
+  ... as in every ``best_actor.pt`` written so far).
+* :class:`TwinCritic`: the clipped double-Q pair ``Q_1, Q_2`` as ONE network whose
+  parameters are stacked along a leading axis of size 2 (``W_l: (2, in_l, out_l)``,
+  ``b_l: (2, 1, out_l)``): each layer of both critics is one ``torch.baddbmm``.
+  :meth:`TwinCritic.q1` evaluates ``Q_1`` alone (the actor's objective, TD3 Algorithm 1).
+* :func:`stacked_mlp`: the one functional forward of the stacked parameters, used by both
+  (``n = 2`` heads for the pair, ``n = 1`` for ``Q_1``), eager and under ``torch.compile``.
+* :func:`policy_action`: the actor on one observation, the per-environment-step fast path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+__all__ = ["Actor", "TwinCritic", "mlp", "policy_action", "stacked_mlp"]
+
+
+def mlp(sizes: tuple[int, ...], out_act: nn.Module | None = None) -> nn.Sequential:
+    """Fully connected ReLU network with layer sizes ``sizes`` (input first, output last)."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    if out_act is not None:
+        layers.append(out_act)
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Deterministic policy ``pi(s) in [-1, 1]^k``; ``obs: (B, d) -> (B, k)``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.net = mlp((obs_dim, *hidden, act_dim), nn.Tanh())
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.net(obs)
+
+
+def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
+    """``pi(s)`` for one observation ``obs: (d,)`` -> ``(k,)`` float32, as ``actor(obs)``.
+
+    The layers are applied as ``F.linear`` / ``relu`` / ``tanh`` under
+    ``torch.inference_mode``: the same kernels as the module call, so the same numbers, at
+    about half the per-step cost (no module dispatch, no autograd bookkeeping; this runs once
+    per environment step).
+    """
+    x = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(1, -1))
+    with torch.inference_mode():
+        for layer in actor.net:
+            if isinstance(layer, nn.Linear):
+                x = F.linear(x, layer.weight, layer.bias)
+            elif isinstance(layer, nn.ReLU):
+                x = torch.relu(x)
+            elif isinstance(layer, nn.Tanh):
+                x = torch.tanh(x)
+            else:  # an actor built some other way: the plain module call
+                x = layer(x)
+        return x[0].numpy()
+
+
+def stacked_mlp(weights: list[Tensor], biases: list[Tensor], x: Tensor) -> Tensor:
+    """``n`` equally shaped ReLU MLPs (linear output) with stacked parameters.
+
+    Parameters
+    ----------
+    weights : ``W_l: (n, in_l, out_l)`` per layer.
+    biases : ``b_l: (n, 1, out_l)`` per layer.
+    x : ``(B, in_0)`` (the same input for every head) or ``(n, B, in_0)``.
+
+    Returns
+    -------
+    ``(n, B, out_L)``: head ``i`` is ``relu(... relu(x W_0[i] + b_0[i]) ...) W_L[i] + b_L[i]``.
+    """
+    h = x.expand(weights[0].shape[0], *x.shape) if x.dim() == 2 else x
+    last = len(weights) - 1
+    for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        h = torch.baddbmm(b, h, w)
+        if layer < last:
+            h = torch.relu(h)
+    return h
+
+
+class TwinCritic(nn.Module):
+    """The twin critics ``Q_1, Q_2`` of TD3 with stacked parameters.
+
+    ``weights[l]: (2, in_l, out_l)`` and ``biases[l]: (2, 1, out_l)`` with layer sizes
+    ``(obs_dim + act_dim, *hidden, 1)``; index 0 along the first axis is ``Q_1``, index 1
+    is ``Q_2``.  Initialised as two ``nn.Linear`` MLPs (``Q_1`` first, then ``Q_2``), so
+    with one seed it draws the same numbers as two separate :func:`mlp` critics.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        sizes = (obs_dim + act_dim, *hidden, 1)
+        q1, q2 = mlp(sizes), mlp(sizes)  # default nn.Linear initialisation, Q_1 then Q_2
+        pairs = [(a, b) for a, b in zip(q1, q2, strict=True) if isinstance(a, nn.Linear)]
+        self.weights = nn.ParameterList(
+            [nn.Parameter(torch.stack([a.weight.detach().t(), b.weight.detach().t()])
+                          .contiguous()) for a, b in pairs])
+        self.biases = nn.ParameterList(
+            [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1)
+                          .contiguous()) for a, b in pairs])
+
+    @staticmethod
+    def _sa(obs: Tensor, action: Tensor) -> Tensor:
+        return torch.cat([obs, action.to(obs.dtype)], dim=-1)
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``."""
+        return stacked_mlp(list(self.weights), list(self.biases),
+                           self._sa(obs, action)).squeeze(-1)
+
+    def q1(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``Q_1(s, a)`` alone -> ``(B,)`` (gradients reach only ``Q_1``'s parameters)."""
+        return stacked_mlp([w[:1] for w in self.weights], [b[:1] for b in self.biases],
+                           self._sa(obs, action))[0, :, 0]
