@@ -83,21 +83,31 @@ def leaves(cls: type, *, prefix: str = "", path: tuple[str, ...] = (),
 def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
     """Add one ``--option`` per leaf of the dataclass ``cls`` (defaults shown in --help)."""
     seen: dict[str, tuple[str, ...]] = {}
+    groups: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
     for leaf in leaves(cls):
         if leaf.flat in seen:
             raise TypeError(f"{cls.__name__}: flag {leaf.flag} names both "
                             f"{'.'.join(seen[leaf.flat])} and {'.'.join(leaf.path)}")
         seen[leaf.flat] = leaf.path
+        target: Any = parser
+        if len(leaf.path) > 1:  # a nested config: its own section of --help
+            name = leaf.path[0]
+            if name not in groups:
+                doc = (hints[name].__doc__ or "").strip().splitlines()
+                groups[name] = parser.add_argument_group(
+                    f"{name} ({hints[name].__name__})", doc[0] if doc else None)
+            target = groups[name]
         help_ = leaf.field.metadata.get("help", "")
         if leaf.type is bool:
-            parser.add_argument(leaf.flag, dest=leaf.flat, action=argparse.BooleanOptionalAction,
+            target.add_argument(leaf.flag, dest=leaf.flat, action=argparse.BooleanOptionalAction,
                                 default=leaf.default, help=help_)
         elif leaf.is_seq:
-            parser.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, nargs="+",
+            target.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, nargs="+",
                                 default=leaf.default,
                                 help=f"{help_} (default: {' '.join(map(str, leaf.default))})")
         else:
-            parser.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, default=leaf.default,
+            target.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, default=leaf.default,
                                 choices=leaf.field.metadata.get("choices"),
                                 help=f"{help_} (default: {leaf.default})")
 

@@ -34,7 +34,7 @@ def test_at_gamma_zero_every_reward_ties_tau1_and_tau2(r_tilde):
 @pytest.mark.parametrize("gamma", GAMMAS)
 def test_box_margin_has_closed_form(gamma, include_start):
     """|r~| <= 1: margin gamma^2 (A at t = 0), gamma (the proof's indexing); 0 at gamma = 0."""
-    res = ce.max_margin(gamma, include_start=include_start)
+    res = ce.proposition_margin(gamma, include_start=include_start)
     expected = gamma**2 if include_start else gamma
     assert ce.closed_form_margin(gamma, "r", include_start) == expected
     assert res.margin == pytest.approx(expected, rel=1e-6, abs=1e-12)
@@ -50,7 +50,7 @@ def test_box_margin_has_closed_form(gamma, include_start):
 
 @pytest.mark.parametrize("gamma", GAMMAS)
 def test_u_substitution_margin_is_one_for_every_positive_gamma(gamma):
-    res = ce.max_margin(gamma, parametrization="u")
+    res = ce.proposition_margin(gamma, parametrization="u")
     assert res.margin == pytest.approx(ce.closed_form_margin(gamma, "u"), abs=1e-9)
     if gamma > 0:  # r~ = u / gamma^t ranks the trajectories strictly, with margin 1
         np.testing.assert_allclose(res.u, res.r_tilde * gamma ** np.arange(3)[:, None], atol=1e-9)
@@ -64,7 +64,7 @@ def test_u_substitution_margin_is_one_for_every_positive_gamma(gamma):
 def test_stationary_reward_has_the_same_margin(gamma):
     """Every state of the three trajectories is visited at a single time, so r~(s) does as well
     as r~(s, t) here."""
-    res = ce.max_margin(gamma, reward="stationary")
+    res = ce.proposition_margin(gamma, reward="stationary")
     assert res.r_tilde.shape == (5,)
     assert res.margin == pytest.approx(gamma**2, rel=1e-6, abs=1e-12)
 
@@ -82,13 +82,13 @@ def test_strict_order_infeasible_exactly_at_gamma_zero(reward, parametrization):
 
 def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="parametrization = 'v'"):
-        ce.max_margin(0.5, parametrization="v")  # type: ignore[arg-type]
+        ce.proposition_margin(0.5, parametrization="v")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="needs reward = 'time'"):
-        ce.max_margin(0.5, reward="stationary", parametrization="u")
+        ce.proposition_margin(0.5, reward="stationary", parametrization="u")
     with pytest.raises(ValueError, match="bound = 0"):
-        ce.max_margin(0.5, bound=0)
+        ce.proposition_margin(0.5, bound=0)
     with pytest.raises(ValueError, match="gamma = -0.1"):
-        ce.max_margin(-0.1)
+        ce.proposition_margin(-0.1)
     with pytest.raises(ValueError, match=r"r_tilde has shape \(2,\)"):
         ce.utilities(np.zeros(2), 0.5)
 
@@ -98,9 +98,9 @@ def test_non_optimal_status_becomes_solver_failure(monkeypatch):
         self._status = cp.USER_LIMIT
 
     monkeypatch.setattr(cp.Problem, "solve", fake_solve)
-    with pytest.raises(ce.SolverFailure, match="status 'user_limit'"):
-        ce.max_margin(0.5)
-    with pytest.raises(ce.SolverFailure, match="status 'user_limit'"):
+    with pytest.raises(ce.PropositionLPFailure, match="status 'user_limit'"):
+        ce.proposition_margin(0.5)
+    with pytest.raises(ce.PropositionLPFailure, match="status 'user_limit'"):
         ce.strict_order_feasible(0.5)
 
 
@@ -111,3 +111,17 @@ def test_theory_command_passes_its_checks(capsys):
     out = capsys.readouterr().out
     assert "all checks passed" in out and "FAIL" not in out
     assert "infeasible" in out and "VIOLATED" in out  # gamma = 0 row; the pinned counterexample
+
+
+def test_renamed_lp_does_not_shadow_maxmargin_and_old_names_warn():
+    """The Proposition's LP is an independent check of rt.tabular.maxmargin: its own names,
+    none of maxmargin's public names in its namespace; the former names only resolve (with a
+    DeprecationWarning) to the new objects."""
+    from rt.tabular import maxmargin
+
+    shared = {n for n in vars(ce) if not n.startswith("_")} & set(vars(maxmargin))
+    assert not shared & {"max_margin", "MarginResult", "SolverFailure"}
+    with pytest.warns(DeprecationWarning, match="proposition_margin"):
+        assert ce.max_margin is ce.proposition_margin
+    with pytest.raises(AttributeError, match="no_such_name"):
+        ce.no_such_name  # noqa: B018

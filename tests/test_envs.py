@@ -71,6 +71,21 @@ def test_stochastic_env_passes_the_checker_and_kwargs_pass_through():
     assert gym.make("rt/PuddleWorldAuthors-v0").unwrapped.grid.S == 36
 
 
+def test_every_registry_world_is_registered_with_its_defaults():
+    from rt.tabular.worlds import WORLDS
+
+    assert ENV_IDS == {w.env_id: name for name, w in WORLDS.items()}
+    for env_id, name in ENV_IDS.items():
+        env = gym.make(env_id).unwrapped
+        mdp, grid = WORLDS[name].build()
+        assert env.grid == grid
+        assert (env.mdp.S, env.mdp.A, env.mdp.T) == (mdp.S, mdp.A, mdp.T)
+        np.testing.assert_array_equal(env.mdp.R, mdp.R)
+    assert gym.make("rt/Chain-v0").unwrapped.mdp.T == 20  # the chain's T = 2 N
+    with pytest.raises(ValueError, match="world 'chain' has no parameter 'grid'"):
+        gym.make("rt/Chain-v0", grid=paper_puddle_grid())
+
+
 def test_registration_is_idempotent_and_module_prefixed_ids_work():
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -268,9 +268,9 @@ def test_twin_critic_equals_two_critics():
     torch.testing.assert_close(q[1], q2, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(agent.critic.q1(obs, act), q1, rtol=1e-6, atol=1e-6)
     c = agent.critic
-    one = stacked_mlp([w[1:] for w in c.weights], [b[1:] for b in c.biases],
-                      torch.cat([obs, act], -1))
-    torch.testing.assert_close(one[0, :, 0], q2, rtol=1e-6, atol=1e-6)
+    one = stacked_mlp([w[1] for w in c.weights], [b[1] for b in c.biases],
+                      torch.cat([obs, act], -1))  # a single head: Q_2
+    torch.testing.assert_close(one[:, 0], q2, rtol=1e-6, atol=1e-6)
 
 
 def test_same_seed_same_initialisation_as_the_reference():

@@ -224,3 +224,19 @@ def test_figures_cli_writes_every_png(tmp_path, capsys):
         img = plt.imread(tmp_path / name)
         assert img.shape[0] > 300 and img.shape[1] > 400
         assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_kappa_pi_panels_plan_with_the_one_gamma_optimal_policy():
+    """Theorem 1's state-only r~ panels: for gamma > 0 the gamma-agent planning with r~ is
+    total-optimal (-6.5); at gamma = 0 every action ties and no policy is drawn."""
+    from rt.tabular.figures import puddle_kappa_pi_panels
+    from rt.tabular.solve import policy_value
+    from rt.tabular.surrogate import gamma_optimal_policy
+
+    mdp = puddle_world()
+    panels = puddle_kappa_pi_panels()
+    assert [p.gamma for p in panels] == [1.0, 0.5, 0.0]
+    for p in panels[:2]:
+        np.testing.assert_array_equal(p.policy, gamma_optimal_policy(mdp, p.r_full, p.gamma))
+        assert p.total == policy_value(mdp, p.policy, 1.0) == -6.5
+    assert panels[2].policy is None and np.isnan(panels[2].total)

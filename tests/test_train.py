@@ -195,3 +195,12 @@ def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypa
     assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
     assert_same_params(final_params(full)[1], final_params(resumed)[1])
     assert_same_params(final_params(full)[2], final_params(resumed)[2])
+
+
+def test_train_applies_the_cpu_setup_the_benchmarks_measure_with(tmp_path, monkeypatch):
+    from rt.deep import train as train_mod
+
+    calls = []
+    monkeypatch.setattr(train_mod, "setup_cpu", lambda threads: calls.append(threads))
+    train(TrainConfig.flat(**{**TINY, "total_steps": 200}, run_dir=str(tmp_path / "r")))
+    assert calls == [1]

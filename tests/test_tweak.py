@@ -84,8 +84,9 @@ def test_cli_and_python_api_take_the_same_words_and_defaults(capsys):
     assert {lf.flat for lf in leaves(command.Config)} >= {"n_iterations", "seed", "world"}
     mdp = chain_mdp(6, 8, step_reward=1.0, goal_reward=2.0)
     words = dict(n_iterations=3, trajectories_per_iteration=2, seed=5)
-    res = reward_tweaking(mdp, 0.5, TweakConfig(**words),
-                          optimal_total=backward_induction(mdp, 1.0).value(mdp))
+    opt = backward_induction(mdp, 1.0).value(mdp)
+    res = reward_tweaking(mdp, 0.5, TweakConfig(**words), optimal_total=opt)
+    reach = res.trajectories_to_reach(opt)
     argv = ["tabular", "tweak", "--world", "chain", "--world-param", "N=6", "T=8",
             "step_reward=1", "goal_reward=2", "--gamma", "0.5"]
     for k, v in words.items():
@@ -93,10 +94,8 @@ def test_cli_and_python_api_take_the_same_words_and_defaults(capsys):
     assert main(argv) == 0
     row = next(line.split() for line in capsys.readouterr().out.splitlines()
                if line.strip().startswith("0.5 "))
-    reach = res.trajectories_to_reach(res.log[-1].total)
     assert row[1:5] == ["5", f"{res.plain_total:.3g}", f"{res.log[-1].total:.3g}",
-                        "-" if res.log[-1].total < backward_induction(mdp, 1.0).value(mdp)
-                        else str(reach)]
+                        "-" if reach is None else str(reach)]
 
 
 def test_cli_rejects_bad_seed_count():

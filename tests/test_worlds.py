@@ -361,3 +361,100 @@ def test_chain_with_a_distractor_back_step():
     assert critical_discount(mdp).gamma_crit == pytest.approx(root, abs=1e-9)
     default = chain_mdp(N, T)
     np.testing.assert_array_equal(chain_mdp(N, T, back_reward=-1.0).R, default.R)
+
+
+# ---------------------------------------------------------------------------------- registry
+def _same_mdp(a, b) -> bool:
+    return a.T == b.T and all(
+        np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+        for f in ("R", "R_T", "mu", "terminal")
+    ) and np.array_equal(a.dense_P(), b.dense_P())
+
+
+def test_registry_defaults_are_the_factories_defaults():
+    from rt.tabular.worlds import WORLDS, make_world
+
+    assert list(WORLDS) == ["four-state", "chain", "puddle", "puddle-authors"]
+    assert len({w.env_id for w in WORLDS.values()}) == len(WORLDS)
+    for name, w in WORLDS.items():
+        mdp, grid = w.build()
+        assert _same_mdp(mdp, w.make()) and _same_mdp(make_world(name), mdp)
+        if w.grid is not None:  # the grid reported is the one the factory uses by default
+            assert grid == w.grid() and _same_mdp(mdp, w.make(grid=grid))
+        else:
+            assert grid is None
+        assert len(w.state_names(mdp, grid)) == mdp.S and len(w.actions) == mdp.A
+    assert WORLDS["puddle"].defaults["T"] == 18 and WORLDS["puddle-authors"].defaults["T"] == 19
+
+
+def test_chain_horizon_defaults_to_two_n():
+    from rt.tabular.worlds import CHAIN_HORIZON_PER_STATE, make_world
+
+    assert CHAIN_HORIZON_PER_STATE == 2
+    assert (make_world("chain").S, make_world("chain").T) == (10, 20)
+    assert make_world("chain", N=12).T == 24 and make_world("chain", N=12, T=16).T == 16
+    assert chain_mdp().T == 20 and chain_mdp(7).T == 14
+
+
+def test_registry_errors_name_the_value_and_the_choices():
+    from rt.tabular.worlds import get_world, make_world
+
+    with pytest.raises(ValueError, match=r"world = 'chian', expected one of \('four-state', "
+                                         r"'chain', 'puddle', 'puddle-authors'\)"):
+        get_world("chian")
+    with pytest.raises(ValueError, match=r"T = 3: world 'four-state' has no parameter 'T' "
+                                         r"\(its parameters: r_a, r_b, r_c\)"):
+        make_world("four-state", T=3)
+    chain = get_world("chain")
+    assert chain.parse_params(["N=12", "T=16", "step_reward=1"]) == {
+        "N": 12, "T": 16, "step_reward": 1.0}
+    assert get_world("puddle").parse_params(["reward_timing=arrival"]) == {
+        "reward_timing": "arrival"}
+    with pytest.raises(ValueError, match="T = '1.5', expected int"):
+        chain.parse_params(["T=1.5"])
+    with pytest.raises(ValueError, match="world_param = 'N12', expected KEY=VALUE"):
+        chain.parse_params(["N12"])
+    with pytest.raises(ValueError, match="reward_timing = 'late', expected one of"):
+        get_world("puddle").parse_params(["reward_timing=late"])
+    with pytest.raises(ValueError, match="grid = 'big'"):
+        get_world("puddle").parse_params(["grid=big"])
+    with pytest.raises(ValueError, match="N = 1, expected an integer >= 2"):
+        make_world("chain", N=1)
+
+
+def test_every_command_takes_its_worlds_from_the_registry():
+    from rt.config import leaves
+    from rt.tabular.commands import critical, solve, tweak
+    from rt.tabular.worlds import WORLDS
+
+    for cmd in (solve, critical, tweak):
+        world = next(lf for lf in leaves(cmd.Config) if lf.flat == "world")
+        assert world.field.metadata["choices"] == tuple(WORLDS)
+        assert "world_param" in {lf.flat for lf in leaves(cmd.Config)}
+
+
+def test_adding_a_world_is_one_registry_entry(monkeypatch, capsys):
+    """A new entry is at once a --world of the commands and a gymnasium env factory."""
+    from rt.tabular import envs, worlds
+    from rt.tabular.commands import WorldOptions, solve
+
+    tiny = worlds.World("tiny-chain", lambda N=3, T=4: chain_mdp(N, T), "rt/Tiny-v0",
+                        worlds.CHAIN_ACTIONS, "a short chain")
+    monkeypatch.setitem(worlds.WORLDS, "tiny-chain", tiny)
+    assert solve.run(solve.Config(WorldOptions("tiny-chain", ("T=5",)), gamma=(1.0,))) == 0
+    out = capsys.readouterr().out
+    assert "world tiny-chain: MDP(S=3, A=2, T=5" in out
+    assert "S_1 -> S_2 -> S_3" in out and "forward forward" in out
+    assert envs.make_env("tiny-chain", N=4).mdp.S == 4
+
+
+def test_cli_world_params_override_defaults(capsys):
+    from rt.cli import main
+
+    assert main(["tabular", "solve", "--world", "chain", "--gamma", "1"]) == 0
+    assert "world chain: MDP(S=10, A=2, T=20, P=dense)" in capsys.readouterr().out
+    assert main(["tabular", "critical", "--world", "chain", "--world-param", "N=5", "T=6",
+                 "back_reward=-0.5", "--gamma", "0.5"]) == 0
+    assert "world chain: MDP(S=5, A=2, T=6, P=dense)" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="T = '3': world 'four-state' has no parameter 'T'"):
+        main(["tabular", "critical", "--world", "four-state", "--world-param", "T=3"])

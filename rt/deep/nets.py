@@ -8,7 +8,7 @@
   ``b_l: (2, 1, out_l)``): each layer of both critics is one ``torch.baddbmm``.
   :meth:`TwinCritic.q1` evaluates ``Q_1`` alone (the actor's objective, TD3 Algorithm 1).
 * :func:`stacked_mlp`: the one functional forward of the stacked parameters, used by both
-  (``n = 2`` heads for the pair, ``n = 1`` for ``Q_1``), eager and under ``torch.compile``.
+  (the stack for the pair, its index-0 views for ``Q_1``), eager and under ``torch.compile``.
 * :func:`policy_action`: the actor on one observation, the per-environment-step fast path.
 """
 
@@ -68,22 +68,26 @@ def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
 
 
 def stacked_mlp(weights: list[Tensor], biases: list[Tensor], x: Tensor) -> Tensor:
-    """``n`` equally shaped ReLU MLPs (linear output) with stacked parameters.
+    """``n`` equally shaped ReLU MLPs (linear output) with stacked parameters, or one.
 
     Parameters
     ----------
-    weights : ``W_l: (n, in_l, out_l)`` per layer.
-    biases : ``b_l: (n, 1, out_l)`` per layer.
+    weights : ``W_l: (n, in_l, out_l)`` per layer, or ``(in_l, out_l)`` for a single MLP
+        (e.g. ``W_l[0]``: one head of a stack, a view).
+    biases : ``b_l: (n, 1, out_l)`` per layer, resp. ``(1, out_l)``.
     x : ``(B, in_0)`` (the same input for every head) or ``(n, B, in_0)``.
 
     Returns
     -------
-    ``(n, B, out_L)``: head ``i`` is ``relu(... relu(x W_0[i] + b_0[i]) ...) W_L[i] + b_L[i]``.
+    ``(n, B, out_L)``, resp. ``(B, out_L)``: head ``i`` is
+    ``relu(... relu(x W_0[i] + b_0[i]) ...) W_L[i] + b_L[i]`` (``torch.baddbmm`` per layer
+    for a stack, ``torch.addmm`` for one).
     """
-    h = x.expand(weights[0].shape[0], *x.shape) if x.dim() == 2 else x
+    stacked = weights[0].dim() == 3
+    h = x.expand(weights[0].shape[0], *x.shape) if stacked and x.dim() == 2 else x
     last = len(weights) - 1
     for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
-        h = torch.baddbmm(b, h, w)
+        h = torch.baddbmm(b, h, w) if stacked else torch.addmm(b, h, w)
         if layer < last:
             h = torch.relu(h)
     return h
@@ -121,5 +125,5 @@ class TwinCritic(nn.Module):
 
     def q1(self, obs: Tensor, action: Tensor) -> Tensor:
         """``Q_1(s, a)`` alone -> ``(B,)`` (gradients reach only ``Q_1``'s parameters)."""
-        return stacked_mlp([w[:1] for w in self.weights], [b[:1] for b in self.biases],
-                           self._sa(obs, action))[0, :, 0]
+        return stacked_mlp([w[0] for w in self.weights], [b[0] for b in self.biases],
+                           self._sa(obs, action))[:, 0]

@@ -117,7 +117,8 @@ class RunLock:
     """An exclusive lock on ``run_dir/.lock`` (``fcntl.flock``), held while a run writes.
 
     The kernel releases it when the process dies, so a killed run never leaves a stale
-    lock. Raises :class:`RunFolderError` naming the holder's pid if another process has it.
+    lock; temporary files a killed writer left behind are removed once the lock is held.
+    Raises :class:`RunFolderError` naming the holder's pid if another process has it.
     Where ``fcntl`` does not exist (Windows) the lock is a no-op.
     """
 
@@ -146,6 +147,9 @@ class RunLock:
         f.write(f"{os.getpid()}\n")
         f.flush()
         self._file = f
+        for stale in self.path.parent.glob(".*.tmp"):  # left by a writer that was killed
+            with contextlib.suppress(OSError):
+                stale.unlink()
         return self
 
     def release(self) -> None:

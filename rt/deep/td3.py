@@ -215,6 +215,8 @@ class TD3Agent:
         for name, v in (("obs_dim", obs_dim), ("act_dim", act_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}={v!r}, expected an int >= 1")
+        if not isinstance(cfg, TD3Config):
+            raise ValueError(f"cfg={cfg!r}, expected a TD3Config")
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         # creation order (actor, Q_1, Q_2) = the seeded initialisation of the earlier agents
         self.actor = Actor(obs_dim, act_dim, cfg.hidden)

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Literal
 
 import numpy as np
@@ -378,7 +379,49 @@ class _Differences:
         return vals
 
 
-def _differences(mdp: MDP, policy: np.ndarray) -> _Differences:
+def _exact_difference_coefficients(mdp: MDP, policy: np.ndarray) -> np.ndarray:
+    """``D[t, s, a, k]`` of :func:`_differences` in exact rational arithmetic, as Fractions.
+
+    Every float (entries of ``P``, ``R``, ``R_T``) is a rational number; the recursion of
+    :func:`value_polynomials` is run on those exactly (``fractions.Fraction``, object
+    arrays of shape (S, K) per step), so ``D`` is free of rounding: identically-zero
+    differences are exactly zero and the float rounding of each coefficient is its only
+    error.  Cost ``O(T * nnz(P) * T)`` Fraction operations: used only as a fallback.
+    """
+    T, S, A = mdp.T, mdp.S, mdp.A
+    K = T + 1
+    Pd = mdp.dense_P()
+    succ = [[[(int(s2), Fraction(float(Pd[s, a, s2]))) for s2 in np.flatnonzero(Pd[s, a])]
+             for a in range(A)] for s in range(S)]
+    zero = Fraction(0)
+    V = [[Fraction(float(x))] + [zero] * (K - 1) for x in mdp.R_T]
+    D = np.empty((T, S, A, K), dtype=object)
+    for t in range(T - 1, -1, -1):
+        Rt = mdp.R[t]
+        Q = []
+        for s in range(S):
+            Qs = []
+            for a in range(A):
+                q = [Fraction(float(Rt[s, a]))] + [zero] * (K - 1)
+                for s2, p in succ[s][a]:
+                    v = V[s2]
+                    for k in range(K - 1):
+                        if v[k]:
+                            q[k + 1] += p * v[k]
+                Qs.append(q)
+            Q.append(Qs)
+        for s in range(S):
+            best = Q[s][int(policy[t, s])]
+            for a in range(A):
+                D[t, s, a] = [b - c for b, c in zip(best, Q[s][a], strict=True)]
+        V = [Q[s][int(policy[t, s])] for s in range(S)]
+    return D
+
+
+def _differences(mdp: MDP, policy: np.ndarray, exact: bool = False) -> _Differences:
+    """The difference polynomials of ``policy`` (float recursion, or exact with ``exact``)."""
+    if exact:
+        return _exact_differences(mdp, policy)
     _, C_Q = value_polynomials(mdp, policy)
     # The same recursion on |R| bounds the magnitudes summed into each coefficient, hence
     # (standard summation bounds, rows of P summing to 1) its rounding error.
@@ -393,6 +436,14 @@ def _differences(mdp: MDP, policy: np.ndarray) -> _Differences:
     dropped = np.abs(D) <= COEF_RTOL * scale
     err = err + np.where(dropped, np.abs(D), 0.0)
     D = np.where(dropped, 0.0, D)
+    return _make_differences(policy, C_Q, D, err)
+
+
+def _make_differences(
+    policy: np.ndarray, C_Q: np.ndarray, D: np.ndarray, err: np.ndarray
+) -> _Differences:
+    """Deduplicate the (T, S, A, K) differences ``D`` (zero rows: ties) and find their roots."""
+    K = D.shape[-1]
     flat = D.reshape(-1, K)
     nonzero = np.any(flat != 0, axis=1)
     inverse = np.full(flat.shape[0], -1, dtype=np.int64)
@@ -404,6 +455,15 @@ def _differences(mdp: MDP, policy: np.ndarray) -> _Differences:
     owner, roots = _real_roots(rows) if rows.size else (np.zeros(0, int), np.zeros(0))
     return _Differences(policy=policy, C_Q=C_Q, rows=rows, inverse=inverse.reshape(D.shape[:3]),
                         owner=owner, roots=roots, err=row_err)
+
+
+def _exact_differences(mdp: MDP, policy: np.ndarray) -> _Differences:
+    """:func:`_differences` from exact coefficients: the only error is their float rounding."""
+    _, C_Q = value_polynomials(mdp, policy)
+    exact = _exact_difference_coefficients(mdp, policy)
+    D = np.array([float(x) for x in exact.ravel()]).reshape(exact.shape)
+    D[(D == 0) & (exact != 0)] = 5e-324  # an exact non-zero never becomes a tie
+    return _make_differences(policy, C_Q, D, EPS * np.abs(D))
 
 
 # ---------------------------------------------------------------------------- main entry
@@ -482,27 +542,49 @@ def critical_discount(
     )
 
 
+def _improved(
+    mdp: MDP, policy: np.ndarray, m: float, exact: bool
+) -> tuple[_Differences, np.ndarray, np.ndarray]:
+    """Policy improvement at ``m`` on the polynomial values: ``(diff, D(m), bound)``.
+
+    An action replaces the policy's where its value is *certainly* larger (``D(m)`` below
+    minus its error bound); finite horizon, so this stops after at most ``T + 1`` rounds.
+    """
+    for _ in range(mdp.T + 1):
+        diff = _differences(mdp, policy, exact)
+        vals, bound = diff.at(m), diff.error_at(m)
+        better = vals < -bound
+        if not better.any():
+            break
+        policy = np.where(better.any(axis=-1), np.argmin(vals, axis=-1), policy)
+    return diff, vals, bound
+
+
 def _segment_policy(mdp: MDP, a: float, b: float) -> tuple[_Differences, float]:
     """A policy optimal on an open neighbourhood of a point ``m`` of (a, b), and ``m``.
 
-    Starts at the midpoint and moves to the middle of the widest root-free gap while ``m`` is
-    (numerically) a root or the solver's greedy policy (tie tolerance) is not exactly optimal.
+    Starts at the midpoint with backward induction's policy, improves it on the polynomial
+    values until every other action is *certainly* worse at ``m`` (its difference exceeds
+    the rounding-error bound :meth:`_Differences.error_at`; exact rational coefficients,
+    :func:`_exact_difference_coefficients`, when float ones cannot tell), and moves ``m`` to
+    the middle of the widest root-free gap while that fails or ``m`` is close to a root.
+
+    Raises
+    ------
+    CriticalPrecisionError
+        If no point of (a, b) gives a certified policy (breakpoints closer than float64
+        separates).
     """
     m = 0.5 * (a + b)
     uncertain = 0
     for _ in range(8):
-        policy = backward_induction(mdp, m).policy
-        for _ in range(mdp.T + 1):  # exact policy improvement on the polynomial values at m
-            diff = _differences(mdp, policy)
-            vals, bound = diff.at(m), diff.error_at(m)
-            better = vals < -bound  # certainly better than pi's action at m
-            if not better.any():
-                break
-            policy = np.where(better.any(axis=-1), np.argmin(vals, axis=-1), policy)
-        r = diff.roots[(diff.roots > a + ROOT_SNAP) & (diff.roots < b - ROOT_SNAP)]
-        # every non-identical action is certainly worse at m: pi is exactly optimal there
+        diff, vals, bound = _improved(mdp, backward_induction(mdp, m).policy, m, exact=False)
         certain = bool(np.all((diff.inverse < 0) | (vals > bound)))
+        if not certain:
+            diff, vals, bound = _improved(mdp, diff.policy, m, exact=True)
+            certain = bool(np.all((diff.inverse < 0) | (vals > bound)))
         uncertain = int(np.sum((diff.inverse >= 0) & (np.abs(vals) <= bound)))
+        r = diff.roots[(diff.roots > a + ROOT_SNAP) & (diff.roots < b - ROOT_SNAP)]
         if certain and (r.size == 0 or np.abs(r - m).min() > 1e-6 * (b - a)):
             return diff, m
         pts = np.unique(np.concatenate([[a, b], r]))
@@ -510,9 +592,10 @@ def _segment_policy(mdp: MDP, a: float, b: float) -> tuple[_Differences, float]:
         m = 0.5 * (pts[k] + pts[k + 1])
     raise CriticalPrecisionError(
         f"critical_discount: no gamma-optimal policy could be certified in ({a!r}, {b!r}) "
-        f"(T = {mdp.T}; {uncertain} action gaps at gamma = {m!r} are below their float64 "
-        "error bound): the gamma-optimal policy changes at breakpoints closer together than "
-        "float64 can separate. Use a smaller horizon T, or evaluate single discounts with "
+        f"(T = {mdp.T}; {uncertain} action gaps at gamma = {float(m)!r} are below their "
+        "float64 error bound even with exact coefficients): the gamma-optimal policy changes "
+        "at breakpoints closer together than float64 can separate. Use a smaller horizon T, "
+        "or evaluate single discounts with "
         "rt.tabular.solve.total_reward_range_of_gamma_optimal (its tie tolerance TIE_RTOL "
         "counts such near-ties as ties)"
     )

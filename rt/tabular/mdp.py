@@ -101,6 +101,8 @@ def check_gamma(gamma: float, name: str = "gamma") -> float:
 
 def _check_atol(atol: object) -> float:
     """``atol`` as a float, raising ``ValueError`` unless it is a finite number >= 0."""
+    if isinstance(atol, (bool, np.bool_)) or not isinstance(atol, (int, float, np.number)):
+        raise ValueError(f"atol = {atol!r}, expected a finite number >= 0")
     try:
         tol = check_finite("atol", atol)  # type: ignore[arg-type]
     except (TypeError, ValueError):
@@ -530,8 +532,7 @@ class MDP:
             raise ValueError(
                 "with_horizon needs a time-independent reward R; this MDP's varies with t"
             )
-        R = np.broadcast_to(self.R[:1], (T, self.S, self.A)).copy()
-        R.setflags(write=False)
+        R = np.broadcast_to(self.R[:1], (T, self.S, self.A))  # read-only view, no (T, S, A) copy
         return MDP(P=self.P, R=R, R_T=self.R_T, T=T, mu=self.mu, terminal=self.terminal)
 
     def __repr__(self) -> str:

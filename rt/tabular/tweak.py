@@ -33,6 +33,7 @@ LP margin, the number of pairs and of cuts.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from rt.tabular.maxmargin import (

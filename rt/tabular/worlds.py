@@ -387,10 +387,11 @@ def chain_mdp(
     """The chain MDP of length ``N`` (paper, Sec. 3 figure, right): reach ``S_N`` fast.
 
     States ``S_1..S_N`` are indices ``0..N-1``; the start is ``S_1``; ``S_N`` is terminal
-    (absorbing, reward 0).  The horizon ``T`` defaults to :data:`CHAIN_HORIZON_PER_STATE`
-    ``* N = 2 N`` (the paper gives no number; see :data:`CHAIN_HORIZON_PER_STATE` for why).  Actions :data:`CHAIN_ACTIONS`: ``forward`` (``S_i -> S_{i+1}``) and
-    ``back`` (``S_i -> S_{i-1}``; stays at ``S_1``).  With probability ``slip`` an action
-    fails and the agent stays where it is.
+    (absorbing, reward 0).  The horizon ``T`` defaults to
+    ``CHAIN_HORIZON_PER_STATE * N = 2 N`` (the paper gives no number; see
+    :data:`CHAIN_HORIZON_PER_STATE` for why).  Actions :data:`CHAIN_ACTIONS`: ``forward``
+    (``S_i -> S_{i+1}``) and ``back`` (``S_i -> S_{i-1}``; stays at ``S_1``).  With
+    probability ``slip`` an action fails and the agent stays where it is.
 
     Reward (state-action, ``R_T = 0``): each step from a non-terminal state earns
     ``step_reward``, plus ``goal_reward`` when it reaches ``S_N``.  The paper asks for "reach
@@ -433,7 +434,8 @@ def chain_mdp(
 # ---------------------------------------------------------------------------------- registry
 @dataclass(frozen=True)
 class World:
-    """One entry of :data:`WORLDS`: a world's factory and how to name what it builds.
+    """One entry of :data:`WORLDS`: a world of the paper (Sec. 3 figure, Sec. 5.1), its factory
+    and how to name what it builds.
 
     The factory's keyword defaults are the world's defaults, the only ones: every command,
     :mod:`rt.tabular.envs` and :mod:`rt.tabular.figures` build the world through
@@ -502,7 +504,8 @@ class World:
 
     def parse_params(self, items: Sequence[str]) -> dict[str, Any]:
         """``["N=12", "slip=0.1"]`` -> ``{"N": 12, "slip": 0.1}``, typed by :attr:`make`'s
-        annotations (the command line's ``--world-param``).
+        annotations, or by the default's type where there is none (the command line's
+        ``--world-param``).
 
         Raises
         ------
@@ -518,7 +521,8 @@ class World:
             if not sep:
                 raise ValueError(f"world_param = {item!r}, expected KEY=VALUE")
             self._check_names({key: text})
-            out[key] = _parse_value(key, text.strip(), hints[key])
+            hint = hints.get(key, type(self.defaults[key]))  # unannotated: the default's type
+            out[key] = _parse_value(key, text.strip(), hint)
         return out
 
 
