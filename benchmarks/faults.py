@@ -143,11 +143,18 @@ def is_tmp_of(p, name):
 
 real_step = train_mod._train_step
 def step(trainer, *a, **k):
+    state["step"] = trainer.step
     real_step(trainer, *a, **k)
     state["step"] = trainer.step
     if spec["at"] == "step" and armed():
         pause("after env step %d" % trainer.step)
 train_mod._train_step = step
+
+real_load = train_mod.Trainer.load_state_dict
+def load(trainer, d):
+    real_load(trainer, d)
+    state["step"] = trainer.step  # a resume's later writes count from its checkpoint's step
+train_mod.Trainer.load_state_dict = load
 
 real_final = train_mod.final_evaluation
 def final(trainer):
@@ -270,7 +277,7 @@ class Reference:
     wall: float
     writes: list[tuple[str, int, int]]
     command: str
-    sources: str  # source_digest() when the reference ran
+    sources: dict[str, str]  # source_digest() when the reference ran
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -360,22 +367,29 @@ def same(a: Any, b: Any, path: str = "") -> str | None:
     return None
 
 
-def source_digest() -> str:
-    """sha256 of the ``rt`` package's sources: other people editing them during a study
-    make runs differ for a reason that is no fault of the run folder."""
+def source_digest() -> dict[str, str]:
+    """sha256 of the sources of ``rt deep train`` (``rt/deep``, ``rt/cli.py``,
+    ``rt/config.py``): other people editing them during a study make runs differ for a
+    reason that is no fault of the run folder."""
     import hashlib
 
-    h = hashlib.sha256()
-    for p in sorted((ROOT / "rt").rglob("*.py")):
-        h.update(p.relative_to(ROOT).as_posix().encode() + b"\0" + p.read_bytes())
-    return h.hexdigest()[:16]
+    files = [ROOT / "rt" / n for n in ("__init__.py", "cli.py", "config.py")]
+    return {p.relative_to(ROOT).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+            for p in sorted([*files, *(ROOT / "rt" / "deep").rglob("*.py")])}
+
+
+def changed_sources(before: dict[str, str]) -> list[str]:
+    """The files of :func:`source_digest` that differ from ``before``."""
+    now = source_digest()
+    return sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
 
 
 def compare(run_dir: Path, ref: Reference) -> str | None:
     """``None`` if the finished run in ``run_dir`` equals the reference, else why not."""
     diff = _compare(run_dir, ref)
-    if diff and source_digest() != ref.sources:
-        diff += " (the rt sources changed since the reference run: rerun the study)"
+    changed = changed_sources(ref.sources) if diff else []
+    if changed:
+        diff += f" (changed since the reference run: {', '.join(changed)}; rerun the study)"
     return diff
 
 
@@ -451,45 +465,79 @@ def wait_marker(child: Child, timeout: float = 300.0) -> dict | None:
     raise TimeoutError(f"child never paused: {shown(child.cmd)}")
 
 
-def draw_kill_spec(rng: np.random.Generator, first_step: int, marker: Path,
-                   allow_timed: bool = True) -> dict:
-    """Where the next kill lands: ``timed``, ``step``, ``final`` or ``write`` (file, stage)."""
+def write_events(ref: Reference, first_step: int, resumed: bool,
+                 in_loop: bool = False) -> list[tuple[str, int]]:
+    """The atomic writes (file, wrapper step) a run will make, from the reference's log.
+
+    A resume from ``first_step`` makes the reference's writes from that step on, and first
+    rewrites ``best_actor.pt`` and ``evals.csv`` while loading (wrapper step 0); the
+    previous checkpoint is linked before every ``checkpoint.pt`` write but a fresh run's
+    first. ``in_loop``: only the writes of the training loop before its last step (where a
+    SIGTERM is turned into a checkpoint).
+    """
+    from rt.deep import runs
+
+    total = TINY["total_steps"]
+    events: list[tuple[str, int]] = []
+    ckpts = 0
+    for name, _size, step in ref.writes:
+        if step < first_step or (resumed and name == runs.CONFIG):
+            continue
+        if in_loop and (name in (runs.CONFIG, runs.FINAL) or step > total - 2):
+            continue
+        events.append((name, step))
+        if name == runs.CHECKPOINT:
+            if resumed or ckpts:
+                events.append((runs.PREVIOUS, step))
+            ckpts += 1
+    if resumed and not in_loop:
+        events += [(runs.BEST, 0), (runs.EVALS, 0)]
+    return events
+
+
+def draw_write(rng: np.random.Generator, events: list[tuple[str, int]], marker: Path,
+               stages: tuple[str, ...] = STAGES) -> dict:
+    """A kill inside one of ``events``: a file by :data:`WRITE_TARGETS`' weights, one of
+    its writes, a stage."""
+    names = sorted({name for name, _ in events})
+    p = np.array([WRITE_TARGETS[n] for n in names])
+    name = names[int(rng.choice(len(names), p=p / p.sum()))]
+    steps = [step for n, step in events if n == name]
+    stage = stages[int(rng.integers(len(stages)))]
+    if name == "checkpoint.prev.pt" and stage == "partial":
+        stage = "written"  # the previous checkpoint is a hard link: never half written
+    return {"at": "write", "file": name, "stage": stage,
+            "after_step": int(steps[int(rng.integers(len(steps)))]), "marker": str(marker)}
+
+
+def draw_kill_spec(rng: np.random.Generator, ref: Reference, first_step: int, resumed: bool,
+                   marker: Path) -> dict:
+    """Where the next SIGKILL lands: at a random time (20 %), after a random env step
+    (15 %), in the final evaluation (5 %), or inside one of the run's atomic writes."""
     total = TINY["total_steps"]
     u = rng.random()
-    if allow_timed and u < 0.2:
-        return {"at": "timed", "delay_fraction": float(rng.uniform(0.05, 1.1))}
+    if u < 0.2:
+        return {"at": "timed", "delay_fraction": float(rng.uniform(0.05, 0.7))}
     if u < 0.35:
         return {"at": "step", "after_step": int(rng.integers(first_step + 1, total + 1)),
                 "marker": str(marker)}
     if u < 0.4:
         return {"at": "final", "marker": str(marker)}
-    names = list(WRITE_TARGETS)
-    p = np.array([WRITE_TARGETS[n] for n in names])
-    name = names[int(rng.choice(len(names), p=p / p.sum()))]
-    stage = STAGES[int(rng.integers(len(STAGES)))]
-    if name == "checkpoint.prev.pt" and stage == "partial":
-        stage = "written"  # the previous checkpoint is a hard link: never half written
-    return {"at": "write", "file": name, "stage": stage,
-            "after_step": int(rng.integers(first_step, total + 1)), "marker": str(marker)}
+    return draw_write(rng, write_events(ref, first_step, resumed), marker)
 
 
-def draw_sigterm_spec(rng: np.random.Generator, first_step: int, marker: Path) -> dict:
-    """Where the next SIGTERM lands: after an env step before the last, inside a write of
-    the training loop (checkpoint, evaluation files), or in the final evaluation."""
+def draw_sigterm_spec(rng: np.random.Generator, ref: Reference, first_step: int,
+                      marker: Path) -> dict:
+    """Where the next SIGTERM lands: after an env step before the last (50 %), inside a
+    write of the training loop (35 %), or in the final evaluation (15 %)."""
     total = TINY["total_steps"]
     u = rng.random()
-    if u < 0.5:
+    events = write_events(ref, first_step, first_step > 0, in_loop=True)
+    if u < 0.5 or (u < 0.85 and not events):
         return {"at": "step", "after_step": int(rng.integers(first_step + 1, total)),
                 "marker": str(marker)}
     if u < 0.85:
-        name = ("checkpoint.pt", "checkpoint.prev.pt", "evals.csv", "learning_curve.png")[
-            int(rng.integers(4))]
-        stage = STAGES[int(rng.integers(1 if name == "checkpoint.prev.pt" else 0, 3))]
-        last = total - TINY["checkpoint_every"] if name.startswith("checkpoint") else \
-            total - TINY["eval_every"]
-        return {"at": "write", "file": name, "stage": stage,
-                "after_step": int(rng.integers(first_step + 1, max(first_step + 2, last))),
-                "marker": str(marker)}
+        return draw_write(rng, events, marker)
     return {"at": "final", "marker": str(marker)}
 
 
@@ -582,8 +630,9 @@ def kill_trial(i: int, rng: np.random.Generator, ref: Reference, out: Path, sig:
                     "marker": str(marker)}
         else:
             first = checkpoint_step(run_dir) if j else 0
-            spec = (draw_kill_spec(rng, first, marker) if sig == signal.SIGKILL
-                    else draw_sigterm_spec(rng, first, marker))
+            resumed = "--resume" in argv
+            spec = (draw_kill_spec(rng, ref, first, resumed, marker) if sig == signal.SIGKILL
+                    else draw_sigterm_spec(rng, ref, first, marker))
         ev = kill_once(argv, spec, sig, ref)
         ev["started_as"] = how
         events.append(ev)
@@ -1366,7 +1415,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None,
                "seed": args.seed, "out": str(out),
                "seconds": round(time.perf_counter() - t0, 1), "reference": ref.command,
                "reference_seconds": round(ref.wall, 2), "totals": tot, "rows": rows,
-               "sources_changed": source_digest() != ref.sources,
+               "sources_changed": changed_sources(ref.sources),
                "unhandled": [t.__dict__ for t in unhandled],
                "trials": [t.__dict__ for t in trials]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
@@ -1398,7 +1447,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {d['handled']}/{d['landed']} handled ({d['tried']} tried{extra}){note}")
     print(f"{summary['seconds']} s; every trial with its commands: {summary['out']}/summary.json")
     if summary.get("sources_changed"):
-        print("WARNING: the rt sources changed while the study ran; rerun it")
+        print("WARNING: sources changed while the study ran (another editor?): "
+              f"{', '.join(summary['sources_changed'])}; a result that differs may be due "
+              "to that (it is then marked)")
     bad = summary["unhandled"]
     for t in bad:
         print(f"NOT HANDLED [{t['section']}] {t['kind']}: {t['detail']}")

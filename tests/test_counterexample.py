@@ -113,15 +113,12 @@ def test_theory_command_passes_its_checks(capsys):
     assert "infeasible" in out and "VIOLATED" in out  # gamma = 0 row; the pinned counterexample
 
 
-def test_renamed_lp_does_not_shadow_maxmargin_and_old_names_warn():
+def test_renamed_lp_does_not_shadow_maxmargin():
     """The Proposition's LP is an independent check of rt.tabular.maxmargin: its own names,
-    none of maxmargin's public names in its namespace; the former names only resolve (with a
-    DeprecationWarning) to the new objects."""
+    none of maxmargin's public names in its namespace."""
     from rt.tabular import maxmargin
 
     shared = {n for n in vars(ce) if not n.startswith("_")} & set(vars(maxmargin))
     assert not shared & {"max_margin", "MarginResult", "SolverFailure"}
-    with pytest.warns(DeprecationWarning, match="proposition_margin"):
-        assert ce.max_margin is ce.proposition_margin
-    with pytest.raises(AttributeError, match="no_such_name"):
-        ce.no_such_name  # noqa: B018
+    for old in ("max_margin", "MarginResult", "SolverFailure"):
+        assert not hasattr(ce, old)

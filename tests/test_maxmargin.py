@@ -51,10 +51,10 @@ def test_gamma_zero_proposition(gamma):
         assert ranking_accuracy(traj, pairs, u.r_tilde, gamma) == 1.0
     # cross-check with the Proposition's own LP (rt.tabular.counterexample)
     for res, kw in ((r, {}), (s, {"reward": "stationary"})):
-        ref = counterexample.max_margin(gamma, **kw)
+        ref = counterexample.proposition_margin(gamma, **kw)
         assert res.margin == pytest.approx(ref.margin, abs=1e-8)
     if gamma > 0:
-        ref = counterexample.max_margin(gamma, parametrization="u")
+        ref = counterexample.proposition_margin(gamma, parametrization="u")
         assert u.margin == pytest.approx(ref.margin, abs=1e-8)
 
 

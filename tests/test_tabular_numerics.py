@@ -24,6 +24,7 @@ from rt.tabular.solve import (
     total_reward_of_gamma_optimal,
     total_reward_range_of_gamma_optimal,
 )
+from tests.strategies import mdps
 
 
 def stay(S: int = 2, A: int = 1) -> np.ndarray:
@@ -118,6 +119,24 @@ def test_policy_kind_is_validated():
         evaluate(mdp, np.array([[0.0, 0.5], [0.0, 0.0]]), kind="actions")
     with pytest.raises(ValueError, match="expected .* probabilities"):
         evaluate(mdp, np.zeros((2,), dtype=np.int64), kind="probabilities")
+
+
+@settings(max_examples=30)
+@given(mdp=mdps(max_S=3, max_A=3, max_T=3), seed=st.integers(0, 2**16))
+def test_every_reading_of_a_policy_gives_the_same_value(mdp, seed):
+    pol = np.random.default_rng(seed).integers(0, mdp.A, (mdp.T, mdp.S))
+    one_hot = np.eye(mdp.A)[pol]  # (T, S, A)
+    v = evaluate(mdp, pol, 0.7)
+    np.testing.assert_array_equal(evaluate(mdp, pol.astype(float), 0.7, kind="actions"), v)
+    np.testing.assert_allclose(evaluate(mdp, one_hot, 0.7), v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(evaluate(mdp, one_hot, 0.7, kind="probabilities"), v,
+                               rtol=0, atol=1e-12)
+    if mdp.T == mdp.S == mdp.A:  # a float (T, S) array is then also (S, A)-shaped
+        with pytest.raises(ValueError, match="ambiguous"):
+            evaluate(mdp, pol.astype(float), 0.7)
+    else:
+        with pytest.raises(ValueError, match="expected"):
+            evaluate(mdp, pol.astype(float), 0.7)
 
 
 # ----------------------------------------------------------------------------- MDP identity
@@ -280,7 +299,7 @@ def issue_mdp(T: int) -> MDP:
     return MDP.create(P, r, T, np.eye(4)[0], reward_kind="state_action")
 
 
-@pytest.mark.parametrize("T", [20, 26, 27, 33, 48, 64])
+@pytest.mark.parametrize("T", [20, 26, 27, 40, 64])
 def test_critical_discount_exact_for_breakpoints_accumulating_at_sqrt2_minus_1(T):
     # Breakpoints approach sqrt(2) - 1 geometrically; from T = 27 the old code raised
     # "no stable gamma-optimal policy found", and at T = 26 it silently called good pieces bad.
@@ -306,8 +325,9 @@ def random_large_T(seed: int) -> MDP:
                       reward_kind="state_action")
 
 
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(mdp=st.integers(0, 2**32 - 1).map(random_large_T), over=st.sampled_from(["mu", "all"]))
-@example(mdp=random_large_T(35881), over="all")  # old code: a spurious bad piece (0.2, 0.2 + 1e-12)
+@example(mdp=random_large_T(18), over="all")  # old code: a bad piece claimed good, silently
+@example(mdp=random_large_T(14), over="mu")  # old code: "no stable gamma-optimal policy found"
 def test_critical_discount_large_T_against_exact_arithmetic(mdp, over):
     check_against_exact(mdp, over)

@@ -113,6 +113,9 @@ class TwinCritic(nn.Module):
         self.biases = nn.ParameterList(
             [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1)
                           .contiguous()) for a, b in pairs])
+        # the same Parameter objects as plain lists: indexing a ParameterList costs ~2 us per
+        # item (module attribute lookup), ~0.1 ms per eager TD3 update (deepcopy keeps them)
+        self._w, self._b = list(self.weights), list(self.biases)
 
     @staticmethod
     def _sa(obs: Tensor, action: Tensor) -> Tensor:
@@ -120,10 +123,9 @@ class TwinCritic(nn.Module):
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
         """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``."""
-        return stacked_mlp(list(self.weights), list(self.biases),
-                           self._sa(obs, action)).squeeze(-1)
+        return stacked_mlp(self._w, self._b, self._sa(obs, action)).squeeze(-1)
 
     def q1(self, obs: Tensor, action: Tensor) -> Tensor:
         """``Q_1(s, a)`` alone -> ``(B,)`` (gradients reach only ``Q_1``'s parameters)."""
-        return stacked_mlp([w[0] for w in self.weights], [b[0] for b in self.biases],
+        return stacked_mlp([w[0] for w in self._w], [b[0] for b in self._b],
                            self._sa(obs, action))[:, 0]

@@ -47,11 +47,11 @@ __all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD
 #: Inductor options of the compiled step (see module docstring).
 COMPILE_OPTIONS = {"cpp_wrapper": True}
 TD3_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
-#: ``--td3-compile``'s help (numbers: ``docs/benchmarks.md``, Hopper-v5, one thread).
+#: ``--td3-compile``'s help (``docs/benchmarks.md``: Hopper-v5, one thread, 2026-12-15).
 COMPILE_HELP = (
-    "torch.compile the TD3 update step (first call about 15-30 s cold, a few s with a warm "
-    "inductor cache; Hopper steps/s about 1.4x Stable-Baselines3 in fp32, 2.2x with "
-    "--td3-precision bf16, against 1.1x / 1.3x uncompiled)")
+    "torch.compile the TD3 update step (first call 25-55 s cold, 5-13 s with a warm inductor "
+    "cache; Hopper steps/s 1.4-1.7x Stable-Baselines3's in fp32 and 2.2-2.5x with "
+    "--td3-precision bf16, against 1.0-1.15x and 1.3-1.4x uncompiled)")
 
 
 def _h(text: str, **kw) -> dict:
@@ -225,6 +225,9 @@ class TD3Agent:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = Adam(dict(self.actor.named_parameters()), cfg.lr)
         self.critic_opt = Adam(dict(self.critic.named_parameters()), cfg.lr)
+        # Polyak pairs (target, online) in parameter order; set_state copies in place
+        self._polyak = ((list(self.critic_target.parameters()), self.critic_opt.params),
+                        (list(self.actor_target.parameters()), self.actor_opt.params))
         self._run = self._step
         if cfg.compile:
             import torch._dynamo
@@ -277,12 +280,9 @@ class TD3Agent:
             with self._autocast():
                 actor_loss = -self.critic.q1(obs, self.actor(obs)).float().mean()
             self.actor_opt.apply(torch.autograd.grad(actor_loss, self.actor_opt.params))
-            with torch.no_grad():
-                tau = self.cfg.tau
-                torch._foreach_lerp_(list(self.critic_target.parameters()),
-                                     self.critic_opt.params, tau)
-                torch._foreach_lerp_(list(self.actor_target.parameters()),
-                                     self.actor_opt.params, tau)
+            with torch.no_grad():  # theta' <- theta' + tau (theta - theta')
+                for target, online in self._polyak:
+                    torch._foreach_lerp_(target, online, self.cfg.tau)
             stats.append(actor_loss.detach())
         return torch.stack(stats)
 

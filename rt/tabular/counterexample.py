@@ -42,13 +42,13 @@ three trajectories (``tests/test_maxmargin.py``); its names (:class:`Proposition
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Literal
 
 import cvxpy as cp
 import numpy as np
 
+from rt.tabular.highs import quiet_highs
 from rt.tabular.mdp import check_gamma
 
 STATES: tuple[str, ...] = ("A", "B", "C", "D", "E")
@@ -199,6 +199,7 @@ def proposition_margin(
     if dead.any():
         cons.append(x[np.flatnonzero(dead)] == 0)
     prob = cp.Problem(cp.Maximize(m), cons)
+    quiet_highs()
     prob.solve(solver=cp.HIGHS)
     if prob.status != cp.OPTIMAL:
         raise PropositionLPFailure(
@@ -252,6 +253,7 @@ def strict_order_feasible(
     if dead.any():
         cons.append(x[np.flatnonzero(dead)] == 0)
     prob = cp.Problem(cp.Minimize(0), cons)
+    quiet_highs()
     prob.solve(solver=cp.HIGHS)
     if prob.status == cp.OPTIMAL:
         return True
@@ -276,23 +278,3 @@ def closed_form_margin(
     if parametrization != "r":
         raise ValueError(f"parametrization = {parametrization!r}, expected 'r' or 'u'")
     return g**2 if include_start else g
-
-
-#: Former names, kept only while ``tests/test_maxmargin.py`` still calls
-#: ``counterexample.max_margin``: ``module.__getattr__`` resolves them with a
-#: ``DeprecationWarning`` (they are not in the module's namespace, so nothing shadows
-#: :mod:`rt.tabular.maxmargin`'s names).
-_RENAMED: dict[str, str] = {
-    "max_margin": "proposition_margin",
-    "MarginResult": "PropositionMargin",
-    "SolverFailure": "PropositionLPFailure",
-}
-
-
-def __getattr__(name: str) -> object:
-    if name in _RENAMED:
-        new = _RENAMED[name]
-        warnings.warn(f"rt.tabular.counterexample.{name} is now {new}", DeprecationWarning,
-                      stacklevel=2)
-        return globals()[new]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

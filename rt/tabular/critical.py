@@ -48,13 +48,28 @@ Numerical limits
   is issued).  Backward induction on a gamma grid is worse there: its tie tolerance makes
   differences like ``c gamma^k`` look like ties below gamma ~ 1e-5 (or higher for large k),
   and at ``gamma = 0`` exactly every action with the same immediate reward ties.
+* **Certified pieces.**  The policy of each open piece is certified optimal at a test point
+  ``m``: every non-tied action's difference ``D(m)`` must exceed a rounding-error bound
+  (:meth:`_Differences.error_at`: coefficient errors from the same recursion on ``|R|``
+  plus Horner's), after policy improvement on the polynomial values (backward induction's
+  greedy policy is only optimal up to ``TIE_RTOL``).  When float64 cannot tell, the value
+  polynomials are recomputed exactly (every float is a dyadic rational, so the recursion
+  runs on Python integers, :func:`_exact_difference_coefficients`) and ``D(m)`` is
+  evaluated exactly at the rational ``m``.  Breakpoints can accumulate geometrically (e.g.
+  at ``sqrt(2) - 1``, ``docs/theory.md``); if no point of a segment can be certified, or a
+  piece disagrees with backward induction, :class:`CriticalPrecisionError` (a
+  ``RuntimeError``) is raised with what to do (a smaller ``T``), never a wrong result.
+  Claims are certified for ``gamma`` at least ``ROOT_SNAP`` from a breakpoint; at a
+  breakpoint an action gap that is certainly non-zero (beyond its error bound and a root
+  error of ``ROOT_ACCURACY``) is never counted as a tie.
 * Roots of high-degree polynomials are ill-conditioned: a root of multiplicity ``m`` moves by
   about ``eps^(1/m)``.  Multiple roots are re-located as simple roots of ``p^(m-1)``
   (multiplicity read off the derivatives, :data:`MULT_RTOL`), which makes double and triple
   roots exact to ~1e-15 in the tests; two distinct roots closer than about 1e-7 count as
   one.  ``T`` is limited to ``max_T`` (default :data:`MAX_T` = 64) and
   every piece is verified against :func:`~rt.tabular.solve.backward_induction` at interior
-  points and breakpoints (``verify=True``), raising ``RuntimeError`` on a mismatch.
+  points and breakpoints (``verify=True``), raising :class:`CriticalPrecisionError` on a
+  mismatch.
 """
 
 from __future__ import annotations
@@ -62,6 +77,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -331,9 +347,42 @@ class _Differences:
     C_Q: np.ndarray  # (T, S, A, K)
     rows: np.ndarray  # (n, K) unique non-zero difference polynomials
     inverse: np.ndarray  # (T, S, A) -> row index, -1 where D is identically zero
-    owner: np.ndarray  # roots: owner row
-    roots: np.ndarray  # roots: values in [0, 1]
     err: np.ndarray  # (n, K) bounds on the coefficient errors of rows (rounding, COEF_RTOL)
+    exact: np.ndarray | None = None  # (n, K) ints: the exact rows times 2^sigma, if computed
+    sigma: int = 0
+
+    @cached_property
+    def _root_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(owner, roots)`` of :func:`_real_roots` (computed on first use)."""
+        if not self.rows.size:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return _real_roots(self.rows)
+
+    @property
+    def owner(self) -> np.ndarray:
+        """Roots: the row each belongs to."""
+        return self._root_data[0]
+
+    @property
+    def roots(self) -> np.ndarray:
+        """Roots in [0, 1] of the rows."""
+        return self._root_data[1]
+
+    def exact_at(self, x: float) -> np.ndarray:
+        """(T, S, A) ``D(x)`` evaluated exactly at the rational ``x`` (needs ``exact``), as
+        correctly rounded floats that keep the sign (an exact non-zero never rounds to 0)."""
+        assert self.exact is not None
+        X = Fraction(float(x))
+        p, q = X.numerator, X.denominator.bit_length() - 1  # x = p / 2^q
+        K = self.exact.shape[1]
+        w = np.array([p**k << (q * (K - 1 - k)) for k in range(K)], dtype=object)
+        ints = self.exact.dot(w) if self.exact.size else np.zeros(0, dtype=object)
+        shift = self.sigma + q * (K - 1)
+        row_vals = np.array([_int_to_float(int(c), shift) for c in ints], dtype=float)
+        out = np.zeros(self.inverse.shape)
+        has = self.inverse >= 0
+        out[has] = row_vals[self.inverse[has]]
+        return out
 
     def error_at(self, x: float) -> np.ndarray:
         """(T, S, A) bound on ``|D(x) - D_float(x)|``: coefficient errors plus Horner's.
@@ -379,43 +428,49 @@ class _Differences:
         return vals
 
 
-def _exact_difference_coefficients(mdp: MDP, policy: np.ndarray) -> np.ndarray:
-    """``D[t, s, a, k]`` of :func:`_differences` in exact rational arithmetic, as Fractions.
+def _dyadic_exponent(x: np.ndarray) -> int:
+    """Smallest ``e >= 0`` with ``x * 2^e`` integral for every (finite float) entry of ``x``."""
+    e = 0
+    for v in np.unique(np.asarray(x, dtype=float)):
+        e = max(e, Fraction(float(v)).denominator.bit_length() - 1)
+    return e
 
-    Every float (entries of ``P``, ``R``, ``R_T``) is a rational number; the recursion of
-    :func:`value_polynomials` is run on those exactly (``fractions.Fraction``, object
-    arrays of shape (S, K) per step), so ``D`` is free of rounding: identically-zero
+
+def _exact_difference_coefficients(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, int]:
+    """``D[t, s, a, k]`` of :func:`_differences` in exact arithmetic: ``(D_int, sigma)``.
+
+    Every float is a dyadic rational, so with ``P = P_int / 2^eP`` and ``R = R_int / 2^eR``
+    the recursion of :func:`value_polynomials` runs on Python integers: step ``t`` carries
+    the scale ``2^(eR + eP (T - t))``, raised to the common ``2^sigma``, ``sigma = eR + eP T``.
+    ``D = D_int / 2^sigma`` exactly (object array (T, S, A, K) of ints): identically-zero
     differences are exactly zero and the float rounding of each coefficient is its only
-    error.  Cost ``O(T * nnz(P) * T)`` Fraction operations: used only as a fallback.
+    error.  Cost ``O(T^2 S^2 A)`` big-integer operations: used only as a fallback.
     """
     T, S, A = mdp.T, mdp.S, mdp.A
     K = T + 1
     Pd = mdp.dense_P()
-    succ = [[[(int(s2), Fraction(float(Pd[s, a, s2]))) for s2 in np.flatnonzero(Pd[s, a])]
-             for a in range(A)] for s in range(S)]
-    zero = Fraction(0)
-    V = [[Fraction(float(x))] + [zero] * (K - 1) for x in mdp.R_T]
+    eP, eR = _dyadic_exponent(Pd), _dyadic_exponent(np.concatenate([mdp.R[0].ravel(),
+                                                                    mdp.R_T.ravel()]))
+    if mdp.R.strides[0] != 0:
+        eR = max(eR, _dyadic_exponent(mdp.R))
+
+    def to_int(x: np.ndarray, e: int) -> np.ndarray:
+        out = np.empty(x.shape, dtype=object)
+        out.ravel()[:] = [int(Fraction(float(v)) * (1 << e)) for v in x.ravel()]
+        return out
+
+    P_int = to_int(Pd.reshape(S * A, S), eP)
+    V = np.zeros((S, K), dtype=object)
+    V[:, 0] = to_int(mdp.R_T, eR)
     D = np.empty((T, S, A, K), dtype=object)
     for t in range(T - 1, -1, -1):
-        Rt = mdp.R[t]
-        Q = []
-        for s in range(S):
-            Qs = []
-            for a in range(A):
-                q = [Fraction(float(Rt[s, a]))] + [zero] * (K - 1)
-                for s2, p in succ[s][a]:
-                    v = V[s2]
-                    for k in range(K - 1):
-                        if v[k]:
-                            q[k + 1] += p * v[k]
-                Qs.append(q)
-            Q.append(Qs)
-        for s in range(S):
-            best = Q[s][int(policy[t, s])]
-            for a in range(A):
-                D[t, s, a] = [b - c for b, c in zip(best, Q[s][a], strict=True)]
-        V = [Q[s][int(policy[t, s])] for s in range(S)]
-    return D
+        Q = np.zeros((S, A, K), dtype=object)
+        Q[:, :, 0] = to_int(mdp.R[t], eR) * (1 << (eP * (T - t)))
+        Q[:, :, 1:] = np.dot(P_int, V[:, :-1]).reshape(S, A, K - 1)
+        best = Q[np.arange(S), policy[t]]  # (S, K)
+        D[t] = (best[:, None, :] - Q) * (1 << (eP * t))  # to the common scale 2^sigma
+        V = best
+    return D, eR + eP * T
 
 
 def _differences(mdp: MDP, policy: np.ndarray, exact: bool = False) -> _Differences:
@@ -452,18 +507,35 @@ def _make_differences(
     inverse[nonzero] = inv
     row_err = np.zeros(rows.shape)
     np.maximum.at(row_err, inv, err.reshape(-1, K)[nonzero])
-    owner, roots = _real_roots(rows) if rows.size else (np.zeros(0, int), np.zeros(0))
     return _Differences(policy=policy, C_Q=C_Q, rows=rows, inverse=inverse.reshape(D.shape[:3]),
-                        owner=owner, roots=roots, err=row_err)
+                        err=row_err)
 
 
 def _exact_differences(mdp: MDP, policy: np.ndarray) -> _Differences:
-    """:func:`_differences` from exact coefficients: the only error is their float rounding."""
+    """:func:`_differences` from exact coefficients (kept in ``exact``, deduplicated exactly);
+    the float rows' only error is the rounding of each coefficient."""
     _, C_Q = value_polynomials(mdp, policy)
-    exact = _exact_difference_coefficients(mdp, policy)
-    D = np.array([float(x) for x in exact.ravel()]).reshape(exact.shape)
-    D[(D == 0) & (exact != 0)] = 5e-324  # an exact non-zero never becomes a tie
-    return _make_differences(policy, C_Q, D, EPS * np.abs(D))
+    D, sigma = _exact_difference_coefficients(mdp, policy)
+    T, S, A, K = D.shape
+    index: dict[tuple, int] = {}
+    inverse = np.full(T * S * A, -1, dtype=np.int64)
+    for j, row in enumerate(D.reshape(-1, K)):
+        key = tuple(row)
+        if any(key):
+            inverse[j] = index.setdefault(key, len(index))
+    ex = np.zeros((len(index), K), dtype=object)
+    for i, key in enumerate(index):
+        ex[i] = key
+    rows = np.array([_int_to_float(c, sigma) for c in ex.ravel()]).reshape(ex.shape)
+    return _Differences(policy=policy, C_Q=C_Q, rows=rows, inverse=inverse.reshape(T, S, A),
+                        err=EPS * np.abs(rows), exact=ex,
+                        sigma=sigma)
+
+
+def _int_to_float(c: int, shift: int) -> float:
+    """``c / 2^shift`` correctly rounded; an exact non-zero never rounds to 0 (sign kept)."""
+    x = c / (1 << shift)
+    return x if x != 0 or c == 0 else (5e-324 if c > 0 else -5e-324)
 
 
 # ---------------------------------------------------------------------------- main entry
@@ -479,12 +551,21 @@ def critical_discount(
         state at ``t = 0``, the paper's ``||v^{pi*} - v^{pi_gamma}||_inf = 0``).
     max_T : largest horizon accepted (root finding of degree-T polynomials is
         ill-conditioned for large T).
-    verify : check every piece against backward induction (raises ``RuntimeError``).
+    verify : check every piece against backward induction (raises
+        :class:`CriticalPrecisionError`).
 
     Returns
     -------
     CriticalDiscount
         See the module docstring for the conventions on ties.
+
+    Raises
+    ------
+    ValueError
+        For a bad ``over``, ``T > max_T``, or rewards whose values overflow float64.
+    CriticalPrecisionError
+        When the pieces cannot be certified in float64 even with exact coefficients (see
+        "Numerical limits"; use a smaller ``T``).
     """
     if over not in ("mu", "all"):
         raise ValueError(f"over = {over!r}, expected 'mu' or 'all'")
@@ -552,7 +633,10 @@ def _improved(
     """
     for _ in range(mdp.T + 1):
         diff = _differences(mdp, policy, exact)
-        vals, bound = diff.at(m), diff.error_at(m)
+        if exact:  # exact signs at the rational m
+            vals, bound = diff.exact_at(m), np.zeros(diff.inverse.shape)
+        else:
+            vals, bound = diff.at(m), diff.error_at(m)
         better = vals < -bound
         if not better.any():
             break

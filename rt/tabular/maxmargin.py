@@ -46,10 +46,6 @@ loss has no minimizer; the direction ``w / ||w||`` tends to the L2 max-margin di
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import os
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -60,6 +56,7 @@ import scipy.optimize
 import scipy.sparse as sp
 from scipy.special import expit
 
+from rt.tabular.highs import quiet_highs
 from rt.tabular.mdp import _finite_or_raise, check_finite, check_gamma, real_array
 from rt.tabular.trajectories import Pairs, Trajectories, discounted_utility, pair_differences
 
@@ -75,45 +72,6 @@ MARGIN_TOL = 1e-9
 
 class MaxMarginError(RuntimeError):
     """The solver did not return an optimal solution (status and solver in the message)."""
-
-
-_HIGHS_QUIET = False
-
-
-def quiet_highs() -> None:
-    """Keep HiGHS's banner off stdout (call before the first HiGHS solve; idempotent).
-
-    highspy prints "Running HiGHS ... Copyright ..." on the first ``highspy.Highs()`` of a
-    process, before cvxpy can pass ``output_flag`` / ``log_to_console`` (cvxpy PR #2714 fixed
-    the order, but the banner moved to the constructor).  This constructs that first instance
-    with file descriptor 1 pointed at ``os.devnull``; later instances print nothing, and
-    cvxpy's ``verbose=False`` silences the solve log itself.
-    """
-    global _HIGHS_QUIET
-    if _HIGHS_QUIET:
-        return
-    _HIGHS_QUIET = True
-    try:
-        import highspy
-    except ImportError:  # pragma: no cover - highspy is a dependency
-        return
-    try:
-        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
-    except (AttributeError, OSError, ValueError):
-        fd = 1
-    with contextlib.suppress(OSError, ValueError):
-        sys.stdout.flush()
-    saved = os.dup(fd)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, fd)
-        highspy.Highs()
-        with contextlib.suppress(OSError, AttributeError, TypeError):
-            ctypes.CDLL(None).fflush(None)  # C stdio buffers go to devnull, not later to fd
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
-        os.close(devnull)
 
 
 def resolve_parametrization(param: Parametrization, gamma: float, time_dependent: bool) -> str:

@@ -31,9 +31,9 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
+from rt.tabular.highs import quiet_highs
 from rt.tabular.maxmargin import (
     MaxMarginError,
-    quiet_highs,
     r_to_u,
     resolve_parametrization,
     u_to_r,

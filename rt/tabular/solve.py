@@ -96,6 +96,7 @@ class Solution:
     Q : (T, S, A) optimal action values.
     policy : (T, S) greedy deterministic non-stationary policy (smallest-index tie rule).
     gamma : the discount used.
+    mdp : the MDP solved (checked by :meth:`value`); ``None`` for a hand-built Solution.
     """
 
     V: np.ndarray
