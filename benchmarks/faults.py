@@ -11,7 +11,8 @@ Sections (counts are options; ``--seed`` fixes every draw):
     One uninterrupted run; its ``evals.csv``, ``final.json`` (bytes), final
     ``checkpoint.pt`` (the whole training state) and ``best_actor.pt`` are the truth.
 ``kills`` (``--kills``)
-    Each trial starts the run in a fresh folder and SIGKILLs it 1-3 times; after each kill
+    Each trial starts the run in a fresh folder and SIGKILLs it 1 to ``--max-kills``
+    (default 3) times; after each kill
     the documented recovery (below) is started, and it may itself be killed. A kill lands
     after a random delay, after a random env step, in the final evaluation, or *inside an
     atomic write* of a run file: with half of the temporary file written, with the
@@ -22,7 +23,8 @@ Sections (counts are options; ``--seed`` fixes every draw):
     ``final.json`` byte-identical to the reference, equal final state and best actor, and
     no temporary file left.
 ``sigterms`` (``--sigterms``)
-    As ``kills`` with SIGTERM: the child must exit 0 and print a ``--resume`` command, and
+    As ``kills`` with SIGTERM (after an env step, inside a write of the training loop, or
+    in the final evaluation): the child must exit 0 and print a ``--resume`` command, and
     that command (run as printed) must finish identically.
 ``flips`` (``--flips``)
     Single-bit flips at random offsets (a tenth of them in the 40-byte header) of the
@@ -64,7 +66,8 @@ Usage::
 
     python benchmarks/faults.py                      # default budget, a few minutes
     python benchmarks/faults.py --kills 20 --sigterms 6 --flips 200 --truncations 50 \\
-        --disk 6 --fuzz 200 --mdps 2000 --out /tmp/rt-faults
+        --disk 6 --fuzz 200 --mdps 2000 --text-flips 30 --seed 0 --out /tmp/rt-faults
+    python benchmarks/faults.py --report /tmp/rt-faults/summary.json   # its tables again
 
 Prints a summary table (also ``summary.md`` and, with every trial and its commands,
 ``summary.json`` in ``--out``) and exits 1 if any fault was not handled.

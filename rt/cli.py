@@ -108,8 +108,14 @@ def console_main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"rt: error: {_one_line(e)}", file=sys.stderr)
         return 2
+    except MemoryError as e:
+        print(f"rt: error: out of memory ({_one_line(e)}): lower the sizes asked for",
+              file=sys.stderr)
+        return 1
     except OSError as e:
-        print(f"rt: error: {_one_line(e)}", file=sys.stderr)
+        # our own OSErrors carry the whole message in strerror ("[Errno 28]" left out)
+        text = e.strerror if e.strerror and e.filename is None else str(e)
+        print(f"rt: error: {' '.join(text.split())}", file=sys.stderr)
         return 1
 
 

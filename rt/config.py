@@ -202,10 +202,22 @@ def check_range(name: str, value: float, low: float | None = None, high: float |
     return v
 
 
-def check_int(name: str, value: int, low: int) -> int:
-    """``value`` if an int >= ``low``, else ``ValueError`` naming ``name``."""
+#: Upper bounds past which an integer option cannot run on any machine (a network width,
+#: a batch, a count of steps or episodes); they turn an overflow or an out-of-memory crash
+#: deep inside torch or numpy into a ``ValueError`` naming the option.
+MAX_STEPS = 10**12
+MAX_WIDTH = 2**16
+MAX_BATCH = 2**24
+MAX_EPISODES = 10**6
+MAX_SEED = 2**32 - 1
+
+
+def check_int(name: str, value: int, low: int, high: int | None = None) -> int:
+    """``value`` if an int in ``[low, high]``, else ``ValueError`` naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{name}={value!r}, expected an integer >= {low}")
     if value < low:
         raise ValueError(f"{name}={value}, expected >= {low}")
+    if high is not None and value > high:
+        raise ValueError(f"{name}={value}, expected <= {high}")
     return value

@@ -256,6 +256,15 @@ def test_sigterm_exits_0_and_prints_a_resume_command_that_works(tmp_path):
     (["--tweak-every", "0"], "tweak_every=0"),
     (["--batch-size", "0"], "batch_size=0"),
     (["--env", "NoSuchEnv-v0"], "env='NoSuchEnv-v0' is not a registered"),
+    # huge integers used to overflow or run out of memory deep inside torch / numpy
+    (["--seed", str(2**64)], "seed=18446744073709551616, expected <="),
+    (["--threads", str(2**40)], "threads="),
+    (["--hidden", str(2**62)], "hidden"),
+    (["--tweak-hidden", str(2**62)], "tweak_hidden="),
+    (["--batch-size", str(2**62)], "batch_size="),
+    (["--tweak-segments", str(2**62)], "tweak_segments="),
+    (["--tweak-pairs", str(2**62)], "tweak_pairs="),
+    (["--eval-episodes", str(2**62)], "eval_episodes="),
 ])
 def test_options_that_cannot_work_are_refused_naming_the_option(tmp_path, args, match):
     run_dir = tmp_path / "r"
@@ -330,3 +339,65 @@ def test_config_json_round_trips_and_old_flat_configs_resume(tmp_path):
     assert loaded.replace(td3_compile=False, tweak_compile=False) == cfg
     with pytest.raises(ValueError, match="no option 'nonsense'"):
         TrainConfig.from_saved({**old, "nonsense": 1})
+
+
+def test_sigterm_during_the_final_evaluation_checkpoints_and_resumes(tmp_path, monkeypatch,
+                                                                     capsys):
+    """A SIGTERM in the final evaluation used to kill the process (exit 143, no message)."""
+    from rt.deep import train as train_mod
+
+    full = train(small(tmp_path, "full"))
+    real = train_mod.final_evaluation
+
+    def sigterm_then_evaluate(trainer, stop=None):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return real(trainer, stop)
+
+    monkeypatch.setattr(train_mod, "final_evaluation", sigterm_then_evaluate)
+    run_dir = train(small(tmp_path, "term"))
+    assert not (run_dir / runs.FINAL).exists()
+    assert runs.load(run_dir / runs.CHECKPOINT)["step"] == SMALL["total_steps"]
+    assert "continue with:" in capsys.readouterr().err
+    monkeypatch.setattr(train_mod, "final_evaluation", real)
+    train(small(tmp_path, "term", resume=True))
+    assert (run_dir / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
+    assert (run_dir / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+
+
+def test_a_kill_between_link_and_rename_leaves_no_temporary_file(tmp_path):
+    """Both names on one file (a kill after the hard link): the next save used to leave
+    .checkpoint.prev.pt.<pid>.tmp behind."""
+    path, prev = tmp_path / runs.CHECKPOINT, tmp_path / runs.PREVIOUS
+    runs.save_atomic({"step": 1}, path)
+    os.link(path, prev)  # the state a kill between os.link and the write leaves
+    runs.save_atomic({"step": 2}, path, keep_previous=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([runs.CHECKPOINT, runs.PREVIOUS])
+    assert runs.load(path)["step"] == 2 and runs.load(prev)["step"] == 1
+
+
+def test_a_damaged_evals_csv_is_named(tmp_path):
+    runs.write_evals(tmp_path, [{"step": 1.0, "return_mean": 2.0}])
+    (tmp_path / runs.EVALS).write_text("step,return_mean\r\n1.0,2.x\r\n")
+    with pytest.raises(runs.RunFolderError, match="evals.csv is damaged: line 2, column "
+                                                  "'return_mean' holds '2.x'"):
+        runs.read_evals(tmp_path)
+
+
+def test_os_errors_are_one_line_without_errno(tmp_path, monkeypatch, capsys):
+    def full_disk(*a, **k):
+        raise OSError(28, f"could not write {tmp_path}/x (1.0 MB): no space left on the device")
+
+    monkeypatch.setattr(runs, "write_bytes_atomic", full_disk)
+    rc = console_main(["deep", "train", *small(tmp_path).command().split()[3:],
+                       "--run-dir", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 1 and err == (f"rt: error: could not write {tmp_path}/x (1.0 MB): no space "
+                               "left on the device\n")
+
+
+def test_resume_without_a_checkpoint_names_the_way_out(tmp_path):
+    run_dir = tmp_path / "r"
+    train(small(tmp_path), stop_at=50)  # before the first checkpoint
+    with pytest.raises(runs.CheckpointError, match="start it afresh with --overwrite"):
+        train(small(tmp_path, resume=True))
+    assert not (run_dir / runs.CHECKPOINT).exists()

@@ -245,10 +245,29 @@ def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
 
 
 def read_evals(run_dir: Path) -> list[dict[str, float]]:
-    """Rows of ``evals.csv`` as floats (an empty field reads as NaN)."""
-    with (run_dir / EVALS).open() as f:
-        return [{k: float(v) if v != "" else float("nan") for k, v in row.items()}
-                for row in csv.DictReader(f)]
+    """Rows of ``evals.csv`` as floats (an empty field reads as NaN); a damaged file raises
+    :class:`RunFolderError` naming it, the row and the column."""
+    path = Path(run_dir) / EVALS
+    rows = []
+    with path.open() as f:
+        for i, row in enumerate(csv.DictReader(f), start=2):
+            try:
+                rows.append({k: float(v) if v != "" else float("nan") for k, v in row.items()})
+            except (TypeError, ValueError):
+                bad = next(k for k, v in row.items() if not _is_number(v))
+                raise RunFolderError(f"{path} is damaged: line {i}, column {bad!r} holds "
+                                     f"{row[bad]!r}, not a number") from None
+    return rows
+
+
+def _is_number(v: Any) -> bool:
+    if v == "":
+        return True
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _fmt(v: Any) -> str:
@@ -331,13 +350,16 @@ def save_atomic(obj: Any, path: Path, *, keep_previous: bool = False) -> Path:
     torch.save(obj, buf)
     payload = buf.getbuffer()
     data = MAGIC + hashlib.sha256(payload).digest() + bytes(payload)
-    if keep_previous and path.exists():
-        prev = path.with_name(PREVIOUS)
+    prev = path.with_name(PREVIOUS)
+    if keep_previous and path.exists() and not (prev.exists() and os.path.samefile(path, prev)):
+        # (after a kill between these two steps both names are one file: nothing to keep)
         link = _tmp_path(prev)
         with contextlib.suppress(FileNotFoundError):
             link.unlink()
         os.link(path, link)
         os.replace(link, prev)
+        with contextlib.suppress(FileNotFoundError):  # rename onto the same file is a no-op
+            link.unlink()
     return write_bytes_atomic(path, data, fsync=True)
 
 

@@ -32,7 +32,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rt.config import check_int, check_range, flatten, from_flat, leaves, to_argv
+from rt.config import (
+    MAX_BATCH,
+    MAX_EPISODES,
+    MAX_SEED,
+    MAX_STEPS,
+    check_int,
+    check_range,
+    flatten,
+    from_flat,
+    leaves,
+    to_argv,
+)
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.cpu import setup_cpu
@@ -65,9 +76,11 @@ class RunConfig:
     progress: bool = field(default=True, metadata=_h("show a tqdm progress bar"))
 
     def __post_init__(self) -> None:
-        for name in ("eval_every", "eval_episodes", "checkpoint_every", "threads"):
-            check_int(name, getattr(self, name), 1)
-        check_int("final_episodes", self.final_episodes, 0)
+        for name in ("eval_every", "checkpoint_every"):
+            check_int(name, getattr(self, name), 1, MAX_STEPS)
+        check_int("eval_episodes", self.eval_episodes, 1, MAX_EPISODES)
+        check_int("final_episodes", self.final_episodes, 0, MAX_EPISODES)
+        check_int("threads", self.threads, 1, 1024)
         if self.resume and self.overwrite:
             raise ValueError("resume=True and overwrite=True: choose one")
 
@@ -110,10 +123,11 @@ class TrainConfig:
             raise ValueError(f"env={self.env!r}, expected a gymnasium environment id")
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_mode(self.mode)
-        for name in ("total_steps", "batch_size", "buffer_size"):
-            check_int(name, getattr(self, name), 1)
-        for name in ("seed", "start_steps"):
-            check_int(name, getattr(self, name), 0)
+        check_int("total_steps", self.total_steps, 1, MAX_STEPS)
+        check_int("buffer_size", self.buffer_size, 1, MAX_STEPS)
+        check_int("batch_size", self.batch_size, 1, MAX_BATCH)
+        check_int("start_steps", self.start_steps, 0, MAX_STEPS)
+        check_int("seed", self.seed, 0, MAX_SEED)
         if not isinstance(self.tweak, bool):
             raise ValueError(f"tweak={self.tweak!r}, expected True or False")
         for name, cls in (("td3", TD3Config), ("tweaker", TweakerConfig), ("run", RunConfig)):
@@ -203,13 +217,22 @@ class ActionScale:
         return (self.mid + self.half * a).astype(np.float32)
 
 
-def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int]) -> np.ndarray:
+class _Stopped(Exception):
+    """A signal arrived during an evaluation (see :func:`train`)."""
+
+
+def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int],
+             stop: list[int] | None = None) -> np.ndarray:
     """True total reward of the deterministic policy ``actor``, one episode per reset seed.
 
-    Returns (len(seeds),) episode returns (undiscounted sums of the env's rewards).
+    Returns (len(seeds),) episode returns (undiscounted sums of the env's rewards). If
+    ``stop`` (the signal flag of :func:`train`) becomes non-empty, it stops between episodes
+    by raising ``_Stopped``.
     """
     out = np.empty(len(seeds))
     for i, s in enumerate(seeds):
+        if stop:
+            raise _Stopped
         obs, _ = env.reset(seed=int(s))
         total, done = 0.0, False
         while not done:
@@ -436,7 +459,9 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                 print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
                 return run_dir
             if not (run_dir / runs.CHECKPOINT).exists():
-                raise runs.CheckpointError(f"--resume: no {runs.CHECKPOINT} in {run_dir}")
+                raise runs.CheckpointError(
+                    f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
+                    "first checkpoint, or it was deleted): start it afresh with --overwrite")
             trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
             runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
         else:
@@ -457,17 +482,20 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                     writer.close()
                     return run_dir
                 if stop:  # SIGTERM / SIGINT: checkpoint now, so that --resume loses nothing
-                    path = trainer.save_checkpoint()
-                    bar.close()
-                    writer.close()
-                    print(f"[rt] stopped by signal {stop[0]} at step {trainer.step}; checkpoint "
-                          f"{path}; continue with:\n  {cfg.command(run_dir, resume=True)}",
-                          file=sys.stderr)
-                    return run_dir
+                    break
                 _train_step(trainer, cfg, run_dir, writer, bar, title, t0, s0)
-        bar.close()
-
-        final = final_evaluation(trainer)
+            bar.close()
+            final = None
+            if not stop:
+                with contextlib.suppress(_Stopped):  # a signal during the final evaluation
+                    final = final_evaluation(trainer, stop)
+            if stop:  # also when it came during the last step or the final evaluation
+                path = trainer.save_checkpoint()
+                writer.close()
+                print(f"[rt] stopped by signal {stop[0]} at step {trainer.step}; checkpoint "
+                      f"{path}; continue with:\n  {cfg.command(run_dir, resume=True)}",
+                      file=sys.stderr)
+                return run_dir
         trainer.save_checkpoint()
         runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
         writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
@@ -532,7 +560,7 @@ def _signals_as_flag():
             signal.signal(sig, handler)
 
 
-def final_evaluation(trainer: Trainer) -> dict:
+def final_evaluation(trainer: Trainer, stop: list[int] | None = None) -> dict:
     """Re-evaluate the best checkpoint and the last policy over ``final_episodes`` fresh
     episodes (paper: "we re-evaluate (over 100 episodes) the policy believed to be best")."""
     cfg = trainer.cfg
@@ -544,7 +572,7 @@ def final_evaluation(trainer: Trainer) -> dict:
     best_actor = copy.deepcopy(trainer.agent.actor)
     best_actor.load_state_dict(best_state["actor"])
     for name, actor in (("best", best_actor), ("last", trainer.agent.actor)):
-        ret = evaluate(actor, trainer.eval_env, trainer.scale, seeds)
+        ret = evaluate(actor, trainer.eval_env, trainer.scale, seeds, stop)
         out[name] = {"mean": float(ret.mean()), "std": float(ret.std()),
                      "min": float(ret.min()), "max": float(ret.max()), "episodes": len(seeds)}
     out["best"]["step"] = int(best_state["step"])

@@ -81,17 +81,18 @@ class TweakerConfig:
         "no effect in fp32; see docs/benchmarks.md)"))
 
     def __post_init__(self) -> None:
-        from rt.config import check_int, check_range
+        from rt.config import MAX_BATCH, MAX_STEPS, MAX_WIDTH, check_int, check_range
 
-        for name in ("every", "segments", "max_len", "pairs"):
-            check_int(f"tweak_{name}", getattr(self, name), 1)
+        check_int("tweak_every", self.every, 1, MAX_STEPS)
+        for name in ("segments", "max_len", "pairs"):
+            check_int(f"tweak_{name}", getattr(self, name), 1, MAX_BATCH)
         for name in ("warmup", "holdout_every"):
-            check_int(f"tweak_{name}", getattr(self, name), 0)
+            check_int(f"tweak_{name}", getattr(self, name), 0, MAX_STEPS)
         check_range("tweak_lr", self.lr, 0.0, low_open=True)
         if not isinstance(self.hidden, tuple):
             raise ValueError(f"tweak_hidden={self.hidden!r}, expected a tuple of widths")
         for h in self.hidden:
-            check_int("tweak_hidden", h, 1)
+            check_int("tweak_hidden", h, 1, MAX_WIDTH)
         if self.precision not in PRECISIONS:
             raise ValueError(f"tweak_precision={self.precision!r}, expected one of {PRECISIONS}")
         if not isinstance(self.compile, bool):
