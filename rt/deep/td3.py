@@ -50,8 +50,8 @@ TD3_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 #: ``--td3-compile``'s help (``docs/benchmarks.md``: Hopper-v5, one thread, 2026-12-15).
 COMPILE_HELP = (
     "torch.compile the TD3 update step (first call 25-55 s cold, 5-13 s with a warm inductor "
-    "cache; Hopper steps/s 1.4-1.7x Stable-Baselines3's in fp32 and 2.2-2.5x with "
-    "--td3-precision bf16, against 1.0-1.15x and 1.3-1.4x uncompiled)")
+    "cache; Hopper steps/s about 1.5x Stable-Baselines3's in fp32 and 2.2x with "
+    "--td3-precision bf16, against about 1.15x and 1.4x uncompiled)")
 
 
 def _h(text: str, **kw) -> dict:
