@@ -270,7 +270,9 @@ def test_twin_critic_equals_two_critics():
     c = agent.critic
     one = stacked_mlp([w[1] for w in c.weights], [b[1] for b in c.biases],
                       torch.cat([obs, act], -1))  # a single head: Q_2
-    torch.testing.assert_close(one[:, 0], q2, rtol=1e-6, atol=1e-6)
+    assert torch.equal(one[:, 0], q2) and torch.equal(q[1], q2)  # the same kernels
+    fused = c(obs, act, fused=True)  # one baddbmm per layer for both heads
+    torch.testing.assert_close(fused, q, rtol=1e-6, atol=1e-6)
 
 
 def test_same_seed_same_initialisation_as_the_reference():
@@ -284,10 +286,36 @@ def test_same_seed_same_initialisation_as_the_reference():
 
 
 def test_fp32_td3_equals_reference_over_steps():
+    """fp32 eager is bit for bit the per-network TD3 (so earlier runs rerun identically)."""
     ref = _oracle(4)
     agent = _from_oracle(ref)
-    _run_both(ref, agent, steps=8, seed=0)
-    _assert_states_close(agent.get_state(), _oracle_state(ref))
+    _run_both(ref, agent, steps=12, seed=0)
+    _assert_states_close(agent.get_state(), _oracle_state(ref), exact=True)
+
+
+def test_exact_adam_is_torch_adam_bit_for_bit():
+    from rt.deep.td3 import Adam
+
+    torch.manual_seed(0)
+    ps = [torch.randn(64, 5), torch.randn(64), torch.randn(2, 1, 64), torch.randn(2, 1)]
+    theirs = [p.clone().requires_grad_() for p in ps]
+    opt = torch.optim.Adam(theirs, lr=3e-4)
+    mine = [p.clone() for p in ps]
+    adam = Adam({str(i): t for i, t in enumerate(mine)}, 3e-4)
+    fast = [p.clone() for p in ps]
+    fast_adam = Adam({str(i): t for i, t in enumerate(fast)}, 3e-4, exact=False)
+    for _ in range(30):
+        g = [torch.randn_like(p) for p in ps]
+        for t, gi in zip(theirs, g, strict=True):
+            t.grad = gi.clone()
+        opt.step()
+        adam.advance()
+        adam.apply(g)
+        fast_adam.advance()
+        fast_adam.apply(g)
+    for a, b, c in zip(theirs, mine, fast, strict=True):
+        assert torch.equal(a.detach(), b)
+        torch.testing.assert_close(c, b, rtol=1e-6, atol=1e-8)  # the compilable form
 
 
 def test_legacy_checkpoint_with_adam_state_continues_the_reference():

@@ -4,11 +4,14 @@
   output (``actor.state_dict()`` keys ``net.0.weight``, ``net.0.bias``, ``net.2.weight``,
   ... as in every ``best_actor.pt`` written so far).
 * :class:`TwinCritic`: the clipped double-Q pair ``Q_1, Q_2`` as ONE network whose
-  parameters are stacked along a leading axis of size 2 (``W_l: (2, in_l, out_l)``,
-  ``b_l: (2, 1, out_l)``): each layer of both critics is one ``torch.baddbmm``.
-  :meth:`TwinCritic.q1` evaluates ``Q_1`` alone (the actor's objective, TD3 Algorithm 1).
-* :func:`stacked_mlp`: the one functional forward of the stacked parameters, used by both
-  (the stack for the pair, its index-0 views for ``Q_1``), eager and under ``torch.compile``.
+  parameters are stacked along a leading axis of size 2 in ``nn.Linear``'s layout
+  (``W_l: (2, out_l, in_l)``, ``b_l: (2, out_l)``).  :meth:`TwinCritic.q1` evaluates ``Q_1``
+  alone (the actor's objective, TD3 Algorithm 1).
+* :func:`stacked_mlp`: the one functional forward of the stacked parameters, two ways:
+  ``fused=False`` applies ``F.linear`` head by head to the views ``W_l[i]`` -- the kernels of
+  two ``nn.Linear`` critics, so fp32 numbers bit for bit those of the per-network TD3 that
+  earlier runs used; ``fused=True`` does one ``torch.baddbmm`` per layer for both heads
+  (bf16 and ``torch.compile``, where it is faster and bit-equality is not the contract).
 * :func:`policy_action`: the actor on one observation, the per-environment-step fast path.
 """
 
@@ -67,27 +70,38 @@ def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
         return x[0].numpy()
 
 
-def stacked_mlp(weights: list[Tensor], biases: list[Tensor], x: Tensor) -> Tensor:
+def stacked_mlp(weights: list[Tensor], biases: list[Tensor], x: Tensor, *,
+                fused: bool = False) -> Tensor:
     """``n`` equally shaped ReLU MLPs (linear output) with stacked parameters, or one.
 
     Parameters
     ----------
-    weights : ``W_l: (n, in_l, out_l)`` per layer, or ``(in_l, out_l)`` for a single MLP
-        (e.g. ``W_l[0]``: one head of a stack, a view).
-    biases : ``b_l: (n, 1, out_l)`` per layer, resp. ``(1, out_l)``.
-    x : ``(B, in_0)`` (the same input for every head) or ``(n, B, in_0)``.
+    weights : ``W_l: (n, out_l, in_l)`` per layer (``nn.Linear.weight`` of each head stacked),
+        or ``(out_l, in_l)`` for a single MLP (e.g. ``W_l[0]``, a view).
+    biases : ``b_l: (n, out_l)`` per layer, resp. ``(out_l,)``.
+    x : ``(B, in_0)``, the same input for every head.
+    fused : one ``torch.baddbmm`` per layer for all heads; else ``F.linear`` per head (the
+        kernels of separate ``nn.Linear`` modules: bit-identical to them).
 
     Returns
     -------
     ``(n, B, out_L)``, resp. ``(B, out_L)``: head ``i`` is
-    ``relu(... relu(x W_0[i] + b_0[i]) ...) W_L[i] + b_L[i]`` (``torch.baddbmm`` per layer
-    for a stack, ``torch.addmm`` for one).
+    ``relu(... relu(x W_0[i]^T + b_0[i]) ...) W_L[i]^T + b_L[i]``.
     """
-    stacked = weights[0].dim() == 3
-    h = x.expand(weights[0].shape[0], *x.shape) if stacked and x.dim() == 2 else x
     last = len(weights) - 1
+    if weights[0].dim() == 2 or not fused:
+        if weights[0].dim() == 3:  # head by head
+            return torch.stack([stacked_mlp([w[i] for w in weights], [b[i] for b in biases], x)
+                                for i in range(weights[0].shape[0])])
+        h = x
+        for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            h = F.linear(h, w, b)
+            if layer < last:
+                h = torch.relu(h)
+        return h
+    h = x.expand(weights[0].shape[0], *x.shape)
     for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
-        h = torch.baddbmm(b, h, w) if stacked else torch.addmm(b, h, w)
+        h = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
         if layer < last:
             h = torch.relu(h)
     return h
@@ -96,10 +110,11 @@ def stacked_mlp(weights: list[Tensor], biases: list[Tensor], x: Tensor) -> Tenso
 class TwinCritic(nn.Module):
     """The twin critics ``Q_1, Q_2`` of TD3 with stacked parameters.
 
-    ``weights[l]: (2, in_l, out_l)`` and ``biases[l]: (2, 1, out_l)`` with layer sizes
-    ``(obs_dim + act_dim, *hidden, 1)``; index 0 along the first axis is ``Q_1``, index 1
-    is ``Q_2``.  Initialised as two ``nn.Linear`` MLPs (``Q_1`` first, then ``Q_2``), so
-    with one seed it draws the same numbers as two separate :func:`mlp` critics.
+    ``weights[l]: (2, out_l, in_l)`` and ``biases[l]: (2, out_l)`` (``nn.Linear``'s layout per
+    head) with layer sizes ``(obs_dim + act_dim, *hidden, 1)``; index 0 along the first axis
+    is ``Q_1``, index 1 is ``Q_2``.  Initialised as two ``nn.Linear`` MLPs (``Q_1`` first,
+    then ``Q_2``), so with one seed it draws the same numbers as two separate :func:`mlp`
+    critics.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
@@ -108,11 +123,9 @@ class TwinCritic(nn.Module):
         q1, q2 = mlp(sizes), mlp(sizes)  # default nn.Linear initialisation, Q_1 then Q_2
         pairs = [(a, b) for a, b in zip(q1, q2, strict=True) if isinstance(a, nn.Linear)]
         self.weights = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.weight.detach().t(), b.weight.detach().t()])
-                          .contiguous()) for a, b in pairs])
+            [nn.Parameter(torch.stack([a.weight.detach(), b.weight.detach()])) for a, b in pairs])
         self.biases = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1)
-                          .contiguous()) for a, b in pairs])
+            [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()])) for a, b in pairs])
         # the same Parameter objects as plain lists: indexing a ParameterList costs ~2 us per
         # item (module attribute lookup), ~0.1 ms per eager TD3 update (deepcopy keeps them)
         self._w, self._b = list(self.weights), list(self.biases)
@@ -121,9 +134,10 @@ class TwinCritic(nn.Module):
     def _sa(obs: Tensor, action: Tensor) -> Tensor:
         return torch.cat([obs, action.to(obs.dtype)], dim=-1)
 
-    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
-        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``."""
-        return stacked_mlp(self._w, self._b, self._sa(obs, action)).squeeze(-1)
+    def forward(self, obs: Tensor, action: Tensor, *, fused: bool = False) -> Tensor:
+        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``
+        (``fused``: see :func:`stacked_mlp`)."""
+        return stacked_mlp(self._w, self._b, self._sa(obs, action), fused=fused).squeeze(-1)
 
     def q1(self, obs: Tensor, action: Tensor) -> Tensor:
         """``Q_1(s, a)`` alone -> ``(B,)`` (gradients reach only ``Q_1``'s parameters)."""

@@ -8,9 +8,13 @@ place of ``r_t``: pass it as ``reward``.
 One agent, one update, options of the same object (:class:`TD3Config`):
 
 * the twin critics are one :class:`rt.deep.nets.TwinCritic` (parameters stacked along a
-  leading axis of size 2, one ``baddbmm`` per layer for both);
-* gradients come from ``torch.autograd.grad`` and Adam (Kingma & Ba; ``torch.optim.Adam``'s
-  formula and defaults) is :class:`Adam`, ``torch._foreach_*`` ops over the parameter list;
+  leading axis of size 2).  In fp32 eager -- the default -- they are evaluated head by head
+  with ``nn.Linear``'s kernels and Adam runs ``torch.optim.Adam``'s own sequence of
+  operations (:class:`Adam`, ``exact``): the numbers are bit for bit those of the
+  per-network TD3 of earlier versions (``tests/td3_reference.py``, the tests' oracle), so
+  earlier runs resume and rerun identically.  bf16 and compiled steps use one ``baddbmm``
+  per layer for both heads and ``torch._foreach_*`` Adam, equal up to float rounding;
+* gradients come from ``torch.autograd.grad`` (no ``.grad`` fields, no ``zero_grad``);
 * ``precision="bf16"``: forward and backward under ``torch.autocast`` (fp32 master weights,
   fp32 Adam, losses and targets in fp32).  Whether bf16 TD3 learns as well as fp32 is a
   question for learning curves (``docs/results.md``);
@@ -38,7 +42,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from rt.config import check_int, check_range
+from rt.config import MAX_STEPS, MAX_WIDTH, check_int, check_range
 from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
 
 __all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD3Config",
@@ -95,17 +99,18 @@ class TD3Config:
         if not isinstance(self.hidden, (tuple, list)) or len(self.hidden) == 0:
             raise ValueError(f"hidden={self.hidden!r}, expected a non-empty tuple of widths")
         for h in self.hidden:
-            check_int("hidden", h, 1)
+            check_int("hidden", h, 1, MAX_WIDTH)
         object.__setattr__(self, "hidden", tuple(self.hidden))
         check_range("lr", self.lr, 0.0, low_open=True)
         check_range("tau", self.tau, 0.0, 1.0, low_open=True)
         for name in ("policy_noise", "noise_clip", "expl_noise"):
             check_range(name, getattr(self, name), 0.0)
-        check_int("policy_delay", self.policy_delay, 1)
+        check_int("policy_delay", self.policy_delay, 1, MAX_STEPS)
         if self.precision not in TD3_PRECISIONS:
-            raise ValueError(f"precision={self.precision!r}, expected one of {TD3_PRECISIONS}")
+            raise ValueError(f"td3_precision={self.precision!r}, expected one of "
+                             f"{TD3_PRECISIONS}")
         if not isinstance(self.compile, bool):
-            raise ValueError(f"compile={self.compile!r}, expected True or False")
+            raise ValueError(f"td3_compile={self.compile!r}, expected True or False")
 
 
 class Adam:
@@ -119,12 +124,14 @@ class Adam:
     """
 
     def __init__(self, named_params: dict[str, Tensor], lr: float, betas=(0.9, 0.999),
-                 eps: float = 1e-8):
+                 eps: float = 1e-8, *, exact: bool = True):
+        self.exact = exact
         self.names, self.params = list(named_params), list(named_params.values())
         self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
         self.exp_avg = [torch.zeros_like(p, requires_grad=False) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p, requires_grad=False) for p in self.params]
         self.step = 0
+        self._step_size, self._bc2_sqrt = 0.0, 1.0  # the same as Python floats (exact path)
         self.step_size = torch.zeros(())  # lr / (1 - beta1^t)
         self.bc2_sqrt = torch.ones(())  # sqrt(1 - beta2^t)
 
@@ -135,12 +142,28 @@ class Adam:
     def set_step(self, t: int) -> None:
         """Step count ``t`` (0: no step yet) and its bias corrections, in place."""
         self.step = int(t)
-        self.step_size.fill_(self.lr / (1 - self.beta1**self.step) if self.step else 0.0)
-        self.bc2_sqrt.fill_((1 - self.beta2**self.step) ** 0.5 if self.step else 1.0)
+        self._step_size = self.lr / (1 - self.beta1**self.step) if self.step else 0.0
+        self._bc2_sqrt = (1 - self.beta2**self.step) ** 0.5 if self.step else 1.0
+        self.step_size.fill_(self._step_size)
+        self.bc2_sqrt.fill_(self._bc2_sqrt)
 
     @torch.no_grad()
     def apply(self, grads: list[Tensor]) -> None:
-        """The parameter update of the current (:meth:`advance`-d) step; tensor ops only."""
+        """The parameter update of the current (:meth:`advance`-d) step.
+
+        ``exact`` (eager): ``torch.optim.Adam``'s own per-tensor sequence of operations with
+        Python-float bias corrections, so bit for bit its numbers (tested); else ``foreach``
+        tensor ops with 0-dim-tensor bias corrections (compilable, no recompilation per
+        step), equal up to float rounding.
+        """
+        if self.exact:
+            for p, g, m, v in zip(self.params, grads, self.exp_avg, self.exp_avg_sq,
+                                  strict=True):
+                m.lerp_(g, 1 - self.beta1)
+                v.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
+                denom = (v.sqrt() / self._bc2_sqrt).add_(self.eps)
+                p.addcdiv_(m, denom, value=-self._step_size)
+            return
         torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
         torch._foreach_mul_(self.exp_avg_sq, self.beta2)
         torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, 1 - self.beta2)
@@ -223,8 +246,13 @@ class TD3Agent:
         self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = Adam(dict(self.actor.named_parameters()), cfg.lr)
-        self.critic_opt = Adam(dict(self.critic.named_parameters()), cfg.lr)
+        # eager: torch.optim.Adam's arithmetic exactly; compiled: the tensor-only form
+        self.actor_opt = Adam(dict(self.actor.named_parameters()), cfg.lr, exact=not cfg.compile)
+        self.critic_opt = Adam(dict(self.critic.named_parameters()), cfg.lr,
+                               exact=not cfg.compile)
+        # fp32 eager: the critics head by head (the per-network TD3's kernels, bit for bit);
+        # bf16 or compiled: one baddbmm per layer for both
+        self._fused = cfg.compile or cfg.precision == "bf16"
         # Polyak pairs (target, online) in parameter order; set_state copies in place
         self._polyak = ((list(self.critic_target.parameters()), self.critic_opt.params),
                         (list(self.actor_target.parameters()), self.actor_opt.params))
@@ -267,11 +295,11 @@ class TD3Agent:
         # 2. clipped double-Q target  y = r + gamma * not_done * min(Q_1', Q_2')(s', a')
         with torch.no_grad(), self._autocast():
             next_action = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
-            q_next = self.critic_target(next_obs, next_action).float()
+            q_next = self.critic_target(next_obs, next_action, fused=self._fused).float()
             y = r + gamma * not_done * torch.min(q_next[0], q_next[1])
         # 3. critic regression  mse(Q_1(s, a), y) + mse(Q_2(s, a), y)
         with self._autocast():
-            q = self.critic(obs, action).float()
+            q = self.critic(obs, action, fused=self._fused).float()
         critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
         self.critic_opt.apply(torch.autograd.grad(critic_loss, self.critic_opt.params))
         stats = [critic_loss.detach(), q[0].detach().mean(), y.mean()]
@@ -395,8 +423,8 @@ def _from_legacy(d: dict) -> dict:
             raise ValueError(f"legacy agent checkpoint: {prefix}q1 and {prefix}q2 differ in depth")
         out = {}
         for i, ((w1, b1), (w2, b2)) in enumerate(zip(q1, q2, strict=True)):
-            out[f"weights.{i}"] = torch.stack([w1.t(), w2.t()]).contiguous()
-            out[f"biases.{i}"] = torch.stack([b1, b2]).unsqueeze(1).contiguous()
+            out[f"weights.{i}"] = torch.stack([w1, w2])
+            out[f"biases.{i}"] = torch.stack([b1, b2])
         return out
 
     new: dict = {"actor": take("actor."), "actor_target": take("actor_target."),
@@ -427,8 +455,8 @@ def _from_legacy(d: dict) -> dict:
                 moments[key] = {}
                 for i in range(h // 2):
                     w1, b1, w2, b2 = ts[2 * i], ts[2 * i + 1], ts[h + 2 * i], ts[h + 2 * i + 1]
-                    moments[key][f"weights.{i}"] = torch.stack([w1.t(), w2.t()]).contiguous()
-                    moments[key][f"biases.{i}"] = torch.stack([b1, b2]).unsqueeze(1).contiguous()
+                    moments[key][f"weights.{i}"] = torch.stack([w1, w2])
+                    moments[key][f"biases.{i}"] = torch.stack([b1, b2])
         new[name] = {"step": int(steps.pop()), **moments}
     return new
 
