@@ -396,6 +396,16 @@ def compare(run_dir: Path, ref: Reference) -> str | None:
     return diff
 
 
+
+def rerun_and_compare(run_dir: Path, ref: Reference, argv: list[str], what: str,
+                      problems: list[str]) -> None:
+    """Run ``argv`` (a recovery) and append to ``problems`` what differs from ``ref``."""
+    r = run_child(argv)
+    if r.returncode != 0:
+        problems.append(f"{what} exited {r.returncode}: {r.stderr.strip()[-300:]}")
+    else:
+        problems += [d for d in [compare(run_dir, ref)] if d]
+
 def _compare(run_dir: Path, ref: Reference) -> str | None:
     from rt.deep import runs
 
@@ -776,12 +786,7 @@ def flip_end_to_end(rng: np.random.Generator, ref: Reference, out: Path) -> Tria
         problems.append(f"the error does not name the file and the way out: {errs[0]!r}")
     else:
         os.replace(run_dir / runs.PREVIOUS, path)
-        r2 = run_child(resume)
-        if r2.returncode != 0:
-            problems.append(f"the resume after the way out exited {r2.returncode}: "
-                            f"{r2.stderr.strip()[-300:]}")
-        else:
-            problems += [d for d in [compare(run_dir, ref)] if d]
+        rerun_and_compare(run_dir, ref, resume, "the resume after the way out", problems)
     ok = not problems
     if ok:
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -879,13 +884,8 @@ def disk_trial(i: int, rng: np.random.Generator, ref: Reference, out: Path) -> T
             problems.append(f"the previous checkpoint does not load: {e}")
     if not problems:
         argv2, how = recover(run_dir)
-        r2 = run_child(argv2)
         commands.append(shown(rt_command(argv2)))
-        if r2.returncode != 0:
-            problems.append(f"the recovery ({how}) exited {r2.returncode}: "
-                            f"{r2.stderr.strip()[-300:]}")
-        else:
-            problems += [d for d in [compare(run_dir, ref)] if d]
+        rerun_and_compare(run_dir, ref, argv2, f"the recovery ({how})", problems)
     ok = not problems
     if ok:
         shutil.rmtree(run_dir, ignore_errors=True)

@@ -331,3 +331,11 @@ def random_large_T(seed: int) -> MDP:
 @example(mdp=random_large_T(14), over="mu")  # old code: "no stable gamma-optimal policy found"
 def test_critical_discount_large_T_against_exact_arithmetic(mdp, over):
     check_against_exact(mdp, over)
+
+
+def test_a_ragged_P_is_named():
+    """numpy's 'inhomogeneous shape' message used to be raised without naming P."""
+    from rt.tabular.mdp import MDP
+
+    with pytest.raises(ValueError, match="P is ragged"):
+        MDP.create(P=[[[1, 0], [0, 1]], [[1, 0]]], r=[[0, 0], [0, 0]], T=2, mu=[1, 0])

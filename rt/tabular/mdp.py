@@ -60,7 +60,10 @@ def real_array(name: str, x: object) -> np.ndarray:
 
     numpy would silently drop the imaginary part (with only a ``ComplexWarning``).
     """
-    arr = np.asarray(x)
+    try:
+        arr = np.asarray(x)
+    except ValueError as e:  # a ragged nested list ("inhomogeneous shape ...")
+        raise ValueError(f"{name} is ragged (rows of different lengths): {e}") from None
     if np.iscomplexobj(arr):
         raise ValueError(f"{name} has complex dtype {arr.dtype}, expected real numbers")
     try:
