@@ -160,10 +160,10 @@ def load(trainer, d):
 train_mod.Trainer.load_state_dict = load
 
 real_final = train_mod.final_evaluation
-def final(trainer):
+def final(trainer, *args, **kwargs):
     if spec["at"] == "final" and armed():
         pause("in the final evaluation")
-    return real_final(trainer)
+    return real_final(trainer, *args, **kwargs)
 train_mod.final_evaluation = final
 
 target, stage = spec.get("file"), spec.get("stage")

@@ -68,10 +68,32 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(module_name)
     sub = _subparser_for(parser, argv)
     add_dataclass_args(sub, module.Config)
+    argv = _glue_string_values(sub, argv)
     ns = parser.parse_args(argv)
     cfg = from_namespace(module.Config, ns)
     result = module.run(cfg)
     return int(result) if isinstance(result, int) else 0
+
+
+def _glue_string_values(sub: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--opt VALUE`` -> ``--opt=VALUE`` for single-valued string options, so that a value
+    that starts with a dash but is none of this command's options
+    (``--train-args "--td3-compile"``) is not read as an option."""
+    takes_string = {opt for a in sub._actions if a.type is str and a.nargs is None
+                    for opt in a.option_strings}
+    known = {opt.split("=")[0] for a in sub._actions for opt in a.option_strings}
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if (argv[i] in takes_string and nxt.startswith("-")
+                and nxt.split("=")[0].split()[0] not in known):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
 
 
 def _find_module(argv: list[str]) -> str | None:

@@ -117,3 +117,68 @@ def test_command_line_takes_train_args_as_one_string(tmp_path, capsys):
     assert len(lines) == 1
     assert "--gamma 0.97 --seed 5 --tweak" in lines[0]
     assert lines[0].endswith("--td3-compile --batch-size 64")
+
+
+@pytest.mark.parametrize("args", ["--see 5", "--gam 0.5", "--no-tw", "--run-d X"])
+def test_abbreviated_train_args_are_refused(tmp_path, args):
+    """Abbreviations used to override the grid silently (two "seeds" were one run)."""
+    with pytest.raises(ValueError, match="no option"):
+        sweep.plan(config(tmp_path / "out", train_args=args))
+
+
+def test_a_single_option_as_train_args_is_accepted(tmp_path, capsys):
+    """``--train-args "--td3-compile"`` used to be rejected by argparse."""
+    from rt.cli import main as cli_main
+
+    assert cli_main(["deep", "sweep", "--gammas", "0.9", "--seeds", "1", "--tweak", "off",
+                     "--train-args", "--td3-compile", "--out", str(tmp_path / "o"),
+                     "--dry-run"]) == 0
+    assert capsys.readouterr().out.rstrip().endswith("--td3-compile")
+
+
+def test_the_sweep_skips_a_run_whose_trainer_holds_its_lock(tmp_path, capsys):
+    """After a kill -9 of a sweep its orphan held the folder: a new sweep started a second
+    trainer there and reported a false failure. Now the run's own lock is respected."""
+    out = tmp_path / "out"
+    cfg = config(out, tweak="off")
+    run_dir = sweep.plan(cfg)[0].run_dir
+    with runs.RunLock(run_dir):
+        assert sweep.run(cfg) == 0
+    text = capsys.readouterr().out
+    assert "skip   g0.9-no-tweak-s3: another process is training it" in text
+    assert not (run_dir / runs.CONFIG).exists()
+
+
+def test_training_children_die_with_the_sweep(tmp_path):
+    """A kill -9 of the sweep used to leave its children training as orphans."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    code = ("from rt.deep.commands import sweep; import sys; sys.exit(sweep.run(sweep.Config("
+            f"env={PUDDLE_ID!r}, gammas=(0.9,), seeds=(1,), tweak='off', total_steps=10**7, "
+            f"jobs=1, out={str(out)!r}, train_args='--start-steps 100 --hidden 8 "
+            "--batch-size 8 --eval-every 1000000')))")
+    parent = subprocess.Popen([sys.executable, "-c", code])
+    run_dir = out / "g0.9-no-tweak-s1"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run_dir / runs.TB).exists():
+        time.sleep(0.2)
+    child = int((run_dir / runs.LOCK).read_text())
+    time.sleep(3.0)  # training
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the training child outlived the killed sweep")
+    assert runs.load(out / "g0.9-no-tweak-s1" / runs.CHECKPOINT)["step"] > 0  # it checkpointed

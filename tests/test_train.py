@@ -204,3 +204,32 @@ def test_train_applies_the_cpu_setup_the_benchmarks_measure_with(tmp_path, monke
     monkeypatch.setattr(train_mod, "setup_cpu", lambda threads: calls.append(threads))
     train(TrainConfig.flat(**{**TINY, "total_steps": 200}, run_dir=str(tmp_path / "r")))
     assert calls == [1]
+
+
+def test_the_critic_gets_r_tilde_after_the_warmup_and_r_before(tmp_path, monkeypatch):
+    """The wiring of reward tweaking (Algorithm 2): from tweak_warmup on, the reward given to
+    the TD3 update is r~(s_t) of the batch's states; before it, none (the env's r_t)."""
+    from rt.deep.td3 import TD3Agent
+
+    seen = []
+    real = TD3Agent.update
+
+    def spy(self, batch, gamma, reward=None, **kw):
+        seen.append((batch.obs.clone(), None if reward is None else reward.clone()))
+        return real(self, batch, gamma, reward, **kw)
+
+    monkeypatch.setattr(TD3Agent, "update", spy)
+    cfg = TrainConfig.flat(**{**TINY, "total_steps": 400}, run_dir=str(tmp_path / "r"))
+    trainer = Trainer(cfg, tmp_path / "r")
+    while trainer.step < 400:
+        trainer.env_step()
+        trainer.learn()
+        trainer.step += 1
+        if trainer.step == TINY["tweak_warmup"] + 1:
+            n_before = len(seen)
+    before, after = seen[:n_before - 1], seen[n_before:]
+    assert before and all(r is None for _, r in before)
+    assert after and all(r is not None for _, r in after)
+    obs, r = after[-1]
+    with torch.no_grad():
+        torch.testing.assert_close(r, trainer.tweaker(obs), rtol=0, atol=0)

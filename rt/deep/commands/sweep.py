@@ -116,6 +116,20 @@ def _check_train_args(train_args: list[str]) -> None:
                                  "(use its own option instead)")
 
 
+def _check_grid(tc: TrainConfig, env: str, gamma: float, seed: int, tweak: bool,
+                total_steps: int, run_dir: Path) -> None:
+    """The parsed run config must hold the grid's values (an option in ``train_args`` that
+    reached a grid field some other way would silently make two cells one run)."""
+    want = {"env": env, "gamma": float(gamma), "seed": seed, "tweak": tweak,
+            "total_steps": total_steps, "run_dir": str(run_dir)}
+    got = {"env": tc.env, "gamma": tc.gamma, "seed": tc.seed, "tweak": tc.tweak,
+           "total_steps": tc.total_steps, "run_dir": tc.run.run_dir}
+    bad = {k: (got[k], v) for k, v in want.items() if got[k] != v}
+    if bad:
+        detail = ", ".join(f"{k}={a!r} instead of {b!r}" for k, (a, b) in bad.items())
+        raise ValueError(f"train_args overrides the grid ({detail}): remove it from train_args")
+
+
 def _status(run_dir: Path, cfg: TrainConfig) -> str:
     if (run_dir / runs.FINAL).exists():
         try:
@@ -149,6 +163,7 @@ def plan(cfg: Config) -> list[Run]:
                         "--tweak" if tweak else "--no-tweak", "--total-steps",
                         str(cfg.total_steps), "--no-progress", "--run-dir", str(run_dir), *extra]
                 tc = _train_config(argv)
+                _check_grid(tc, cfg.env, gamma, seed, tweak, cfg.total_steps, run_dir)
                 status = _status(run_dir, tc)
                 if status == "resume":
                     argv.append("--resume")
@@ -157,11 +172,16 @@ def plan(cfg: Config) -> list[Run]:
 
 
 def _lock(run_dir: Path):
-    """An exclusive, non-blocking lock on ``run_dir/.sweep.lock`` (None if another process
-    holds it; released when the file is closed or the process dies)."""
+    """An exclusive lock on ``run_dir/.sweep.lock`` while this sweep trains the run (None if
+    another sweep holds it, or if a trainer -- an orphan of a killed sweep, say -- holds the
+    run's own lock :class:`rt.deep.runs.RunLock`)."""
     import fcntl
 
     run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        runs.RunLock(run_dir).acquire().release()  # is a trainer already in there?
+    except runs.RunFolderError:
+        return None
     f = (run_dir / ".sweep.lock").open("w")
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -171,6 +191,20 @@ def _lock(run_dir: Path):
     f.write(str(os.getpid()))
     f.flush()
     return f
+
+
+def _die_with_parent() -> None:
+    """``preexec_fn`` of a training child: SIGTERM it when the sweep dies (Linux
+    ``PR_SET_PDEATHSIG``; a SIGTERM-ed run checkpoints and exits), so that a ``kill -9`` of
+    the sweep leaves no orphans training on. Elsewhere: nothing."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
 
 
 def _final_line(run_dir: Path) -> str:
@@ -215,14 +249,16 @@ def run(cfg: Config) -> int:
                 r = queue.pop(0)
                 lock = _lock(r.run_dir)
                 if lock is None:
-                    print(f"skip   {r.name}: another process is training it")
+                    print(f"skip   {r.name}: another process is training it (its lock is "
+                          "held); run the sweep again when it has stopped")
                     bar.update(1)
                     continue
                 log = (out / "logs" / f"{r.name}.log").open("a")
                 cmd = [sys.executable, "-m", "rt.cli", "deep", "train", *r.argv]
                 log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
                 log.flush()
-                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                        preexec_fn=_die_with_parent)
                 log.close()
                 running[r.name] = (proc, lock, time.perf_counter())
                 print(f"start  {r.name} ({r.status})", flush=True)
