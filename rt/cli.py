@@ -27,6 +27,7 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
         "critical": ("rt.tabular.commands.critical", "exact gamma_crit and the good discounts"),
         "theory": ("rt.tabular.commands.theory", "check Sec. 3's theorems on the paper's examples"),
         "tweak": ("rt.tabular.commands.tweak", "Algorithm 1: learn r~ from ranked trajectories"),
+        "existence": ("rt.tabular.commands.existence", "exact LP: does a stationary r~ exist?"),
     },
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
