@@ -119,9 +119,9 @@ def test_the_harness_catches_a_checkpoint_that_loads_silently(tmp_path, monkeypa
     assert not t.handled
 
 
-@pytest.mark.xfail(strict=True, reason="findings of docs/reliability.md: huge --seed / "
-                   "--threads / --hidden are not refused naming the option")
-def test_known_findings(tmp_path):
+def test_huge_integer_options_are_refused_naming_the_option(tmp_path):
+    """Finding 3 of docs/reliability.md (fixed): huge --seed / --threads / --hidden used to
+    fail deep inside torch or numpy without naming the option."""
     worker = faults.FuzzWorker()
     try:
         for name, vals, kind in [("seed", [str(2**64)], "int"),
