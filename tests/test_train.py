@@ -233,3 +233,13 @@ def test_the_critic_gets_r_tilde_after_the_warmup_and_r_before(tmp_path, monkeyp
     obs, r = after[-1]
     with torch.no_grad():
         torch.testing.assert_close(r, trainer.tweaker(obs), rtol=0, atol=0)
+
+
+def test_best_actor_file_holds_the_tweaker_of_its_time(tmp_path):
+    run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
+    best = runs.load(run_dir / runs.BEST)
+    assert set(best) == {"actor", "tweaker", "step", "return_mean"}
+    assert best["tweaker"] is not None and best["tweaker"].keys() == \
+        runs.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
+    plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))
+    assert runs.load(plain / runs.BEST)["tweaker"] is None

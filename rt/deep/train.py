@@ -360,8 +360,12 @@ class Trainer:
         self.evals.append(row)
         if row["return_mean"] > self.best:
             self.best = row["return_mean"]
+            # best_actor.pt: the actor and the r~ that was current with it (None without
+            # tweaking), so that a run's best policy and its reward can be used together
             self.best_state = {"actor": {k: v.clone() for k, v in
                                          self.agent.actor.state_dict().items()},
+                               "tweaker": None if self.tweaker is None else
+                               {k: v.clone() for k, v in self.tweaker.state_dict().items()},
                                "step": self.step, "return_mean": self.best}
             runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
