@@ -35,6 +35,7 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
         "sweep": ("rt.deep.commands.sweep",
                   "rt deep train over gammas x {with, without r~} x seeds"),
         "compare": ("rt.deep.commands.compare", "learning curves and a table of run folders"),
+        "eval": ("rt.deep.commands.eval", "roll out a run's best or last policy; --video"),
     },
     "": {
         "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),

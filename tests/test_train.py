@@ -5,6 +5,7 @@ file runs in well under a minute on one core.
 """
 
 import json
+import math
 
 import pytest
 import torch
@@ -63,6 +64,14 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
         assert 0.0 <= r["rank_accuracy"] <= 1.0 and 0.0 <= r["tie_fraction"] <= 1.0
         assert -1.0 <= r["return_correlation"] <= 1.0
         assert r["return_min"] <= r["return_mean"] <= r["return_max"]
+        assert 0.0 <= r["rank_accuracy_constant"] <= 1.0
+        # what tells standing from hopping: episode length and forward travel (x_position)
+        assert 1 <= r["episode_length"] <= 1000 and math.isfinite(r["forward_distance"])
+        assert r["mean_speed"] == pytest.approx(
+            r["forward_distance"] / (r["episode_length"] * 0.008), rel=0.5)
+        # r~ on the last TD3 batch, beside the true reward
+        assert r["r_tilde_min"] <= r["r_tilde_mean"] <= r["r_tilde_max"]
+        assert r["r_tilde_std"] >= 0 and -1 <= r["r_tilde_r_correlation"] <= 1
     assert (run_dir / runs.CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / runs.TB).iterdir())
     final = json.loads((run_dir / runs.FINAL).read_text())
@@ -243,3 +252,11 @@ def test_best_actor_file_holds_the_tweaker_of_its_time(tmp_path):
         runs.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
     plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))
     assert runs.load(plain / runs.BEST)["tweaker"] is None
+
+
+def test_evaluation_logs_length_and_leaves_distance_blank_without_a_position(tmp_path):
+    run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
+    header, first = (run_dir / runs.EVALS).read_text().splitlines()[:2]
+    row = dict(zip(header.split(","), first.split(","), strict=True))
+    assert row["forward_distance"] == "" and row["mean_speed"] == ""  # puddle: no x_position
+    assert 1 <= float(row["episode_length"]) <= 100

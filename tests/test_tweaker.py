@@ -276,3 +276,26 @@ def test_linear_tweaker_learns_a_synthetic_ranking():
     v = net.net[0].weight.detach().numpy().ravel()
     cos = v @ np.array([1.0, -0.5, 0.25, 0.0]) / np.linalg.norm(v) / np.linalg.norm([1, -0.5, 0.25])
     assert cos > 0.98
+
+
+def test_constant_and_equal_length_accuracies_of_the_ranking_stats():
+    """A constant r~ ranks by suffix length only; the stats say how often that is right, and
+    how r~ does on pairs of equal length, where a constant cannot separate anything."""
+    from rt.deep.tweaker import ranking_loss
+
+    # two segments of length 3 and 2 with rewards such that longer suffixes win except one
+    reward = torch.tensor([[1.0, 1.0, 1.0], [5.0, 0.0, 0.0]])
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    r_tilde = torch.ones(2, 3)  # a constant r~ = 1
+    pairs = torch.tensor([[0, 0, 1, 1],   # len 3 (R 3) vs len 1 (R 0): longer wins
+                          [0, 1, 1, 0],   # len 2 (R 2) vs len 2 (R 5): equal length
+                          [0, 2, 1, 0]])  # len 1 (R 1) vs len 2 (R 5): longer wins
+    _, st = ranking_loss(r_tilde, reward, mask, 0.9, 3, None, pairs=pairs)
+    assert st.constant_accuracy == 2 / 3  # the two unequal-length pairs
+    assert st.equal_length_fraction == 1 / 3
+    assert st.equal_length_accuracy == 0.0  # equal U: not a correct ranking
+    assert st.accuracy == 2 / 3  # r~ = 1 IS the constant
+    better = r_tilde.clone()
+    better[1, 0] = 10.0  # r~ that sees the 5
+    _, st2 = ranking_loss(better, reward, mask, 0.9, 3, None, pairs=pairs)
+    assert st2.equal_length_accuracy == 1.0 and st2.accuracy == 1.0

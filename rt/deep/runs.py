@@ -271,7 +271,10 @@ def _is_number(v: Any) -> bool:
 
 
 def _fmt(v: Any) -> str:
-    return repr(float(v)) if isinstance(v, (float, np.floating)) else str(v)
+    """A CSV field: floats by ``repr`` (round-trips exactly), NaN (not measured) blank."""
+    if isinstance(v, (float, np.floating)):
+        return "" if np.isnan(v) else repr(float(v))
+    return str(v)
 
 
 def plot_learning_curve(run_dir: Path, rows: list[dict[str, float]], title: str) -> Path:

@@ -217,6 +217,29 @@ class ActionScale:
         return (self.mid + self.half * a).astype(np.float32)
 
 
+#: Ranking diagnostics of r~ on held-out segments (columns of ``evals.csv``).
+HELDOUT_COLUMNS = ("rank_loss", "rank_accuracy", "tie_fraction", "return_correlation",
+                   "rank_accuracy_constant", "rank_accuracy_equal_length",
+                   "equal_length_fraction")
+#: r~ on the last TD3 batch (columns of ``evals.csv``).
+REWARD_COLUMNS = ("r_tilde_mean", "r_tilde_std", "r_tilde_min", "r_tilde_max", "r_mean",
+                  "r_tilde_r_correlation", "tweak_loss")
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Per-episode results of :func:`evaluate_episodes`, each ``(n_episodes,)``.
+
+    ``distances``: final minus initial ``info["x_position"]`` (MuJoCo locomotion envs),
+    NaN where the env reports no position; ``speeds``: distance / (length * ``env.dt``).
+    """
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    distances: np.ndarray
+    speeds: np.ndarray
+
+
 class _Stopped(Exception):
     """A signal arrived during an evaluation (see :func:`train`)."""
 
@@ -229,18 +252,32 @@ def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int],
     ``stop`` (the signal flag of :func:`train`) becomes non-empty, it stops between episodes
     by raising ``_Stopped``.
     """
-    out = np.empty(len(seeds))
+    return evaluate_episodes(actor, env, scale, seeds, stop).returns
+
+
+def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
+                      stop: list[int] | None = None) -> EpisodeStats:
+    """:func:`evaluate` with episode lengths and forward distances (:class:`EpisodeStats`)."""
+    n = len(seeds)
+    out = EpisodeStats(np.empty(n), np.empty(n), np.full(n, np.nan), np.full(n, np.nan))
+    dt = float(getattr(env.unwrapped, "dt", math.nan))
     for i, s in enumerate(seeds):
         if stop:
             raise _Stopped
-        obs, _ = env.reset(seed=int(s))
-        total, done = 0.0, False
+        obs, info = env.reset(seed=int(s))
+        x0 = info.get("x_position")
+        total, done, length = 0.0, False, 0
         while not done:
             a = policy_action(actor, obs)
-            obs, r, terminated, truncated, _ = env.step(scale(a))
+            obs, r, terminated, truncated, info = env.step(scale(a))
             total += float(r)
+            length += 1
             done = terminated or truncated
-        out[i] = total
+        out.returns[i], out.lengths[i] = total, length
+        x1 = info.get("x_position")
+        if x0 is not None and x1 is not None:
+            out.distances[i] = float(x1) - float(x0)
+            out.speeds[i] = out.distances[i] / (length * dt)
     return out
 
 
@@ -282,6 +319,7 @@ class Trainer:
         self.best_state: dict | None = None  # what best_actor.pt holds
         self.last_td3: dict[str, float] = {}
         self.last_rank: dict[str, float] = {}
+        self._last_batch = None
         self._begin_episode()
 
     # ------------------------------------------------------------------ episodes
@@ -329,6 +367,7 @@ class Trainer:
         if self.step < cfg.start_steps:
             return
         batch = self.buffer.sample(cfg.batch_size, self.rng)
+        self._last_batch = batch  # for reward_diagnostics at the next evaluation
         reward = None
         if self.tweaker is not None and self.step >= tw.warmup:
             with torch.no_grad():
@@ -348,15 +387,20 @@ class Trainer:
     # ------------------------------------------------------------------ evaluation
     def evaluate_now(self) -> dict[str, float]:
         cfg = self.cfg
-        returns = evaluate(self.agent.actor, self.eval_env, self.scale,
-                           eval_seeds(cfg.seed, cfg.run.eval_episodes))
+        ep = evaluate_episodes(self.agent.actor, self.eval_env, self.scale,
+                               eval_seeds(cfg.seed, cfg.run.eval_episodes))
+        returns = ep.returns
         row = {"step": float(self.step), "return_mean": float(returns.mean()),
                "return_std": float(returns.std()), "return_min": float(returns.min()),
                "return_max": float(returns.max()), "episodes": float(self.episodes),
+               "episode_length": float(ep.lengths.mean()),
+               "forward_distance": float(ep.distances.mean()),
+               "mean_speed": float(ep.speeds.mean()),
                "critic_loss": self.last_td3.get("critic_loss", math.nan),
                "q1": self.last_td3.get("q1", math.nan)}
         if self.tweaker is not None:
             row.update(self.heldout_diagnostics())
+            row.update(self.reward_diagnostics())
         self.evals.append(row)
         if row["return_mean"] > self.best:
             self.best = row["return_mean"]
@@ -381,11 +425,32 @@ class Trainer:
             segs = self.buffer.sample_segments(tw.segments, tw.max_len, self.rng, split=split,
                                                holdout_every=tw.holdout_every)
         except ValueError:  # no held-out episode stored yet
-            return dict.fromkeys(("rank_loss", "rank_accuracy", "tie_fraction",
-                                  "return_correlation"), math.nan)
+            return dict.fromkeys(HELDOUT_COLUMNS, math.nan)
         st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.gen)
         return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
-                "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation}
+                "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation,
+                "rank_accuracy_constant": st.constant_accuracy,
+                "rank_accuracy_equal_length": st.equal_length_accuracy,
+                "equal_length_fraction": st.equal_length_fraction}
+
+    @torch.no_grad()
+    def reward_diagnostics(self) -> dict[str, float]:
+        """r~ on the last TD3 batch against its true rewards: mean, std, min, max of r~, the
+        mean of r and their correlation (NaN before the first batch). Draws no random
+        numbers, so logging it changes no run."""
+        batch = self._last_batch
+        if batch is None or self.tweaker is None:
+            return dict.fromkeys(REWARD_COLUMNS, math.nan)
+        rt_ = self.tweaker(batch.obs).double()
+        r = batch.reward.double()
+        rc, tc = r - r.mean(), rt_ - rt_.mean()
+        denom = float(torch.sqrt((rc * rc).sum() * (tc * tc).sum()))
+        return {"r_tilde_mean": float(rt_.mean()), "r_tilde_std": float(rt_.std(unbiased=False)),
+                "r_tilde_min": float(rt_.min()), "r_tilde_max": float(rt_.max()),
+                "r_mean": float(r.mean()),
+                "r_tilde_r_correlation": float((rc * tc).sum()) / denom if denom > 0
+                else math.nan,
+                "tweak_loss": self.last_rank.get("rank_loss", math.nan)}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

@@ -189,6 +189,13 @@ class RankingStats:
     n_pairs : number of non-tied pairs that entered the loss.
     return_correlation : Pearson correlation of ``U`` and ``R`` over both ends of all drawn
         pairs (NaN when either is constant).
+    constant_accuracy : on the same non-tied pairs, the accuracy of the best *constant* r~
+        (``U`` grows with the suffix length for ``r~ = +1``, shrinks for ``-1``; equal lengths
+        count as wrong): the baseline that ``accuracy`` must beat to show r~ ranks by more
+        than "longer (or shorter) wins" (NaN when there are no non-tied pairs).
+    equal_length_accuracy : ``accuracy`` on the non-tied pairs whose two suffixes have the
+        same length, where a constant r~ cannot separate anything (NaN when there are none).
+    equal_length_fraction : fraction of the non-tied pairs with equal suffix lengths.
     """
 
     loss: float
@@ -196,6 +203,9 @@ class RankingStats:
     tie_fraction: float
     n_pairs: int
     return_correlation: float
+    constant_accuracy: float = math.nan
+    equal_length_accuracy: float = math.nan
+    equal_length_fraction: float = math.nan
 
 
 def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator) -> Tensor:
@@ -227,7 +237,9 @@ def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator) -> Tensor
     return pairs.to(mask.device)
 
 
-def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor) -> RankingStats:
+def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor,
+                len_a: Tensor | None = None, len_b: Tensor | None = None) -> RankingStats:
+    """:class:`RankingStats` of drawn pairs; ``len_a``, ``len_b`` (P,) are the suffix lengths."""
     with torch.no_grad():
         sign = torch.sign(R_a - R_b)
         untied = sign != 0
@@ -235,6 +247,16 @@ def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor
         n_total = sign.numel()
         margin = sign * (U_a - U_b).to(torch.float64)
         accuracy = float((margin[untied] > 0).double().mean()) if n_untied else math.nan
+        const = eq_acc = eq_frac = math.nan
+        if len_a is not None and n_untied:
+            longer = torch.sign((len_a - len_b).to(torch.float64))[untied]
+            s = sign[untied].to(torch.float64)
+            const = max(float((longer * s > 0).double().mean()),
+                        float((longer * s < 0).double().mean()))
+            equal = longer == 0
+            eq_frac = float(equal.double().mean())
+            if bool(equal.any()):
+                eq_acc = float((margin[untied][equal] > 0).double().mean())
         U = torch.cat([U_a, U_b]).to(torch.float64)
         R = torch.cat([R_a, R_b])
         Uc, Rc = U - U.mean(), R - R.mean()
@@ -246,6 +268,9 @@ def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor
             tie_fraction=1.0 - n_untied / n_total,
             n_pairs=n_untied,
             return_correlation=corr,
+            constant_accuracy=const,
+            equal_length_accuracy=eq_acc,
+            equal_length_fraction=eq_frac,
         )
 
 
@@ -307,7 +332,9 @@ def ranking_loss(
     per_pair = F.softplus(-sign * (U_a - U_b))
     n_untied = untied.sum()
     loss = torch.where(untied, per_pair, torch.zeros_like(per_pair)).sum() / n_untied.clamp(min=1)
-    return loss, _stats_from(U_a.detach(), U_b.detach(), R_a, R_b, loss)
+    lengths = mask.sum(dim=1)
+    return loss, _stats_from(U_a.detach(), U_b.detach(), R_a, R_b, loss,
+                             lengths[i] - n, lengths[j] - m)
 
 
 def naive_ranking_loss(

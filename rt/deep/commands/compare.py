@@ -48,6 +48,10 @@ def summarize(run_dir: Path, tail: int) -> dict:
         "tail": float(ret[-tail:].mean()),
         "best_final": final["best"]["mean"] if final else float("nan"),
         "last_final": final["last"]["mean"] if final else float("nan"),
+        # the last evaluation's mean episode length and forward distance (NaN: not logged,
+        # or the env reports no position): standing still scores on Hopper too
+        "length": float(rows[-1].get("episode_length", float("nan"))),
+        "distance": float(rows[-1].get("forward_distance", float("nan"))),
     }
 
 
@@ -63,16 +67,18 @@ def run(cfg: Config) -> int:
             raise ValueError(f"runs: {r!r} has no {runs.EVALS}")
         groups[group_label(path)].append((path, summarize(path, cfg.tail)))
     head = f"{'run':<34} {'steps':>8} {'last eval':>10} {'tail mean':>10} {'best (final)':>13} " \
-           f"{'last (final)':>13}"
+           f"{'last (final)':>13} {'length':>7} {'distance':>9}"
     print(head)
     for label, items in groups.items():
         for path, s in items:
             print(f"{path.name:<34} {int(s['steps'][-1]):>8} {s['last']:>10.1f} {s['tail']:>10.1f} "
-                  f"{s['best_final']:>13.1f} {s['last_final']:>13.1f}")
+                  f"{s['best_final']:>13.1f} {s['last_final']:>13.1f} {s['length']:>7.1f} "
+                  f"{s['distance']:>9.2f}")
         mean = {k: float(np.mean([s[k] for _, s in items]))
-                for k in ("last", "tail", "best_final", "last_final")}
+                for k in ("last", "tail", "best_final", "last_final", "length", "distance")}
         print(f"{'mean of ' + label:<34} {'':>8} {mean['last']:>10.1f} {mean['tail']:>10.1f} "
-              f"{mean['best_final']:>13.1f} {mean['last_final']:>13.1f}")
+              f"{mean['best_final']:>13.1f} {mean['last_final']:>13.1f} {mean['length']:>7.1f} "
+              f"{mean['distance']:>9.2f}")
     if cfg.out:
         import matplotlib
 

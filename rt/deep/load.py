@@ -1,0 +1,259 @@
+"""Use what a run learned: :func:`load_run` gives a run folder's config, policy, r~ and history.
+
+* ``which="last"``: the networks of ``checkpoint.pt`` (``["td3"]["actor"]``, ``["tweaker"]``;
+  the legacy layout ``["agent"]["actor.*"]`` too);
+* ``which="best"``: ``best_actor.pt`` (``"actor"``, ``"tweaker"``: the r~ that was current
+  when the best evaluation was taken). A ``best_actor.pt`` written before it held
+  ``"tweaker"`` loads with ``reward=None`` and :attr:`Run.reward_note` saying so.
+
+Time convention (the one of training): in mode ``"finite"`` the networks see the env's
+observation with the remaining time appended, computed by
+:meth:`rt.deep.envs.RemainingTime.observation` itself with ``t`` = the number of steps taken
+in the episode before the observation (0 at reset). In mode ``"infinite"`` ``t`` is ignored.
+Observations given to :meth:`Policy.predict` / :meth:`LearnedRewardFn.__call__` are the
+base env's (``gym.make(env_id)``); ones that already carry the time feature (from
+:func:`rt.deep.envs.make_env`) are used as they are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rt.deep import runs
+from rt.deep.runs import RunFolderError
+
+__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "with_time"]
+
+WHICH = ("best", "last")
+
+
+class _Clock:
+    """What :meth:`RemainingTime.observation` reads of its wrapper: ``T`` and ``t``."""
+
+    def __init__(self, T: int, t: int) -> None:
+        self.T, self.t = int(T), int(t)
+
+
+def with_time(obs: np.ndarray, t: int | np.ndarray, T: int | None) -> np.ndarray:
+    """The network input of training: ``obs`` with ``(T - t) / T`` appended (``T`` not None).
+
+    Parameters
+    ----------
+    obs : ``(d,)`` or ``(B, d)`` base-env observations.
+    t : steps taken in the episode before ``obs`` (scalar, or ``(B,)`` for a batch).
+    T : the time limit, or None (mode ``"infinite"``: ``obs`` is returned as float32).
+
+    Returns
+    -------
+    ``(d + 1,)`` resp. ``(B, d + 1)`` float32 (``(d,)`` / ``(B, d)`` when ``T`` is None).
+    """
+    from rt.deep.envs import RemainingTime
+
+    obs = np.asarray(obs, dtype=np.float32)
+    if T is None:
+        return obs
+    if obs.ndim == 1:
+        return RemainingTime.observation(_Clock(T, int(t)), obs)
+    ts = np.broadcast_to(np.asarray(t), (obs.shape[0],))
+    return np.stack([RemainingTime.observation(_Clock(T, int(ti)), o)
+                     for o, ti in zip(obs, ts, strict=True)])
+
+
+def _network_input(obs: np.ndarray, t, T: int | None, in_dim: int, what: str) -> np.ndarray:
+    obs = np.asarray(obs, dtype=np.float32)
+    if obs.ndim not in (1, 2):
+        raise ValueError(f"{what}: obs of shape {obs.shape}, expected (d,) or (B, d)")
+    d = obs.shape[-1]
+    if d == in_dim:  # already the network's input (time feature included, or none needed)
+        return obs
+    if T is not None and d == in_dim - 1:
+        return with_time(obs, t, T)
+    expect = f"{in_dim - 1} (base env) or {in_dim} (with the time feature)" if T else f"{in_dim}"
+    raise ValueError(f"{what}: observation of size {d}, expected {expect}")
+
+
+@dataclass
+class Policy:
+    """The deterministic actor of a run, in the env's action units.
+
+    Attributes
+    ----------
+    actor : :class:`rt.deep.nets.Actor` (input ``obs_dim`` incl. the time feature).
+    scale : :class:`rt.deep.train.ActionScale` of the env's action space.
+    T : time limit in mode ``"finite"``, else None.
+    """
+
+    actor: torch.nn.Module
+    scale: object
+    T: int | None
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.actor.net[0].in_features)
+
+    def predict(self, obs: np.ndarray, t: int = 0) -> np.ndarray:
+        """``scale(pi(s_t))`` for one observation ``obs: (d,)`` at step ``t`` -> ``(k,)``
+        float32 in the env's action units (bit for bit what training's evaluation does)."""
+        from rt.deep.nets import policy_action
+
+        x = _network_input(obs, t, self.T, self.obs_dim, "Policy.predict")
+        if x.ndim != 1:
+            raise ValueError(f"Policy.predict: one observation at a time, got {x.shape}")
+        return self.scale(policy_action(self.actor, x))
+
+
+@dataclass
+class LearnedRewardFn:
+    """The learned ``r~(s_t)`` of a run as a function of observation and time step.
+
+    ``__call__(obs, t)``: ``obs: (d,)`` -> float, or ``(B, d)`` with ``t`` scalar or ``(B,)``
+    -> ``(B,)`` float32; the same module call on the same float32 input as the critic target
+    of training (``tweaker(batch.obs)``).
+    """
+
+    tweaker: torch.nn.Module
+    T: int | None
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.tweaker.obs_dim)
+
+    def __call__(self, obs: np.ndarray, t: int | np.ndarray = 0) -> float | np.ndarray:
+        x = _network_input(obs, t, self.T, self.obs_dim, "LearnedRewardFn")
+        with torch.no_grad():
+            if x.ndim == 1:
+                return float(self.tweaker(torch.from_numpy(x.reshape(1, -1)))[0])
+            return self.tweaker(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+
+
+@dataclass
+class Run:
+    """What :func:`load_run` returns.
+
+    Attributes
+    ----------
+    config : the run's :class:`rt.deep.train.TrainConfig`.
+    path : the run folder.
+    which : ``"best"`` or ``"last"``.
+    step : env step at which the loaded networks were saved.
+    evals : rows of ``evals.csv`` (``[]`` if absent).
+    final : ``final.json`` (None while the run has not finished).
+    policy : the loaded :class:`Policy`.
+    reward : the loaded :class:`LearnedRewardFn`, or None (see ``reward_note``).
+    reward_note : why ``reward`` is None (``""`` when it is not).
+    """
+
+    config: object
+    path: Path
+    which: str
+    step: int
+    evals: list[dict[str, float]]
+    final: dict | None
+    policy: Policy
+    reward: LearnedRewardFn | None
+    reward_note: str = field(default="")
+
+
+def _key(d: object, key: str, path: Path):
+    if not isinstance(d, dict) or key not in d:
+        raise RunFolderError(f"{path} has no key {key!r}: not a checkpoint of this run layout")
+    return d[key]
+
+
+def _load_into(module: torch.nn.Module, state: dict, path: Path, what: str) -> None:
+    try:
+        module.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise RunFolderError(f"{path}: the {what} weights do not fit the run's config "
+                             f"({first[:200]})") from None
+
+
+def load_run(path: str | Path, which: str = "best") -> Run:
+    """Load a run folder written by ``rt deep train``.
+
+    Parameters
+    ----------
+    path : the run folder (holds ``config.json`` and ``best_actor.pt`` / ``checkpoint.pt``).
+    which : ``"best"`` (``best_actor.pt``) or ``"last"`` (``checkpoint.pt``).
+
+    Raises
+    ------
+    RunFolderError
+        Naming the missing or damaged file, or the missing key.
+    """
+    from rt.deep.envs import make_env, time_limit
+    from rt.deep.nets import Actor
+    from rt.deep.train import ActionScale, TrainConfig, check_env
+    from rt.deep.tweaker import RewardTweaker
+
+    if which not in WHICH:
+        raise ValueError(f"which={which!r}, expected one of {WHICH}")
+    run_dir = Path(path)
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir} is not a folder: not a run folder")
+    try:
+        cfg = TrainConfig.from_saved(runs.read_config(run_dir))
+    except (TypeError, ValueError) as e:
+        if isinstance(e, RunFolderError):
+            raise
+        raise RunFolderError(f"{run_dir / runs.CONFIG}: saved config cannot be read ({e})") \
+            from None
+    file = run_dir / (runs.BEST if which == "best" else runs.CHECKPOINT)
+    if not file.exists():
+        raise RunFolderError(f"{file} does not exist: no {which!r} policy in {run_dir}"
+                             + (" (try which='last')" if which == "best" else ""))
+    state = runs.load(file)
+    note = ""
+    if which == "best":
+        actor_sd = _key(state, "actor", file)
+        if "tweaker" in state:
+            tweaker_sd = state["tweaker"]
+        else:
+            tweaker_sd = None
+            if cfg.tweak:
+                note = (f"{file} predates stored tweaker states (no key 'tweaker'): its r~ is "
+                        "unknown; load which='last' for the r~ of checkpoint.pt")
+        step = int(state.get("step", -1))
+    else:
+        if "td3" in state:
+            actor_sd = _key(_key(state, "td3", file), "actor", file)
+        elif "agent" in state:  # the layout before rt.deep.td3 was one module
+            actor_sd = {k[len("actor."):]: v for k, v in state["agent"].items()
+                        if k.startswith("actor.")}
+            if not actor_sd:
+                raise RunFolderError(f"{file} has no key 'agent.actor.*'")
+        else:
+            raise RunFolderError(f"{file} has no key 'td3' (nor the legacy 'agent')")
+        tweaker_sd = state.get("tweaker")
+        step = int(_key(state, "step", file))
+    if cfg.tweak and tweaker_sd is None and not note:
+        raise RunFolderError(f"{file}: the run tweaked (tweak=True) but its 'tweaker' is None")
+    if not cfg.tweak:
+        note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
+
+    check_env(cfg.env)
+    env = make_env(cfg.env, cfg.mode)
+    try:
+        obs_dim = int(np.prod(env.observation_space.shape))
+        act_dim = int(np.prod(env.action_space.shape))
+        T = time_limit(env) if cfg.mode == "finite" else None
+        scale = ActionScale(env.action_space)
+    finally:
+        env.close()
+    actor = Actor(obs_dim, act_dim, cfg.td3.hidden)
+    _load_into(actor, actor_sd, file, "actor")
+    actor.requires_grad_(False).eval()
+    reward = None
+    if cfg.tweak and tweaker_sd is not None:
+        tweaker = RewardTweaker(obs_dim, cfg.tweaker.hidden)
+        _load_into(tweaker, tweaker_sd, file, "tweaker")
+        reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T)
+    evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
+    final = runs.read_json(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
+    return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
+               policy=Policy(actor, scale, T), reward=reward, reward_note=note)

@@ -1,0 +1,92 @@
+"""Gymnasium wrappers that use what a run learned.
+
+:class:`LearnedReward` pays the learned ``r~(s_t)`` of a run, with the convention of
+training (:mod:`rt.deep.tweaker`'s contract): the step from ``s_t`` with action ``a_t`` is
+paid ``r~(s_t)``, the value of the state the action was *taken in*, where ``s_t`` carries
+the remaining time ``(T - t) / T`` in mode ``"finite"`` (``t`` counted from the last reset).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from rt.deep.load import LearnedRewardFn, Run, load_run
+
+__all__ = ["LearnedReward"]
+
+MODES = ("replace", "add")
+
+
+def _reward_fn(source: Any, time_limit: int | None) -> LearnedRewardFn:
+    import torch
+
+    if isinstance(source, (str, Path)):
+        source = load_run(source, "best")
+    if isinstance(source, Run):
+        if source.reward is None:
+            raise ValueError(f"LearnedReward: run {source.path} has no learned r~: "
+                             f"{source.reward_note}")
+        return source.reward
+    if isinstance(source, LearnedRewardFn):
+        return source
+    if isinstance(source, torch.nn.Module):  # a RewardTweaker; its convention is time_limit
+        return LearnedRewardFn(source, time_limit)
+    raise ValueError(f"LearnedReward: run_or_tweaker={type(source).__name__}, expected a run "
+                     "folder, an rt.deep.load.Run, a LearnedRewardFn or a RewardTweaker")
+
+
+class LearnedReward(gym.Wrapper):
+    """Replace (``mode="replace"``) or add to (``mode="add"``) the env's reward with ``r~``.
+
+    Parameters
+    ----------
+    env : an env with a 1-D ``Box`` observation space: the base env (``gym.make(id)``; the
+        wrapper then appends the remaining time itself, counting steps since reset) or one
+        made by :func:`rt.deep.envs.make_env` (the time feature already present).
+    run_or_tweaker : a run folder (its best checkpoint is loaded), a :class:`rt.deep.load.Run`,
+        a :class:`rt.deep.load.LearnedRewardFn`, or a ``RewardTweaker`` with ``time_limit``.
+    mode : ``"replace"``: reward ``r~(s_t)``; ``"add"``: ``r_t + r~(s_t)``.
+    time_limit : ``T`` of the tweaker's time feature (only with a bare ``RewardTweaker``;
+        None: no time feature, mode ``"infinite"``).
+
+    ``info["true_reward"]`` holds the env's reward, ``info["learned_reward"]`` ``r~(s_t)``.
+    """
+
+    def __init__(self, env: gym.Env, run_or_tweaker: Any, mode: str = "replace", *,
+                 time_limit: int | None = None) -> None:
+        super().__init__(env)
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r}, expected one of {MODES}")
+        box = env.observation_space
+        if not isinstance(box, spaces.Box) or len(box.shape) != 1:
+            raise ValueError(f"LearnedReward: observation space {box} is not a 1-D Box: r~ is "
+                             "a function of flat continuous observations")
+        self.fn = _reward_fn(run_or_tweaker, time_limit)
+        self.mode = mode
+        d = box.shape[0]
+        if d != self.fn.obs_dim and not (self.fn.T is not None and d == self.fn.obs_dim - 1):
+            raise ValueError(f"LearnedReward: observation size {d} does not fit r~'s input "
+                             f"{self.fn.obs_dim}" + (" (incl. the time feature)" if self.fn.T
+                                                     else ""))
+        self._obs: np.ndarray | None = None
+        self._t = 0
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self._obs, self._t = np.asarray(obs), 0
+        return obs, info
+
+    def step(self, action):
+        if self._obs is None:
+            raise gym.error.ResetNeeded("LearnedReward: call reset before step")
+        r_tilde = self.fn(self._obs, self._t)  # r~(s_t): the state the action is taken in
+        obs, r, terminated, truncated, info = self.env.step(action)
+        info = {**info, "true_reward": r, "learned_reward": r_tilde}
+        self._obs, self._t = np.asarray(obs), self._t + 1
+        reward = r_tilde if self.mode == "replace" else float(r) + r_tilde
+        return obs, reward, terminated, truncated, info
