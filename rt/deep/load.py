@@ -71,6 +71,9 @@ def _network_input(obs: np.ndarray, t, T: int | None, in_dim: int, what: str) ->
     if d == in_dim:  # already the network's input (time feature included, or none needed)
         return obs
     if T is not None and d == in_dim - 1:
+        if t is None:
+            raise ValueError(f"{what}: a base-env observation needs its time step t (mode "
+                             "'finite': the remaining time is part of the network's input)")
         return with_time(obs, t, T)
     expect = f"{in_dim - 1} (base env) or {in_dim} (with the time feature)" if T else f"{in_dim}"
     raise ValueError(f"{what}: observation of size {d}, expected {expect}")
@@ -95,9 +98,12 @@ class Policy:
     def obs_dim(self) -> int:
         return int(self.actor.net[0].in_features)
 
-    def predict(self, obs: np.ndarray, t: int = 0) -> np.ndarray:
+    def predict(self, obs: np.ndarray, t: int | None = None) -> np.ndarray:
         """``scale(pi(s_t))`` for one observation ``obs: (d,)`` at step ``t`` -> ``(k,)``
-        float32 in the env's action units (bit for bit what training's evaluation does)."""
+        float32 in the env's action units (bit for bit what training's evaluation does).
+
+        ``t`` (steps since reset) is needed for a base-env observation in mode ``"finite"``;
+        it is ignored for one that already carries the time feature, and in ``"infinite"``."""
         from rt.deep.nets import policy_action
 
         x = _network_input(obs, t, self.T, self.obs_dim, "Policy.predict")
@@ -112,7 +118,7 @@ class LearnedRewardFn:
 
     ``__call__(obs, t)``: ``obs: (d,)`` -> float, or ``(B, d)`` with ``t`` scalar or ``(B,)``
     -> ``(B,)`` float32; the same module call on the same float32 input as the critic target
-    of training (``tweaker(batch.obs)``).
+    of training (``tweaker(batch.obs)``). ``t`` as in :meth:`Policy.predict`.
     """
 
     tweaker: torch.nn.Module
@@ -122,7 +128,7 @@ class LearnedRewardFn:
     def obs_dim(self) -> int:
         return int(self.tweaker.obs_dim)
 
-    def __call__(self, obs: np.ndarray, t: int | np.ndarray = 0) -> float | np.ndarray:
+    def __call__(self, obs: np.ndarray, t: int | np.ndarray | None = None) -> float | np.ndarray:
         x = _network_input(obs, t, self.T, self.obs_dim, "LearnedRewardFn")
         with torch.no_grad():
             if x.ndim == 1:

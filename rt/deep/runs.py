@@ -3,7 +3,12 @@
 Layout of a run directory (the file names below are the only place they are spelled)::
 
     config.json          the TrainConfig (nested, see rt.deep.train), library versions, machine
-    evals.csv            one row per evaluation (deterministic columns only: no wall time)
+    evals.csv            one row per evaluation (deterministic columns only: no wall time):
+                         returns, episode length, forward distance and speed (blank where
+                         the env reports no position), critic loss and mean Q1; with r~:
+                         held-out ranking accuracy beside a constant r~'s and on equal-length
+                         pairs, r~ mean / std / min / max on the TD3 batch, its correlation
+                         with r, the tweaker loss (rt.deep.train.HELDOUT/REWARD_COLUMNS)
     learning_curve.png   mean +- std of the evaluation return against env steps
     final.json           re-evaluation of the best and of the last policy (the run finished)
     checkpoint.pt        latest full training state (networks, optimizers, buffer, RNGs)

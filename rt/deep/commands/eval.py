@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from rt.deep.load import WHICH, Run, load_run
 
 __all__ = ["Config", "evaluate_run", "run"]
@@ -70,16 +68,17 @@ def check_video(env_id: str, mode: str):
 
 
 def evaluate_run(run: Run, seeds: list[int], video: str = "") -> dict:
-    """Roll out ``run.policy`` once per reset seed.
+    """Roll out ``run.policy`` once per reset seed (:func:`rt.deep.train.evaluate_episodes`,
+    the evaluation of training).
 
     Returns
     -------
-    dict with ``returns``, ``lengths`` and ``distances`` (``(N,)`` arrays; ``distances`` is
-    None unless the env's info has ``x_position``) and ``mean``, ``std``, ``min``, ``max``,
-    ``length``, ``distance`` (floats; ``distance`` NaN without ``x_position``).
+    dict with ``returns``, ``lengths``, ``distances`` (``(N,)`` arrays; ``distances``: final
+    minus initial ``info["x_position"]``, NaN where the env has none) and ``mean``, ``std``,
+    ``min``, ``max`` of the returns, ``length`` and ``distance`` (their means).
     """
     from rt.deep.envs import make_env
-    from rt.deep.nets import policy_action
+    from rt.deep.train import evaluate_episodes
 
     cfg = run.config
     if video:
@@ -89,32 +88,14 @@ def evaluate_run(run: Run, seeds: list[int], video: str = "") -> dict:
                           name_prefix=f"{run.path.name}-{run.which}", disable_logger=True)
     else:
         env = make_env(cfg.env, cfg.mode)
-    scale, actor = run.policy.scale, run.policy.actor
-    returns, lengths, dist = np.empty(len(seeds)), np.empty(len(seeds)), []
     try:
-        for i, s in enumerate(seeds):  # the loop of rt.deep.train.evaluate, plus length, x
-            obs, info = env.reset(seed=int(s))
-            x0 = info.get("x_position")
-            total, n, done = 0.0, 0, False
-            while not done:
-                a = policy_action(actor, obs)
-                obs, r, terminated, truncated, info = env.step(scale(a))
-                if x0 is None and n == 0 and "x_position" in info:
-                    x0 = info["x_position"]  # no x at reset: measured from the first step
-                total += float(r)
-                n += 1
-                done = terminated or truncated
-            returns[i], lengths[i] = total, n
-            if "x_position" in info and x0 is not None:
-                dist.append(float(info["x_position"]) - float(x0))
+        ep = evaluate_episodes(run.policy.actor, env, run.policy.scale, seeds)
     finally:
         env.close()
-    distances = np.array(dist) if len(dist) == len(seeds) else None
-    return {"returns": returns, "lengths": lengths, "distances": distances,
-            "mean": float(returns.mean()), "std": float(returns.std()),
-            "min": float(returns.min()), "max": float(returns.max()),
-            "length": float(lengths.mean()),
-            "distance": float(distances.mean()) if distances is not None else math.nan}
+    return {"returns": ep.returns, "lengths": ep.lengths, "distances": ep.distances,
+            "mean": float(ep.returns.mean()), "std": float(ep.returns.std()),
+            "min": float(ep.returns.min()), "max": float(ep.returns.max()),
+            "length": float(ep.lengths.mean()), "distance": float(ep.distances.mean())}
 
 
 def run(cfg: Config) -> int:

@@ -1,0 +1,258 @@
+"""rt.deep.load_run, rt.deep.wrappers.LearnedReward and ``rt deep eval`` on a tiny run.
+
+One TINY continuous-puddle run with tweaking (and one shorter without) is trained once; the
+loaded policy and r~ are compared bit for bit with the trainer's own networks, rebuilt from
+the run's checkpoint by :class:`rt.deep.train.Trainer`.
+"""
+
+import copy
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from rt.cli import console_main
+from rt.cli import main as cli_main
+from rt.deep import load_run, runs
+from rt.deep.commands.eval import check_video, evaluate_run
+from rt.deep.envs import PUDDLE_ID, make_env
+from rt.deep.load import with_time
+from rt.deep.nets import policy_action
+from rt.deep.train import TrainConfig, Trainer, eval_seeds, evaluate, train
+from rt.deep.wrappers import LearnedReward
+from tests.test_train import TINY
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def tweak_run(tmp_path_factory):
+    """(run folder, Trainer holding the run's last state, rebuilt from checkpoint.pt)."""
+    base = tmp_path_factory.mktemp("load")
+    cfg = TrainConfig.flat(**TINY, seed=1, run_dir=str(base / "run"))
+    run_dir = train(cfg)
+    (base / "scratch").mkdir()
+    trainer = Trainer(cfg.replace(run_dir=str(base / "scratch")), base / "scratch")
+    trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
+    return run_dir, trainer
+
+
+@pytest.fixture(scope="module")
+def plain_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("plain")
+    opts = {**TINY, "tweak": False, "total_steps": 200, "start_steps": 100, "eval_every": 200}
+    return train(TrainConfig.flat(**opts, seed=2, run_dir=str(base / "run")))
+
+
+def rollout(seed=0, steps=30):
+    """Base-env observations, their step numbers and the time-augmented observations of
+    make_env (what training stores), along one random-action episode prefix."""
+    rng = np.random.default_rng(seed)
+    base, wrapped = gym.make(PUDDLE_ID), make_env(PUDDLE_ID, "finite")
+    o, _ = base.reset(seed=seed)
+    w, _ = wrapped.reset(seed=seed)
+    raw, aug, ts, actions = [o], [w], [0], []
+    for t in range(1, steps):
+        a = rng.uniform(-1, 1, 2).astype(np.float32) * np.float32(0.3)
+        o, _, term, trunc, _ = base.step(a)
+        w, *_ = wrapped.step(a)
+        raw.append(o), aug.append(w), ts.append(t), actions.append(a)
+        assert not (term or trunc)
+    return np.array(raw), np.array(aug), np.array(ts), actions
+
+
+def test_time_feature_is_the_one_of_training(tweak_run):
+    _, trainer = tweak_run
+    raw, aug, ts, _ = rollout()
+    assert np.array_equal(with_time(raw, ts, trainer.T), aug)
+    stored = trainer.buffer.obs[: trainer.buffer.size]  # s_t as the critic target sees them
+    t = np.rint((1 - stored[:, -1]) * trainer.T).astype(int)
+    assert np.array_equal(with_time(stored[:, :-1], t, trainer.T), stored)
+
+
+def test_last_policy_is_the_trainers_actor(tweak_run):
+    run_dir, trainer = tweak_run
+    run = load_run(run_dir, "last")
+    assert run.step == trainer.step == TINY["total_steps"] and run.which == "last"
+    assert run.config == TrainConfig.from_saved(runs.read_config(run_dir))
+    rows = runs.read_evals(run_dir)
+    assert [r.keys() for r in run.evals] == [r.keys() for r in rows]
+    for got, row in zip(run.evals, rows, strict=True):
+        np.testing.assert_array_equal(list(got.values()), list(row.values()))  # NaN == NaN
+    assert run.final["best"]["episodes"] == 2
+    raw, aug, ts, _ = rollout()
+    for o, w, t in zip(raw, aug, ts, strict=True):
+        want = trainer.scale(policy_action(trainer.agent.actor, w))
+        assert np.array_equal(run.policy.predict(o, t), want)
+        assert np.array_equal(run.policy.predict(w), want)  # time feature already there
+    with pytest.raises(ValueError, match="size 5"):
+        run.policy.predict(np.zeros(5), 0)
+    with pytest.raises(ValueError, match="needs its time step t"):
+        run.policy.predict(raw[0])
+
+
+def test_reward_is_the_trainers_tweaker(tweak_run):
+    run_dir, trainer = tweak_run
+    reward = load_run(run_dir, "last").reward
+    raw, aug, ts, _ = rollout()
+    with torch.no_grad():
+        want = trainer.tweaker(torch.from_numpy(aug)).numpy()
+        single = [float(trainer.tweaker(torch.from_numpy(w[None]))[0]) for w in aug]
+    assert np.array_equal(reward(raw, ts), want)
+    assert [reward(o, t) for o, t in zip(raw, ts, strict=True)] == single
+    batch = trainer.buffer.sample(16, np.random.default_rng(0))  # what learn() feeds r~
+    with torch.no_grad():
+        assert np.array_equal(reward(batch.obs.numpy()), trainer.tweaker(batch.obs).numpy())
+
+
+def test_best_holds_the_tweaker_of_its_evaluation(tweak_run):
+    run_dir, trainer = tweak_run
+    best = load_run(run_dir)  # which="best" is the default
+    assert best.step == trainer.best_state["step"]
+    actor = copy.deepcopy(trainer.agent.actor)
+    actor.load_state_dict(trainer.best_state["actor"])
+    tweaker = copy.deepcopy(trainer.tweaker)
+    tweaker.load_state_dict(trainer.best_state["tweaker"])
+    _, aug, _, _ = rollout()
+    assert np.array_equal(best.policy.predict(aug[3]),
+                          trainer.scale(policy_action(actor, aug[3])))
+    with torch.no_grad():
+        assert np.array_equal(best.reward(aug), tweaker(torch.from_numpy(aug)).numpy())
+
+
+@pytest.mark.parametrize("on", ["base", "make_env"])
+def test_learned_reward_pays_r_tilde_of_s_t(tweak_run, on):
+    run_dir, trainer = tweak_run
+    run = load_run(run_dir, "last")
+    _, aug, _, actions = rollout(seed=3)
+    env = gym.make(PUDDLE_ID) if on == "base" else make_env(PUDDLE_ID, "finite")
+    replace = LearnedReward(env, run, mode="replace")
+    add = LearnedReward(copy.deepcopy(env), run.reward, mode="add")
+    replace.reset(seed=3), add.reset(seed=3)
+    with torch.no_grad():
+        batched = trainer.tweaker(torch.from_numpy(aug[:-1])).numpy()
+    for i, a in enumerate(actions):
+        _, r1, *_, info1 = replace.step(a)
+        _, r2, *_, info2 = add.step(a)
+        with torch.no_grad():  # the critic target's r~(s_t), s_t the state acted in
+            want = float(trainer.tweaker(torch.from_numpy(aug[i][None]))[0])
+        assert r1 == want == info1["learned_reward"]
+        assert r1 == pytest.approx(float(batched[i]), rel=1e-6, abs=1e-7)
+        assert info1["true_reward"] == info2["true_reward"] in (-1.0, -0.5)
+        assert r2 == info2["true_reward"] + want
+
+
+def test_learned_reward_from_a_folder_or_a_tweaker(tweak_run):
+    run_dir, trainer = tweak_run
+    _, aug, _, actions = rollout(seed=4)
+    a = LearnedReward(gym.make(PUDDLE_ID), run_dir)  # a folder: its best r~
+    b = LearnedReward(gym.make(PUDDLE_ID), load_run(run_dir).reward.tweaker,
+                      time_limit=trainer.T)
+    a.reset(seed=4), b.reset(seed=4)
+    for act in actions[:5]:
+        assert a.step(act)[1] == b.step(act)[1]
+    with pytest.raises(ValueError, match="mode='both'"):
+        LearnedReward(gym.make(PUDDLE_ID), run_dir, mode="both")
+    with pytest.raises(ValueError, match="Discrete"):
+        LearnedReward(gym.make("FrozenLake-v1"), trainer.tweaker, time_limit=trainer.T)
+
+
+def test_a_run_without_tweaking_has_no_reward(plain_run):
+    run = load_run(plain_run)
+    assert run.reward is None and "tweak=False" in run.reward_note
+    assert run.policy.predict(np.zeros(2, np.float32), 0).shape == (2,)
+    with pytest.raises(ValueError, match="no learned r~.*tweak=False"):
+        LearnedReward(gym.make(PUDDLE_ID), run)
+
+
+def test_missing_or_old_files_are_named(tweak_run, tmp_path):
+    run_dir, _ = tweak_run
+    for name, which in ((runs.BEST, "best"), (runs.CHECKPOINT, "last"), (runs.CONFIG, "best")):
+        d = tmp_path / name
+        shutil.copytree(run_dir, d)
+        (d / name).unlink()
+        with pytest.raises(runs.RunFolderError, match=name.replace(".", r"\.")):
+            load_run(d, which)
+    d = tmp_path / "old"
+    shutil.copytree(run_dir, d)
+    old = runs.load(d / runs.BEST)
+    runs.save_atomic({k: old[k] for k in ("actor", "step", "return_mean")}, d / runs.BEST)
+    run = load_run(d)
+    assert run.reward is None and "no key 'tweaker'" in run.reward_note
+    with pytest.raises(ValueError, match="'tweaker'"):
+        LearnedReward(gym.make(PUDDLE_ID), run)
+    runs.save_atomic({"step": 3}, d / runs.BEST)
+    with pytest.raises(runs.RunFolderError, match="no key 'actor'"):
+        load_run(d)
+    # a checkpoint of the two-critic agent before rt.deep.td3 (layout "agent": "actor.*")
+    state = runs.load(d / runs.CHECKPOINT)
+    td3 = state.pop("td3")
+    state["agent"] = {f"actor.{k}": v for k, v in td3["actor"].items()}
+    runs.save_atomic(state, d / runs.CHECKPOINT)
+    legacy, now = load_run(d, "last"), load_run(run_dir, "last")
+    obs = np.array([0.3, 0.2, 0.5], np.float32)
+    assert np.array_equal(legacy.policy.predict(obs), now.policy.predict(obs))
+    del state["agent"]
+    runs.save_atomic(state, d / runs.CHECKPOINT)
+    with pytest.raises(runs.RunFolderError, match="no key 'td3'"):
+        load_run(d, "last")
+
+
+def test_rt_deep_eval_prints_what_evaluate_gives(tweak_run, capsys):
+    run_dir, trainer = tweak_run
+    seeds = eval_seeds(5, 3, final=True)
+    want = evaluate(trainer.agent.actor, trainer.eval_env, trainer.scale, seeds)
+    out = evaluate_run(load_run(run_dir, "last"), seeds)
+    assert np.array_equal(out["returns"], want) and np.isnan(out["distances"]).all()
+    assert (out["mean"], out["std"]) == (want.mean(), want.std())
+    assert cli_main(["deep", "eval", "--run", str(run_dir), "--which", "last",
+                     "--episodes", "3", "--seed", "5"]) == 0
+    line = capsys.readouterr().out.splitlines()[-1].split()
+    assert [float(v) for v in line[:4]] == pytest.approx(
+        [want.mean(), want.std(), want.min(), want.max()], abs=1e-4)
+    assert float(line[4]) == out["length"] and len(line) == 5  # distance blank
+    # the defaults (best, the run's seed) with final_episodes episodes: final.json's numbers
+    final = json.loads((run_dir / runs.FINAL).read_text())["best"]
+    best = evaluate_run(load_run(run_dir), eval_seeds(1, TINY["final_episodes"], final=True))
+    assert best["mean"] == final["mean"] and best["std"] == final["std"]
+
+
+def test_video_without_a_renderer_is_a_clear_error(tweak_run, tmp_path, capsys):
+    run_dir, _ = tweak_run
+    rc = console_main(["deep", "eval", "--run", str(run_dir), "--episodes", "1",
+                       "--video", str(tmp_path / "v")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0
+    assert err.startswith("rt: error: --video") and "rgb_array" in err
+    try:
+        env = check_video("Hopper-v5", "finite")
+    except ValueError as e:  # no moviepy, or no offscreen OpenGL context
+        assert "moviepy" in str(e) or "MUJOCO_GL" in str(e)
+    else:  # rendering works here: a frame of the right kind comes back
+        assert env.render().ndim == 3
+        env.close()
+
+
+def test_eval_reports_the_forward_distance_where_the_env_has_x(capsys):
+    from rt.deep.load import Policy, Run
+    from rt.deep.nets import Actor
+    from rt.deep.train import ActionScale
+
+    torch.manual_seed(0)
+    env = make_env("Hopper-v5", "finite")
+    policy = Policy(Actor(12, 3, (16,)), ActionScale(env.action_space), T=1000)
+    run = Run(config=TrainConfig.flat(env="Hopper-v5"), path=Path("hopper-by-hand"), which="last",
+              step=0, evals=[], final=None, policy=policy, reward=None)
+    out = evaluate_run(run, [7, 8])
+    for i, seed in enumerate((7, 8)):  # by hand: x at the end minus x at reset
+        obs, info = env.reset(seed=seed)
+        x0, done, n = info["x_position"], False, 0
+        while not done:
+            obs, _, term, trunc, info = env.step(policy.predict(obs))
+            done, n = term or trunc, n + 1
+        assert out["distances"][i] == info["x_position"] - x0 and out["lengths"][i] == n
+    assert out["distance"] == out["distances"].mean()
