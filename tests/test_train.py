@@ -260,3 +260,55 @@ def test_evaluation_logs_length_and_leaves_distance_blank_without_a_position(tmp
     row = dict(zip(header.split(","), first.split(","), strict=True))
     assert row["forward_distance"] == "" and row["mean_speed"] == ""  # puddle: no x_position
     assert 1 <= float(row["episode_length"]) <= 100
+
+
+def test_reward_from_trains_a_fresh_agent_on_a_frozen_r_tilde(tmp_path, monkeypatch):
+    """``--reward-from RUN``: the critic gets the source run's best r~ from the first
+    update on, r~ never changes, and a stop + resume gives the uninterrupted numbers."""
+    from rt.deep.load import load_run
+    from rt.deep.td3 import TD3Agent
+
+    source = train(TrainConfig.flat(**TINY, seed=1, run_dir=str(tmp_path / "src")))
+    frozen = load_run(source, "best").reward.tweaker
+    plain = {**TINY, "tweak": False, "total_steps": 400}
+    seen = []
+    real = TD3Agent.update
+
+    def spy(self, batch, gamma, reward=None, **kw):
+        seen.append((batch.obs.clone(), reward))
+        return real(self, batch, gamma, reward, **kw)
+
+    monkeypatch.setattr(TD3Agent, "update", spy)
+    cfg = TrainConfig.flat(**plain, seed=2, reward_from=str(source),
+                           run_dir=str(tmp_path / "fresh"))
+    full = train(cfg)
+    assert seen and all(r is not None for _, r in seen)  # from the first update on
+    with torch.no_grad():
+        assert torch.equal(seen[0][1], frozen(seen[0][0]))
+        assert torch.equal(seen[-1][1], frozen(seen[-1][0]))  # never updated
+    assert_same_params(runs.load(full / runs.CHECKPOINT)["tweaker"], frozen.state_dict())
+    rows = runs.read_evals(full)
+    assert all(math.isfinite(r["r_tilde_mean"]) for r in rows if r["step"] > 150)
+    monkeypatch.setattr(TD3Agent, "update", real)
+    cut = cfg.replace(run_dir=str(tmp_path / "cut"))
+    train(cut, stop_at=350)  # checkpoint at 300
+    train(cut.replace(resume=True))
+    assert (tmp_path / "cut" / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"tweak": True}, "drop --tweak"),
+    ({"env": "Hopper-v5"}, "was trained on env='rt/ContinuousPuddle-v0'"),
+])
+def test_reward_from_refuses_what_cannot_work(tmp_path, change, match):
+    source = train(TrainConfig.flat(**{**TINY, "total_steps": 200}, run_dir=str(tmp_path / "s")))
+    cfg = TrainConfig.flat(**{**TINY, "tweak": False, **change}, reward_from=str(source),
+                           run_dir=str(tmp_path / "r"))
+    with pytest.raises(ValueError, match=match):
+        train(cfg)
+    assert not (tmp_path / "r").exists()
+    untweaked = train(TrainConfig.flat(**{**TINY, "total_steps": 200, "tweak": False},
+                                       run_dir=str(tmp_path / "u")))
+    with pytest.raises(ValueError, match="has no r~"):
+        train(TrainConfig.flat(**{**TINY, "tweak": False}, reward_from=str(untweaked),
+                               run_dir=str(tmp_path / "r2")))

@@ -113,6 +113,10 @@ class TrainConfig:
     batch_size: int = field(default=256, metadata=_h("TD3 minibatch size"))
     buffer_size: int = field(default=1_000_000, metadata=_h("replay capacity (transitions)"))
     tweak: bool = field(default=False, metadata=_h("learn r~ and use it in the critic target"))
+    reward_from: str = field(default="", metadata=_h(
+        "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the best "
+        "checkpoint's tweaker) from the first update, with no tweaker updates; the env and "
+        "mode must be the run's"))
     td3: TD3Config = field(default_factory=TD3Config, metadata={
         "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
     tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
@@ -306,8 +310,11 @@ class Trainer:
         self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3)
         tw = cfg.tweaker
         self.tweaker = RewardTweaker(self.obs_dim, tw.hidden) if cfg.tweak else None
+        self.frozen = bool(cfg.reward_from)  # r~ of another run, never updated here
+        if self.frozen:
+            self.tweaker = _frozen_tweaker(cfg, self.obs_dim)
         self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr)
-                          if self.tweaker is not None else None)
+                          if cfg.tweak else None)  # the tweaker is trained only with --tweak
         self.buffer = EpisodeReplayBuffer(
             self.obs_dim, self.act_dim, min(cfg.buffer_size, cfg.total_steps),
             time_feature=cfg.mode == "finite", time_limit=self.T if cfg.mode == "finite" else None)
@@ -369,14 +376,14 @@ class Trainer:
         batch = self.buffer.sample(cfg.batch_size, self.rng)
         self._last_batch = batch  # for reward_diagnostics at the next evaluation
         reward = None
-        if self.tweaker is not None and self.step >= tw.warmup:
+        if self.tweaker is not None and (self.frozen or self.step >= tw.warmup):
             with torch.no_grad():
                 reward = self.tweaker(batch.obs)  # r~(s_t), the contract of rt.deep.tweaker
         self.n_updates += 1
         actor_step = self.n_updates % cfg.td3.policy_delay == 0
         self.last_td3 = self.agent.update(batch, cfg.gamma, reward, update_actor=actor_step,
                                           generator=self.gen)
-        if self.tweaker is not None and self.step % tw.every == 0:
+        if self.tweak_opt is not None and self.step % tw.every == 0:
             segs = self.buffer.sample_segments(
                 tw.segments, tw.max_len, self.rng,
                 split="train" if tw.holdout_every else "all", holdout_every=tw.holdout_every)
@@ -398,8 +405,9 @@ class Trainer:
                "mean_speed": float(ep.speeds.mean()),
                "critic_loss": self.last_td3.get("critic_loss", math.nan),
                "q1": self.last_td3.get("q1", math.nan)}
-        if self.tweaker is not None:
+        if self.tweak_opt is not None:
             row.update(self.heldout_diagnostics())
+        if self.tweaker is not None:
             row.update(self.reward_diagnostics())
         self.evals.append(row)
         if row["return_mean"] > self.best:
@@ -475,8 +483,9 @@ class Trainer:
             self.agent.set_state(d["td3"])
         else:  # a checkpoint of the two-critic TD3 before rt.deep.td3 was one module
             self.agent.set_state({"agent": d["agent"], "agent_optim": d["agent_optim"]})
-        if self.tweaker is not None:
+        if self.tweaker is not None:  # a frozen r~ too: the one this run started with
             self.tweaker.load_state_dict(d["tweaker"])
+        if self.tweak_opt is not None:
             self.tweak_opt.load_state_dict(d["tweak_opt"])
         self.buffer.load_state_dict(runs.tensors_to_arrays(d["buffer"]))
         self.rng.bit_generator.state = d["rng"]
@@ -539,7 +548,8 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
         writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
         if not cfg.run.resume:
             writer.add_text("hyperparameters", _hparam_table(cfg))
-        title = f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{' +RT' if cfg.tweak else ''}"
+        tag = " +RT" if cfg.tweak else (" +frozen r~" if cfg.reward_from else "")
+        title = f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{tag}"
 
         bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.run.progress,
                    unit="step", dynamic_ncols=True, smoothing=0.05)
@@ -571,6 +581,31 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
         writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
         writer.close()
     return run_dir
+
+
+def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> RewardTweaker:
+    """The r~ of ``cfg.reward_from``'s best checkpoint, frozen (``requires_grad`` off).
+
+    ``ValueError`` naming the option if the run is not a tweaking run of the same env and
+    mode (its r~ would see other observations), or if this run also tweaks.
+    """
+    from rt.deep.load import load_run
+
+    if cfg.tweak:
+        raise ValueError(f"reward_from={cfg.reward_from!r} and tweak=True: a frozen r~ is not "
+                         "trained; drop --tweak")
+    src = load_run(cfg.reward_from, "best")
+    if (src.config.env, src.config.mode) != (cfg.env, cfg.mode):
+        raise ValueError(f"reward_from={cfg.reward_from!r} was trained on env="
+                         f"{src.config.env!r}, mode={src.config.mode!r}, not env={cfg.env!r}, "
+                         f"mode={cfg.mode!r}")
+    if src.reward is None:
+        raise ValueError(f"reward_from={cfg.reward_from!r} has no r~: {src.reward_note}")
+    tweaker = src.reward.tweaker
+    if int(tweaker.obs_dim) != obs_dim:
+        raise ValueError(f"reward_from={cfg.reward_from!r}: its r~ takes {tweaker.obs_dim} "
+                         f"inputs, this env's observations have {obs_dim}")
+    return tweaker.requires_grad_(False)
 
 
 def finished(run_dir: Path) -> bool:
