@@ -115,8 +115,9 @@ class TrainConfig:
     tweak: bool = field(default=False, metadata=_h("learn r~ and use it in the critic target"))
     reward_from: str = field(default="", metadata=_h(
         "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the best "
-        "checkpoint's tweaker) from the first update, with no tweaker updates; the env and "
-        "mode must be the run's"))
+        "checkpoint's tweaker, its widths from that run's config) from the first update, with "
+        "no tweaker updates, so the --tweak-* options are unused; the env and mode must be "
+        "the run's"))
     td3: TD3Config = field(default_factory=TD3Config, metadata={
         "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
     tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
