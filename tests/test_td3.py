@@ -3,7 +3,7 @@ validation of every option.
 
 Small networks (32-32), batch 64, lr 2e-3 and Polyak rate 0.1 (paper: 256-256, 256, 3e-4,
 0.005) in the critic-fit tests so that they run in seconds; the update itself is the
-production ``TD3Agent.update`` (called through the ``td3_update`` alias).  Equality with the
+production ``TD3Agent.update``.  Equality with the
 per-network reference (``tests/td3_reference.py``) is in ``tests/test_fast_paths.py``.
 """
 
@@ -16,7 +16,7 @@ from gymnasium.wrappers import TimeLimit
 
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.envs import PUDDLE_ID, RemainingTime, bootstrap_mask
-from rt.deep.td3 import TD3Agent, TD3Config, policy_action, td3_update
+from rt.deep.td3 import TD3Agent, TD3Config, policy_action
 from rt.deep.train import TrainConfig, train
 
 torch.set_num_threads(1)
@@ -65,7 +65,7 @@ def fit_critic(mode: str, gamma: float, T: int, updates: int, reward_scale: floa
     for i in range(updates):
         batch = buf.sample(64, rng)
         reward = None if reward_scale == 1.0 else reward_scale * torch.ones_like(batch.reward)
-        td3_update(agent, batch, gamma, reward, update_actor=i % 2 == 1, generator=gen)
+        agent.update(batch, gamma, reward, update_actor=i % 2 == 1, generator=gen)
     return agent
 
 
@@ -80,7 +80,7 @@ def critic_at(agent, obs: np.ndarray) -> np.ndarray:
 def test_finite_horizon_critic_matches_truncated_geometric_sum(reward_scale):
     """With the time feature and no bootstrap at T: Q(s_t) -> c (1 - gamma^(T-t)) / (1 - gamma).
 
-    ``reward_scale = 0.5`` passes the reward as td3_update's override (the r~ path): the
+    ``reward_scale = 0.5`` passes the reward as TD3Agent.update's override (the r~ path): the
     critic must follow the override, not the stored reward 1.
     """
     gamma, T = 0.9, 10
@@ -116,7 +116,7 @@ def test_policy_delay_only_touches_actor_and_targets_when_asked():
     agent = TD3Agent(d, 1, TD3Config(hidden=(16, 16)))
     rng = np.random.default_rng(0)
     snap = _flat_state(agent)
-    info = td3_update(agent, buf.sample(32, rng), 0.9, update_actor=False)
+    info = agent.update(buf.sample(32, rng), 0.9, update_actor=False)
     assert "actor_loss" not in info
     now = _flat_state(agent)
     changed = {k.split(".")[0] for k in snap if not torch.equal(snap[k], now[k])}
@@ -136,7 +136,7 @@ def test_td3_update_validates():
     agent = TD3Agent(d, 1, TD3Config(hidden=(8,)))
     batch = buf.sample(4, np.random.default_rng(0))
     with pytest.raises(ValueError, match="gamma=1.5"):
-        td3_update(agent, batch, 1.5)
+        agent.update(batch, 1.5)
     with pytest.raises(ValueError, match=r"reward has shape \(3,\)"):
         agent.update(batch, 0.9, reward=torch.ones(3))
     with pytest.raises(ValueError, match="obs_dim=0"):

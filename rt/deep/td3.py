@@ -46,7 +46,7 @@ from rt.config import MAX_STEPS, MAX_WIDTH, check_int, check_range
 from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
 
 __all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD3Config",
-           "TwinCritic", "mlp", "policy_action", "td3_update"]
+           "TwinCritic", "mlp", "policy_action"]
 
 #: Inductor options of the compiled step (see module docstring).
 COMPILE_OPTIONS = {"cpp_wrapper": True}
@@ -459,11 +459,3 @@ def _from_legacy(d: dict) -> dict:
                     moments[key][f"biases.{i}"] = torch.stack([b1, b2])
         new[name] = {"step": int(steps.pop()), **moments}
     return new
-
-
-def td3_update(agent: TD3Agent, batch, gamma: float, reward: Tensor | None = None,
-               update_actor: bool = True, generator: torch.Generator | None = None
-               ) -> dict[str, float]:
-    """``agent.update(batch, gamma, reward, update_actor, generator)`` (for existing callers)."""
-    return agent.update(batch, gamma, reward, update_actor=update_actor, generator=generator)
-
