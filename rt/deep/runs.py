@@ -119,16 +119,16 @@ def prepare_fresh(run_dir: Path, overwrite: bool) -> None:
 
 
 class RunLock:
-    """An exclusive lock on ``run_dir/.lock`` (``fcntl.flock``), held while a run writes.
+    """An exclusive lock on ``run_dir/<name>`` (``fcntl.flock``; default :data:`LOCK`, held
+    while a run writes; ``rt deep sweep`` holds its own name while it trains the run).
 
     The kernel releases it when the process dies, so a killed run never leaves a stale
-    lock; temporary files a killed writer left behind are removed once the lock is held.
-    Raises :class:`RunFolderError` naming the holder's pid if another process has it.
+    lock. Raises :class:`RunFolderError` naming the holder's pid if another process has it.
     Where ``fcntl`` does not exist (Windows) the lock is a no-op.
     """
 
-    def __init__(self, run_dir: Path) -> None:
-        self.path = Path(run_dir) / LOCK
+    def __init__(self, run_dir: Path, name: str = LOCK) -> None:
+        self.path = Path(run_dir) / name
         self._file = None
 
     def acquire(self) -> RunLock:
@@ -152,9 +152,6 @@ class RunLock:
         f.write(f"{os.getpid()}\n")
         f.flush()
         self._file = f
-        for stale in self.path.parent.glob(".*.tmp"):  # left by a writer that was killed
-            with contextlib.suppress(OSError):
-                stale.unlink()
         return self
 
     def release(self) -> None:
@@ -186,6 +183,14 @@ def machine() -> dict[str, object]:
 
     return {"platform": platform.platform(), "processor": platform.machine(),
             "amx_bf16": has_amx_bf16(), "auto_precision": resolve_precision("auto")}
+
+
+def remove_stale_temporaries(run_dir: Path) -> None:
+    """Delete the temporary files (``.<name>.<pid>.tmp``) a killed writer left in
+    ``run_dir``; call it with the run's :class:`RunLock` held (then no writer is active)."""
+    for stale in Path(run_dir).glob(".*.tmp"):
+        with contextlib.suppress(OSError):
+            stale.unlink()
 
 
 def write_config(run_dir: Path, cfg: Any) -> Path:

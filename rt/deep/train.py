@@ -532,6 +532,7 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     trainer = Trainer(cfg, run_dir)  # env, spaces and networks built: nothing on disk yet
     run_dir.mkdir(parents=True, exist_ok=True)
     with runs.RunLock(run_dir):
+        runs.remove_stale_temporaries(run_dir)
         if cfg.run.resume:
             runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
             if (run_dir / runs.FINAL).exists():

@@ -9,7 +9,6 @@ bold) and prints, per run and per group, the last evaluation, the mean of the la
 
 from __future__ import annotations
 
-import json
 import re
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -40,7 +39,7 @@ def summarize(run_dir: Path, tail: int) -> dict:
         raise ValueError(f"{run_dir}: evals.csv has no rows")
     ret = np.array([r["return_mean"] for r in rows])
     final_path = run_dir / runs.FINAL
-    final = json.loads(final_path.read_text()) if final_path.exists() else None
+    final = runs.read_json(final_path) if final_path.exists() else None
     return {
         "steps": np.array([r["step"] for r in rows]),
         "returns": ret,

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import shlex
 import signal
 import subprocess
@@ -44,6 +43,8 @@ __all__ = ["Config", "Run", "plan", "run"]
 #: TrainConfig fields the sweep sets itself (not allowed in ``train_args``).
 GRID_FIELDS = ("env", "gamma", "seed", "tweak", "total_steps", "run_dir", "resume", "overwrite",
                "progress")
+#: The sweep's own lock in a run folder (held by the sweep while it trains the run).
+SWEEP_LOCK = ".sweep.lock"
 #: Fields that may differ between a saved run and the sweep's config of it.
 IGNORED = RUN_ONLY
 
@@ -171,26 +172,15 @@ def plan(cfg: Config) -> list[Run]:
     return out
 
 
-def _lock(run_dir: Path):
-    """An exclusive lock on ``run_dir/.sweep.lock`` while this sweep trains the run (None if
-    another sweep holds it, or if a trainer -- an orphan of a killed sweep, say -- holds the
-    run's own lock :class:`rt.deep.runs.RunLock`)."""
-    import fcntl
-
-    run_dir.mkdir(parents=True, exist_ok=True)
+def _lock(run_dir: Path) -> runs.RunLock | None:
+    """The sweep's lock ``run_dir/.sweep.lock`` while it trains the run (None if another
+    sweep holds it, or if a trainer -- an orphan of a killed sweep, say -- holds the run's
+    own lock :class:`rt.deep.runs.RunLock`)."""
     try:
         runs.RunLock(run_dir).acquire().release()  # is a trainer already in there?
+        return runs.RunLock(run_dir, SWEEP_LOCK).acquire()
     except runs.RunFolderError:
         return None
-    f = (run_dir / ".sweep.lock").open("w")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        return None
-    f.write(str(os.getpid()))
-    f.flush()
-    return f
 
 
 def _die_with_parent() -> None:
@@ -209,7 +199,7 @@ def _die_with_parent() -> None:
 
 def _final_line(run_dir: Path) -> str:
     try:
-        final = json.loads((run_dir / runs.FINAL).read_text())
+        final = runs.read_json(run_dir / runs.FINAL)
         return f"last {final['last']['mean']:.1f}, best {final['best']['mean']:.1f}"
     except (OSError, KeyError, ValueError):
         return f"stopped before the end (no {runs.FINAL}; run the sweep again to continue)"
@@ -266,7 +256,7 @@ def run(cfg: Config) -> int:
             for name, (proc, lock, t0) in list(running.items()):
                 if proc.poll() is None:
                     continue
-                lock.close()
+                lock.release()
                 del running[name]
                 bar.update(1)
                 wall = time.perf_counter() - t0
