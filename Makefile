@@ -6,10 +6,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test install lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip >/dev/null
-	$(PY) -m pip install -e ".[deep,test]"
+	$(PY) -m pip install -c constraints.txt -e ".[deep,cluster,report,test]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -26,7 +26,7 @@ lint: $(STAMP)
 
 # The benchmarks (minutes each; see benchmarks/README.md and docs/benchmarks.md).
 bench: $(STAMP)
-	$(PY) -m pip install -e ".[bench]"
+	$(PY) -m pip install -c constraints.txt -e ".[bench]"
 	$(PY) benchmarks/tabular.py
 	$(PY) benchmarks/maxmargin.py
 	$(PY) benchmarks/deep.py

@@ -28,12 +28,16 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
         "theory": ("rt.tabular.commands.theory", "check Sec. 3's theorems on the paper's examples"),
         "tweak": ("rt.tabular.commands.tweak", "Algorithm 1: learn r~ from ranked trajectories"),
         "existence": ("rt.tabular.commands.existence", "exact LP: does a stationary r~ exist?"),
+        "tweak-study": ("rt.tabular.commands.tweak_study",
+                        "Algorithm 1 over gammas x parametrizations x losses x seeds"),
     },
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
         "testbed": ("rt.deep.commands.testbed", "continuous puddle: TD3 vs TD3 + tweaking"),
         "sweep": ("rt.deep.commands.sweep",
-                  "rt deep train over gammas x {with, without r~} x seeds"),
+                  "rt deep train over a grid of any options x seeds, locally or on Ray"),
+        "report": ("rt.deep.commands.report",
+                   "the paper's table and figure of a study: IQM, 95% CIs, return vs gamma"),
         "compare": ("rt.deep.commands.compare", "learning curves and a table of run folders"),
         "eval": ("rt.deep.commands.eval", "roll out a run's best or last policy; --video"),
     },
@@ -68,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.parse_args(argv)  # prints usage / help and exits
         return 2
     module = importlib.import_module(module_name)
+    if hasattr(module, "expand_argv"):  # e.g. rt deep train --preset NAME
+        argv = list(module.expand_argv(argv))
     sub = _subparser_for(parser, argv)
     add_dataclass_args(sub, module.Config)
     argv = _glue_string_values(sub, argv)

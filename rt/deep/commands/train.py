@@ -1,4 +1,8 @@
-"""``rt deep train``: finite-horizon TD3, optionally with reward tweaking (paper Sec. 5.2)."""
+"""``rt deep train``: finite-horizon TD3, optionally with reward tweaking (paper Sec. 5.2).
+
+``--preset NAME`` applies a named method (:mod:`rt.deep.presets`, e.g. ``td3``, ``rt``) where it
+stands on the command line; options after it override it.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,31 @@ from rt.deep import runs
 from rt.deep.train import TrainConfig as Config
 from rt.deep.train import finished, train
 
-__all__ = ["Config", "run"]
+__all__ = ["Config", "expand_argv", "run"]
+
+
+def expand_argv(argv: list[str]) -> list[str]:
+    """``--preset NAME`` (or ``--preset=NAME``) replaced in place by the options of the method
+    preset ``NAME`` (:data:`rt.deep.presets.PRESETS`): options typed after it override it.
+    ``ValueError`` naming an unknown preset or a missing name."""
+    from rt.deep.presets import preset_argv
+
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--preset" or tok.startswith("--preset="):
+            if tok == "--preset":
+                if i + 1 >= len(argv) or argv[i + 1].startswith("-"):
+                    raise ValueError("--preset needs a name, e.g. --preset rt")
+                name, i = argv[i + 1], i + 2
+            else:
+                name, i = tok.split("=", 1)[1], i + 1
+            out += preset_argv(name)
+        else:
+            out.append(tok)
+            i += 1
+    return out
 
 
 def run(cfg: Config) -> int:
