@@ -56,11 +56,21 @@ def sections(cfg: Config) -> list[tuple[str, list[str]]]:
          ["tabular", "critical", "--world", "puddle-authors"]),
         ("The paper's theorems and propositions, checked on its examples",
          ["tabular", "theory"]),
-        ("Algorithm 1 (adaptive reward tweaking) in puddle world",
-         ["tabular", "tweak", "--world", "puddle", "--gamma", "0.3", "0.5", "--n-seeds", "3"]),
-        ("Algorithm 1 in the chain MDP (N = 12, T = 16, step +1, goal +3)",
+        ("Does a stationary r~(s) exist? (exact LP over the model; B_min = smallest box)",
+         ["tabular", "existence", "--world", "puddle"]),
+        ("Algorithm 1 with a learned stationary r~(s) (the paper's Remark) in puddle world "
+         "(no early stop: the learner does not know v*)",
+         ["tabular", "tweak", "--world", "puddle", "--gamma", "0.3", "0.5", "0.7",
+          "--n-seeds", "2", "--n-iterations", "15", "--max-cuts", "3"]),
+        ("The old result, for comparison: theorem2's r~ = u / gamma^t (the planner maximizes "
+         "the undiscounted sum of u; max |r~| ~ gamma^-T)",
+         ["tabular", "tweak", "--world", "puddle", "--gamma", "0.3", "--param", "theorem2",
+          "--n-iterations", "15", "--max-cuts", "3"]),
+        ("Algorithm 1 in the chain MDP (N = 12, T = 16, step +1, goal +3), where no stationary "
+         "r~ exists: stationary and time-dependent r~",
          ["tabular", "tweak", "--world", "chain", "--world-param", "N=12", "T=16",
-          "step_reward=1", "goal_reward=3", "--gamma", "0.5", "--n-seeds", "5"]),
+          "step_reward=1", "goal_reward=3", "--gamma", "0.5", "--n-seeds", "2",
+          "--n-iterations", "15", "--max-cuts", "3"]),
         ("Figures", ["tabular", "figures", "--out", str(out / "figures")]),
     ]
     if cfg.deep:

@@ -6,8 +6,14 @@ import pytest
 import scipy.sparse as sp
 
 from rt.deep.envs import (
+    PUDDLE_ABSORBING_ID,
     PUDDLE_ID,
+    PUDDLE_IDS,
+    PUDDLE_R_TRAP,
     PUDDLE_T,
+    PUDDLE_TOTALS,
+    PUDDLE_TRAP,
+    PUDDLE_TRAP_ID,
     ContinuousPuddleEnv,
     RemainingTime,
     bootstrap_mask,
@@ -76,10 +82,11 @@ def test_puddle_totals_of_the_documented_paths():
     assert rollout(env, [(1, 1)] + [(0, 0)] * 200) == (-50.0, 100, False)
 
 
-def puddle_grid_mdp() -> MDP:
+def puddle_grid_mdp(env_id: str = PUDDLE_ID) -> MDP:
     """The env restricted to positions on a 0.5-grid and actions in {-1, -0.5, 0, 0.5, 1}^2,
-    built by calling the env's own ``step`` on every (state, action)."""
-    env = ContinuousPuddleEnv()
+    built by calling the env's own ``step`` on every (state, action); every termination
+    (goal or trap) leads to one absorbing terminal state, its reward on the transition."""
+    env = gym.make(env_id).unwrapped
     g = np.arange(0, 8.01, 0.5)
     xy = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
     acts = np.stack(np.meshgrid(g[:5] - 1, g[:5] - 1, indexing="ij"), -1).reshape(-1, 2)
@@ -124,3 +131,171 @@ def test_puddle_dynamics_clip_and_validate():
         ContinuousPuddleEnv(puddle=(5.0, 1.0, 1.0, 5.0))
     with pytest.raises(ValueError, match="start="):
         ContinuousPuddleEnv(start=(9.0, 0.5))
+
+
+# ---------------------------------------------------------------- variants (issue 14)
+OPTIMAL = [(1, 1), (1, 0), (1, 0), (1, 0), (0.5, 0), (1, 0), (1, 0), (1, 0)]
+BOTTOM = [(1, 0)] * 8
+PUDDLE = [(1, 1)] + [(0, 0)] * 200
+
+
+def test_absorbing_goal_totals_and_every_episode_has_length_T():
+    env = gym.make(PUDDLE_ABSORBING_ID)
+    assert env.spec.max_episode_steps == PUDDLE_T
+    totals = PUDDLE_TOTALS[PUDDLE_ABSORBING_ID]
+    rng = np.random.default_rng(0)
+    after = [tuple(a) for a in rng.uniform(-1, 1, (200, 2))]  # ignored once at the goal
+    assert rollout(env, OPTIMAL + after) == (totals["optimal"], 100, False)
+    assert rollout(env, BOTTOM + after) == (totals["bottom"], 100, False)
+    assert rollout(env, PUDDLE) == (totals["puddle"], 100, False)
+    assert rollout(env, [(0, 0)] * 200) == (totals["wander"], 100, False)  # start: ordinary
+    # the agent stays where it reached the goal, with reward 0 and info["goal"]
+    env.reset(seed=0)
+    for a in OPTIMAL:
+        obs, r, terminated, truncated, info = env.step(np.asarray(a, float))
+    assert (r, terminated, info["goal"]) == (0.0, False, True)
+    for a in after[:20]:
+        obs2, r, terminated, truncated, info = env.step(np.asarray(a, float))
+        np.testing.assert_array_equal(obs2, obs)
+        assert (r, terminated, truncated, info["goal"], info["puddle"]) == (0.0, False, False,
+                                                                         True, False)
+    for _ in range(20):  # random policies: length T too
+        assert rollout(env, [tuple(a) for a in rng.uniform(-1, 1, (200, 2))])[1] == PUDDLE_T
+
+
+def test_trap_totals_and_length_does_not_predict_return():
+    env = gym.make(PUDDLE_TRAP_ID)
+    assert env.spec.max_episode_steps == PUDDLE_T
+    assert env.unwrapped.trap == PUDDLE_TRAP and env.unwrapped.r_trap == PUDDLE_R_TRAP
+    totals = PUDDLE_TOTALS[PUDDLE_TRAP_ID]
+    goal = rollout(env, OPTIMAL)
+    assert goal == (totals["optimal"], 8, True)
+    assert rollout(env, BOTTOM) == (totals["bottom"], 8, True)
+    puddle = rollout(env, PUDDLE)
+    assert puddle == (totals["puddle"], 100, False)
+    trap = rollout(env, [(0, 1)])  # (0.5, 0.5) -> (0.5, 1.5): the trap's corner
+    assert trap == (totals["trap"], 1, True) == (-60.0, 1, True)
+    assert rollout(env, [(1, 1), (-1, 0)]) == (totals["puddle_then_trap"], 2, True)
+    env.reset(seed=0)
+    _, r, terminated, _, info = env.step(np.array([0.0, 1.0]))
+    assert (r, terminated, info["trap"], info["puddle"]) == (-60.0, True, True, False)
+    # returns: goal > puddle > trap; lengths: trap < goal < puddle. Neither length order
+    # ("shorter is better" nor "longer is better") is the return order.
+    by_return = sorted([goal, puddle, trap], key=lambda e: -e[0])
+    assert [e[1] for e in by_return] == [8, 100, 1]
+    assert trap[0] < puddle[0] < goal[0] and trap[1] < goal[1] < puddle[1]
+
+
+@pytest.mark.parametrize("env_id", PUDDLE_IDS)
+def test_variant_optimum_and_gamma_crit_by_exact_oracle(env_id):
+    """Backward induction on each discretized variant (an oracle independent of the
+    docstring's argument): optimum -4.5, gamma_crit in (0.70, 0.71), puddle-staying -50
+    below it; the trap is gamma-optimal for no gamma."""
+    mdp = puddle_grid_mdp(env_id)
+    optimum = PUDDLE_TOTALS[env_id]["optimal"]
+    assert total_reward_range_of_gamma_optimal(mdp, 1.0) == (optimum, optimum) == (-4.5, -4.5)
+    assert total_reward_range_of_gamma_optimal(mdp, 0.71) == (-4.5, -4.5)
+    assert total_reward_range_of_gamma_optimal(mdp, 0.70) == (-50.0, -50.0)
+    assert total_reward_range_of_gamma_optimal(mdp, 0.1) == (-50.0, -50.0)
+
+
+def test_base_env_is_unchanged_by_the_variant_parameters():
+    """Defaults: the base env (info only "puddle"); a trap the agent never enters and the
+    variant code path give the base's numbers step for step."""
+    base = ContinuousPuddleEnv()
+    assert (base.goal, base.trap) == ("terminal", None)
+    far = ContinuousPuddleEnv(trap=(7.0, 7.5, 7.5, 8.0))
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        base.reset(), far.reset()
+        for a in rng.uniform(-1, 1, (100, 2)) + np.array([0.3, -0.2]):
+            ob, rb, tb, _, ib = base.step(a)
+            of, rf, tf, _, inf = far.step(a)
+            assert set(ib) == {"puddle"}
+            if inf["trap"]:
+                break
+            np.testing.assert_array_equal(ob, of)
+            assert (rb, tb, ib["puddle"]) == (rf, tf, inf["puddle"])
+            if tb:
+                break
+    assert ContinuousPuddleEnv(trap=None).in_trap(np.zeros((3, 2))).tolist() == [False] * 3
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(goal="sticky"), "goal='sticky'"),
+    (dict(trap=(0.0, 1.0, 0.0, 1.0)), r"trap=\(0.0, 1.0, 0.0, 1.0\) contains the start"),
+    (dict(trap=(2.0, 1.0, 0.0, 1.0)), r"trap=\(2.0, 1.0"),
+    (dict(trap=(0.0, 8.0, 2.0, 3.0)), "trap=.*x1 < size"),
+    (dict(trap=(0.0, 1.0, 2.0)), "trap="),
+    (dict(r_trap=float("nan")), "r_trap=nan"),
+    (dict(r_goal=float("inf")), "r_goal=inf"),
+])
+def test_variant_parameters_validate(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ContinuousPuddleEnv(**kwargs)
+
+
+# ---------------------------------------------------------------- rt deep testbed --env
+def fake_finished_runs(out, env_id, seeds, best, last):
+    """Run folders with a final.json, as ``rt deep testbed`` reports them (no training)."""
+    from rt.deep.commands import testbed
+
+    cfg = testbed.Config(out=str(out), env=env_id)
+    for seed in seeds:
+        for tweak, label in testbed.AGENTS:
+            d = testbed.run_dir_of(cfg, tweak, seed)
+            d.mkdir(parents=True)
+            (d / "final.json").write_text(f'{{"last": {{"mean": {last[label][seed]}}}, '
+                                          f'"best": {{"mean": {best[label][seed]}}}}}')
+
+
+def test_testbed_env_option_and_summary_over_seeds(tmp_path, capsys):
+    import json
+
+    from rt.cli import main
+    from rt.deep.commands import testbed
+
+    best = {"TD3": [-50.0, -50.0, -7.0], "TD3 + tweaking": [-4.5, -60.0, -4.5]}
+    last = {"TD3": [-50.0, -50.0, -50.0], "TD3 + tweaking": [-5.0, -60.0, -50.5]}
+    fake_finished_runs(tmp_path, PUDDLE_TRAP_ID, [0, 1, 2], best, last)
+    assert main(["deep", "testbed", "--env", PUDDLE_TRAP_ID, "--out", str(tmp_path),
+                 "--seeds", "0", "1", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == ("continuous puddle (terminal trap), gamma = 0.5: optimal total -4.5, "
+                        "puddle-staying -50, trap at once -60")
+    assert lines[2].split() == ["0", "TD3", "-50.00", "-50.00", lines[2].split()[-1]]
+    assert lines[3].split()[:6] == ["0", "TD3", "+", "tweaking", "-5.00", "-4.50"]
+    assert len(lines) == 2 + 6 + 2
+    assert lines[8] == ("over 3 seed(s): TD3              best  -35.67 [-50.00, -7.00] goal 1/3"
+                        " | last  -50.00 [-50.00, -50.00] goal 0/3")
+    assert lines[9] == ("over 3 seed(s): TD3 + tweaking   best  -23.00 [-60.00, -4.50] goal 2/3"
+                        " | last  -38.50 [-60.00, -5.00] goal 1/3")
+    saved = json.loads((tmp_path / "summary-trap-g0.5.json").read_text())
+    assert saved["summary"]["TD3 + tweaking"]["best"]["goal_seeds"] == 2
+    assert saved["summary"]["TD3 + tweaking"]["last"]["goal_fraction"] == pytest.approx(1 / 3)
+    assert saved["returns"]["TD3"] == {"best": best["TD3"], "last": last["TD3"]}
+    assert saved["env"] == PUDDLE_TRAP_ID
+    assert testbed.header(PUDDLE_ID, 0.5) == ("continuous puddle, gamma = 0.5: optimal total "
+                                              "-4.5, puddle-staying -50")  # as before
+    # the base keeps its folder names; variants get a prefix, so no run is mixed up
+    names = {testbed.run_dir_of(testbed.Config(out="o", env=e), True, 0).name
+             for e in PUDDLE_IDS}
+    assert names == {"g0.5-tweak-s0", "absorbing-g0.5-tweak-s0", "trap-g0.5-tweak-s0"}
+    with pytest.raises(SystemExit):  # argparse choices
+        main(["deep", "testbed", "--env", "Hopper-v5"])
+    with pytest.raises(ValueError, match="env='Hopper-v5'"):
+        testbed.run(testbed.Config(env="Hopper-v5"))
+    with pytest.raises(ValueError, match=r"seeds=\(\)"):
+        testbed.run(testbed.Config(seeds=(), out=str(tmp_path)))
+    with pytest.raises(ValueError, match=r"returns\['TD3'\]\['last'\]=\[\]"):
+        testbed.summarize({"TD3": {"best": [-4.5]}})
+
+
+@pytest.mark.parametrize("env_id", PUDDLE_IDS)
+def test_variants_are_registered_with_the_base_limit_and_time_feature(env_id):
+    env = make_env(env_id, "finite")
+    assert env.spec.max_episode_steps == PUDDLE_T and env.observation_space.shape == (3,)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs, [0.5 / 8, 0.5 / 8, 1.0])
+    base = gym.spec(PUDDLE_ID)
+    assert base.kwargs == {} and gym.spec(env_id).entry_point == base.entry_point

@@ -70,7 +70,7 @@ def test_heatmap_image_is_r_at_minimal_reaching_time(seed):
             t = min(abs(x - 1) + abs(y - 0), mdp.T)
             assert img[y, x] == r_full[t, y * grid.width + x]
     assert ax.images[0].origin == "lower"
-    assert "gamma = 0.5" in ax.get_title()
+    assert r"$\gamma$ = 0.5" in ax.get_title()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -216,7 +216,7 @@ def test_figures_cli_writes_every_png(tmp_path, capsys):
     from rt.cli import main
     from rt.tabular.figures import FIGURES
 
-    assert main(["tabular", "figures", "--out", str(tmp_path)]) == 0
+    assert main(["tabular", "figures", "--out", str(tmp_path), "--format", "png"]) == 0
     printed = capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(FIGURES)
     for name in FIGURES:
@@ -240,3 +240,52 @@ def test_kappa_pi_panels_plan_with_the_one_gamma_optimal_policy():
         np.testing.assert_array_equal(p.policy, gamma_optimal_policy(mdp, p.r_full, p.gamma))
         assert p.total == policy_value(mdp, p.policy, 1.0) == -6.5
     assert panels[2].policy is None and np.isnan(panels[2].total)
+
+
+def test_learned_stationary_beside_constructed_figure():
+    """The paper's puddle figure from learned rewards: top Theorem 1's r~, bottom Algorithm 1's
+    stationary r~(s) (shown as r~(s) itself: the image equals w on the grid); gamma = 0 cannot
+    separate anything: its title carries the flag (all grey when nothing was learned).
+    Paper notation in the titles."""
+    from rt.tabular.figures import (
+        puddle_kappa_pi_panels,
+        puddle_learned_vs_constructed_figure,
+        puddle_tweak_panels,
+        puddle_tweak_runs,
+    )
+    from rt.tabular.tweak import TweakConfig
+
+    cfg = TweakConfig(n_iterations=2, trajectories_per_iteration=5, max_cuts=1, n_holdout=10)
+    runs = puddle_tweak_runs((1.0, 0.0), cfg)
+    grid = paper_puddle_grid()
+    fig = puddle_learned_vs_constructed_figure(puddle_kappa_pi_panels((1.0, 0.0)),
+                                               puddle_tweak_panels(runs))
+    axes = [ax for ax in fig.axes if ax.images]
+    assert len(axes) == 4
+    img = np.ma.asarray(axes[2].images[0].get_array())
+    w = runs[1.0].w
+    shown = ~np.ma.getmaskarray(img)
+    np.testing.assert_allclose(img[shown], grid.to_grid(w)[shown])
+    t0 = axes[3].get_title()  # gamma = 0: flagged, never shown as a success
+    assert not runs[0.0].reached_optimum
+    assert ("nothing learned" in t0 and np.ma.getmaskarray(
+        np.ma.asarray(axes[3].images[0].get_array())).all()) or (
+        "NOT optimal" in t0 and ("not_separable" in t0 or "no_pairs" in t0))
+    assert r"$\tilde r" in axes[0].get_title() and r"$\gamma$" in axes[2].get_title()
+    plt.close(fig)
+
+
+def test_study_figure_uses_a_linear_zero_to_one_scale():
+    from rt.tabular.figures import study_figure
+
+    summary = {("chain", "stationary", "lp", 0.5): dict(undefined=False, frac_reached=0.4),
+               ("chain", "theorem2", "lp", 0.0): dict(undefined=True, frac_reached=np.nan)}
+    fig = study_figure(summary, ["chain"], [0.0, 0.5], ["stationary", "theorem2"], ["lp"])
+    ax = fig.axes[0]
+    im = ax.images[0]
+    assert (im.norm.vmin, im.norm.vmax) == (0.0, 1.0) and type(im.norm).__name__ == "Normalize"
+    M = np.ma.asarray(im.get_array())
+    assert M[0, 1] == pytest.approx(0.4) and np.ma.getmaskarray(M)[1, 0]
+    texts = {t.get_text() for t in ax.texts}
+    assert {"0.4", "n/a"} <= texts
+    plt.close(fig)

@@ -77,6 +77,8 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
     final = json.loads((run_dir / runs.FINAL).read_text())
     assert final["best"]["episodes"] == final["last"]["episodes"] == 2
     assert final["best"]["step"] in (150, 300)
+    for name in ("best", "last"):  # Hopper reports x_position: a forward distance
+        assert 1 <= final[name]["length"] <= 1000 and math.isfinite(final[name]["distance"])
     state = runs.load(run_dir / runs.CHECKPOINT)
     assert state["step"] == 300
     # Hopper observation 11 + time feature; the buffer holds every transition.
@@ -247,7 +249,8 @@ def test_the_critic_gets_r_tilde_after_the_warmup_and_r_before(tmp_path, monkeyp
 def test_best_actor_file_holds_the_tweaker_of_its_time(tmp_path):
     run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
     best = runs.load(run_dir / runs.BEST)
-    assert set(best) == {"actor", "tweaker", "step", "return_mean"}
+    assert set(best) == {"actor", "tweaker", "step", "return_mean", "reward_affine"}
+    assert best["reward_affine"] is None  # no standardization in the paper's r~
     assert best["tweaker"] is not None and best["tweaker"].keys() == \
         runs.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
     plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))

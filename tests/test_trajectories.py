@@ -156,3 +156,25 @@ def test_from_paths_and_validation():
         make_pairs(traj, offsets="some")
     with pytest.raises(ValueError, match="max_trajectories = 3"):
         enumerate_trajectories(chain_mdp(5, 4), max_trajectories=3)
+
+
+def test_all_offset_pairs_are_drawn_when_too_many_to_list():
+    """offsets='all', pairing='all', max_pairs small: index pairs are drawn (distinct, never a
+    sub-trajectory with itself), oriented R_i >= R_j, ties dropped, at most max_pairs."""
+    from rt.tabular.worlds import puddle_world
+
+    mdp = puddle_world()
+    rng = np.random.default_rng(0)
+    traj = sample_trajectories(mdp, np.full((mdp.T, mdp.S, mdp.A), 0.25), 60, rng)
+    p = make_pairs(traj, offsets="all", pairing="all", max_pairs=200, rng=rng)
+    assert 0 < len(p) <= 200
+    assert np.all(p.R_i > p.R_j) and not p.tie.any()
+    assert np.all((p.i != p.j) | (p.n != p.m))
+    G = traj.returns()
+    np.testing.assert_array_equal(p.R_i, G[p.i, p.n])
+    np.testing.assert_array_equal(p.R_j, G[p.j, p.m])
+    assert (p.n != p.m).any()  # different start times are compared
+    keys = set(zip(p.i, p.n, p.j, p.m, strict=True))
+    assert len(keys) == len(p)
+    with pytest.raises(ValueError, match="needs rng"):
+        make_pairs(traj, offsets="all", pairing="all", max_pairs=200)

@@ -41,9 +41,18 @@ full-length episode is taken has ``1 / T``, the final next state ``s_T`` has 0).
 
 so the segment's last state gets ``1 / T`` (it still takes one action and receives
 ``r_{l-1}``) and the state *after* the segment would get 0 -- exactly the labels the last
-``l`` states of a full-length episode carry, so r~ is trained on labels that occur where
-it is applied (a state labelled 0 never takes an action).  :meth:`sample` returns the
-stored observations unchanged.
+``l`` states of a full-length episode carry (a state labelled 0 never takes an action).
+This is the paper's procedure ("as if timeout occurred in the last sampled state",
+appendix; the authors' code relabels the same way, ``TD3.py`` ``train``).  Its cost: r~
+is trained only on remaining times up to ``L / T`` but applied at every remaining time in
+``(0, 1]`` (the paper: "the model is required to extrapolate").
+
+``relabel_time=False`` (``tweak_time_labels="true"``) keeps the stored remaining time of
+every state, the value r~ is applied at in the critic target.  The ranked returns stay
+those of the sampled window (the segment's truncated suffix ``sum_{t=n}^{l-1} r_t``, over
+the same steps as its r~-return ``U``), so each pair compares like with like; eq. (loss)'s
+sums to ``T`` are exact where the segment reaches its episode's end.  :meth:`sample`
+returns the stored observations unchanged.
 """
 
 from __future__ import annotations
@@ -237,6 +246,7 @@ class EpisodeReplayBuffer:
         *,
         split: str = "all",
         holdout_every: int = 0,
+        relabel_time: bool = True,
     ) -> Segments:
         """``n`` segments of up to ``max_len`` consecutive transitions of one episode each.
 
@@ -248,6 +258,9 @@ class EpisodeReplayBuffer:
         episodes, ``split="heldout"`` only from those (rejection sampling: the start is drawn
         uniformly among the stored transitions of the split); ``"all"`` ignores the split.
         Raises ``ValueError`` if the split holds no stored transition.
+
+        ``relabel_time`` (with ``time_feature``): relabel the remaining time as if the time
+        limit fell after the segment (paper, module docstring); False keeps the stored one.
         """
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
@@ -276,7 +289,7 @@ class EpisodeReplayBuffer:
         obs = self.obs[slots]  # (n, lmax, obs_dim)
         obs[~mask] = 0.0
         reward = np.where(mask, self.reward[slots], np.float32(0.0))
-        if self.time_feature:
+        if self.time_feature and relabel_time:
             j = np.arange(lmax)
             remaining = (length[:, None] - j[None, :]) / np.float32(self.time_limit)
             obs[..., -1] = np.where(mask, remaining, 0.0).astype(np.float32)

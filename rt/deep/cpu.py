@@ -70,14 +70,20 @@ def has_amx_bf16() -> bool:
     return not (isa and "AMX" not in isa and isa != "ALL" and isa != "DEFAULT")
 
 
-def resolve_precision(precision: str) -> Literal["fp32", "bf16"]:
-    """``"auto"`` -> ``"bf16"`` if :func:`has_amx_bf16` else ``"fp32"``; others pass through.
+def resolve_precision(precision: str, device: torch.device | str | None = None
+                      ) -> Literal["fp32", "bf16"]:
+    """``"auto"`` -> ``"bf16"`` where bf16 is fast, else ``"fp32"``; others pass through.
 
-    Raises ``ValueError`` for anything but ``"auto"``, ``"fp32"``, ``"bf16"``.
+    On the CPU (``device`` None or a CPU device) bf16 is fast with AMX
+    (:func:`has_amx_bf16`); on CUDA where ``torch.cuda.is_bf16_supported()`` (Ampere and
+    later; untested here, no GPU). Raises ``ValueError`` for anything but ``"auto"``,
+    ``"fp32"``, ``"bf16"``.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision={precision!r}, expected one of {PRECISIONS}")
     if precision == "auto":
+        if device is not None and torch.device(device).type == "cuda":
+            return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
         return "bf16" if has_amx_bf16() else "fp32"
     return precision  # type: ignore[return-value]
 

@@ -33,6 +33,46 @@ paid, unlike the paper's ``sum_{t=0}^T r_t``; a constant -1 offset).
   path leaves the puddle through exactly two ordinary states.)
 
 ``tests/test_deep_envs.py`` checks both totals by rolling the two policies out.
+
+Variants (same geometry, T = 100, same optimum -4.5 and gamma_crit)
+--------------------------------------------------------------------
+In the base env the optimum is SHORT (8 steps) and the main distractor, puddle-staying, is
+LONG (100 steps), so a ranking of episodes by length ("longer is better", a survival bias)
+prefers the distractor. Two variants (parameters of :class:`ContinuousPuddleEnv`) remove or
+invert what length says:
+
+* ``rt/ContinuousPuddleAbsorbing-v0`` (``goal="absorbing"``): reaching x' >= 8 does not end
+  the episode; the agent stays at the goal (every action is ignored) and receives
+  ``r_goal = 0`` each step until the time limit truncates at T. Every episode has length
+  T = 100, so length carries no information. Totals (the rewards are those of the base
+  env, plus zeros after the goal): optimum -4.5 (the base's 8-step path, then 92 x 0; a path
+  of the base env and its total are unchanged, and the goal pays 0, the maximal reward, so
+  the base's argument above applies verbatim); straight along the bottom -7; puddle-staying
+  -50; never reaching the goal and never entering the puddle -100 (the worst total). A
+  survival- or length-biased r~ has nothing to pick up here: it is constant across
+  episodes. gamma_crit is the base's 1 / sqrt(2): leaving the puddle at x = 5 is worth
+  -(1 + gamma) (two ordinary states, then the goal's zeros) in both, staying -0.5 / (1 - gamma).
+* ``rt/ContinuousPuddleTrap-v0`` (``trap=(0, 0.5, 1.5, 8)``, ``r_trap=-60``): entering the
+  closed rectangle ``[0, 0.5] x [1.5, 8]`` (a strip along the left wall above the start)
+  ends the episode at once (``terminated``) with reward ``r_trap``. Totals: optimum -4.5,
+  straight along the bottom -7, puddle-staying -50, trap at once (a = (0, 1) from the start
+  to (0.5, 1.5), one step) -60, puddle then trap (a = (1, 1), then (-1, 0) to (0.5, 1.5))
+  -60.5. Every trap episode totals at most ``r_trap = -60 < -50``, because every other
+  reward is <= 0; so the trap never helps and the optimum is the base's -4.5: an optimal
+  base path has x_t >= t (x_8 >= 8 and x grows by at most 1 a step), so x_t >= 1 > 0.5 for
+  t >= 1 and it never enters the trap. Now length does not predict return in
+  either direction: trap episodes are short and worst, goal episodes short and best,
+  puddle-staying long and in between. A "shorter is better" ranker (an r~ that learned a
+  per-step penalty, "ending is good") ranks the trap at once (-60, 1 step) above the
+  optimum (-4.5, 8 steps) and the trap far above puddle-staying; a "longer is better"
+  ranker prefers puddle-staying to the goal, as in the base; the return ranks goal >
+  puddle > trap. gamma_crit is again 1 / sqrt(2), and the trap is gamma-optimal for no
+  gamma: from any state, a = (1, 0) reaches the goal within 8 steps without entering the
+  trap (x grows past 0.5 at once), a discounted total >= -8 > -60.
+
+Independent oracle: ``tests/test_deep_envs.py`` builds each env's restriction to a
+0.5-lattice of positions and actions in {-1, -0.5, 0, 0.5, 1}^2 with the env's own ``step``
+and solves it by backward induction (every documented optimal path lies on that lattice).
 """
 
 from __future__ import annotations
@@ -46,7 +86,23 @@ from gymnasium import spaces
 Mode = Literal["finite", "infinite"]
 MODES: tuple[str, ...] = ("finite", "infinite")
 PUDDLE_ID = "rt/ContinuousPuddle-v0"
+PUDDLE_ABSORBING_ID = "rt/ContinuousPuddleAbsorbing-v0"
+PUDDLE_TRAP_ID = "rt/ContinuousPuddleTrap-v0"
+#: The three continuous puddles: base (goal terminates), absorbing goal, terminal trap.
+PUDDLE_IDS: tuple[str, ...] = (PUDDLE_ID, PUDDLE_ABSORBING_ID, PUDDLE_TRAP_ID)
 PUDDLE_T = 100
+GoalKind = Literal["terminal", "absorbing"]
+GOALS: tuple[str, ...] = ("terminal", "absorbing")
+#: The trap of ``rt/ContinuousPuddleTrap-v0``: ``(x0, x1, y0, y1)`` and its reward.
+PUDDLE_TRAP = (0.0, 0.5, 1.5, 8.0)
+PUDDLE_R_TRAP = -60.0
+#: Exact totals (module docstring) per env id: optimum and the named distractors.
+PUDDLE_TOTALS: dict[str, dict[str, float]] = {
+    PUDDLE_ID: {"optimal": -4.5, "bottom": -7.0, "puddle": -50.0},
+    PUDDLE_ABSORBING_ID: {"optimal": -4.5, "bottom": -7.0, "puddle": -50.0, "wander": -100.0},
+    PUDDLE_TRAP_ID: {"optimal": -4.5, "bottom": -7.0, "puddle": -50.0, "trap": -60.0,
+                     "puddle_then_trap": -60.5},
+}
 
 
 def check_mode(mode: str) -> Mode:
@@ -134,6 +190,20 @@ class ContinuousPuddleEnv(gym.Env):
 
     Observation: position / size in [0, 1]^2 (float32), shape (2,). Action: velocity in
     [-1, 1]^2 (cells per step), clipped. Deterministic: ``reset`` always returns the start.
+
+    Parameters
+    ----------
+    size, puddle, start, r_step, r_puddle, r_goal : geometry and rewards (module docstring).
+    goal : ``"terminal"`` (default: entering x >= size ends the episode) or ``"absorbing"``
+        (the agent stays at the goal, ``r_goal`` every step, no termination; the time limit
+        truncates).
+    trap : ``(x0, x1, y0, y1)``, a closed rectangle whose entry ends the episode at once
+        (``terminated``, reward ``r_trap``, ``info["trap"] = True``), or ``None`` (default).
+        It must not contain the start.
+    r_trap : reward of entering the trap.
+
+    ``info`` holds ``"puddle"`` (bool), plus ``"trap"`` when there is a trap and ``"goal"``
+    when the goal is absorbing. With the defaults the env is the base one, number for number.
     """
 
     metadata = {"render_modes": []}
@@ -146,25 +216,56 @@ class ContinuousPuddleEnv(gym.Env):
         r_step: float = -1.0,
         r_puddle: float = -0.5,
         r_goal: float = 0.0,
+        goal: GoalKind = "terminal",
+        trap: tuple[float, float, float, float] | None = None,
+        r_trap: float = PUDDLE_R_TRAP,
     ):
         x0, x1, y0, y1 = puddle
         if not (0 <= x0 < x1 < size and 0 <= y0 < y1 <= size):
             raise ValueError(f"puddle={puddle!r} must be x0 < x1 < size={size}, y0 < y1 <= size")
         if not (0 <= start[0] < size and 0 <= start[1] <= size):
             raise ValueError(f"start={start!r} must lie in [0, {size})x[0, {size}]")
+        if goal not in GOALS:
+            raise ValueError(f"goal={goal!r}, expected one of {GOALS}")
+        for name, v in (("r_step", r_step), ("r_puddle", r_puddle), ("r_goal", r_goal),
+                        ("r_trap", r_trap)):
+            if not np.isfinite(float(v)):
+                raise ValueError(f"{name}={v!r}, expected a finite number")
         self.size = float(size)
         self.puddle = tuple(float(v) for v in puddle)
         self.start = np.asarray(start, dtype=np.float64)
         self.r_step, self.r_puddle, self.r_goal = float(r_step), float(r_puddle), float(r_goal)
+        self.goal: GoalKind = goal
+        self.trap: tuple[float, ...] | None = None
+        if trap is not None:
+            if len(tuple(trap)) != 4:
+                raise ValueError(f"trap={trap!r}, expected (x0, x1, y0, y1) or None")
+            t0, t1, u0, u1 = (float(v) for v in trap)
+            if not (0 <= t0 < t1 < size and 0 <= u0 < u1 <= size):
+                raise ValueError(f"trap={trap!r} must be x0 < x1 < size={size}, y0 < y1 <= size")
+            self.trap = (t0, t1, u0, u1)
+            if self.in_trap(self.start):
+                raise ValueError(f"trap={trap!r} contains the start={start!r}")
+        self.r_trap = float(r_trap)
         self.observation_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.pos = self.start.copy()
 
-    def in_puddle(self, pos: np.ndarray) -> np.ndarray:
-        """Whether positions ``pos: (..., 2)`` lie in the (closed) puddle rectangle."""
-        x0, x1, y0, y1 = self.puddle
+    @staticmethod
+    def _in_rect(rect: tuple[float, ...], pos: np.ndarray) -> np.ndarray:
+        x0, x1, y0, y1 = rect
         x, y = pos[..., 0], pos[..., 1]
         return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+
+    def in_puddle(self, pos: np.ndarray) -> np.ndarray:
+        """Whether positions ``pos: (..., 2)`` lie in the (closed) puddle rectangle."""
+        return self._in_rect(self.puddle, pos)
+
+    def in_trap(self, pos: np.ndarray) -> np.ndarray:
+        """Whether positions ``pos: (..., 2)`` lie in the (closed) trap (False without one)."""
+        if self.trap is None:
+            return np.zeros(np.shape(pos)[:-1], dtype=bool)
+        return self._in_rect(self.trap, pos)
 
     def _obs(self) -> np.ndarray:
         return (self.pos / self.size).astype(np.float32)
@@ -175,6 +276,8 @@ class ContinuousPuddleEnv(gym.Env):
         return self._obs(), {}
 
     def step(self, action):
+        if self.goal == "absorbing" or self.trap is not None:
+            return self._step_variant(action)
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
         self.pos = np.clip(self.pos + a, 0.0, self.size)
         if self.pos[0] >= self.size:
@@ -183,8 +286,40 @@ class ContinuousPuddleEnv(gym.Env):
         reward = self.r_puddle if puddle else self.r_step
         return self._obs(), reward, False, False, {"puddle": puddle}
 
+    def _step_variant(self, action):
+        """:meth:`step` with an absorbing goal and / or a trap (the base path stays as it was).
 
-if PUDDLE_ID not in gym.registry:
-    gym.register(
-        id=PUDDLE_ID, entry_point="rt.deep.envs:ContinuousPuddleEnv", max_episode_steps=PUDDLE_T
-    )
+        Order: at the goal already (absorbing) -> stay; else move, then goal, trap, puddle.
+        """
+        absorbing = self.goal == "absorbing"
+        info: dict[str, bool] = {"puddle": False}
+        if self.trap is not None:
+            info["trap"] = False
+        if absorbing:
+            info["goal"] = False
+            if self.pos[0] >= self.size:  # absorbed: every action is ignored
+                info["goal"] = True
+                return self._obs(), self.r_goal, False, False, info
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        self.pos = np.clip(self.pos + a, 0.0, self.size)
+        if self.pos[0] >= self.size:
+            if absorbing:
+                info["goal"] = True
+            return self._obs(), self.r_goal, not absorbing, False, info
+        if self.trap is not None and bool(self.in_trap(self.pos)):
+            info["trap"] = True
+            return self._obs(), self.r_trap, True, False, info
+        info["puddle"] = bool(self.in_puddle(self.pos))
+        reward = self.r_puddle if info["puddle"] else self.r_step
+        return self._obs(), reward, False, False, info
+
+
+_PUDDLE_KWARGS: dict[str, dict[str, Any]] = {
+    PUDDLE_ID: {},
+    PUDDLE_ABSORBING_ID: {"goal": "absorbing"},
+    PUDDLE_TRAP_ID: {"trap": PUDDLE_TRAP, "r_trap": PUDDLE_R_TRAP},
+}
+for _id, _kwargs in _PUDDLE_KWARGS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point="rt.deep.envs:ContinuousPuddleEnv",
+                     max_episode_steps=PUDDLE_T, kwargs=_kwargs)

@@ -62,7 +62,7 @@ def bucket_rows(m: int, bucket: int) -> int:
 
 
 def _forward_bf16(tweaker: RewardTweaker, x: Tensor) -> Tensor:
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with torch.autocast(x.device.type, dtype=torch.bfloat16):
         return tweaker(x).float()
 
 
@@ -92,7 +92,7 @@ def evaluate_packed(
     ``compile`` uses the compiled bf16 MLP (ignored in fp32).  Differentiable with respect
     to the tweaker's parameters.
     """
-    if resolve_precision(precision) == "fp32":
+    if resolve_precision(precision, next(tweaker.parameters()).device) == "fp32":
         return evaluate_on_segments(tweaker, segments)
     mask = segments.mask
     packed = segments.obs[mask]  # (M, obs_dim)
@@ -118,6 +118,7 @@ def fast_tweaker_update(
     precision: str = "auto",
     bucket: int | None = None,
     compile: bool = False,
+    pairing: str = "paper",
 ) -> RankingStats:
     """One ranking step, as :func:`rt.deep.tweaker.tweaker_update` (same pairs, same loss).
 
@@ -128,6 +129,7 @@ def fast_tweaker_update(
         reference) or ``"bf16"`` (forced; slow on CPUs without AMX).
     bucket : row bucket of the bf16 path (None: :func:`auto_bucket`).
     compile : ``torch.compile`` the bf16 MLP (forward and backward); no effect in fp32.
+    pairing : which pairs are drawn, as the reference (:func:`rt.deep.tweaker.pair_key`).
 
     Returns
     -------
@@ -136,4 +138,4 @@ def fast_tweaker_update(
     evaluate = functools.partial(evaluate_packed, precision=precision, bucket=bucket,
                                  compile=compile)
     return tweaker_update(tweaker, optimizer, segments, gamma, n_pairs, generator,
-                          evaluate=evaluate)
+                          evaluate=evaluate, pairing=pairing)

@@ -5,6 +5,11 @@
 * ``which="best"``: ``best_actor.pt`` (``"actor"``, ``"tweaker"``: the r~ that was current
   when the best evaluation was taken). A ``best_actor.pt`` written before it held
   ``"tweaker"`` loads with ``reward=None`` and :attr:`Run.reward_note` saying so.
+* r~ as used (issue 14): the loaded r~ has the run's ``tweak_bound`` inside it, and
+  :meth:`LearnedRewardFn.used` applies the run's ``tweak_standardize`` / ``tweak_combine``
+  / ``tweak_beta`` exactly as the critic target did (the standardization with the stored
+  ``reward_affine`` of the last TD3 batch, or over a given batch).  A run with
+  ``alive_bonus`` has no r~ (``reward=None``): its critic reward is ``r + c``.
 
 Time convention (the one of training): in mode ``"finite"`` the networks see the env's
 observation with the remaining time appended, computed by
@@ -118,15 +123,52 @@ class LearnedRewardFn:
 
     ``__call__(obs, t)``: ``obs: (d,)`` -> float, or ``(B, d)`` with ``t`` scalar or ``(B,)``
     -> ``(B,)`` float32; the same module call on the same float32 input as the critic target
-    of training (``tweaker(batch.obs)``). ``t`` as in :meth:`Policy.predict`.
+    of training (``tweaker(batch.obs)``; a ``tweak_bound`` is inside the module, so it is
+    applied). ``t`` as in :meth:`Policy.predict`.
+
+    :meth:`used` is the reward the critic got from it (:func:`rt.deep.tweaker.reward_as_used`
+    with the run's ``combine``, ``beta``, ``standardize``).  Standardization needs a batch's
+    statistics: ``used(..., affine="batch")`` standardizes over the given batch (exactly
+    what the critic did on that batch); the default ``affine="stored"`` applies ``affine``,
+    the map of the last TD3 batch before the loaded checkpoint (``reward_affine``), which is
+    what a per-step wrapper can use.
     """
 
     tweaker: torch.nn.Module
     T: int | None
+    combine: str = "replace"
+    beta: float = 1.0
+    standardize: bool = False
+    affine: tuple[float, float] | None = None
 
     @property
     def obs_dim(self) -> int:
         return int(self.tweaker.obs_dim)
+
+    def used(self, obs: np.ndarray, t: int | np.ndarray | None, reward,
+             affine: str = "stored") -> float | np.ndarray:
+        """The critic's reward on ``obs`` (as :meth:`__call__`) with true rewards ``reward``
+        (float or ``(B,)``): float32 arithmetic, as in training.
+
+        ``affine``: ``"stored"`` (the run's ``reward_affine``; ``ValueError`` if the run
+        standardized but none is stored) or ``"batch"`` (the statistics of this batch).
+        """
+        from rt.deep.tweaker import reward_as_used
+
+        if affine not in ("stored", "batch"):
+            raise ValueError(f"affine={affine!r}, expected 'stored' or 'batch'")
+        if self.standardize and affine == "stored" and self.affine is None:
+            raise ValueError("LearnedRewardFn.used: the run standardizes r~ (tweak_standardize) "
+                             "but no reward_affine is stored; pass affine='batch'")
+        x = _network_input(obs, t, self.T, self.obs_dim, "LearnedRewardFn.used")
+        single = x.ndim == 1
+        x = torch.from_numpy(np.ascontiguousarray(x.reshape(1, -1) if single else x))
+        r = torch.as_tensor(np.asarray(reward, dtype=np.float32).reshape(-1))
+        with torch.no_grad():
+            out, _ = reward_as_used(self.tweaker(x), r, combine=self.combine, beta=self.beta,
+                                    standardize=self.standardize,
+                                    affine=self.affine if affine == "stored" else None)
+        return float(out[0]) if single else out.numpy()
 
     def __call__(self, obs: np.ndarray, t: int | np.ndarray | None = None) -> float | np.ndarray:
         x = _network_input(obs, t, self.T, self.obs_dim, "LearnedRewardFn")
@@ -256,9 +298,13 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     actor.requires_grad_(False).eval()
     reward = None
     if cfg.tweak and tweaker_sd is not None:
-        tweaker = RewardTweaker(obs_dim, cfg.tweaker.hidden)
+        tw = cfg.tweaker
+        tweaker = RewardTweaker(obs_dim, tw.hidden, bound=tw.bound)
         _load_into(tweaker, tweaker_sd, file, "tweaker")
-        reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T)
+        affine = state.get("reward_affine")
+        reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T, combine=tw.combine,
+                                 beta=tw.beta, standardize=tw.standardize,
+                                 affine=None if affine is None else tuple(affine))
     evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
     final = runs.read_json(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,

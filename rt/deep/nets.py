@@ -48,15 +48,22 @@ class Actor(nn.Module):
         return self.net(obs)
 
 
-def policy_action(actor: Actor, obs: np.ndarray) -> np.ndarray:
+def policy_action(actor: Actor, obs: np.ndarray, device: torch.device | None = None
+                  ) -> np.ndarray:
     """``pi(s)`` for one observation ``obs: (d,)`` -> ``(k,)`` float32, as ``actor(obs)``.
 
     The layers are applied as ``F.linear`` / ``relu`` / ``tanh`` under
     ``torch.inference_mode``: the same kernels as the module call, so the same numbers, at
     about half the per-step cost (no module dispatch, no autograd bookkeeping; this runs once
-    per environment step).
+    per environment step).  ``device``: the actor's device when it is not the CPU (e.g.
+    CUDA): the observation is moved there and the action back (numpy in and out); ``None``
+    (default) for a CPU actor, the path above untouched (a device check per call costs
+    ~10% of it).
     """
     x = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(1, -1))
+    if device is not None and device.type != "cpu":
+        with torch.inference_mode():
+            return actor(x.to(device))[0].cpu().numpy()
     with torch.inference_mode():
         for layer in actor.net:
             if isinstance(layer, nn.Linear):

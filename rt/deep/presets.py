@@ -8,6 +8,47 @@ presets an axis of a grid.
 * ``td3``: finite-horizon TD3 on the true reward r (the paper's baseline).
 * ``rt``: reward tweaking as in the paper (Sec. 4, Algorithm 1, appendix): r~ learned from
   all-offset ranking pairs replaces r in the critic target after the warm-up.
+* ``rt-authors``: reward tweaking with the settings of the authors' code
+  (github.com/tesslerc/AdaptiveRewards, read at its HEAD; no code copied):
+
+  - ``TD3.py``, ``TD3.__init__``: ``reward_optimizer = Adam(lr=1e-5, weight_decay=0.001)``
+    -> ``tweak_lr=1e-5``, ``tweak_weight_decay=1e-3``; ``RewardPredictor`` is
+    |s| -> 256 -> 256 -> 256 -> 1 ReLU (our default ``tweak_hidden``).
+  - ``TD3.py``, ``train``: a tweaker step every 4 TD3 iterations (``total_it % 4``, our
+    default ``tweak_every``); each step ``batch_size`` (256) pairs of two fresh segments,
+    compared at offsets ``i = j = 0`` only (the all-offsets loops are commented out) ->
+    ``tweak_pairing="start"``, ``tweak_pairs=256``, ``tweak_segments=512``; r~ replaces r
+    once ``total_it > 1000`` TD3 iterations -> ``tweak_warmup = 26_000`` (our default
+    ``start_steps`` 25,000 + 1,000; main.py starts learning at 10,000, we keep our TD3's
+    start so that the TD3 baseline is the same; change both together).
+  - ``utils.py``, ``sample_trajectory``: segments of up to ``max_length=100`` states
+    (our default ``tweak_max_len``), relabelled as if they ended the episode (``TD3.py``:
+    ``linspace(len - 1, 0) / max_steps``, our default ``tweak_time_labels="relabel"``).
+  - Not taken: segments of 10 or fewer states are rejected there (``min_length=10``; we
+    have no such option); the loss is summed over pairs, not averaged (Adam is nearly
+    invariant to that scale); ties count as a win of the second segment (we skip them);
+    r~ is trained on next states ``s_{t+1}`` but applied on ``s_t`` (we use ``s_t`` for
+    both, see :mod:`rt.deep.tweaker`).
+* ``alive-bonus``: the control of reward tweaking: finite-horizon TD3 on ``r + 1`` per step
+  (``alive_bonus=1.0``), no r~.  A learned r~ that only says "surviving is good" (a
+  constant r~ > 0 ranks longer all-offset suffixes higher) is a survival bonus; this run
+  tells such shaping from more.  1.0 is Hopper-v5's own ``healthy_reward`` (so the control
+  doubles the survival incentive there) and the magnitude of the testbed's per-step
+  reward (-1), i.e. a bonus of the reward's own scale, not a tuned value.
+* ``rt-calibrated``: placeholder for the calibrated method (to be checked on the testbed
+  studies): ``tweak_pairing="same-time"`` with ``tweak_time_labels="true"``: pairs start
+  at the same time step, so neither a constant r~ (equal start time, lengths equal unless a
+  segment ended early -- by a fall, which *should* rank lower) nor the time feature can
+  win the ranking, and r~ is trained at the remaining times it is applied at (no
+  extrapolation beyond L / T); ``tweak_standardize=True``: the critic's reward keeps r's
+  batch mean and scale, so TD3's settings tuned for r (learning rates, target noise,
+  gamma's effective horizon) stay valid whatever offset and scale the ranking loss leaves
+  r~ (with equal-length pairs a constant added to r~ moves both U's equally, so the loss
+  does not determine r~'s mean at all, and it rewards ever larger |U| differences, so r~'s
+  scale drifts); ``tweak_bound=0`` (standardization already fixes the scale;
+  a bound would only clip its tails) and ``replace`` (the paper's use of r~);
+  ``tweak_weight_decay=1e-3`` (the authors' value) against that drift. Mode ``finite``
+  only (same-time needs the time feature).
 """
 
 from __future__ import annotations
@@ -20,6 +61,12 @@ __all__ = ["PRESETS", "get_preset", "preset_argv", "method_of"]
 PRESETS: dict[str, dict[str, Any]] = {
     "td3": {"tweak": False},
     "rt": {"tweak": True},
+    "rt-authors": {"tweak": True, "tweak_lr": 1e-5, "tweak_weight_decay": 1e-3,
+                   "tweak_pairing": "start", "tweak_pairs": 256, "tweak_segments": 512,
+                   "tweak_warmup": 26_000},
+    "alive-bonus": {"tweak": False, "alive_bonus": 1.0},
+    "rt-calibrated": {"tweak": True, "tweak_pairing": "same-time", "tweak_time_labels": "true",
+                      "tweak_standardize": True, "tweak_weight_decay": 1e-3},
 }
 
 

@@ -169,9 +169,13 @@ class RunLock:
 def versions() -> dict[str, str]:
     """Versions of the libraries a result depends on."""
     out = {"python": platform.python_version()}
-    for name in ("rt", "gymnasium", "mujoco", "torch", "numpy"):
+    # key: import name; value: the distribution's version (rt is distributed as
+    # reward-tweaking; the name "rt" on the public index is another project)
+    dists = {"rt": "reward-tweaking", "gymnasium": "gymnasium", "mujoco": "mujoco",
+             "torch": "torch", "numpy": "numpy"}
+    for name, dist in dists.items():
         try:
-            out[name] = importlib.metadata.version(name)
+            out[name] = importlib.metadata.version(dist)
         except importlib.metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out

@@ -29,7 +29,18 @@ One agent, one update, options of the same object (:class:`TD3Config`):
   few microseconds per kernel, 2-8% of a bf16 step.  The first call compiles (tens of
   seconds cold, a few with a warm on-disk cache, ``docs/benchmarks.md``).  The
   target-policy noise is drawn outside the graph, so the generator's stream does not depend
-  on ``compile``.
+  on ``compile``;
+* ``device`` (:func:`rt.deep.device.resolve_device`): networks, targets and Adam state live
+  there; the networks are initialised on the CPU and then moved, so one seed gives the same
+  initial weights on every device. :meth:`TD3Agent.act` takes and returns numpy;
+  :meth:`TD3Agent.update` expects the batch on the agent's device
+  (:func:`rt.deep.device.to_device`); the target-policy noise is drawn on the CPU from the
+  caller's (CPU) generator and then moved, so the random stream does not depend on the
+  device; :meth:`TD3Agent.get_state` returns CPU tensors (checkpoints load on any device)
+  and :meth:`TD3Agent.set_state` copies onto the agent's device. On the CPU every number is
+  that of the agent without a device, bit for bit (``tests/test_device.py``). On CUDA
+  (untested here): fp32 equal to the CPU up to float rounding; ``precision="bf16"`` is
+  ``torch.autocast("cuda", dtype=torch.bfloat16)``, fp32 master weights and Adam.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from rt.config import MAX_STEPS, MAX_WIDTH, check_int, check_range
+from rt.deep.device import resolve_device
 from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
 
 __all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD3Config",
@@ -132,8 +144,9 @@ class Adam:
         self.exp_avg_sq = [torch.zeros_like(p, requires_grad=False) for p in self.params]
         self.step = 0
         self._step_size, self._bc2_sqrt = 0.0, 1.0  # the same as Python floats (exact path)
-        self.step_size = torch.zeros(())  # lr / (1 - beta1^t)
-        self.bc2_sqrt = torch.ones(())  # sqrt(1 - beta2^t)
+        dev = self.params[0].device if self.params else torch.device("cpu")
+        self.step_size = torch.zeros((), device=dev)  # lr / (1 - beta1^t)
+        self.bc2_sqrt = torch.ones((), device=dev)  # sqrt(1 - beta2^t)
 
     def advance(self) -> None:
         """``t += 1`` and refresh the bias-correction tensors (in place, outside a graph)."""
@@ -175,11 +188,13 @@ class Adam:
         torch._foreach_sub_(self.params, upd)
 
     def get_state(self) -> dict:
-        """``{"step": int, "exp_avg": {name: tensor}, "exp_avg_sq": {name: tensor}}`` (copies)."""
+        """``{"step": int, "exp_avg": {name: tensor}, "exp_avg_sq": {name: tensor}}`` (copies,
+        on the CPU)."""
         return {"step": self.step,
-                "exp_avg": {n: t.clone() for n, t in zip(self.names, self.exp_avg, strict=True)},
-                "exp_avg_sq": {n: t.clone() for n, t in zip(self.names, self.exp_avg_sq,
-                                                            strict=True)}}
+                "exp_avg": {n: _cpu_copy(t) for n, t in zip(self.names, self.exp_avg,
+                                                            strict=True)},
+                "exp_avg_sq": {n: _cpu_copy(t) for n, t in zip(self.names, self.exp_avg_sq,
+                                                               strict=True)}}
 
     def check_state(self, d: dict, name: str) -> None:
         """Raise ``ValueError`` naming the first missing or mismatched entry of ``d``."""
@@ -204,6 +219,11 @@ class Adam:
         self.set_step(int(d["step"]))
 
 
+def _cpu_copy(t: Tensor) -> Tensor:
+    """A detached copy of ``t`` on the CPU (``clone`` of a CPU tensor: the same numbers)."""
+    return t.detach().to("cpu", copy=True)
+
+
 def _check_named(own: dict[str, Tensor], src: dict, name: str) -> None:
     if not isinstance(src, dict) or set(src) != set(own):
         keys = set(src) if isinstance(src, dict) else set()
@@ -226,24 +246,39 @@ class TD3Agent:
     ----------
     obs_dim, act_dim : ``d`` and ``k`` (actions in ``[-1, 1]^k``).
     cfg : :class:`TD3Config` (hyper-parameters, ``precision``, ``compile``).
+    device : where the networks and the Adam state live: a ``torch.device``, a name for
+        :func:`rt.deep.device.resolve_device` (``"auto"``, ``"cpu"``, ``"cuda"``), or
+        ``None`` (the CPU, as before).
 
     Attributes
     ----------
     actor, actor_target : :class:`rt.deep.nets.Actor`, ``(B, d) -> (B, k)``.
     critic, critic_target : :class:`rt.deep.nets.TwinCritic`, ``(B, d), (B, k) -> (2, B)``.
     actor_opt, critic_opt : :class:`Adam` over the actor's / critic's parameters.
+    device : the ``torch.device`` of all of them, with its index (``cuda:0`` for ``"cuda"``).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TD3Config = TD3Config()):
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TD3Config = TD3Config(),
+                 device: torch.device | str | None = None):
         for name, v in (("obs_dim", obs_dim), ("act_dim", act_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}={v!r}, expected an int >= 1")
         if not isinstance(cfg, TD3Config):
             raise ValueError(f"cfg={cfg!r}, expected a TD3Config")
-        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
-        # creation order (actor, Q_1, Q_2) = the seeded initialisation of the earlier agents
-        self.actor = Actor(obs_dim, act_dim, cfg.hidden)
-        self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
+        if device is None:
+            device = torch.device("cpu")
+        elif isinstance(device, str):
+            device = resolve_device(device)
+        elif not isinstance(device, torch.device):
+            raise ValueError(f"device={device!r}, expected a torch.device, 'auto', 'cpu' or "
+                             "'cuda'")
+        self.cfg, self.obs_dim, self.act_dim, self.device = cfg, obs_dim, act_dim, device
+        # creation order (actor, Q_1, Q_2) = the seeded initialisation of the earlier agents,
+        # on the CPU (the same weights on every device), then moved (a no-op on the CPU)
+        self.actor = Actor(obs_dim, act_dim, cfg.hidden).to(device)
+        self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden).to(device)
+        # the parameters' own device: "cuda" becomes "cuda:0", as the batch tensors report it
+        self.device = self.critic.weights[0].device
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         # eager: torch.optim.Adam's arithmetic exactly; compiled: the tensor-only form
@@ -256,34 +291,38 @@ class TD3Agent:
         # Polyak pairs (target, online) in parameter order; set_state copies in place
         self._polyak = ((list(self.critic_target.parameters()), self.critic_opt.params),
                         (list(self.actor_target.parameters()), self.actor_opt.params))
+        self._act_device = None if self.device.type == "cpu" else self.device  # policy_action
         self._run = self._step
         if cfg.compile:
-            import torch._dynamo
+            from torch import _dynamo
 
             # torch.autograd.grad inside the graph (no graph break): one graph per step kind
-            torch._dynamo.config.trace_autograd_ops = True
+            _dynamo.config.trace_autograd_ops = True
             self._run = torch.compile(self._step, dynamic=False, options=COMPILE_OPTIONS)
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
-        """``clip(pi(s) + noise, -1, 1)`` for one observation ``obs: (d,)`` -> ``(k,)``.
+        """``clip(pi(s) + noise, -1, 1)`` for one observation ``obs: (d,)`` -> ``(k,)``
+        (numpy in and out on every device).
 
         ``noise`` (k,) is drawn by the caller (the run's Generator), e.g.
         ``expl_noise * rng.standard_normal(k)``; ``None`` gives the deterministic policy.
         """
-        a = policy_action(self.actor, obs)
+        a = policy_action(self.actor, obs, self._act_device)
         if noise is not None:
             a = np.clip(a + noise, -1.0, 1.0)
         return a.astype(np.float32)
 
     @torch.no_grad()
     def q_values(self, obs: Tensor, action: Tensor) -> Tensor:
-        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``."""
+        """``(Q_1(s, a), Q_2(s, a))`` for ``obs: (B, d)``, ``action: (B, k)`` -> ``(2, B)``
+        (tensors on the agent's device)."""
         return self.critic(obs, action)
 
     # ------------------------------------------------------------------ learning
     def _autocast(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
+        return torch.autocast(self.device.type, dtype=torch.bfloat16,
+                              enabled=self.cfg.precision == "bf16")
 
     def _step(self, obs: Tensor, action: Tensor, r: Tensor, next_obs: Tensor,
               not_done: Tensor, noise: Tensor, gamma: float, update_actor: bool) -> Tensor:
@@ -318,7 +357,8 @@ class TD3Agent:
                update_actor: bool = True, generator: torch.Generator | None = None
                ) -> dict[str, float]:
         """One TD3 step on ``batch`` (a ``rt.deep.buffer.Batch``; obs (B, d), action (B, k),
-        reward (B,), next_obs (B, d), not_done (B,)).
+        reward (B,), next_obs (B, d), not_done (B,)), its tensors and ``reward`` on the
+        agent's :attr:`device` (:func:`rt.deep.device.to_device`; ``ValueError`` otherwise).
 
         1. Target policy smoothing: ``a' = clip(pi'(s') + clip(N(0, sigma), -c, c), -1, 1)``
            (the noise ``(B, k)`` is drawn from ``generator`` first, always the same draw).
@@ -331,7 +371,8 @@ class TD3Agent:
            Adam step), then soft-update both target networks.
 
         Returns floats: ``critic_loss``, ``q1`` (mean Q1(s, a)), ``target`` (mean y) and, when
-        the actor was updated, ``actor_loss``.
+        the actor was updated, ``actor_loss``. ``generator`` is a CPU generator (or None: the
+        global one); the noise is drawn on the CPU and moved to the device.
         """
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma={gamma}, expected in [0, 1]")
@@ -340,8 +381,12 @@ class TD3Agent:
         if r.shape != batch.reward.shape:
             raise ValueError(
                 f"reward has shape {tuple(r.shape)}, expected {tuple(batch.reward.shape)}")
+        if batch.obs.device != self.device or r.device != self.device:
+            raise ValueError(
+                f"batch.obs.device={batch.obs.device}, reward.device={r.device}, expected the "
+                f"agent's device={self.device} (rt.deep.device.to_device(batch, device))")
         noise = torch.randn(batch.action.shape, generator=generator) * cfg.policy_noise
-        noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip)
+        noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip).to(self.device)
         self.critic_opt.advance()
         if update_actor:
             self.actor_opt.advance()
@@ -356,16 +401,18 @@ class TD3Agent:
     def get_state(self) -> dict:
         """Copies of everything: ``actor``, ``critic``, ``actor_target``, ``critic_target``
         (module state dicts) and ``actor_opt``, ``critic_opt`` (``step``: int, ``exp_avg``,
-        ``exp_avg_sq``: ``{parameter name: tensor}``).  Tensors and numbers only,
-        loadable with ``torch.load(..., weights_only=True)``."""
-        out: dict = {n: {k: v.detach().clone() for k, v in getattr(self, n).state_dict().items()}
+        ``exp_avg_sq``: ``{parameter name: tensor}``).  Tensors and numbers only, every
+        tensor on the CPU whatever the agent's device (portable checkpoints), loadable with
+        ``torch.load(..., weights_only=True)``."""
+        out: dict = {n: {k: _cpu_copy(v) for k, v in getattr(self, n).state_dict().items()}
                      for n in _NETS}
         out.update({n: getattr(self, n).get_state() for n in _OPTS})
         return out
 
     @torch.no_grad()
     def set_state(self, d: dict) -> None:
-        """Load :meth:`get_state`'s dict in place (a compiled step stays valid).
+        """Load :meth:`get_state`'s dict in place (a compiled step stays valid); tensors on
+        any device are copied onto the agent's.
 
         Also accepts the checkpoint layout of the earlier two-critic agent
         (``{"agent": ..., "agent_optim": {"actor_opt": ..., "critic_opt": ...}}``, see

@@ -5,14 +5,21 @@ One environment, our own loop (explicit terminated / truncated, no vector autore
     for t in steps:
         a_t = uniform (t < start_steps) or clip(pi(s_t) + N(0, expl_noise))
         store (s_t, a_t, r_t, s_{t+1}), bootstrap per rt.deep.envs.bootstrap_mask
-        TD3 update with r_t, or with r~(s_t) once t >= tweak_warmup (reward tweaking)
+        TD3 update with r_t, or with r~(s_t) once t >= tweak_warmup (reward tweaking; as
+            transformed by rt.deep.tweaker.reward_as_used: --tweak-standardize,
+            --tweak-combine / --tweak-beta; --tweak-bound is inside r~), or with r_t + c
+            (--alive-bonus c, the control without r~)
         every tweak_every steps: one ranking step of r~ on sampled segments
         every eval_every steps: evaluate, diagnostics of r~, checkpoint best actor
         every checkpoint_every steps: full atomic checkpoint (resume gives identical numbers)
 
-Determinism: every random draw comes from the run's numpy Generator ``rng`` (actions,
-exploration noise, batches, segments, env reset seeds) or from one ``torch.Generator``
-(target-policy noise, ranking pairs); networks are initialised from ``torch.manual_seed``.
+Determinism: every random draw of TD3 comes from the run's numpy Generator ``rng``
+(actions, exploration noise, batches, env reset seeds) or from one ``torch.Generator``
+``gen`` (target-policy noise); its networks are initialised from ``torch.manual_seed``.
+The tweaker has streams of its own (issue 14): ``tweak_rng`` (numpy: training and held-out
+segments), ``tweak_gen`` (torch: ranking pairs) and its initial weights, all derived from
+the seed by :func:`tweak_seeds`; so a run with ``--tweak`` makes exactly the draws of TD3
+without it, and both are identical until r~ is first used (step ``tweak_warmup``).
 The env is reseeded from ``rng`` at every reset; a checkpoint mid-episode stores that
 episode's seed and actions and a resume replays them, so no env RNG needs pickling.
 """
@@ -47,10 +54,11 @@ from rt.config import (
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.cpu import setup_cpu
+from rt.deep.device import DEVICES, resolve_device
 from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
 from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.td3 import Actor, TD3Agent, TD3Config, policy_action
-from rt.deep.tweaker import RewardTweaker, TweakerConfig, ranking_diagnostics
+from rt.deep.tweaker import RewardTweaker, TweakerConfig, ranking_diagnostics, reward_as_used
 
 
 def _h(text: str, **kw) -> dict:
@@ -74,6 +82,10 @@ class RunConfig:
     checkpoint_every: int = field(default=50_000, metadata=_h("full checkpoint every k steps"))
     threads: int = field(default=1, metadata=_h("torch threads"))
     progress: bool = field(default=True, metadata=_h("show a tqdm progress bar"))
+    device: str = field(default="auto", metadata=_h(
+        "where TD3, the tweaker and the replay batches compute: auto (cuda if "
+        "torch.cuda.is_available(), else cpu), cpu, cuda (or cuda:<i>); the CPU's numbers do "
+        "not depend on it, a GPU's agree with them up to float rounding"))
 
     def __post_init__(self) -> None:
         for name in ("eval_every", "checkpoint_every"):
@@ -81,13 +93,16 @@ class RunConfig:
         check_int("eval_episodes", self.eval_episodes, 1, MAX_EPISODES)
         check_int("final_episodes", self.final_episodes, 0, MAX_EPISODES)
         check_int("threads", self.threads, 1, 1024)
+        if not isinstance(self.device, str) or not (
+                self.device in DEVICES or self.device.startswith("cuda:")):
+            raise ValueError(f"device={self.device!r}, expected one of {DEVICES} or cuda:<i>")
         if self.resume and self.overwrite:
             raise ValueError("resume=True and overwrite=True: choose one")
 
 
 #: Options that say where and how a run is shown, not what it computes: they may differ
 #: between a run and its resume, and they do not enter the default folder name.
-RUN_ONLY = ("run_dir", "resume", "overwrite", "progress")
+RUN_ONLY = ("run_dir", "resume", "overwrite", "progress", "device")
 
 
 @dataclass(frozen=True)
@@ -113,6 +128,10 @@ class TrainConfig:
     batch_size: int = field(default=256, metadata=_h("TD3 minibatch size"))
     buffer_size: int = field(default=1_000_000, metadata=_h("replay capacity (transitions)"))
     tweak: bool = field(default=False, metadata=_h("learn r~ and use it in the critic target"))
+    alive_bonus: float = field(default=0.0, metadata=_h(
+        "control: the critic learns from r + c per step (a survival bonus, no r~); the logged "
+        "and evaluated returns stay those of r; not with --tweak or --reward-from; 0: off "
+        "(paper)"))
     reward_from: str = field(default="", metadata=_h(
         "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the best "
         "checkpoint's tweaker, its widths from that run's config) from the first update, with "
@@ -135,9 +154,19 @@ class TrainConfig:
         check_int("seed", self.seed, 0, MAX_SEED)
         if not isinstance(self.tweak, bool):
             raise ValueError(f"tweak={self.tweak!r}, expected True or False")
+        check_range("alive_bonus", self.alive_bonus)
+        if self.alive_bonus and (self.tweak or self.reward_from):
+            other = "tweak=True" if self.tweak else f"reward_from={self.reward_from!r}"
+            raise ValueError(f"alive_bonus={self.alive_bonus!r} with {other}: the alive bonus "
+                             "is the control of reward tweaking (TD3 on r + c), not a term "
+                             "added to r~; use --tweak-combine add for r + beta r~")
         for name, cls in (("td3", TD3Config), ("tweaker", TweakerConfig), ("run", RunConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name}={getattr(self, name)!r}, expected a {cls.__name__}")
+        if self.tweak and self.tweaker.pairing == "same-time" and self.mode != "finite":
+            raise ValueError(f"tweak_pairing='same-time' with mode={self.mode!r}: the states "
+                             "have no remaining-time feature; use mode='finite' or another "
+                             "pairing")
 
     @classmethod
     def flat(cls, **options) -> TrainConfig:
@@ -266,6 +295,8 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
     n = len(seeds)
     out = EpisodeStats(np.empty(n), np.empty(n), np.full(n, np.nan), np.full(n, np.nan))
     dt = float(getattr(env.unwrapped, "dt", math.nan))
+    device = next(actor.parameters()).device
+    device = None if device.type == "cpu" else device  # None: policy_action's CPU path
     for i, s in enumerate(seeds):
         if stop:
             raise _Stopped
@@ -273,7 +304,7 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
         x0 = info.get("x_position")
         total, done, length = 0.0, False, 0
         while not done:
-            a = policy_action(actor, obs)
+            a = policy_action(actor, obs, device)
             obs, r, terminated, truncated, info = env.step(scale(a))
             total += float(r)
             length += 1
@@ -293,6 +324,15 @@ def eval_seeds(seed: int, n: int, final: bool = False) -> list[int]:
     return [base + i for i in range(n)]
 
 
+def tweak_seeds(seed: int) -> tuple[np.random.SeedSequence, int, int]:
+    """The tweaker's own streams of run seed ``seed``: ``(numpy seed sequence of
+    tweak_rng, seed of tweak_gen, seed of its initial weights)``, from
+    ``SeedSequence([seed, 0x7E4A])`` (independent of the TD3 streams)."""
+    ss = np.random.SeedSequence([int(seed), 0x7E4A])
+    pair_seed, init_seed = (int(x) >> 1 for x in ss.generate_state(2, np.uint64))
+    return ss, pair_seed, init_seed
+
+
 class Trainer:
     """State of one run: env, agent, tweaker, buffer, RNGs, counters, eval history."""
 
@@ -301,6 +341,9 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
+        ss, pair_seed, init_seed = tweak_seeds(cfg.seed)
+        self.tweak_rng = np.random.default_rng(ss)
+        self.tweak_gen = torch.Generator().manual_seed(pair_seed)
         self.env = make_env(cfg.env, cfg.mode)
         self.eval_env = make_env(cfg.env, cfg.mode)
         _check_spaces(cfg.env, self.env)
@@ -308,17 +351,31 @@ class Trainer:
         self.scale = ActionScale(self.env.action_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.act_dim = int(np.prod(self.env.action_space.shape))
-        self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3)
+        self.device = resolve_device(cfg.run.device)
+        self.agent = TD3Agent(self.obs_dim, self.act_dim, cfg.td3, device=self.device)
         tw = cfg.tweaker
-        self.tweaker = RewardTweaker(self.obs_dim, tw.hidden) if cfg.tweak else None
+        self.tweaker = None
+        if cfg.tweak:  # initial weights from its own seed; the global torch RNG untouched
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(init_seed)
+                self.tweaker = RewardTweaker(self.obs_dim, tw.hidden, bound=tw.bound
+                                             ).to(self.device)
+        #: how r~ enters the critic's reward (combine, beta, standardize): this run's
+        #: options, or with --reward-from those of the run the frozen r~ comes from
+        self.use = tw
         self.frozen = bool(cfg.reward_from)  # r~ of another run, never updated here
         if self.frozen:
-            self.tweaker = _frozen_tweaker(cfg, self.obs_dim)
-        self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr)
+            self.tweaker, self.use = _frozen_tweaker(cfg, self.obs_dim)
+            self.tweaker = self.tweaker.to(self.device)
+        self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr,
+                                           weight_decay=tw.weight_decay)
                           if cfg.tweak else None)  # the tweaker is trained only with --tweak
+        #: (a, b) of the standardization of r~ on the last TD3 batch (None: not used)
+        self.reward_affine: tuple[float, float] | None = None
         self.buffer = EpisodeReplayBuffer(
             self.obs_dim, self.act_dim, min(cfg.buffer_size, cfg.total_steps),
-            time_feature=cfg.mode == "finite", time_limit=self.T if cfg.mode == "finite" else None)
+            time_feature=cfg.mode == "finite", time_limit=self.T if cfg.mode == "finite" else None,
+            device=str(self.device))
         self.step = 0
         self.n_updates = 0
         self.episodes = 0
@@ -370,7 +427,8 @@ class Trainer:
             self._begin_episode()
 
     def learn(self) -> None:
-        """TD3 update (r or r~) and, every ``tweak_every`` steps, one tweaker update."""
+        """TD3 update (r, r + alive bonus, or r~ as used) and, every ``tweak_every`` steps,
+        one tweaker update (from the tweaker's own streams ``tweak_rng`` / ``tweak_gen``)."""
         cfg, tw = self.cfg, self.cfg.tweaker
         if self.step < cfg.start_steps:
             return
@@ -378,19 +436,35 @@ class Trainer:
         self._last_batch = batch  # for reward_diagnostics at the next evaluation
         reward = None
         if self.tweaker is not None and (self.frozen or self.step >= tw.warmup):
-            with torch.no_grad():
-                reward = self.tweaker(batch.obs)  # r~(s_t), the contract of rt.deep.tweaker
+            reward = self.critic_reward(batch)
+        elif cfg.alive_bonus:  # the control: TD3 on r + c (plain TD3 passes None: r itself)
+            reward = batch.reward + cfg.alive_bonus
         self.n_updates += 1
         actor_step = self.n_updates % cfg.td3.policy_delay == 0
         self.last_td3 = self.agent.update(batch, cfg.gamma, reward, update_actor=actor_step,
                                           generator=self.gen)
         if self.tweak_opt is not None and self.step % tw.every == 0:
             segs = self.buffer.sample_segments(
-                tw.segments, tw.max_len, self.rng,
-                split="train" if tw.holdout_every else "all", holdout_every=tw.holdout_every)
+                tw.segments, tw.max_len, self.tweak_rng,
+                split="train" if tw.holdout_every else "all", holdout_every=tw.holdout_every,
+                relabel_time=tw.time_labels == "relabel")
             st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
-                                     self.gen, precision=tw.precision, compile=tw.compile)
+                                     self.tweak_gen, precision=tw.precision,
+                                     compile=tw.compile, pairing=tw.pairing)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
+
+    @torch.no_grad()
+    def critic_reward(self, batch) -> torch.Tensor:
+        """The reward of the critic target from r~(s_t) of ``batch``'s states ``s_t`` (the
+        contract of :mod:`rt.deep.tweaker`; not ``s_{t+1}``), transformed by
+        :func:`rt.deep.tweaker.reward_as_used` (standardization, combine); records the
+        standardization's affine map in ``reward_affine``."""
+        use = self.use
+        reward, affine = reward_as_used(self.tweaker(batch.obs), batch.reward,
+                                        combine=use.combine, beta=use.beta,
+                                        standardize=use.standardize)
+        self.reward_affine = affine
+        return reward
 
     # ------------------------------------------------------------------ evaluation
     def evaluate_now(self) -> dict[str, float]:
@@ -414,28 +488,34 @@ class Trainer:
         if row["return_mean"] > self.best:
             self.best = row["return_mean"]
             # best_actor.pt: the actor and the r~ that was current with it (None without
-            # tweaking), so that a run's best policy and its reward can be used together
-            self.best_state = {"actor": {k: v.clone() for k, v in
+            # tweaking), so that a run's best policy and its reward can be used together;
+            # reward_affine: the standardization of r~ on the last TD3 batch (None if unused)
+            self.best_state = {"actor": {k: _cpu_copy(v) for k, v in
                                          self.agent.actor.state_dict().items()},
                                "tweaker": None if self.tweaker is None else
-                               {k: v.clone() for k, v in self.tweaker.state_dict().items()},
-                               "step": self.step, "return_mean": self.best}
+                               {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
+                               "step": self.step, "return_mean": self.best,
+                               "reward_affine": self.reward_affine}
             runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
 
-        With ``tweak_holdout_every = 0`` they come from the training data instead.
+        With ``tweak_holdout_every = 0`` they come from the training data instead.  The
+        segments carry the time labels of training (``tweak_time_labels``); the pairs are
+        the paper's all-offset pairs whatever ``tweak_pairing`` is, so that the columns mean
+        the same in every run.  Draws come from the tweaker's streams only.
         """
         cfg, tw = self.cfg, self.cfg.tweaker
         split = "heldout" if tw.holdout_every else "all"
         try:
-            segs = self.buffer.sample_segments(tw.segments, tw.max_len, self.rng, split=split,
-                                               holdout_every=tw.holdout_every)
+            segs = self.buffer.sample_segments(tw.segments, tw.max_len, self.tweak_rng,
+                                               split=split, holdout_every=tw.holdout_every,
+                                               relabel_time=tw.time_labels == "relabel")
         except ValueError:  # no held-out episode stored yet
             return dict.fromkeys(HELDOUT_COLUMNS, math.nan)
-        st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.gen)
+        st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.tweak_gen)
         return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
                 "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation,
                 "rank_accuracy_constant": st.constant_accuracy,
@@ -466,11 +546,14 @@ class Trainer:
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
             "td3": self.agent.get_state(),
-            "tweaker": None if self.tweaker is None else self.tweaker.state_dict(),
+            "tweaker": None if self.tweaker is None else
+            {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
             "tweak_opt": None if self.tweak_opt is None else self.tweak_opt.state_dict(),
             "buffer": runs.arrays_to_tensors(self.buffer.state_dict()),
             "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "gen": self.gen.get_state(),
+            "tweak_rng": self.tweak_rng.bit_generator.state,
+            "tweak_gen": self.tweak_gen.get_state(), "reward_affine": self.reward_affine,
             "ep_seed": self.ep_seed,
             "ep_actions": torch.from_numpy(np.array(self.ep_actions, np.float32).reshape(
                 -1, self.act_dim)),
@@ -492,6 +575,10 @@ class Trainer:
         self.rng.bit_generator.state = d["rng"]
         torch.set_rng_state(d["torch_rng"])
         self.gen.set_state(d["gen"])
+        if "tweak_rng" in d:  # checkpoints before issue 14 had one stream: keep fresh ones
+            self.tweak_rng.bit_generator.state = d["tweak_rng"]
+            self.tweak_gen.set_state(d["tweak_gen"])
+        self.reward_affine = d.get("reward_affine")
         self.ep_seed = int(d["ep_seed"])
         self.ep_actions = list(d["ep_actions"].numpy())
         self.evals, self.best = list(d["evals"]), float(d["best"])
@@ -504,6 +591,11 @@ class Trainer:
     def save_checkpoint(self) -> Path:
         return runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
                                 keep_previous=True)
+
+
+def _cpu_copy(v: torch.Tensor) -> torch.Tensor:
+    """A CPU copy of ``v`` (files written from a GPU run load anywhere; on the CPU, a clone)."""
+    return v.detach().to("cpu", copy=True)
 
 
 def _hparam_table(cfg: TrainConfig) -> str:
@@ -585,8 +677,9 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     return run_dir
 
 
-def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> RewardTweaker:
-    """The r~ of ``cfg.reward_from``'s best checkpoint, frozen (``requires_grad`` off).
+def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, TweakerConfig]:
+    """The r~ of ``cfg.reward_from``'s best checkpoint, frozen (``requires_grad`` off), and
+    that run's tweaker options (how it used r~: bound, combine, beta, standardize).
 
     ``ValueError`` naming the option if the run is not a tweaking run of the same env and
     mode (its r~ would see other observations), or if this run also tweaks.
@@ -607,7 +700,7 @@ def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> RewardTweaker:
     if int(tweaker.obs_dim) != obs_dim:
         raise ValueError(f"reward_from={cfg.reward_from!r}: its r~ takes {tweaker.obs_dim} "
                          f"inputs, this env's observations have {obs_dim}")
-    return tweaker.requires_grad_(False)
+    return tweaker.requires_grad_(False), src.config.tweaker
 
 
 def finished(run_dir: Path) -> bool:
@@ -668,7 +761,12 @@ def _signals_as_flag():
 
 def final_evaluation(trainer: Trainer, stop: list[int] | None = None) -> dict:
     """Re-evaluate the best checkpoint and the last policy over ``final_episodes`` fresh
-    episodes (paper: "we re-evaluate (over 100 episodes) the policy believed to be best")."""
+    episodes (paper: "we re-evaluate (over 100 episodes) the policy believed to be best").
+
+    Each of ``"best"`` and ``"last"`` holds the mean, std, min, max of the true returns, the
+    number of episodes, ``length`` (mean episode length) and ``distance`` (mean forward
+    distance of :func:`evaluate_episodes`; None where the env reports no ``x_position``).
+    """
     cfg = trainer.cfg
     out: dict = {}
     seeds = eval_seeds(cfg.seed, cfg.run.final_episodes, final=True)
@@ -678,9 +776,12 @@ def final_evaluation(trainer: Trainer, stop: list[int] | None = None) -> dict:
     best_actor = copy.deepcopy(trainer.agent.actor)
     best_actor.load_state_dict(best_state["actor"])
     for name, actor in (("best", best_actor), ("last", trainer.agent.actor)):
-        ret = evaluate(actor, trainer.eval_env, trainer.scale, seeds, stop)
+        ep = evaluate_episodes(actor, trainer.eval_env, trainer.scale, seeds, stop)
+        ret, dist = ep.returns, float(ep.distances.mean())
         out[name] = {"mean": float(ret.mean()), "std": float(ret.std()),
-                     "min": float(ret.min()), "max": float(ret.max()), "episodes": len(seeds)}
+                     "min": float(ret.min()), "max": float(ret.max()), "episodes": len(seeds),
+                     "length": float(ep.lengths.mean()),
+                     "distance": None if math.isnan(dist) else dist}
     out["best"]["step"] = int(best_state["step"])
     out["best"]["train_eval_mean"] = float(best_state["return_mean"])
     return out

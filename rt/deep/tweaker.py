@@ -18,6 +18,15 @@ return is ``R(tau_i^n) = sum_{t >= n} r_t`` (undiscounted) and the r~-return is
 eq. (loss) is the two-way softmax probability that ``tau_i^n`` wins; we minimize its negative
 log, ``-log softmax = softplus(-(U_win - U_lose))``, averaged (mean, not sum) over the drawn,
 non-tied pairs -- a Monte-Carlo estimate of eq. (diff objective).
+
+Calibration options (issue 14; each default is the paper's)
+-----------------------------------------------------------
+``pairing`` (:func:`pair_key`): which pairs ``(i, n), (j, m)`` are drawn -- all (paper),
+equal suffix lengths, the same start time, or whole segments (the authors' code);
+``bound`` (:class:`RewardTweaker`): ``r~ = B tanh(f / B)``; ``weight_decay``: the tweaker's
+Adam weight decay; ``time_labels`` (:meth:`rt.deep.buffer.EpisodeReplayBuffer.sample_segments`):
+the paper's relabelled remaining time or the stored one; ``standardize``, ``combine``,
+``beta`` (:func:`reward_as_used`): how r~ enters the critic's reward.
 """
 
 from __future__ import annotations
@@ -44,10 +53,19 @@ __all__ = [
     "tweaker_update",
     "ranking_diagnostics",
     "evaluate_on_segments",
+    "pair_key",
+    "standardization",
+    "reward_as_used",
 ]
 
 
 PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
+#: Which sub-trajectories a ranking pair may join (:func:`pair_key`).
+PAIRINGS: tuple[str, ...] = ("paper", "equal-length", "same-time", "start")
+#: How the critic target uses r~ (:func:`reward_as_used`).
+COMBINES: tuple[str, ...] = ("replace", "add")
+#: Remaining-time feature of the segments' states (``EpisodeReplayBuffer.sample_segments``).
+TIME_LABELS: tuple[str, ...] = ("relabel", "true")
 
 
 def _h(text: str, **kw) -> dict:
@@ -79,6 +97,28 @@ class TweakerConfig:
     compile: bool = field(default=False, metadata=_h(
         "torch.compile the bf16 tweaker MLP (about 15 s cold, 4 s with a warm inductor cache; "
         "no effect in fp32; see docs/benchmarks.md)"))
+    weight_decay: float = field(default=0.0, metadata=_h(
+        "Adam weight decay (L2 added to the gradient) of the tweaker; 0 is the paper's "
+        "(unstated), the authors' code uses 1e-3 (preset rt-authors)"))
+    pairing: str = field(default="paper", metadata=_h(
+        "which sub-trajectories a ranking pair compares: paper (any segments i, j and offsets "
+        "n, m, eq. (loss)), equal-length (suffixes of equal length), same-time (suffixes that "
+        "start at the same remaining-time feature, i.e. the same time step t; needs mode "
+        "finite), start (whole segments, offset 0, as the authors' code)", choices=PAIRINGS))
+    bound: float = field(default=0.0, metadata=_h(
+        "B > 0: r~(s) = B tanh(f(s) / B), |r~| <= B, also inside the ranking loss; "
+        "0: unbounded r~ = f(s) (paper)"))
+    standardize: bool = field(default=False, metadata=_h(
+        "in the critic target, standardize r~ on each TD3 batch to the batch's mean and std "
+        "of r (a constant r~ becomes the batch mean of r); default off (paper)"))
+    combine: str = field(default="replace", metadata=_h(
+        "critic reward: replace (r~ replaces r, paper) or add (r + beta r~)", choices=COMBINES))
+    beta: float = field(default=1.0, metadata=_h(
+        "weight of r~ in r + beta r~ (tweak_combine add); must stay 1 with replace (paper)"))
+    time_labels: str = field(default="relabel", metadata=_h(
+        "remaining-time feature of the segments r~ is trained on: relabel (as if the time "
+        "limit fell after the segment's last state, paper appendix) or true (the stored "
+        "remaining time, the one r~ is applied at)", choices=TIME_LABELS))
 
     def __post_init__(self) -> None:
         from rt.config import MAX_BATCH, MAX_STEPS, MAX_WIDTH, check_int, check_range
@@ -97,6 +137,28 @@ class TweakerConfig:
             raise ValueError(f"tweak_precision={self.precision!r}, expected one of {PRECISIONS}")
         if not isinstance(self.compile, bool):
             raise ValueError(f"tweak_compile={self.compile!r}, expected True or False")
+        check_range("tweak_weight_decay", self.weight_decay, 0.0)
+        check_range("tweak_bound", self.bound, 0.0)
+        check_range("tweak_beta", self.beta, 0.0)
+        for name, value, allowed in (("tweak_pairing", self.pairing, PAIRINGS),
+                                     ("tweak_combine", self.combine, COMBINES),
+                                     ("tweak_time_labels", self.time_labels, TIME_LABELS)):
+            if value not in allowed:
+                raise ValueError(f"{name}={value!r}, expected one of {allowed}")
+        if not isinstance(self.standardize, bool):
+            raise ValueError(f"tweak_standardize={self.standardize!r}, expected True or False")
+        if self.combine == "replace" and self.beta != 1.0:
+            raise ValueError(f"tweak_beta={self.beta!r} with tweak_combine='replace': beta "
+                             "weighs r~ only with tweak_combine='add'")
+        if self.combine == "add" and self.beta == 0.0:
+            raise ValueError("tweak_combine='add' with tweak_beta=0.0: r~ would not enter the "
+                             "critic's reward (r + 0 r~ = r); drop --tweak or choose beta > 0"
+                             + (f" (tweak_bound={self.bound!r} is then unused too)"
+                                if self.bound else ""))
+        if self.pairing == "equal-length" and self.max_len == 1:
+            raise ValueError("tweak_pairing='equal-length' with tweak_max_len=1: every "
+                             "suffix has length 1, so the pairing restricts nothing; use "
+                             "tweak_pairing='paper' or tweak_max_len > 1")
 
 
 class RewardTweaker(nn.Module):
@@ -106,12 +168,22 @@ class RewardTweaker(nn.Module):
     ----------
     obs_dim : ``|s|`` (including the time feature if any).
     hidden : hidden widths; ``()`` gives a linear ``r~(s) = w^T s + b``.
+    bound : ``B``.  0 (paper): ``r~(s) = f(s)``, the MLP's output.  ``B > 0``:
+        ``r~(s) = B tanh(f(s) / B)``, so ``|r~| <= B`` (= B where float32 tanh
+        saturates); ``B tanh(x / B) = x + O(x^3 / B^2)``, so a small initial ``f`` is
+        hardly changed and ``B -> inf`` recovers the paper's r~ (``B tanh(f)`` would
+        instead rescale the initial output by ``B``).  The bound is part of the function
+        class: the ranking loss trains the bounded r~.
     """
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (256, 256, 256)) -> None:
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (256, 256, 256),
+                 bound: float = 0.0) -> None:
         super().__init__()
         if obs_dim < 1:
             raise ValueError(f"obs_dim must be >= 1, got {obs_dim}")
+        if not (math.isfinite(bound) and bound >= 0.0):
+            raise ValueError(f"bound must be finite and >= 0 (0: unbounded), got {bound}")
+        self.bound = float(bound)
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
@@ -125,7 +197,10 @@ class RewardTweaker(nn.Module):
 
     def forward(self, obs: Tensor) -> Tensor:
         """``obs`` (..., obs_dim) -> ``r~`` (...)."""
-        return self.net(obs).squeeze(-1)
+        f = self.net(obs).squeeze(-1)
+        if self.bound:
+            return self.bound * torch.tanh(f / self.bound)
+        return f
 
 
 def _check_gamma(gamma: float) -> None:
@@ -208,18 +283,30 @@ class RankingStats:
     equal_length_fraction: float = math.nan
 
 
-def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator) -> Tensor:
-    """Draw ``n_pairs`` pairs ``((i, n), (j, m))`` of sub-trajectories uniformly.
+def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator, *,
+               key: Tensor | None = None, start_only: bool = False) -> Tensor:
+    """Draw ``n_pairs`` pairs ``((i, n), (j, m))`` of sub-trajectories.
 
-    Each end is drawn independently and uniformly among all valid (segment, offset)
-    combinations ``{(i, n): mask[i, n]}`` (every offset, not only 0), with replacement.
-    A pair may join two suffixes of the same segment; a pair of identical ends is a tie.
+    Paper pairing (``key=None``, ``start_only=False``): each end is drawn independently and
+    uniformly among all valid (segment, offset) combinations ``{(i, n): mask[i, n]}`` (every
+    offset, not only 0), with replacement.  A pair may join two suffixes of the same
+    segment; a pair of identical ends is a tie.
+
+    ``start_only``: only offset 0 (whole segments), as in the authors' code (TD3.py,
+    ``train``: the offsets loop ``for i in [0]``).
+
+    ``key`` (N, L): restricted pairing (:func:`pair_key`).  The first end is drawn
+    uniformly among all valid ends, the second uniformly among the valid ends with the
+    same ``key`` value (exact equality; possibly the first end itself, a tie).  Every
+    sub-trajectory is thus the first end equally often, as in the paper pairing.
 
     Parameters
     ----------
     mask : (N, L) bool.
     n_pairs : number of pairs, >= 1.
     generator : CPU ``torch.Generator`` (the draws are made on the CPU).
+    key : optional (N, L) values; pairs join ends of equal key only.
+    start_only : draw offsets 0 only.
 
     Returns
     -------
@@ -228,13 +315,62 @@ def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator) -> Tensor
     if n_pairs < 1:
         raise ValueError(f"n_pairs must be >= 1, got {n_pairs}")
     valid = mask.detach().reshape(-1).cpu().nonzero().squeeze(1)  # flat indices (M,)
+    L = mask.shape[1]
+    if start_only:
+        valid = valid[valid % L == 0]
     if valid.numel() == 0:
         raise ValueError("mask has no real steps: cannot draw ranking pairs")
-    L = mask.shape[1]
-    k = torch.randint(valid.numel(), (2, n_pairs), generator=generator)
-    flat = valid[k]  # (2, n_pairs)
+    if key is None:
+        k = torch.randint(valid.numel(), (2, n_pairs), generator=generator)
+        flat = valid[k]  # (2, n_pairs)
+    else:
+        if key.shape != mask.shape:
+            raise ValueError(f"key has shape {tuple(key.shape)}, expected {tuple(mask.shape)}")
+        kv = key.detach().reshape(-1).cpu()[valid]
+        order = torch.argsort(kv, stable=True)
+        _, counts = torch.unique_consecutive(kv[order], return_counts=True)
+        starts = torch.cumsum(counts, 0) - counts
+        group = torch.repeat_interleave(torch.arange(counts.numel()), counts)  # per sorted
+        first = torch.randint(valid.numel(), (n_pairs,), generator=generator)
+        g = group[first]
+        u = torch.rand(n_pairs, generator=generator, dtype=torch.float64)
+        second = starts[g] + torch.minimum((u * counts[g]).long(), counts[g] - 1)
+        flat = torch.stack([valid[order[first]], valid[order[second]]])
     pairs = torch.stack([flat[0] // L, flat[0] % L, flat[1] // L, flat[1] % L], dim=1)
     return pairs.to(mask.device)
+
+
+def pair_key(pairing: str, mask: Tensor, time: Tensor | None = None
+             ) -> tuple[Tensor | None, bool]:
+    """``(key, start_only)`` of :func:`draw_pairs` for ``pairing`` (``tweak_pairing``).
+
+    * ``"paper"``: ``(None, False)``, all (i, n, j, m) as eq. (loss) (today's pairs, bit for
+      bit).
+    * ``"equal-length"``: key = the suffix length ``length_i - n``: only suffixes of equal
+      length are compared, so a constant r~ cannot rank them (U grows with the length).
+    * ``"same-time"``: key = the remaining-time feature of the start state ``s_n`` of the
+      suffix (``time[i, n]``, the last observation component), i.e. the same time step t of
+      the episode.  With ``tweak_time_labels="relabel"`` that feature is
+      ``length_i - n`` over T, so same-time equals equal-length; with ``"true"`` it is the
+      stored ``(T - t) / T``: both suffixes start at the same t (their lengths may differ
+      where a segment ended early, by a termination or the newest data), so r~ cannot rank
+      them by the time feature either.
+    * ``"start"``: ``(None, True)``: whole segments only (offset 0), the authors' code.
+
+    ``time`` (N, L) is required for ``"same-time"``.
+    """
+    if pairing == "paper":
+        return None, False
+    if pairing == "start":
+        return None, True
+    if pairing == "equal-length":
+        lengths = mask.sum(dim=1)
+        return lengths[:, None] - torch.arange(mask.shape[1], device=mask.device), False
+    if pairing == "same-time":
+        if time is None:
+            raise ValueError("pairing='same-time' needs the remaining-time feature (time=...)")
+        return time, False
+    raise ValueError(f"pairing={pairing!r}, expected one of {PAIRINGS}")
 
 
 def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor,
@@ -283,6 +419,8 @@ def ranking_loss(
     generator: torch.Generator | None,
     *,
     pairs: Tensor | None = None,
+    pairing: str = "paper",
+    time: Tensor | None = None,
 ) -> tuple[Tensor, RankingStats]:
     """Ranking loss of eq. (loss) averaged over random pairs (eq. (diff objective)).
 
@@ -302,6 +440,8 @@ def ranking_loss(
     n_pairs : number of pairs drawn by :func:`draw_pairs` (ignored when ``pairs`` is given).
     generator : CPU generator for :func:`draw_pairs` (may be None when ``pairs`` is given).
     pairs : optional explicit (P, 4) int64 pairs ``(i, n, j, m)``.
+    pairing : which pairs are drawn (:func:`pair_key`; ``tweak_pairing``).
+    time : (N, L) remaining-time feature of the states (``pairing="same-time"``).
 
     Returns
     -------
@@ -315,7 +455,8 @@ def ranking_loss(
     if pairs is None:
         if generator is None:
             raise ValueError("generator is None: pass a torch.Generator or explicit pairs")
-        pairs = draw_pairs(mask, n_pairs, generator)
+        key, start_only = pair_key(pairing, mask, time)
+        pairs = draw_pairs(mask, n_pairs, generator, key=key, start_only=start_only)
     else:
         pairs = pairs.to(device=mask.device, dtype=torch.int64)
         if pairs.dim() != 2 or pairs.shape[1] != 4 or pairs.shape[0] < 1:
@@ -387,16 +528,19 @@ def tweaker_update(
     generator: torch.Generator,
     *,
     evaluate: Callable[[RewardTweaker, Segments], Tensor] | None = None,
+    pairing: str = "paper",
 ) -> RankingStats:
     """One gradient step of the ranking loss (Algorithm 1, "Minimize sum L(r~; ...)").
 
     Forward r~ over the packed real states, :func:`ranking_loss`, backward, ``optimizer.step``.
     When every drawn pair is tied (``stats.n_pairs == 0``) no step is taken.  ``evaluate``
     (default :func:`evaluate_on_segments`) computes r~ (N, Lmax) on the segments; the fast
-    path (:mod:`rt.deep.fast_tweaker`) passes its bf16 evaluation here.
+    path (:mod:`rt.deep.fast_tweaker`) passes its bf16 evaluation here.  ``pairing``: which
+    pairs (:func:`pair_key`; ``"same-time"`` reads the last observation component).
     """
     r_tilde = (evaluate or evaluate_on_segments)(tweaker, segments)
-    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
+    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
+                               pairing=pairing, time=_time_of(segments, pairing))
     if stats.n_pairs > 0:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -411,8 +555,62 @@ def ranking_diagnostics(
     gamma: float,
     n_pairs: int,
     generator: torch.Generator,
+    *,
+    pairing: str = "paper",
 ) -> RankingStats:
     """:class:`RankingStats` of ``tweaker`` on (held-out) ``segments``, without gradients."""
     r_tilde = evaluate_on_segments(tweaker, segments)
-    _, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator)
+    _, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
+                            pairing=pairing, time=_time_of(segments, pairing))
     return stats
+
+
+def _time_of(segments: Segments, pairing: str) -> Tensor | None:
+    """The remaining-time feature (last component) of the segments' states, for same-time."""
+    return segments.obs[..., -1] if pairing == "same-time" else None
+
+
+def standardization(r_tilde: Tensor, reward: Tensor) -> tuple[float, float]:
+    """``(a, b)`` with ``a r~ + b = (r~ - mean r~) / std r~ * std r + mean r`` on a batch.
+
+    Means and (population) standard deviations over the batch, in float64.  Where
+    ``std r~ = 0`` (a constant r~ on the batch) ``a = 0``: the result is the batch mean of
+    r (r~ carries no ranking information there); where ``std r = 0``, ``a = 0`` as well.
+    """
+    rt_, r = r_tilde.detach().double(), reward.detach().double()
+    s_t, s_r = float(rt_.std(unbiased=False)), float(r.std(unbiased=False))
+    a = s_r / s_t if s_t > 0 else 0.0
+    return a, float(r.mean()) - a * float(rt_.mean())
+
+
+def reward_as_used(r_tilde: Tensor, reward: Tensor, *, combine: str = "replace",
+                   beta: float = 1.0, standardize: bool = False,
+                   affine: tuple[float, float] | None = None
+                   ) -> tuple[Tensor, tuple[float, float] | None]:
+    """The critic's reward from ``r~(s_t)`` and ``r_t`` (Algorithm 1, TD3 step; issue 14).
+
+    The one transformation used everywhere r~ is used (the critic target in
+    :meth:`rt.deep.train.Trainer.learn`, :meth:`rt.deep.load.LearnedRewardFn.used`,
+    :class:`rt.deep.wrappers.LearnedReward`):
+
+    1. ``standardize``: ``x = a r~ + b`` with ``affine = (a, b)``, by default
+       :func:`standardization` of this batch (``affine`` given: those numbers, e.g. the
+       ones of the last TD3 batch stored with a checkpoint); else ``x = r~``;
+    2. ``combine="replace"`` (paper): ``x``; ``"add"``: ``r + beta x``.
+
+    The bound ``B tanh(f / B)`` is inside :class:`RewardTweaker` itself.  Returns the
+    reward, same dtype and shape as ``r_tilde``, and the affine map used (None without
+    standardization).
+    """
+    x = r_tilde
+    if standardize:
+        if affine is None:
+            affine = standardization(r_tilde, reward)
+        x = r_tilde * affine[0] + affine[1]
+    else:
+        affine = None
+    if combine == "add":
+        x = reward.to(x.dtype) + beta * x
+    elif combine != "replace":
+        raise ValueError(f"combine={combine!r}, expected one of {COMBINES}")
+    return x, affine

@@ -4,6 +4,14 @@
 training (:mod:`rt.deep.tweaker`'s contract): the step from ``s_t`` with action ``a_t`` is
 paid ``r~(s_t)``, the value of the state the action was *taken in*, where ``s_t`` carries
 the remaining time ``(T - t) / T`` in mode ``"finite"`` (``t`` counted from the last reset).
+
+By default (``mode="used"``) it pays what the critic of the run was paid
+(:meth:`rt.deep.load.LearnedRewardFn.used`): r~ with the run's bound (inside the module),
+``tweak_combine`` / ``tweak_beta`` and, with ``tweak_standardize``, the standardization of
+the last TD3 batch before the checkpoint (stored as ``reward_affine``): a wrapper sees one
+state at a time, so it cannot standardize over a batch as the critic did; it applies the
+affine map of the critic's last batch instead.  For a paper run (replace, no bound, no
+standardization) ``"used"`` equals ``"replace"``.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from rt.deep.load import LearnedRewardFn, Run, load_run
 
 __all__ = ["LearnedReward"]
 
-MODES = ("replace", "add")
+MODES = ("used", "replace", "add")
 
 
 def _reward_fn(source: Any, time_limit: int | None) -> LearnedRewardFn:
@@ -50,14 +58,16 @@ class LearnedReward(gym.Wrapper):
         made by :func:`rt.deep.envs.make_env` (the time feature already present).
     run_or_tweaker : a run folder (its best checkpoint is loaded), a :class:`rt.deep.load.Run`,
         a :class:`rt.deep.load.LearnedRewardFn`, or a ``RewardTweaker`` with ``time_limit``.
-    mode : ``"replace"``: reward ``r~(s_t)``; ``"add"``: ``r_t + r~(s_t)``.
+    mode : ``"used"`` (default): the run's critic reward (module docstring);
+        ``"replace"``: reward ``r~(s_t)``; ``"add"``: ``r_t + r~(s_t)`` (the raw bounded r~,
+        whatever the run's combine / standardize options).
     time_limit : ``T`` of the tweaker's time feature (only with a bare ``RewardTweaker``;
         None: no time feature, mode ``"infinite"``).
 
     ``info["true_reward"]`` holds the env's reward, ``info["learned_reward"]`` ``r~(s_t)``.
     """
 
-    def __init__(self, env: gym.Env, run_or_tweaker: Any, mode: str = "replace", *,
+    def __init__(self, env: gym.Env, run_or_tweaker: Any, mode: str = "used", *,
                  time_limit: int | None = None) -> None:
         super().__init__(env)
         if mode not in MODES:
@@ -84,9 +94,13 @@ class LearnedReward(gym.Wrapper):
     def step(self, action):
         if self._obs is None:
             raise gym.error.ResetNeeded("LearnedReward: call reset before step")
-        r_tilde = self.fn(self._obs, self._t)  # r~(s_t): the state the action is taken in
+        s_t, t = self._obs, self._t  # r~(s_t): the state the action is taken in
+        r_tilde = self.fn(s_t, t)
         obs, r, terminated, truncated, info = self.env.step(action)
         info = {**info, "true_reward": r, "learned_reward": r_tilde}
         self._obs, self._t = np.asarray(obs), self._t + 1
-        reward = r_tilde if self.mode == "replace" else float(r) + r_tilde
+        if self.mode == "used":
+            reward = self.fn.used(s_t, t, float(r))
+        else:
+            reward = r_tilde if self.mode == "replace" else float(r) + r_tilde
         return obs, reward, terminated, truncated, info

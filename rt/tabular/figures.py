@@ -1,4 +1,5 @@
-"""Every tabular figure of the paper (Sec. 3 figure, Sec. 3.1-3.2, Sec. 5.1) as data and as PNG.
+"""Every tabular figure of the paper (Sec. 3 figure, Sec. 3.1-3.2, Sec. 5.1) as data and as
+PNG, PDF or SVG (``rt tabular figures --format``).
 
 The ``*_data`` / ``*_panels`` functions compute what the figures show (the notebooks in
 ``notebooks/`` call them and assert the numbers); :func:`write_figures` draws them with
@@ -8,11 +9,17 @@ Files written by :func:`write_figures` (see :data:`FIGURES`):
 
 * ``puddle_kappa_pi_surrogate.png``: Theorem 1's state-only r~ at gamma = 1, 0.5 (< gamma_crit)
   and 0, at the minimal reaching time, with the myopic arrows (the paper's puddle figure).
-* ``puddle_maxmargin_surrogate.png``: the r~ of one offline max-margin LP (u = gamma^t r~,
-  |u| <= 1, unvisited (t, s) fixed at u = -1) on trajectories of a uniform random policy.
-* ``puddle_tweak_surrogate.png``: the r~ learned by Algorithm 1 (:mod:`rt.tabular.tweak`).
+* ``puddle_maxmargin_surrogate.png``: one offline max-margin LP in the theorem2
+  parametrization (u = gamma^t r~, |u| <= 1, unvisited (t, s) fixed at u = -1) on
+  trajectories of a uniform random policy; u is drawn (linear colours) and the range of
+  r~ = u / gamma^t is given in the titles.
+* ``puddle_tweak_surrogate.png``: the paper's puddle figure from learned rewards: top row
+  Theorem 1's constructed r~ at gamma = 1, 0.5, 0; bottom row the **stationary** r~(s)
+  learned by Algorithm 1 (:mod:`rt.tabular.tweak`, ``param="stationary"``, max-margin LP,
+  no early stop) at the same gammas.
 * ``puddle_total_reward_vs_gamma.png``: v_1^{pi_gamma} without tweaking (exact), with the
-  Theorem 1 r~ (exact) and with Algorithm 1's r~ (a few gammas), gamma_crit marked.
+  Theorem 1 r~ (exact) and with Algorithm 1's stationary r~ (one seed per gamma),
+  gamma_crit marked.
 * ``four_state_total_reward_vs_gamma.png``: the Sec. 3 4-state MDP, gamma_crit = 1/3.
 * ``chain_surrogate.png``: Theorem 1's r~(s, t) on the chain at gamma = 1, 0.5, 0, and the
   sparse alternative reward.
@@ -63,14 +70,20 @@ FIGURES: tuple[str, ...] = (
 
 #: The paper's three panels: gamma = 1, a gamma below gamma_crit ~ 0.71, gamma = 0.
 KAPPA_GAMMAS: tuple[float, ...] = (1.0, 0.5, 0.0)
-#: Learned r~ needs gamma > 0 (the Proposition); the panels use 1, 0.5 and 0.3.
+#: The offline-LP panels (theorem2 parametrization, needs gamma > 0): 1, 0.5 and 0.3.
 LEARNED_GAMMAS: tuple[float, ...] = (1.0, 0.5, 0.3)
+#: The learned stationary r~ panels: the paper's 1, 0.5 and 0 (where nothing can be learned).
+STATIONARY_GAMMAS: tuple[float, ...] = (1.0, 0.5, 0.0)
+#: Gammas of Algorithm 1's points on the total-reward curve.
+CURVE_GAMMAS: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
 #: The paper's alternative chain reward (Sec. 3, chain paragraph): 1 on reaching S_N, else 0
 #: (``make_world("chain", **SPARSE_CHAIN)``); the chain's own reward is -1 per step.
 SPARSE_CHAIN: dict[str, float] = {"step_reward": 0.0, "goal_reward": 1.0}
-#: Algorithm 1 settings used by the figures (5 episodes per iteration, stop at v_1^*).
-TWEAK_CONFIG = TweakConfig(n_iterations=60, trajectories_per_iteration=5, seed=0,
-                           stop_when_optimal=True)
+#: Algorithm 1 settings used by the figures: the stationary r~ (the paper's Remark), the
+#: max-margin LP, the study's budget, no early stop at the known optimum.
+TWEAK_CONFIG = TweakConfig(param="stationary", loss="lp", n_iterations=15,
+                           trajectories_per_iteration=10, max_cuts=3, max_pairs=5000,
+                           n_holdout=50, patience=5, seed=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,27 +135,56 @@ def puddle_maxmargin_panels(
                          fixed_values=np.full((T + 1, S), -1.0))
         full = res.r_tilde
         pol = gamma_optimal_policy(mdp, full, g)
-        out.append(Panel(g, full, pol, policy_value(mdp, pol, 1.0),
-                         f"LP margin {res.margin:.3g} in u", ~visited))
+        rng_r = np.abs(full[visited]).max()
+        out.append(Panel(g, res.u, pol, policy_value(mdp, pol, 1.0),
+                         f"LP margin {res.margin:.3g} in u; max|r~| = {rng_r:.2g}", ~visited))
     return out
 
 
 def puddle_tweak_runs(gammas: tuple[float, ...], cfg: TweakConfig = TWEAK_CONFIG) -> dict:
-    """``gamma -> TweakResult`` of Algorithm 1 on the default puddle world (stops at -6.5)."""
+    """``gamma -> TweakResult`` of Algorithm 1 on the default puddle world (no early stop)."""
     mdp = make_world("puddle")
     v_star = backward_induction(mdp, 1.0).value(mdp)
     return {g: reward_tweaking(mdp, g, cfg, optimal_total=v_star) for g in gammas}
 
 
 def puddle_tweak_panels(runs: dict) -> list[Panel]:
-    """Panels of Algorithm 1's r~ from :func:`puddle_tweak_runs`."""
+    """Panels of Algorithm 1's r~ (T + 1, S) from :func:`puddle_tweak_runs`; entries never
+    visited are hidden; when nothing was learned (every fit flagged) the panel is all hidden
+    and says so."""
     mdp = make_world("puddle")
     out = []
     for g, res in runs.items():
         n = res.log[-1].n_trajectories if res.log else 0
-        out.append(Panel(g, res.r_tilde, res.policy, policy_value(mdp, res.policy, 1.0),
-                         f"{n} episodes", ~res.visited))
+        vis = res.visited if res.visited.ndim == 2 else np.broadcast_to(
+            res.visited, (mdp.T + 1, mdp.S))
+        if res.r_tilde is None:
+            out.append(Panel(g, np.zeros((mdp.T + 1, mdp.S)), None, res.final_total,
+                             "nothing learned ("
+                             + ", ".join(sorted({r.fit_status for r in res.log})) + ")",
+                             np.ones((mdp.T + 1, mdp.S), bool)))
+            continue
+        ok = "optimal" if res.reached_optimum else "NOT optimal"
+        out.append(Panel(g, res.r_tilde, res.policy, res.final_total,
+                         f"{ok}, {n} episodes; last fit: {res.log[-1].fit_status}", ~vis))
     return out
+
+
+def puddle_learned_vs_constructed_figure(kappa: list[Panel], learned: list[Panel]) -> plt.Figure:
+    """2 x n heatmaps: Theorem 1's constructed r~ (top) and Algorithm 1's learned stationary
+    r~ (bottom) at the same gammas (the paper's puddle figure, from learned rewards)."""
+    mdp, grid = get_world("puddle").build()
+    n = len(kappa)
+    fig, axes = plt.subplots(2, n, figsize=(4.4 * n, 9.0), layout="constrained", squeeze=False)
+    for row, (panels, what) in enumerate(((kappa, r"Theorem 1 $\tilde r$ (constructed)"),
+                                          (learned, r"learned stationary $\tilde r(s)$"))):
+        for k, (p, title) in enumerate(zip(panels, _panel_titles(panels, what), strict=True)):
+            plot.plot_surrogate_heatmap(grid, mdp, p.r_full, gamma=p.gamma, ax=axes[row, k],
+                                        policy=p.policy, title=title, hide=p.hide,
+                                        legend=(row == 1 and k == 0))
+    fig.suptitle(r"Puddle world: constructed (top) and learned (bottom) $\tilde r$; arrows: "
+                 r"myopic agent and $\gamma$-optimal policy for $\tilde r$")
+    return fig
 
 
 def puddle_total_reward_data(
@@ -158,12 +200,12 @@ def puddle_total_reward_data(
     curves = {
         "without tweaking (true r)": plot.total_reward_curve(mdp, grid,
                                                              breakpoints=crit.breakpoints),
-        "Theorem 1 r~ (state-only)": plot.total_reward_curve(
+        r"Theorem 1 $\tilde r$ (state-only)": plot.total_reward_curve(
             mdp, grid[grid > 0], planner=lambda g: kappa_pi_surrogate(mdp, g, form="state")),
     }
     if tweak_runs:
         gs = np.array(sorted(tweak_runs))
-        curves["Algorithm 1 r~ (learned)"] = (
+        curves[r"Algorithm 1, learned stationary $\tilde r(s)$"] = (
             gs, np.array([policy_value(mdp, tweak_runs[g].policy, 1.0) for g in gs]))
     return curves, crit.gamma_crit, crit.v_star
 
@@ -265,9 +307,9 @@ def simulation_data(
 def _panel_titles(panels: list[Panel], what: str) -> list[str]:
     titles = []
     for p in panels:
-        tot = "" if np.isnan(p.total) else f"; v_1 = {p.total:g}"
+        tot = "" if np.isnan(p.total) else r"$v_1^{\pi_\gamma}$" + f" = {p.total:g}"
         note = f" ({p.note})" if p.note else ""
-        titles.append(f"{what}, gamma = {p.gamma:g}\n{tot.lstrip('; ')}{note}")
+        titles.append(f"{what}, " + r"$\gamma$" + f" = {p.gamma:g}\n{tot}{note}")
     return titles
 
 
@@ -282,14 +324,18 @@ def puddle_heatmap_figure(panels: list[Panel], what: str, suptitle: str,
     )
 
 
-def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
-    """Write every figure of :data:`FIGURES` under ``out`` (created); returns the paths."""
+def write_figures(out: str | Path, *, fmt: str = "png", verbose: bool = True) -> list[Path]:
+    """Write every figure of :data:`FIGURES` under ``out`` (created) as ``fmt`` (``"png"``,
+    ``"pdf"`` or ``"svg"``; the names of :data:`FIGURES` with that suffix); returns the
+    paths."""
+    if fmt not in ("png", "pdf", "svg"):
+        raise ValueError(f"fmt = {fmt!r}, expected 'png', 'pdf' or 'svg'")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
 
     def save(fig: plt.Figure, name: str) -> None:
-        path = out / name
+        path = out / Path(name).with_suffix("." + fmt).name
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)
@@ -297,21 +343,22 @@ def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
             print(f"  wrote {path}  ({time.perf_counter() - t0:.1f} s)", flush=True)
 
     t0 = time.perf_counter()
-    save(puddle_heatmap_figure(puddle_kappa_pi_panels(), "kappa-PI r~",
-                         "Puddle world: Theorem 1 surrogate r~(s, d(s, s0)) "
-                         "(gamma_crit ~ 0.711; arrows: myopic agent = gradient of r~)"),
+    kappa = puddle_kappa_pi_panels()
+    save(puddle_heatmap_figure(kappa, r"$\kappa$-PI $\tilde r$",
+                               r"Puddle world: Theorem 1 surrogate $\tilde r(s, d(s, s_0))$ "
+                               r"($\gamma_{crit}$ ~ 0.711; arrows: myopic agent = gradient of "
+                               r"$\tilde r$)"),
          FIGURES[0])
-    save(puddle_heatmap_figure(puddle_maxmargin_panels(), "max-margin LP r~",
-                         "Puddle world: r~ of one offline max-margin LP "
-                         "(2000 random-policy trajectories, 3000 pairs; symlog colours)",
-                         "symlog"),
+    save(puddle_heatmap_figure(puddle_maxmargin_panels(), r"LP $u = \gamma^t \tilde r$",
+                               r"Puddle world: one offline max-margin LP, theorem2 "
+                               r"parametrization; colours show $u = \gamma^t \tilde r$ "
+                               r"($|u| \leq 1$), titles the range of $\tilde r$"),
          FIGURES[1])
-    runs = puddle_tweak_runs(tuple(sorted({*LEARNED_GAMMAS, 0.1, 0.7, 0.9})))
-    save(puddle_heatmap_figure(puddle_tweak_panels({g: runs[g] for g in LEARNED_GAMMAS}),
-                         "Algorithm 1 r~", "Puddle world: r~ learned by Algorithm 1 "
-                         "(max-margin LP + cutting planes; symlog colours)", "symlog"),
-         FIGURES[2])
-    curves, gc, v_star = puddle_total_reward_data(tweak_runs=runs)
+    runs = puddle_tweak_runs(tuple(sorted({*STATIONARY_GAMMAS, *CURVE_GAMMAS})))
+    learned = puddle_tweak_panels({g: runs[g] for g in STATIONARY_GAMMAS})
+    save(puddle_learned_vs_constructed_figure(kappa, learned), FIGURES[2])
+    curves, gc, v_star = puddle_total_reward_data(
+        tweak_runs={g: runs[g] for g in CURVE_GAMMAS})
     fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
     plot.plot_total_reward_vs_gamma(curves, gamma_crit=gc, v_star=v_star, ax=ax,
                                     title="Puddle world: total reward of the gamma-optimal "
@@ -331,24 +378,25 @@ def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2), layout="constrained")
     for ax, g in zip(axes[:3], KAPPA_GAMMAS, strict=True):
         plot.plot_chain_surrogate(chain_surrogate_forward(chain, g), gamma=g, ax=ax,
-                                  title=f"Theorem 1 r~(s, t, fwd), gamma = {g:g}")
+                                  title=r"Theorem 1 $\tilde r(s, t, fwd)$, $\gamma$" + f" = {g:g}")
     sparse = make_world("chain", **SPARSE_CHAIN)
     plot.plot_chain_surrogate(chain_surrogate_forward(sparse, 1.0), ax=axes[3],
-                              title="sparse r: 1 on reaching S_N\n(a solution for gamma in (0, 1))")
-    fig.suptitle(f"Chain (N = {chain.S}, T = {chain.T}, -1 per step until S_N): Theorem 1 r~ "
-                 "turns into a gradient toward S_N as gamma falls")
+                              title="sparse r: 1 on reaching S_N\n"
+                                    r"(a solution for $\gamma \in (0, 1)$)")
+    fig.suptitle(f"Chain (N = {chain.S}, T = {chain.T}, -1 per step until S_N): Theorem 1 "
+                 r"$\tilde r$ turns into a gradient toward S_N as $\gamma$ falls")
     save(fig, FIGURES[5])
 
     gs = np.linspace(0.05, 1.0, 20)
     d = chain_tradeoff_data(gs)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained")
     plot.plot_curves(gs, {"sparse r (1 on reaching S_N)": d["gap_sparse"],
-                          "Theorem 1 r~ (Q~ = Q*)": d["gap_kappa"]},
-                     xlabel="gamma", ylabel="Q(S_1, forward) - Q(S_1, back) at t = 0",
+                          r"Theorem 1 $\tilde r$ ($\tilde Q = Q^*$)": d["gap_kappa"]},
+                     xlabel=r"$\gamma$", ylabel="Q(S_1, forward) - Q(S_1, back) at t = 0",
                      logy=True, ax=a1, title="Learning the policy: action gap (N = 6, T = 8)")
-    plot.plot_curves(gs, {"max-margin LP margin, |r~| <= 1": d["margin_r"]}, xlabel="gamma",
-                     ylabel="margin", ax=a2,
-                     title="Learning r~: LP margin from 300 random trajectories")
+    plot.plot_curves(gs, {r"max-margin LP margin, $|\tilde r| \leq 1$": d["margin_r"]},
+                     xlabel=r"$\gamma$", ylabel="margin", ax=a2,
+                     title=r"Learning $\tilde r$: LP margin from 300 random trajectories")
     tw = a2.twinx()
     tw.plot(gs[gs < 1], d["horizon"][gs < 1], color="tab:gray", linestyle="--")
     tw.set_ylabel("effective horizon 1 / (1 - gamma) (dashed)")
@@ -358,10 +406,11 @@ def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
 
     gs = np.linspace(0.0, 1.0, 21)
     fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
-    plot.plot_curves(gs, counterexample_data(gs), xlabel="gamma",
-                     ylabel="largest margin with |r~| <= 1", ax=ax,
+    plot.plot_curves(gs, counterexample_data(gs), xlabel=r"$\gamma$",
+                     ylabel=r"largest margin with $|\tilde r| \leq 1$", ax=ax,
                      markers={"LP margin (HiGHS)": "o"},
-                     title="gamma = 0 Proposition: no r~ ranks the 3 trajectories at gamma = 0")
+                     title=r"$\gamma = 0$ Proposition: no $\tilde r$ ranks the 3 trajectories "
+                           r"at $\gamma = 0$")
     save(fig, FIGURES[7])
 
     eps = np.logspace(-3, 0, 10)
@@ -375,6 +424,42 @@ def write_figures(out: str | Path, *, verbose: bool = True) -> list[Path]:
                      ylabel="max_s |v^pi_P^ - v^pi_P| at t = 0", logx=True, logy=True, ax=ax,
                      markers={"measured, adversarial P^": "s",
                               "measured, random P^ (max of 20)": "o"},
-                     title="Simulation lemma, chain N = 8, T = 10, gamma = 0.9, Theorem 1 r~")
+                     title=r"Simulation lemma, chain N = 8, T = 10, $\gamma$ = 0.9, "
+                           r"Theorem 1 $\tilde r$")
     save(fig, FIGURES[8])
     return paths
+
+
+# ----------------------------------------------------------------------------- Algorithm 1 study
+def study_figure(summary: dict, worlds, gammas, params, losses) -> plt.Figure:
+    """Heatmaps (one per world) of the fraction of seeds whose gamma-agent with the learned
+    r~ earns ``v_1^*``: rows ``param / loss``, columns gamma (linear 0..1 colour scale;
+    hatched grey = undefined, theorem2 at gamma = 0).  ``summary`` from
+    :func:`rt.tabular.tweak_study.summarize`."""
+    rows = [(p, lo) for p in params for lo in losses]
+    fig, axes = plt.subplots(1, len(worlds), figsize=(5.2 * len(worlds), 0.42 * len(rows) + 1.8),
+                             layout="constrained", squeeze=False)
+    im = None
+    for ax, w in zip(axes[0], worlds, strict=True):
+        M = np.full((len(rows), len(gammas)), np.nan)
+        for i, (p, lo) in enumerate(rows):
+            for j, g in enumerate(gammas):
+                s = summary.get((w, p, lo, float(g)))
+                if s is not None and not s["undefined"]:
+                    M[i, j] = s["frac_reached"]
+        cmap = plt.get_cmap("viridis").with_extremes(bad="0.8")
+        im = ax.imshow(np.ma.masked_invalid(M), cmap=cmap, vmin=0.0, vmax=1.0, aspect="auto",
+                       interpolation="nearest")
+        for i in range(M.shape[0]):
+            for j in range(M.shape[1]):
+                txt = "n/a" if np.isnan(M[i, j]) else f"{M[i, j]:.1f}"
+                ax.text(j, i, txt, ha="center", va="center", fontsize=7,
+                        color="k" if np.isnan(M[i, j]) or M[i, j] > 0.5 else "w")
+        ax.set_xticks(range(len(gammas)), [f"{g:g}" for g in gammas])
+        ax.set_yticks(range(len(rows)), [f"{p} / {lo}" for p, lo in rows])
+        ax.set_xlabel(r"discount $\gamma$ of the planning agent")
+        ax.set_title(f"{w}: fraction of seeds with " + r"$v_1^{\pi_\gamma} = v_1^*$" + "\n"
+                     r"($\pi_\gamma$ plans with the learned $\tilde r$)")
+    cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9)
+    cb.set_label("fraction of seeds reaching the optimal total")
+    return fig

@@ -468,6 +468,7 @@ class LogisticResult:
     n_iter : L-BFGS iterations; ``converged`` and ``message`` from scipy.
     accuracy : fraction of the strict pairs ranked correctly (``D w > 0``).
     solve_time : wall seconds; n_pairs : strict pairs used; gamma, parametrization.
+    direction_margin : ``min_p D_p w / ||w||_2``, the L2 margin of the normalized direction.
     """
 
     w: np.ndarray
@@ -480,6 +481,7 @@ class LogisticResult:
     n_pairs: int
     gamma: float
     parametrization: str
+    direction_margin: float = float("nan")
 
     @property
     def r_tilde(self) -> np.ndarray:
@@ -501,12 +503,22 @@ def solve_logistic(
     gtol: float = 1e-10,
     l2: float = 0.0,
     c: np.ndarray | float = 0.0,
+    bound: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Minimize ``mean softplus(-(D w + c)) + l2/2 ||w||^2`` by L-BFGS(-B) from ``w0`` (default 0).
 
+    ``bound``: optional box ``|w_i| <= bound`` on every entry (L-BFGS-B's bounds; the paper's
+    future work on reward clipping).  Without it, on separable rows ``||w||`` grows without
+    limit and only the direction ``w / ||w||`` converges (Soudry et al., 2018).
+
     Returns ``(w (d,), info)`` with the keys of :class:`LogisticResult` except ``w``, ``gamma``
-    and ``parametrization``.
+    and ``parametrization``, plus ``direction_margin = min_p D_p w / ||w||_2`` (the L2 margin
+    of the normalized direction; NaN when ``w = 0``).
     """
+    if bound is not None and (
+        isinstance(bound, bool) or not (np.isfinite(float(bound)) and float(bound) > 0)
+    ):
+        raise ValueError(f"bound = {bound!r}, expected a finite number > 0 (or None)")
     D = _real_sparse("D", D)
     P, d = D.shape
     if P == 0:
@@ -537,10 +549,12 @@ def solve_logistic(
         jac=True,
         method="L-BFGS-B",
         options={"maxiter": int(maxiter), "gtol": gtol, "ftol": 0.0, "maxfun": 20 * int(maxiter)},
+        bounds=None if bound is None else [(-float(bound), float(bound))] * d,
     )
     wall = time.perf_counter() - t0
     w = np.asarray(res.x, dtype=float)
     z = D @ w + c
+    nrm = float(np.linalg.norm(w))
     info = dict(
         loss=float(logistic_loss(w, D, c)[0]),
         n_iter=int(res.nit),
@@ -549,7 +563,100 @@ def solve_logistic(
         accuracy=float(np.mean(z > 0)),
         solve_time=wall,
         n_pairs=int(P),
+        direction_margin=float(np.min(z) / nrm) if nrm > 0 else float("nan"),
     )
+    return w, info
+
+
+def solve_box_qp(
+    D: sp.csr_array | np.ndarray,
+    *,
+    bound: float | None = None,
+    soft: float | None = None,
+    solver: str = "CLARABEL",
+    allow_inaccurate: bool = False,
+) -> tuple[np.ndarray | None, dict]:
+    """The hard-margin ranking QP (an SVM without bias) with an optional box on every entry.
+
+    ``min ||w||_2^2  s.t.  D w >= 1  [and |w_i| <= bound]``, solved by Clarabel through cvxpy.
+    Its solution, rescaled, is the L2 max-margin direction (when no box binds), the direction
+    that the logistic loss tends to (Soudry et al., 2018).
+
+    Returns ``(w (d,) or None, info)``; ``info["status"]`` is
+
+    * ``"optimal"``: ``w`` ranks every row with gap >= 1; ``info["margin"] = 1 / ||w||_2``;
+    * ``"not_separable"`` (a flag): ``D w >= 1`` is infeasible even without a box;
+    * ``"box_too_small"`` (a flag): feasible without the box but not within ``|w| <= bound``;
+    * ``"inaccurate"`` (a flag, only with ``soft``): the hard QP came back
+      ``optimal_inaccurate`` or the solver failed on it (typically nearly infeasible); the
+      soft QP is returned.
+
+    ``w`` is None for both flags, unless ``soft = C > 0`` is given: then, for a flag, the
+    soft-margin QP ``min ||w||^2 + C mean_p max(0, 1 - D_p w)`` (within the box) is solved
+    instead and returned, with the flag kept in ``info["status"]`` (an r~ that does *not*
+    rank every pair).  Any other solver status (or a solver failure) raises
+    :class:`MaxMarginError` naming the solver and the status.
+    """
+    D = _real_sparse("D", D)
+    P, d = D.shape
+    if P == 0:
+        raise ValueError("D has 0 rows, expected at least one strictly ranked pair")
+    if bound is not None and (
+        isinstance(bound, bool) or not (np.isfinite(float(bound)) and float(bound) > 0)
+    ):
+        raise ValueError(f"bound = {bound!r}, expected a finite number > 0 (or None)")
+    solver = str(solver).upper()
+    if solver not in cp.installed_solvers():
+        raise ValueError(
+            f"solver = {solver!r} is not installed; installed: {cp.installed_solvers()}"
+        )
+
+    def attempt(box: float | None, hinge: float | None = None) -> tuple[str, np.ndarray | None]:
+        x = cp.Variable(d)
+        cons = [] if hinge else [D @ x >= 1.0]
+        if box is not None:
+            cons += [x <= box, x >= -box]
+        obj = cp.sum_squares(x)
+        if hinge:
+            obj = obj + hinge * cp.sum(cp.pos(1.0 - D @ x)) / P
+        prob = cp.Problem(cp.Minimize(obj), cons)
+        try:
+            prob.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            if soft and not hinge:
+                return "inaccurate", None  # the hard QP failed: flag, soft fallback below
+            raise MaxMarginError(f"solver {solver} failed on the ranking QP: {exc}") from exc
+        status = str(prob.status)
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            return "infeasible", None
+        if status == cp.OPTIMAL_INACCURATE and not allow_inaccurate and soft and not hinge:
+            return "inaccurate", None  # near-infeasible hard QP: flag, soft fallback below
+        _check_status(prob, solver, allow_inaccurate)
+        xv = np.asarray(x.value, dtype=float)
+        # interior-point solutions sit within ~1e-6 of the box: project so |w| <= box exactly
+        return status, xv if box is None else np.clip(xv, -box, box)
+
+    t0 = time.perf_counter()
+    status, w = attempt(None if bound is None else float(bound))
+    if status == "inaccurate":
+        status = "inaccurate"
+        w = attempt(None if bound is None else float(bound), float(soft))[1]
+    elif w is None:
+        if bound is None:
+            status = "not_separable"
+        else:
+            status = "box_too_small" if attempt(None)[1] is not None else "not_separable"
+        if soft is not None and soft > 0:
+            w = attempt(None if bound is None else float(bound), float(soft))[1]
+    info = dict(status=status, solver=solver, solve_time=time.perf_counter() - t0,
+                n_pairs=int(P), bound=None if bound is None else float(bound))
+    if w is not None and status == "optimal":
+        gaps = D @ w
+        info.update(margin=1.0 / float(np.linalg.norm(w)), min_gap=float(gaps.min()))
+    elif w is not None:
+        info.update(margin=0.0, min_gap=float((D @ w).min()))
+    else:
+        info.update(margin=0.0, min_gap=float("nan"))
     return w, info
 
 

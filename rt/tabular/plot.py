@@ -191,8 +191,10 @@ def plot_surrogate_heatmap(
     ax, title, colorbar, legend : figure options; ``annotate`` writes the value in each cell.
     hide : optional (T + 1, S) bool, entries not to colour (e.g. ``(t, s)`` never visited by
         the data a learned r~ was fitted on); shown grey (masked in the image).
-    scale : ``"linear"`` (:func:`reward_norm`) or ``"symlog"`` (:func:`symlog_reward_norm`,
-        for learned ``r~ = u / gamma^t``); both diverging and centred at 0.
+    scale : ``"linear"`` (:func:`reward_norm`, used by every figure) or ``"symlog"``
+        (:func:`symlog_reward_norm`); both diverging and centred at 0.  The figures no longer
+        use symlog (unreadable over ten decades): they show bounded quantities on a linear
+        scale and state the range of r~ in the title instead.
 
     Returns
     -------
@@ -236,7 +238,7 @@ def plot_surrogate_heatmap(
                   headwidth=3.5, headlength=3.5, headaxislength=3.0)
     q.set_gid("myopic")
     handles.append(Line2D([], [], color="k", marker=r"$\rightarrow$", markersize=12,
-                          linestyle="none", label="myopic (gradient of r~)"))
+                          linestyle="none", label=r"myopic (gradient of $\tilde r$)"))
     if policy is not None:
         pol = np.asarray(policy)
         if pol.shape != (mdp.T, mdp.S):
@@ -248,7 +250,7 @@ def plot_surrogate_heatmap(
                        headwidth=3.5, headlength=3.5, headaxislength=3.0,
                        edgecolor="k", linewidth=0.4)
         qp.set_gid("policy")
-        lbl = "gamma-optimal" if gamma is None else f"gamma-optimal (gamma={gamma:g})"
+        lbl = r"$\gamma$-optimal" if gamma is None else rf"$\gamma$-optimal ($\gamma$ = {gamma:g})"
         handles.append(Line2D([], [], color="gold", marker=r"$\rightarrow$", markersize=12,
                               linestyle="none", label=lbl))
     ax.set_xlim(-0.5, grid.width - 0.5)
@@ -258,13 +260,13 @@ def plot_surrogate_heatmap(
     ax.set_xlabel("x (column)")
     ax.set_ylabel("y (row, 0 = bottom)")
     if title is None:
-        title = "r~(s, d(s, s0))" + ("" if gamma is None else f", gamma = {gamma:g}")
+        title = r"$\tilde r(s, d(s, s_0))$" + ("" if gamma is None else rf", $\gamma$ = {gamma:g}")
     ax.set_title(title)
     if colorbar:
         cb = ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
         lo, hi = float(shown.min()), float(shown.max())
         cb.ax.set_ylim(lo, hi if hi > lo else lo + 1e-12)
-        cb.set_label("surrogate reward r~")
+        cb.set_label(r"surrogate reward $\tilde r$")
     if hide is not None and np.ma.count_masked(image):
         handles.append(Patch(facecolor="0.75", label="not visited (not learned)"))
     if legend:
@@ -303,8 +305,8 @@ def plot_surrogate_panels(
         if len(ax._rt_legend_handles) > len(handles):
             handles = ax._rt_legend_handles
     for h in handles:  # one legend entry for the per-panel gamma-optimal arrows
-        if h.get_label().startswith("gamma-optimal"):
-            h.set_label("gamma-optimal policy (panel's gamma)")
+        if h.get_label().startswith(r"$\gamma$-optimal"):
+            h.set_label(r"$\gamma$-optimal policy (panel's $\gamma$)")
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8,
                frameon=False)
     if suptitle:
@@ -367,14 +369,14 @@ def plot_total_reward_vs_gamma(
         ax.plot(g, v, linestyle=styles[k % len(styles)], linewidth=2.0 - 0.3 * k, label=label)
     if v_star is not None:
         ax.axhline(v_star, color="0.4", linestyle=":", linewidth=1, gid="v_star",
-                   label=f"optimal total v_1* = {v_star:g}")
+                   label=rf"optimal total $v_1^*$ = {v_star:g}")
     if gamma_crit is not None:
         ax.axvline(gamma_crit, color="tab:red", linestyle="--", linewidth=1, gid="gamma_crit",
-                   label=f"gamma_crit = {gamma_crit:.4g}")
+                   label=rf"$\gamma_{{crit}}$ = {gamma_crit:.4g}")
     ax.set_xlim(0, 1)
-    ax.set_xlabel("discount gamma of the planning agent")
-    ax.set_ylabel("total reward v_1^(pi_gamma)")
-    ax.set_title(title or "total reward of the gamma-optimal policy")
+    ax.set_xlabel(r"discount $\gamma$ of the planning agent")
+    ax.set_ylabel(r"total reward $v_1^{\pi_\gamma}$")
+    ax.set_title(title or r"total reward of the $\gamma$-optimal policy")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     return ax
@@ -405,11 +407,12 @@ def plot_chain_surrogate(
     ax.set_xticks(range(0, S, step), [f"S{i + 1}" for i in range(0, S, step)])
     ax.set_xlabel("state")
     ax.set_ylabel("time t")
-    ax.set_title(title or ("chain r~(s, t)" + ("" if gamma is None else f", gamma = {gamma:g}")))
+    ax.set_title(title or (r"chain $\tilde r(s, t)$"
+                           + ("" if gamma is None else rf", $\gamma$ = {gamma:g}")))
     if colorbar:
         cb = ax.figure.colorbar(im, ax=ax)
         cb.ax.set_ylim(float(r.min()), float(r.max()) + 1e-12)
-        cb.set_label("surrogate reward r~")
+        cb.set_label(r"surrogate reward $\tilde r$")
     return ax
 
 

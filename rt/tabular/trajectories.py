@@ -543,6 +543,17 @@ def _best_versus_rest(keys: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.n
     return order[best_pos[rest]], order[rest]
 
 
+def _sample_index_pairs(N: int, M: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``M`` unordered index pairs ``a != b`` of ``range(N)`` drawn uniformly (distinct pairs)."""
+    a = rng.integers(0, N, size=M)
+    b = rng.integers(0, N - 1, size=M)
+    b = np.where(b >= a, b + 1, b)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    _, first = np.unique(lo * N + hi, return_index=True)
+    first = np.sort(first)
+    return lo[first], hi[first]
+
+
 def make_pairs(
     traj: Trajectories,
     *,
@@ -568,7 +579,10 @@ def make_pairs(
     ties : ``"skip"`` drops pairs with equal returns; ``"keep"`` keeps them flagged ``tie``
         (the LP can then constrain them to equal utility).
     tie_tol : returns within this absolute tolerance are tied.
-    max_pairs : keep a uniform random subset of at most this many pairs (needs ``rng``).
+    max_pairs : keep a uniform random subset of at most this many pairs (needs ``rng``).  With
+        ``offsets="all", pairing="all"`` and more than ``4 max_pairs`` candidate pairs (the
+        count is quadratic in ``K T``), ``2 max_pairs`` index pairs are drawn directly
+        (uniform, distinct) instead of listing all of them, then ties dropped and subsampled.
     rng : generator for the subsampling.
 
     Returns
@@ -589,7 +603,14 @@ def make_pairs(
         keys = n * traj.S + traj.states[k, n]
     else:
         keys = np.zeros(len(k), dtype=np.int64)
-    if pairing == "all":
+    n_all = len(k) * (len(k) - 1) // 2
+    if offsets == "all" and pairing == "all" and max_pairs is not None and n_all > 4 * max_pairs:
+        # too many to list (quadratic in K T): draw index pairs uniformly instead
+        rng = _check_rng(rng) if rng is not None else None
+        if rng is None:
+            raise ValueError(f"max_pairs = {max_pairs} needs rng, got rng = None")
+        a, b = _sample_index_pairs(len(k), 2 * int(max_pairs), rng)
+    elif pairing == "all":
         a, b = _pairs_within_groups(keys)
     else:
         a, b = _best_versus_rest(keys, G)

@@ -1,33 +1,70 @@
-"""Algorithm 1 (Adaptive Reward Tweaking) in the tabular worlds (paper, Sec. 4).
+"""Algorithm 1 (Adaptive Reward Tweaking) in the tabular worlds (paper, Sec. 4, "Learning the
+Surrogate Objective", Remark "tabular", eq. (loss), Algorithm 1).
 
 Loop (:func:`reward_tweaking`), one iteration::
 
-    play trajectories with the behaviour policy (epsilon-greedy, seeded)  -> buffer B
-    pairs  <- same-start ranked sub-trajectory pairs of B (best-versus-rest by default)
-    u      <- max-margin LP over the pairs (or the logistic loss), r~ = u / gamma^t
-    pi     <- gamma_optimal_policy(mdp, r~, gamma)     (backward induction, exact)
+    play trajectories with the behaviour policy (epsilon-greedy, seeded)   -> buffer B
+    pairs <- ranked sub-trajectory pairs of B (same-start or all-offset, best or all)
+    r~    <- max-margin LP / QP or logistic loss (eq. (loss)) over the pairs
+    pi    <- gamma-optimal policy for r~          (backward induction at the agent's gamma)
     cutting planes: roll pi out; while its trajectory is worse than the best one in B with
-        the same start, add it to B (with the pair (best, found)), refit and re-plan
+        the same start, add it to B with the pair (best, found), refit and re-plan
 
-What made it work (measured on the puddle world and the chain, see tests/test_tweak.py)
--------------------------------------------------------------------------------------
-* r~ is time-dependent, r~ (T + 1, S), fitted in ``u = gamma^t r~`` with ``|u| <= 1``
-  (:mod:`rt.tabular.maxmargin`): same-start constraints do not depend on gamma.
-* A single LP over sampled pairs leaves every unvisited ``(t, s)`` free, and the planner
-  heads for them.  The greedy (reported) policy plans with unvisited entries fixed
-  **pessimistically** at ``u = -1``; cutting planes then remove the stitched plans that look
-  good under r~ but are worse in truth.  Each roll-out is a real episode and is counted.
-* Exploration: the behaviour policy plans with the same fitted u but unvisited entries set
-  **optimistically** to ``u = +1`` (``explore="optimistic"``, the default), then acts
-  epsilon-greedily.  It visits new ``(t, s)`` systematically; ``explore="pessimistic"``
-  (epsilon-greedy around the greedy policy only) is the plain reading of Algorithm 1 and
-  finds the puddle world's exit much later, if at all.
-* The policy starts as the plain gamma-agent's (``backward_induction(mdp, gamma)``).
+Parametrizations (``param``), each named for what it is
+-------------------------------------------------------
+* ``"stationary"`` (the default; the paper's Remark "tabular"): a state reward ``r~(s)`` (S,),
+  linear in the discounted occupancy ``phi(tau^n)[s] = sum_{t>=n} gamma^(t-n) 1(s = s_t)``.
+  The features, hence the learned r~, depend on gamma.  The planner sees ``R[t, s, a] =
+  r~(s)`` and ``R_T = r~`` (as :mod:`rt.tabular.existence`, ``form="state"``).
+* ``"time"``: ``r~(s, t)`` (T + 1, S) directly, features ``gamma^(t-n) 1(s = s_t, t)``; the box
+  is on r~ itself, so the constraints of a split at depth d carry a factor ``gamma^d``.
+* ``"theorem2"``: the earlier code's ``r~(s, t) = u(s, t) / gamma^t`` with the box on u.  The
+  planner then maximizes ``sum_t u(s_t, t)``, undiscounted, and same-start pairs do not
+  involve gamma at all: this is Theorem 2's construction with a learned u, not a short-horizon
+  agent guided by a reasonable reward.  Kept as the comparison it is; its magnitude
+  ``max |r~| ~ B gamma^-T`` is reported (:attr:`TweakResult.r_scale`).  Needs gamma > 0.
 
-Logged per iteration (:class:`IterationLog`): environment trajectories used so far, the true
-total reward ``policy_value(mdp, pi, 1)`` of the greedy policy, its ranking accuracy on
-held-out pairs (trajectories of a uniform random policy, not counted as training data), the
-LP margin, the number of pairs and of cuts.
+Losses (``loss``)
+-----------------
+* ``"lp"``: ``max m  s.t.  D w >= m,  |w_i| <= B`` (HiGHS; :func:`~rt.tabular.maxmargin.
+  solve_max_margin`).  ``m <= 1e-9``: the pairs are not strictly separable (flag).
+* ``"qp"``: ``min ||w||^2  s.t.  D w >= 1  [, |w_i| <= B]`` (Clarabel;
+  :func:`~rt.tabular.maxmargin.solve_box_qp`), the L2 max-margin direction.  Infeasible ->
+  flag ``not_separable``; feasible only without the box -> flag ``box_too_small``.  In both
+  cases the refit falls back to the soft-margin QP (hinge, weight :data:`QP_SOFT_C`) so that
+  the loop can go on, and the flag is logged: that r~ does not rank all its pairs.
+* ``"logistic"``: the negative log of eq. (loss), ``mean_p log(1 + exp(-D_p w))``, by L-BFGS
+  (L-BFGS-B with the box when ``bound > 0``).  Logged with the normalized direction's margin
+  ``min_p D_p w / ||w||_2`` (by Soudry et al. the direction tends to the L2 max-margin one).
+
+``bound = B``: the box on every entry (on u for ``theorem2``), the paper's future work on reward
+clipping.  ``bound = 0`` (the default) means no box for ``qp`` and ``logistic``; the LP is
+homogeneous in w and needs a normalization, so for it ``bound = 0`` means ``B = 1`` (a box that
+changes nothing but the scale).  With a box, ``max |r~| <= B`` (times ``gamma^-T`` for theorem2).
+
+Unvisited entries (states, or ``(t, s)``, that no trajectory in B occupies) appear in no pair:
+the greedy planner sees them **pessimistically** (``-B``, or below every learned value when
+there is no box), the behaviour policy **optimistically** (``+B``, or above), which makes it
+explore them (``explore="optimistic"``).
+
+Pairs (``pairs``, ``pairing``; eq. (diff objective))
+----------------------------------------------------
+``"same-start"``: sub-trajectories with the same start state and start time only;
+``"all-offset"``: the paper's any ``(i, n)`` against any ``(j, m)``.  ``pairing="best"``:
+best-versus-rest within each group (for all-offset: one group); ``"all"``: every two (for
+all-offset drawn at random, :func:`~rt.tabular.trajectories.make_pairs`).  Stored in the
+result's config and printed by ``rt tabular tweak``.
+
+Honesty rules
+-------------
+* The known optimum ``v_1^*`` is never used by the algorithm.  It is computed (exact backward
+  induction of the true MDP) only to *report* whether the gamma-agent with the learned r~
+  reaches it; ``stop_when_optimal`` (off by default) stops early when it does, for demos only.
+* ``stop="patience"`` (a rule the learner can apply): stop once the greedy policy and the
+  buffer's best return have not changed for ``patience`` iterations and no cut was added.
+* Solver failures raise :class:`~rt.tabular.maxmargin.MaxMarginError` naming solver and
+  status; flags (not separable, box too small) are logged per iteration and summarized in
+  :attr:`TweakResult.status`.
 """
 
 from __future__ import annotations
@@ -39,9 +76,9 @@ import numpy as np
 from rt.tabular.maxmargin import (
     build_design,
     ranking_accuracy,
+    solve_box_qp,
     solve_logistic,
     solve_max_margin,
-    u_to_r,
 )
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import backward_induction, policy_value
@@ -53,37 +90,75 @@ from rt.tabular.trajectories import (
     sample_trajectories,
 )
 
-#: Two true returns closer than this are equal (cutting-plane test).
+#: Two true returns closer than this are equal (cutting-plane test, reaching the optimum).
 RETURN_ATOL = 1e-9
+#: Names of the parametrizations, losses, pair offsets and pairings.
+PARAMS = ("stationary", "time", "theorem2")
+LOSSES = ("lp", "qp", "logistic")
+OFFSETS = ("same-start", "all-offset")
+PAIRINGS = ("best", "all")
+#: Weight C of the soft-margin fallback of the QP (``min ||w||^2 + C mean hinge``), used only
+#: when the hard-margin QP is flagged (not separable / box too small); the flag is kept.
+QP_SOFT_C = 1e3
 
 
 @dataclass(frozen=True)
 class TweakConfig:
     """Settings of :func:`reward_tweaking` (Algorithm 1), the same words and defaults as
-    ``rt tabular tweak`` (whose ``Config`` nests this one: ``--n-iterations``, ``--epsilon``, ...).
+    ``rt tabular tweak`` (whose ``Config`` nests this one: ``--param``, ``--loss``, ...).
 
     Attributes
     ----------
-    n_iterations : iterations of Algorithm 1.
+    param : ``"stationary"`` r~(s) (default, the paper's Remark), ``"time"`` r~(s, t), or
+        ``"theorem2"`` (u / gamma^t; the comparison).  See the module docstring.
+    loss : ``"lp"`` (max-margin, HiGHS), ``"qp"`` (hard-margin QP, Clarabel) or
+        ``"logistic"`` (eq. (loss), L-BFGS).
+    pairs : ``"same-start"`` or ``"all-offset"`` (eq. (diff objective)).
+    pairing : ``"best"`` (best-versus-rest per group) or ``"all"``.
+    bound : box ``|r~| <= B`` on every entry (on u for theorem2); 0 = none (qp, logistic),
+        ``B = 1`` for the (homogeneous) LP.
+    n_iterations : iterations of Algorithm 1 (at most).
     trajectories_per_iteration : episodes played per iteration with the behaviour policy.
     epsilon : probability of a uniformly random action of the behaviour policy.
-    explore : ``"optimistic"`` (behaviour plans with unvisited u = +bound) or
-        ``"pessimistic"`` (epsilon-greedy around the greedy policy).
-    fit : ``"lp"`` (max-margin, HiGHS) or ``"logistic"`` (eq. (loss), L-BFGS).
-    pairing : ``"best"`` (best-versus-rest per same-start group) or ``"all"``.
+    explore : ``"optimistic"`` (behaviour plans with unvisited entries high) or
+        ``"pessimistic"`` (epsilon-greedy around the greedy policy: the plain reading).
     max_pairs : subsample at most this many pairs per refit (cut pairs always kept).
     cutting_planes : add the (best, found) pair when the greedy roll-out is worse.
     max_cuts : cutting-plane rounds per iteration.
-    bound : box on u.
     logistic_maxiter : L-BFGS iterations per logistic refit.
+    patience : stop when nothing changed for this many iterations (0: never).
     n_holdout : held-out trajectories (uniform random policy) for the ranking accuracy.
     seed : seed of every random choice.
-    stop_when_optimal : stop once the greedy policy's true total reaches ``optimal_total``
-        (only when ``optimal_total`` is given to :func:`reward_tweaking`, which uses it for
-        nothing else: for reporting sample counts).
+    stop_when_optimal : stop once the greedy total reaches the known optimum: demos only
+        (a learner does not know v*), off by default.
     """
 
-    n_iterations: int = field(default=60, metadata={"help": "iterations of Algorithm 1"})
+    param: str = field(
+        default="stationary",
+        metadata={"help": "r~ parametrization: stationary r~(s) (the paper's Remark), time "
+                          "r~(s, t), or theorem2 u/gamma^t (the old result, for comparison)",
+                  "choices": PARAMS},
+    )
+    loss: str = field(
+        default="lp",
+        metadata={"help": "fit: max-margin lp (HiGHS), hard-margin qp (Clarabel), or the "
+                          "logistic eq. (loss) (L-BFGS)", "choices": LOSSES},
+    )
+    pairs: str = field(
+        default="same-start",
+        metadata={"help": "ranked pairs: same-start (same state and time) or all-offset "
+                          "(any n, m; the paper's eq. (diff objective))", "choices": OFFSETS},
+    )
+    pairing: str = field(
+        default="best",
+        metadata={"help": "best-versus-rest per group, or all pairs", "choices": PAIRINGS},
+    )
+    bound: float = field(
+        default=0.0,
+        metadata={"help": "box |r~| <= B on every entry (on u for theorem2); 0 = no box for "
+                          "qp and logistic, B = 1 (a normalization) for the homogeneous lp"},
+    )
+    n_iterations: int = field(default=30, metadata={"help": "iterations of Algorithm 1"})
     trajectories_per_iteration: int = field(
         default=10, metadata={"help": "episodes played per iteration by the behaviour policy"}
     )
@@ -92,31 +167,30 @@ class TweakConfig:
     )
     explore: str = field(
         default="optimistic",
-        metadata={"help": "behaviour: optimistic (unvisited u = +bound) or pessimistic",
+        metadata={"help": "behaviour: optimistic (unvisited entries high) or pessimistic",
                   "choices": ("optimistic", "pessimistic")},
-    )
-    fit: str = field(
-        default="lp", metadata={"help": "r~ fit", "choices": ("lp", "logistic")}
-    )
-    pairing: str = field(
-        default="best",
-        metadata={"help": "pairs: best-versus-rest per start, or all", "choices": ("best", "all")},
     )
     max_pairs: int = field(default=20_000, metadata={"help": "pairs per refit, at most"})
     cutting_planes: bool = field(
         default=True, metadata={"help": "add (best, found) when the greedy roll-out is worse"}
     )
-    max_cuts: int = field(default=30, metadata={"help": "cutting-plane rounds per iteration"})
-    bound: float = field(default=1.0, metadata={"help": "box |u| <= bound"})
+    max_cuts: int = field(default=10, metadata={"help": "cutting-plane rounds per iteration"})
     logistic_maxiter: int = field(
-        default=200, metadata={"help": "L-BFGS iterations per logistic refit"}
+        default=50, metadata={"help": "L-BFGS iterations per logistic refit (warm-started)"}
+    )
+    patience: int = field(
+        default=5,
+        metadata={"help": "stop when the greedy policy, the best return and the cuts did not "
+                          "change for this many iterations (0: run all iterations)"},
     )
     n_holdout: int = field(
         default=100, metadata={"help": "held-out random-policy trajectories for the accuracy"}
     )
     seed: int = field(default=0, metadata={"help": "seed of every random choice"})
     stop_when_optimal: bool = field(
-        default=True, metadata={"help": "stop once the greedy total reaches the (known) optimum"}
+        default=False,
+        metadata={"help": "DEMOS ONLY: stop once the greedy total reaches the known optimum "
+                          "v* (a learner does not know v*; off by default and in the study)"},
     )
 
     def __post_init__(self) -> None:
@@ -124,22 +198,30 @@ class TweakConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} = {v!r}, expected an integer >= 1")
-        if (
-            isinstance(self.max_cuts, bool)
-            or not isinstance(self.max_cuts, int)
-            or self.max_cuts < 0
-        ):
-            raise ValueError(f"max_cuts = {self.max_cuts!r}, expected an integer >= 0")
+        for name in ("max_cuts", "patience"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{name} = {v!r}, expected an integer >= 0")
         if not (0.0 <= self.epsilon <= 1.0):
             raise ValueError(f"epsilon = {self.epsilon!r}, expected a probability in [0, 1]")
         if self.explore not in ("optimistic", "pessimistic"):
             raise ValueError(f"explore = {self.explore!r}, expected 'optimistic' or 'pessimistic'")
-        if self.fit not in ("lp", "logistic"):
-            raise ValueError(f"fit = {self.fit!r}, expected 'lp' or 'logistic'")
-        if self.pairing not in ("best", "all"):
-            raise ValueError(f"pairing = {self.pairing!r}, expected 'best' or 'all'")
-        if not (self.bound > 0 and np.isfinite(self.bound)):
-            raise ValueError(f"bound = {self.bound!r}, expected a finite number > 0")
+        for name, allowed in (("param", PARAMS), ("loss", LOSSES), ("pairs", OFFSETS),
+                              ("pairing", PAIRINGS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} = {getattr(self, name)!r}, expected one of {allowed}")
+        b = self.bound
+        if isinstance(b, bool) or not isinstance(b, (int, float, np.floating)) or not (
+            np.isfinite(b) and b >= 0
+        ):
+            raise ValueError(f"bound = {b!r}, expected a finite number >= 0 (0 = no box)")
+
+    @property
+    def box(self) -> float | None:
+        """The box ``B``: ``bound``, or with ``bound == 0`` None (qp, logistic) or 1 (lp)."""
+        if self.bound > 0:
+            return float(self.bound)
+        return 1.0 if self.loss == "lp" else None
 
 
 @dataclass(frozen=True)
@@ -147,9 +229,11 @@ class IterationLog:
     """One row of the log of :func:`reward_tweaking`.
 
     ``n_trajectories`` counts every environment episode so far (behaviour episodes and
-    cutting-plane roll-outs); ``total`` is the greedy policy's exact true total reward;
-    ``accuracy`` its ranking accuracy on the held-out pairs; ``margin`` the LP margin in u
-    (NaN for the logistic fit or before the first fit); ``best_return`` the best total in B.
+    cutting-plane roll-outs); ``total`` is the greedy policy's exact true total reward (an
+    oracle for reporting, never seen by the learner); ``accuracy`` the learned r~'s ranking
+    accuracy on held-out pairs; ``margin`` the smallest ``D_p w`` of the fit on its pairs,
+    ``direction_margin`` the same over ``||w||_2``; ``fit_status`` ``"optimal"``,
+    ``"not_separable"``, ``"box_too_small"``, ``"logistic"`` or ``"no_pairs"``.
     """
 
     iteration: int
@@ -157,6 +241,8 @@ class IterationLog:
     total: float
     accuracy: float
     margin: float
+    direction_margin: float
+    fit_status: str
     n_pairs: int
     n_cuts: int
     best_return: float
@@ -168,34 +254,74 @@ class TweakResult:
 
     Attributes
     ----------
-    u : (T + 1, S) the final fitted ``u = gamma^t r~`` with unvisited entries at ``-bound``.
-    policy : (T, S) the final greedy gamma-policy for r~.
+    w : the last learned weights in the solved parametrization: (S,) for ``stationary``,
+        (T + 1, S) for ``time`` (r~ itself) and ``theorem2`` (u); unvisited entries filled
+        pessimistically.  None when no fit ever succeeded (then nothing was learned).
+    r_tilde : (T + 1, S) the reward the planner used (row T terminal), None as ``w``.
+    policy : (T, S) the final greedy gamma-policy.
     log : one :class:`IterationLog` per iteration.
-    buffer : every trajectory played.
-    visited : (T + 1, S) bool, the ``(t, s)`` visited by the buffer.
-    gamma : the discount; ``plain_total``: true total of the plain gamma-agent.
+    buffer : every trajectory played; ``visited``: (S,) or (T + 1, S) bool.
+    gamma, plain_total : the discount and the plain gamma-agent's true total.
+    optimal_total : ``v_1^*`` (exact, for reporting only).
+    config : the settings (parametrization, loss, pairs and pairing included).
     """
 
-    u: np.ndarray
+    w: np.ndarray | None
+    r_tilde: np.ndarray | None
     policy: np.ndarray
     log: list[IterationLog]
     buffer: Trajectories
     visited: np.ndarray
     gamma: float
     plain_total: float
+    optimal_total: float
+    r_max: float
     config: TweakConfig = field(default_factory=TweakConfig)
-
-    @property
-    def r_tilde(self) -> np.ndarray:
-        """r~ (T + 1, S) = u / gamma^t (absolute time; row T is the terminal reward)."""
-        return u_to_r(self.u, self.gamma)
 
     @property
     def totals(self) -> np.ndarray:
         """(iterations,) true total reward of the greedy policy after each iteration."""
         return np.array([row.total for row in self.log])
 
-    def trajectories_to_reach(self, target: float, atol: float = 1e-9) -> int | None:
+    @property
+    def final_total(self) -> float:
+        """True total reward of the final greedy policy (exact)."""
+        return float(self.log[-1].total)
+
+    @property
+    def reached_optimum(self) -> bool:
+        """Whether the final gamma-agent with the learned r~ earns ``v_1^*`` (exact check)."""
+        return bool(self.final_total >= self.optimal_total - RETURN_ATOL)
+
+    @property
+    def learned(self) -> bool:
+        """Whether any r~ was learned at all (False when every fit was flagged)."""
+        return self.w is not None
+
+    @property
+    def status(self) -> str:
+        """``"reached_optimum"``, ``"not_optimal"``, or ``"nothing_learned (<flag>)"``."""
+        if not self.learned:
+            flags = sorted({row.fit_status for row in self.log})
+            return f"nothing_learned ({', '.join(flags)})"
+        return "reached_optimum" if self.reached_optimum else "not_optimal"
+
+    @property
+    def separable(self) -> bool:
+        """The last fit ranked all its pairs with a positive margin."""
+        row = self.log[-1]
+        return bool(row.fit_status in ("optimal", "logistic") and row.margin > 0)
+
+    @property
+    def r_scale(self) -> float:
+        """``max |r~| / max |r|`` of the planner's reward over visited entries (NaN if none)."""
+        if self.r_tilde is None:
+            return float("nan")
+        vis = self.visited if self.visited.ndim == 2 else np.broadcast_to(
+            self.visited, self.r_tilde.shape)
+        return float(np.abs(self.r_tilde[vis]).max() / self.r_max) if vis.any() else float("nan")
+
+    def trajectories_to_reach(self, target: float, atol: float = RETURN_ATOL) -> int | None:
         """Episodes used when the greedy total first reached ``target`` (None if never)."""
         for row in self.log:
             if row.total >= target - atol:
@@ -210,37 +336,120 @@ def epsilon_greedy(policy: np.ndarray, A: int, epsilon: float) -> np.ndarray:
     return probs
 
 
-def _fit(
-    buffer: Trajectories,
-    pairs: Pairs,
-    gamma: float,
-    visited: np.ndarray,
-    cfg: TweakConfig,
-) -> tuple[np.ndarray, float]:
-    """Fit u (T + 1, S) on ``pairs``; unvisited entries fixed at ``-bound``. Returns (u, margin)."""
-    des = build_design(buffer, pairs, gamma, time_dependent=True, parametrization="u")
-    fixed = ~visited
-    if cfg.fit == "lp":
-        w, info = solve_max_margin(
-            des.D,
-            norm="linf",
-            bound=cfg.bound,
-            fixed_mask=fixed.ravel(),
-            fixed_values=np.full(fixed.size, -cfg.bound),
-        )
-        return w.reshape(visited.shape), info["margin"]
-    w, _ = solve_logistic(des.D, maxiter=cfg.logistic_maxiter)
-    w = w.reshape(visited.shape)
-    span = float(np.ptp(w[visited])) if visited.any() else 1.0
-    lo = float(w[visited].min()) if visited.any() else 0.0
-    w[fixed] = lo - max(span, 1.0)  # pessimistic: below every visited value
-    return w, float("nan")
+# ---------------------------------------------------------------------------------- pieces
+def visited_mask(buffer: Trajectories, param: str) -> np.ndarray:
+    """(S,) for ``stationary`` (states occupied at any t), else (T + 1, S) (``(t, s)`` pairs)."""
+    vis = buffer.visited()
+    return vis.any(axis=0) if param == "stationary" else vis
+
+
+def design_matrix(buffer: Trajectories, pairs: Pairs, gamma: float, param: str):
+    """The feature-difference rows ``phi(tau_i^n) - phi(tau_j^m)`` of the strict pairs in the
+    features of ``param`` (module docstring): :class:`~rt.tabular.maxmargin.Design`."""
+    if param == "stationary":
+        return build_design(buffer, pairs, gamma, time_dependent=False, parametrization="r")
+    if param == "time":
+        return build_design(buffer, pairs, gamma, time_dependent=True, parametrization="r")
+    return build_design(buffer, pairs, gamma, time_dependent=True, parametrization="u")
+
+
+def planner_reward(w: np.ndarray, param: str, gamma: float, T: int) -> np.ndarray:
+    """(T + 1, S) the reward the gamma-planner sees for weights ``w`` of ``param``.
+
+    ``stationary``: ``r~(s)`` at every t (row T terminal); ``time``: ``w``; ``theorem2``:
+    ``w / gamma^t`` (ValueError naming the overflow when it is not finite).
+    """
+    if param == "stationary":
+        return np.broadcast_to(w, (T + 1, w.shape[0])).copy()
+    if param == "time":
+        return w.copy()
+    scale = gamma ** -np.arange(T + 1, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = w * scale[:, None]
+    if not np.all(np.isfinite(r)):
+        raise ValueError(f"theorem2: r~ = u / gamma^t overflows at gamma = {gamma!r}, T = {T}")
+    return r
+
+
+@dataclass(frozen=True)
+class Fit:
+    """One refit: ``w`` shaped like the parametrization (None when flagged), the smallest gap
+    ``min_p D_p w`` on the pairs, that gap over ``||w||_2``, and the status."""
+
+    w: np.ndarray | None
+    margin: float
+    direction_margin: float
+    status: str
+    raw: np.ndarray | None = None  # w with NaN at unvisited entries (warm start)
+
+
+def fit_reward(
+    buffer: Trajectories, pairs: Pairs, gamma: float, visited: np.ndarray, cfg: TweakConfig,
+    w0: np.ndarray | None = None,
+) -> Fit:
+    """Fit r~ on ``pairs`` with ``cfg.loss`` over the visited entries (module docstring).
+
+    ``w0`` (shaped like ``visited``, NaN where not learned yet): the logistic loss starts
+    L-BFGS there (gradient descent continued across refits, as Algorithm 1's inner loop).
+    Unvisited entries are filled pessimistically (``-B``, or below every learned value
+    without a box).  Raises :class:`~rt.tabular.maxmargin.MaxMarginError` on solver failure.
+    """
+    des = design_matrix(buffer, pairs, gamma, cfg.param)
+    if des.D.shape[0] == 0:
+        return Fit(None, float("nan"), float("nan"), "no_pairs")
+    cols = np.flatnonzero(visited.ravel())
+    D = des.D[:, cols]
+    B = cfg.box
+    if cfg.loss == "lp":
+        x, info = solve_max_margin(D, norm="linf", bound=B)
+        status = "optimal" if info["separable"] else "not_separable"
+    elif cfg.loss == "qp":
+        x, info = solve_box_qp(D, bound=B, soft=QP_SOFT_C)
+        status = info["status"]
+    else:
+        x0 = None if w0 is None else np.nan_to_num(w0.ravel()[cols], nan=0.0)
+        x, info = solve_logistic(D, w0=x0, maxiter=cfg.logistic_maxiter, bound=B)
+        status = "logistic"
+    gaps = D @ x
+    nrm = float(np.linalg.norm(x))
+    w = np.empty(visited.size)
+    w[cols] = x
+    if B is not None:
+        low = -B
+    else:
+        span = float(np.ptp(x)) if x.size else 1.0
+        low = (float(x.min()) if x.size else 0.0) - max(span, 1.0)
+    w[~visited.ravel()] = low
+    raw = np.full(visited.size, np.nan)
+    raw[cols] = x
+    return Fit(w.reshape(visited.shape), float(gaps.min()),
+               float(gaps.min() / nrm) if nrm > 0 else float("nan"), status,
+               raw.reshape(visited.shape))
+
+
+def _optimistic(w: np.ndarray, visited: np.ndarray, B: float | None,
+                rng: np.random.Generator) -> np.ndarray:
+    """``w`` with unvisited entries set high (``B``, or above every value), seeded jitter."""
+    if B is None:
+        span = float(np.ptp(w[visited])) if visited.any() else 1.0
+        high = (float(w[visited].max()) if visited.any() else 0.0) + max(span, 1.0)
+    else:
+        high = B
+    bonus = high + 1e-3 * max(abs(high), 1e-6) * rng.random(w.shape)  # seeded tie-break
+    return np.where(visited, w, bonus)
+
+
+def _grow(raw: np.ndarray, visited: np.ndarray) -> np.ndarray:
+    """``raw`` (NaN where not learned) reshaped to ``visited``'s shape (they match)."""
+    return raw.reshape(visited.shape)
 
 
 def _pairs_with_cuts(
     buffer: Trajectories, cuts: list[tuple[int, int]], cfg: TweakConfig, rng: np.random.Generator
 ) -> Pairs:
-    pairs = make_pairs(buffer, pairing=cfg.pairing, max_pairs=cfg.max_pairs, rng=rng)
+    offsets = "same_start" if cfg.pairs == "same-start" else "all"
+    pairs = make_pairs(buffer, offsets=offsets, pairing=cfg.pairing, max_pairs=cfg.max_pairs,
+                       rng=rng)
     if not cuts:
         return pairs
     i, j = np.array(cuts, dtype=np.int64).T
@@ -255,6 +464,7 @@ def _pairs_with_cuts(
     )
 
 
+# ---------------------------------------------------------------------------------- Algorithm 1
 def reward_tweaking(
     mdp: MDP,
     gamma: float,
@@ -262,39 +472,52 @@ def reward_tweaking(
     *,
     optimal_total: float | None = None,
 ) -> TweakResult:
-    """Run Algorithm 1 with a time-dependent r~ (T + 1, S) learned from ranked sub-trajectories.
+    """Run Algorithm 1: learn r~ from ranked sub-trajectories, plan with it at discount gamma.
 
     Parameters
     ----------
-    mdp : the MDP (true reward; the planner only sees r~).
-    gamma : the planner's discount, in (0, 1] (at gamma = 0 no r~ ranks all trajectories,
-        the paper's Proposition).
+    mdp : the MDP (true reward ``R`` (T, S, A), dynamics ``P`` (S, A, S)); the planner only
+        sees r~.
+    gamma : the planner's discount in [0, 1] (``theorem2`` needs gamma > 0).  At gamma = 0 a
+        stationary or time r~ cannot separate actions (Q~[t, s, a] = r~(s[, t])): the result
+        reports that the optimum was not reached (the gamma = 0 Proposition).
     cfg : settings (:class:`TweakConfig`).
-    optimal_total : the known optimal total, used only to stop early when
-        ``cfg.stop_when_optimal`` (never by the algorithm itself).
+    optimal_total : ``v_1^*`` if already known (else computed by exact backward induction);
+        used only for reporting and for ``cfg.stop_when_optimal`` (demos), never by the fit.
 
     Returns
     -------
     TweakResult (same seed, same result).
+
+    Raises
+    ------
+    ValueError
+        For a bad gamma (``theorem2`` at gamma = 0) or config.
+    rt.tabular.maxmargin.MaxMarginError
+        When a solver fails or returns a status that is neither optimal nor a flag.
     """
     cfg = TweakConfig() if cfg is None else cfg
     g = check_gamma(gamma)
-    if g == 0.0:
-        raise ValueError("gamma = 0.0: no r~ ranks all trajectories at gamma = 0 (Proposition)")
+    if cfg.param == "theorem2" and g == 0.0:
+        raise ValueError("gamma = 0.0 with param = 'theorem2': r~ = u / gamma^t is undefined")
     rng = np.random.default_rng(cfg.seed)
     hold_rng = np.random.default_rng([cfg.seed, 1])
     T, S, A = mdp.T, mdp.S, mdp.A
+    v_star = (backward_induction(mdp, 1.0).value(mdp) if optimal_total is None
+              else float(optimal_total))
+    r_max = float(max(np.abs(mdp.R).max(), np.abs(mdp.R_T).max(), 1e-300))
     holdout = sample_trajectories(mdp, np.full((T, S, A), 1.0 / A), cfg.n_holdout, hold_rng)
     hold_pairs = make_pairs(holdout)
 
     plain = backward_induction(mdp, g).policy
     plain_total = policy_value(mdp, plain, 1.0)
-    greedy = plain.copy()
-    behaviour = plain.copy()
-    u = np.full((T + 1, S), -cfg.bound)
+    greedy, behaviour = plain.copy(), plain.copy()
+    w: np.ndarray | None = None
+    r_plan: np.ndarray | None = None
     buffer: Trajectories | None = None
     cuts: list[tuple[int, int]] = []
-    n_traj = 0
+    n_traj, still, best_before = 0, 0, -np.inf
+    last_raw: np.ndarray | None = None
     log: list[IterationLog] = []
     for it in range(cfg.n_iterations):
         new = sample_trajectories(
@@ -302,65 +525,80 @@ def reward_tweaking(
         )
         n_traj += new.K
         buffer = new if buffer is None else buffer.concat(new)
-        margin, n_pairs, n_cuts = float("nan"), 0, 0
+        prev_greedy = greedy.copy()
+        fit = Fit(None, float("nan"), float("nan"), "no_pairs", last_raw)
+        n_pairs, n_cuts = 0, 0
         for _ in range(cfg.max_cuts + 1):
-            visited = buffer.visited()
+            visited = visited_mask(buffer, cfg.param)
             pairs = _pairs_with_cuts(buffer, cuts, cfg, rng)
-            if len(pairs) == 0 or (~pairs.tie).sum() == 0:
-                break
-            u, margin = _fit(buffer, pairs, g, visited, cfg)
-            n_pairs = len(pairs)
-            greedy = gamma_optimal_policy(mdp, u_to_r(u, g), g)
+            n_pairs = int((~pairs.tie).sum())
+            fit = fit_reward(buffer, pairs, g, visited, cfg,
+                             None if fit.raw is None else _grow(fit.raw, visited))
+            if fit.w is None:
+                break  # flagged: nothing learned at this refit, keep the previous policy
+            w = fit.w
+            r_plan = planner_reward(w, cfg.param, g, T)
+            greedy = gamma_optimal_policy(mdp, r_plan, g)
             if not cfg.cutting_planes or n_cuts >= cfg.max_cuts:
                 break
             found = sample_trajectories(mdp, greedy, 1, rng)
             G0 = buffer.returns()[:, 0]
             same = buffer.states[:, 0] == found.states[0, 0]
             best = int(np.flatnonzero(same)[np.argmax(G0[same])]) if same.any() else -1
+            n_traj += 1  # the roll-out is a real episode
             if best < 0 or found.returns()[0, 0] >= G0[best] - RETURN_ATOL:
                 break
-            n_traj += 1
             buffer = buffer.concat(found)
             cuts.append((best, buffer.K - 1))
             n_cuts += 1
-        if buffer is not None and n_pairs:
-            # optimism for unvisited (t, s), with a small seeded jitter to break ties at random
-            bonus = cfg.bound * (1.0 + 1e-3 * rng.random(u.shape))
-            u_opt = np.where(buffer.visited(), u, bonus)
-            behaviour = (
-                gamma_optimal_policy(mdp, u_to_r(u_opt, g), g)
-                if cfg.explore == "optimistic"
-                else greedy
-            )
+        if w is not None and cfg.explore == "optimistic":
+            vis = visited_mask(buffer, cfg.param)
+            w_opt = _optimistic(w, vis, cfg.box, rng)
+            behaviour = gamma_optimal_policy(mdp, planner_reward(w_opt, cfg.param, g, T), g)
+        else:
+            behaviour = greedy
+        last_raw = fit.raw
         total = policy_value(mdp, greedy, 1.0)
         acc = (
-            ranking_accuracy(holdout, hold_pairs, u_to_r(u, g), g)
-            if n_pairs and len(hold_pairs) and (~hold_pairs.tie).any()
+            ranking_accuracy(holdout, hold_pairs, r_plan, g)
+            if r_plan is not None and len(hold_pairs) and (~hold_pairs.tie).any()
             else float("nan")
         )
+        best_now = float(buffer.returns()[:, 0].max())
         log.append(
             IterationLog(
                 iteration=it,
                 n_trajectories=n_traj,
                 total=total,
                 accuracy=acc,
-                margin=margin,
+                margin=fit.margin,
+                direction_margin=fit.direction_margin,
+                fit_status=fit.status,
                 n_pairs=n_pairs,
                 n_cuts=n_cuts,
-                best_return=float(buffer.returns()[:, 0].max()),
+                best_return=best_now,
             )
         )
-        if cfg.stop_when_optimal and optimal_total is not None and total >= optimal_total - 1e-9:
+        if cfg.stop_when_optimal and total >= v_star - RETURN_ATOL:
+            break
+        unchanged = (np.array_equal(prev_greedy, greedy) and n_cuts == 0
+                     and best_now <= best_before + RETURN_ATOL)
+        still = still + 1 if unchanged else 0
+        best_before = best_now
+        if cfg.patience and still >= cfg.patience:
             break
     if buffer is None:  # unreachable: n_iterations >= 1 is validated
         raise RuntimeError("no trajectory was played")
     return TweakResult(
-        u=u,
+        w=w,
+        r_tilde=r_plan,
         policy=greedy,
         log=log,
         buffer=buffer,
-        visited=buffer.visited(),
+        visited=visited_mask(buffer, cfg.param),
         gamma=g,
         plain_total=plain_total,
+        optimal_total=float(v_star),
+        r_max=r_max,
         config=cfg,
     )

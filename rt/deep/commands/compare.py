@@ -4,7 +4,10 @@ Groups run folders by a label (the folder name with a trailing ``-s<seed>`` remo
 each group's evaluation return against environment steps (one thin line per seed, the mean
 bold) and prints, per run and per group, the last evaluation, the mean of the last
 ``--tail`` evaluations and the final re-evaluations of the best and the last policy
-(``final.json``, when the run finished).
+(``final.json``, when the run finished), and the last evaluation's mean episode length and
+forward distance (``evals.csv``'s ``episode_length`` / ``forward_distance``). A number that is
+not there (a run that has not finished, an ``evals.csv`` from before those columns, an env
+that reports no position) is left blank.
 """
 
 from __future__ import annotations
@@ -65,19 +68,24 @@ def run(cfg: Config) -> int:
         if not (path / runs.EVALS).exists():
             raise ValueError(f"runs: {r!r} has no {runs.EVALS}")
         groups[group_label(path)].append((path, summarize(path, cfg.tail)))
+    def num(v: float, width: int, digits: int) -> str:
+        return " " * width if np.isnan(v) else f"{v:>{width}.{digits}f}"
+
     head = f"{'run':<34} {'steps':>8} {'last eval':>10} {'tail mean':>10} {'best (final)':>13} " \
            f"{'last (final)':>13} {'length':>7} {'distance':>9}"
     print(head)
     for label, items in groups.items():
         for path, s in items:
-            print(f"{path.name:<34} {int(s['steps'][-1]):>8} {s['last']:>10.1f} {s['tail']:>10.1f} "
-                  f"{s['best_final']:>13.1f} {s['last_final']:>13.1f} {s['length']:>7.1f} "
-                  f"{s['distance']:>9.2f}")
+            print(f"{path.name:<34} {int(s['steps'][-1]):>8} {num(s['last'], 10, 1)} "
+                  f"{num(s['tail'], 10, 1)} {num(s['best_final'], 13, 1)} "
+                  f"{num(s['last_final'], 13, 1)} {num(s['length'], 7, 1)} "
+                  f"{num(s['distance'], 9, 2)}".rstrip())
         mean = {k: float(np.mean([s[k] for _, s in items]))
                 for k in ("last", "tail", "best_final", "last_final", "length", "distance")}
-        print(f"{'mean of ' + label:<34} {'':>8} {mean['last']:>10.1f} {mean['tail']:>10.1f} "
-              f"{mean['best_final']:>13.1f} {mean['last_final']:>13.1f} {mean['length']:>7.1f} "
-              f"{mean['distance']:>9.2f}")
+        print(f"{'mean of ' + label:<34} {'':>8} {num(mean['last'], 10, 1)} "
+              f"{num(mean['tail'], 10, 1)} {num(mean['best_final'], 13, 1)} "
+              f"{num(mean['last_final'], 13, 1)} {num(mean['length'], 7, 1)} "
+              f"{num(mean['distance'], 9, 2)}".rstrip())
     if cfg.out:
         import matplotlib
 

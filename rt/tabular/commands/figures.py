@@ -1,5 +1,5 @@
-"""``rt tabular figures``: write every tabular figure of the paper as PNG (see
-:mod:`rt.tabular.figures` for the list) and print the files written."""
+"""``rt tabular figures``: write every tabular figure of the paper as PNG, PDF or SVG
+(``--format``; see :mod:`rt.tabular.figures` for the list) and print the files written."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class Config:
-    out: str = field(default="results", metadata={"help": "folder for the PNG files"})
+    out: str = field(default="results", metadata={"help": "folder for the figure files"})
+    format: str = field(default="png", metadata={"help": "file format of the figures",
+                                                  "choices": ("png", "pdf", "svg")})
+
+    def __post_init__(self) -> None:
+        if self.format not in ("png", "pdf", "svg"):
+            raise ValueError(f"format = {self.format!r}, expected 'png', 'pdf' or 'svg'")
 
 
 def run(cfg: Config) -> int:
@@ -22,7 +28,7 @@ def run(cfg: Config) -> int:
 
     t0 = time.perf_counter()
     print(f"writing tabular figures to {cfg.out}/")
-    paths = write_figures(cfg.out)
+    paths = write_figures(cfg.out, fmt=cfg.format)
     print(f"{len(paths)} figures in {time.perf_counter() - t0:.1f} s:")
     for p in paths:
         print(f"  {p}")

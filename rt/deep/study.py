@@ -1,0 +1,977 @@
+"""Studies: grids of ``rt deep train`` options x seeds, their run folders, and the engines
+that train them (``rt deep sweep``).
+
+A *study* is a set of axes (each any option of ``rt deep train``, or ``method``: the named
+presets of :mod:`rt.deep.presets`), a list of seeds and fixed options for every run. It is
+given on the command line (``--grid gamma=0.95,0.97 --grid method=td3,rt --seeds 0-4``) or
+in a TOML file (``--study studies/paper-hopper.toml``)::
+
+    description = "the paper's Hopper study"
+    out = "runs/paper-hopper"          # default --out
+    seeds = "0-4"                      # or [0, 1, 2, 3, 4]
+
+    [grid]                             # the axes, in this order in the run names
+    method = ["td3", "rt"]
+    gamma = [0.9, 0.95, 0.99]
+
+    [train]                            # fixed options of every run (flat names)
+    env = "Hopper-v5"
+    total_steps = 1_000_000
+
+The command line wins over the file: a ``--grid`` axis replaces the file's axis of that name,
+``--seeds`` its seeds, and an option of ``--train-args`` its ``[train]`` value.
+
+:func:`plan` turns a :class:`Study` into :class:`Run` s (folder, parsed config, status,
+``rt deep train`` arguments); every value is checked by the same parser and the same
+``TrainConfig`` checks as ``rt deep train`` before anything runs. :func:`write_study` writes
+``<out>/study.json``, the contract with ``rt deep report`` (see :func:`study_json`).
+:func:`run_local` (a process pool) and :func:`run_ray` (one Ray task per run) train them;
+both start ``rt deep train`` as a child process per run, so the run's own lock
+(:class:`rt.deep.runs.RunLock`) and checkpoints protect it whichever engine runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import difflib
+import functools
+import hashlib
+import json
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rt.config import Leaf, add_dataclass_args, flatten, from_namespace, leaves
+from rt.deep import runs
+from rt.deep.train import RUN_ONLY, TrainConfig
+
+__all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "parse_grid",
+           "parse_seeds", "parse_value", "plan", "run_local", "run_name", "run_ray",
+           "study_json", "write_study"]
+
+#: The axis of method presets (:func:`rt.deep.presets.get_preset`).
+METHOD = "method"
+#: The name of ``<out>/study.json`` (read by ``rt deep report``).
+STUDY_FILE = "study.json"
+#: The sweep's own lock in a run folder (held while the sweep trains the run).
+SWEEP_LOCK = ".sweep.lock"
+#: Options the sweep sets per run itself: never an axis nor a fixed option.
+SWEEP_SET = ("seed", *RUN_ONLY)
+#: Keys of a TOML study file.
+FILE_KEYS = ("description", "out", "seeds", "grid", "train")
+#: The longest run-folder name (filesystems allow 255 bytes).
+MAX_NAME = 200
+
+
+@dataclass(frozen=True)
+class Study:
+    """A grid of ``rt deep train`` options x seeds.
+
+    Attributes
+    ----------
+    axes : axis name (flat option name, or :data:`METHOD`) -> its values, in grid order.
+    seeds : the seeds of every cell.
+    train : flat options of every run from the study file's ``[train]`` table.
+    train_args : the ``--train-args`` tokens, passed on verbatim after the other options
+        (so they win over ``train``).
+    description : free text (from the study file).
+    """
+
+    axes: dict[str, tuple[Any, ...]]
+    seeds: tuple[int, ...]
+    train: dict[str, Any] = field(default_factory=dict)
+    train_args: tuple[str, ...] = ()
+    description: str = ""
+
+    @property
+    def fixed(self) -> dict[str, Any]:
+        """The fixed options of every run: ``train``, then those of ``train_args``."""
+        return {**self.train, **parse_train_args(self.train_args)}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One cell x seed of a study: its folder, training config, status and command."""
+
+    name: str
+    run_dir: Path
+    config: TrainConfig
+    status: str  # "new", "resume" or "done"
+    argv: tuple[str, ...]  # the rt deep train arguments (with --resume / --overwrite)
+    method: str = ""
+    seed: int = 0
+    values: dict[str, Any] = field(default_factory=dict)  # axis -> value
+    #: options of the method preset that an axis or a fixed option replaced:
+    #: option -> (the preset's value, the run's value)
+    overrides: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+
+    @property
+    def gamma(self) -> float:
+        return float(self.config.gamma)
+
+    @property
+    def base_argv(self) -> tuple[str, ...]:
+        """The arguments without ``--resume`` / ``--overwrite`` (decided when it starts)."""
+        return tuple(a for a in self.argv if a not in ("--resume", "--overwrite"))
+
+
+# ----------------------------------------------------------------------------- values
+@functools.lru_cache(maxsize=1)
+def _leaves() -> dict[str, Leaf]:
+    return {leaf.flat: leaf for leaf in leaves(TrainConfig)}
+
+
+def _option_name(name: str, what: str, *, axis: bool = False) -> str:
+    """``tweak-lr`` / ``--tweak-lr`` -> ``tweak_lr``; ``ValueError`` for an unknown name
+    (``method`` is a name only for an ``axis``)."""
+    flat = str(name).strip().lstrip("-").replace("-", "_")
+    known = _leaves()
+    if flat == METHOD and axis:
+        return flat
+    if flat == "seed" and axis:
+        return flat
+    if flat in SWEEP_SET:
+        hint = "use --seeds (or seeds = ... in the study file)" if flat == "seed" else \
+            "the sweep sets it for every run"
+        raise ValueError(f"{what} {name!r}: {hint}")
+    if flat not in known:
+        close = difflib.get_close_matches(flat, [*known, METHOD], n=3)
+        extra = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ValueError(f"{what} {name!r} is not an option of rt deep train{extra}; see "
+                         "rt deep train --help (or 'method' for the method presets)")
+    return flat
+
+
+_TRUE = ("true", "yes", "on", "1")
+_FALSE = ("false", "no", "off", "0")
+
+
+def _scalar(leaf: Leaf, raw: Any, where: str) -> Any:
+    tp = leaf.type
+    if tp is bool:
+        if isinstance(raw, bool):
+            return raw
+        if isinstance(raw, str) and raw.strip().lower() in (*_TRUE, *_FALSE):
+            return raw.strip().lower() in _TRUE
+        raise ValueError(f"{where}={raw!r}: expected true or false")
+    if tp is int:
+        if isinstance(raw, bool):
+            raise ValueError(f"{where}={raw!r}: expected an integer")
+        if isinstance(raw, int):
+            return raw
+        if isinstance(raw, str):
+            try:
+                return int(raw.strip().replace("_", ""))
+            except ValueError:
+                pass
+        raise ValueError(f"{where}={raw!r}: expected an integer")
+    if tp is float:
+        if isinstance(raw, bool):
+            raise ValueError(f"{where}={raw!r}: expected a number")
+        if isinstance(raw, (int, float)):
+            return float(raw)
+        if isinstance(raw, str):
+            try:
+                return float(raw.strip())
+            except ValueError:
+                pass
+        raise ValueError(f"{where}={raw!r}: expected a number")
+    if not isinstance(raw, str):
+        raise ValueError(f"{where}={raw!r}: expected a string")
+    value = raw.strip()
+    choices = leaf.field.metadata.get("choices")
+    if choices and value not in choices:
+        raise ValueError(f"{where}={raw!r}: expected one of {', '.join(map(str, choices))}")
+    return value
+
+
+def parse_value(name: str, raw: Any, *, what: str = "grid") -> Any:
+    """One value of option ``name`` (flat name), typed as ``rt deep train`` types it.
+
+    ``raw`` is a command-line string (``"0.97"``, ``"true"``, ``"64 64"`` for a list option)
+    or a TOML value (a number, a bool, a list). ``ValueError`` naming the option and value.
+    """
+    leaf = _leaves()[name]
+    where = f"{what} {name}"
+    if not leaf.is_seq:
+        return _scalar(leaf, raw, where)
+    items = raw.replace("x", " ").split() if isinstance(raw, str) else raw
+    if not isinstance(items, (list, tuple)) or not items:
+        raise ValueError(f"{where}={raw!r}: expected a list of values, e.g. '64 64'")
+    return tuple(_scalar(leaf, x, where) for x in items)
+
+
+def _axis_values(axis: str, raws: Iterable[Any]) -> tuple[Any, ...]:
+    raws = list(raws)
+    if not raws:
+        raise ValueError(f"grid axis {axis!r} has no values (e.g. --grid {axis}=A,B)")
+    if axis == METHOD:
+        from rt.deep.presets import get_preset, preset_argv
+
+        values = []
+        for raw in raws:
+            name = str(raw).strip()
+            get_preset(name)  # ValueError naming an unknown preset and the known ones
+            try:
+                preset_argv(name)
+            except ValueError as e:
+                raise ValueError(f"grid method={name!r}: the preset is not a valid rt deep "
+                                 f"train config ({e})") from None
+            values.append(name)
+    else:
+        values = [parse_value(axis, raw) for raw in raws]
+    dup = [v for i, v in enumerate(values) if v in values[:i]]
+    if dup:
+        raise ValueError(f"grid axis {axis!r} holds {dup[0]!r} twice")
+    return tuple(values)
+
+
+def parse_grid(specs: Sequence[str]) -> dict[str, tuple[Any, ...]]:
+    """``["gamma=0.95,0.97", "method=td3,rt"]`` -> ``{"gamma": (0.95, 0.97), ...}``.
+
+    ``ValueError`` naming a malformed spec, an unknown axis, an axis given twice, a value that
+    is not a valid value of the option, or an axis without values.
+    """
+    axes: dict[str, tuple[Any, ...]] = {}
+    for spec in specs:
+        if "=" not in spec:
+            raise ValueError(f"grid {spec!r}: expected AXIS=VALUE[,VALUE...], e.g. "
+                             "gamma=0.95,0.99")
+        name, _, values = spec.partition("=")
+        axis = _option_name(name, "grid axis", axis=True)
+        if axis in axes:
+            raise ValueError(f"grid axis {axis!r} is given twice")
+        raws = [v for v in values.split(",") if v.strip()]
+        axes[axis] = parse_seeds(values) if axis == "seed" else _axis_values(axis, raws)
+    return axes
+
+
+def parse_seeds(spec: str | int | Sequence[str | int]) -> tuple[int, ...]:
+    """``"0-4"``, ``"0,1,2"``, ``"0-2,7"``, ``["0", "1"]`` or ``[0, 1]`` -> a tuple of seeds.
+
+    ``ValueError`` naming ``seeds`` for an empty list, a malformed or negative seed, a
+    reversed range or a seed given twice.
+    """
+    items = [spec] if isinstance(spec, (str, int)) else list(spec)
+    out: list[int] = []
+    for item in items:
+        if isinstance(item, bool):
+            raise ValueError(f"seeds={spec!r}: {item!r} is not a seed")
+        if isinstance(item, int):
+            parts: list[str] = [str(item)]
+        else:
+            parts = [p.strip() for p in str(item).split(",") if p.strip()]
+        for part in parts:
+            m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+            if not m:
+                raise ValueError(f"seeds={spec!r}: {part!r} is neither a seed (>= 0) nor a "
+                                 "range A-B")
+            lo = int(m.group(1))
+            hi = int(m.group(2)) if m.group(2) is not None else lo
+            if hi < lo:
+                raise ValueError(f"seeds={spec!r}: range {part!r} is reversed")
+            if hi - lo > 100_000:
+                raise ValueError(f"seeds={spec!r}: range {part!r} is too long")
+            out += range(lo, hi + 1)
+    if not out:
+        raise ValueError(f"seeds={spec!r} is empty: give e.g. 0-4 or 0,1,2")
+    dup = [s for i, s in enumerate(out) if s in out[:i]]
+    if dup:
+        raise ValueError(f"seeds={spec!r} holds seed {dup[0]} twice")
+    return tuple(out)
+
+
+def parse_train_args(tokens: Sequence[str]) -> dict[str, Any]:
+    """The options that ``tokens`` (``rt deep train`` arguments) set explicitly, by flat
+    name, parsed exactly as ``rt deep train`` parses them (no abbreviations).
+
+    ``ValueError`` naming an unknown (or abbreviated) option or a bad value.
+    """
+    parser = _train_parser(given_only=True)
+    tokens = list(tokens)
+    try:
+        ns, unknown = parser.parse_known_args(tokens)
+    except argparse.ArgumentError as e:
+        raise ValueError(f"train_args: rt deep train rejects it: {e}") from None
+    if unknown:
+        raise ValueError(f"train_args: rt deep train has no option {unknown[0]!r} "
+                         f"(see rt deep train --help); arguments {shlex.join(tokens)!r}")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in vars(ns).items()}
+
+
+@functools.lru_cache(maxsize=2)
+def _train_parser(given_only: bool = False) -> argparse.ArgumentParser:
+    """``rt deep train``'s parser (no abbreviations); ``given_only``: an option not given is
+    left out of the namespace."""
+    parser = argparse.ArgumentParser(prog="rt deep train", exit_on_error=False,
+                                     allow_abbrev=False, add_help=False)
+    add_dataclass_args(parser, TrainConfig)
+    if given_only:
+        for action in parser._actions:
+            action.default = argparse.SUPPRESS
+    return parser
+
+
+def _train_config(argv: Sequence[str]) -> TrainConfig:
+    """``argv`` parsed as ``rt deep train`` parses it; ``ValueError`` if it rejects it."""
+    parser = _train_parser()
+    try:
+        ns, unknown = parser.parse_known_args(list(argv))
+    except argparse.ArgumentError as e:
+        raise ValueError(f"train_args: rt deep train rejects it: {e}") from None
+    if unknown:
+        raise ValueError(f"train_args: rt deep train has no option {unknown[0]!r} "
+                         f"(see rt deep train --help); arguments {shlex.join(argv)!r}")
+    return from_namespace(TrainConfig, ns)
+
+
+def option_argv(name: str, value: Any) -> list[str]:
+    """The ``rt deep train`` arguments that set flat option ``name`` to ``value``."""
+    flag = "--" + name.replace("_", "-")
+    if isinstance(value, bool):
+        return [flag if value else "--no-" + flag[2:]]
+    if isinstance(value, (tuple, list)):
+        return [flag, *map(_arg, value)]
+    text = _arg(value)
+    return [f"{flag}={text}"] if text.startswith("-") and isinstance(value, str) else [flag, text]
+
+
+def _arg(v: Any) -> str:
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+# ------------------------------------------------------------------------- study files
+def load_study_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML study file: ``{"description", "out", "seeds", "grid", "train"}`` (raw).
+
+    ``ValueError`` naming the file for a missing file, invalid TOML or an unknown key.
+    """
+    try:
+        import tomllib
+    except ImportError:  # pragma: no cover - Python 3.10
+        try:
+            import tomli as tomllib  # type: ignore[no-redef]
+        except ImportError:
+            raise ValueError(f"study={str(path)!r}: reading TOML needs Python >= 3.11 or "
+                             "`pip install tomli`") from None
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"study={str(path)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"study={str(path)!r} is not valid TOML: {e}") from None
+    unknown = [k for k in data if k not in FILE_KEYS]
+    if unknown:
+        raise ValueError(f"study={str(path)!r}: unknown key {unknown[0]!r} (keys: "
+                         f"{', '.join(FILE_KEYS)})")
+    for key in ("grid", "train"):
+        if not isinstance(data.get(key, {}), dict):
+            raise ValueError(f"study={str(path)!r}: {key} must be a table ([{key}])")
+    for key in ("description", "out"):
+        if not isinstance(data.get(key, ""), str):
+            raise ValueError(f"study={str(path)!r}: {key} must be a string")
+    return data
+
+
+def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequence[str] = (),
+               train_args: str = "") -> tuple[Study, dict[str, Any]]:
+    """The :class:`Study` of a study file and / or the command line (which wins), and the
+    raw file contents (``{}`` without a file).
+
+    ``ValueError`` naming the first bad axis, value, seed or option, or an empty grid.
+    """
+    data = load_study_file(study_file) if study_file else {}
+    where = f"study={study_file!r}: " if study_file else ""
+    axes: dict[str, tuple[Any, ...]] = {}
+    file_seeds: Any = None
+    for name, raws in data.get("grid", {}).items():
+        axis = _option_name(name, f"{where}grid axis", axis=True)
+        if axis in axes:
+            raise ValueError(f"{where}grid axis {axis!r} is given twice")
+        if isinstance(raws, (str, int, float, bool)) and axis != "seed":
+            raws = [raws]
+        try:
+            axes[axis] = parse_seeds(raws) if axis == "seed" else _axis_values(axis, raws)
+        except ValueError as e:
+            raise ValueError(f"{where}{e}") from None
+    if "seeds" in data:
+        file_seeds = data["seeds"]
+    if "seed" in axes:  # the seed axis is another way to write the seeds
+        if file_seeds is not None:
+            raise ValueError(f"{where}seeds and a seed axis of [grid]: give one")
+        file_seeds = list(axes.pop("seed"))
+    for axis, values in parse_grid(grid).items():  # the command line replaces an axis
+        if axis == "seed":
+            if seeds:
+                raise ValueError("--seeds and --grid seed=...: give one")
+            seeds = [",".join(map(str, values))]
+            continue
+        axes.pop(axis, None)
+        axes[axis] = values
+    if not axes:
+        raise ValueError("the grid is empty: give at least one axis, e.g. --grid "
+                         "method=td3,rt or --grid gamma=0.95,0.99, or --study FILE")
+    if seeds:
+        seed_list = parse_seeds(seeds)
+    elif file_seeds is not None:
+        try:
+            seed_list = parse_seeds(file_seeds)
+        except ValueError as e:
+            raise ValueError(f"{where}{e}") from None
+    else:
+        seed_list = (0,)
+    fixed: dict[str, Any] = {}
+    for name, raw in data.get("train", {}).items():
+        flat = _option_name(name, f"{where}[train] option")
+        fixed[flat] = parse_value(flat, raw, what=f"{where}[train]")
+    tokens = shlex.split(train_args)
+    given = parse_train_args(tokens)
+    for flat in given:
+        if flat in SWEEP_SET:
+            raise ValueError(f"train_args contains {option_argv(flat, given[flat])[0]!r}: the "
+                             f"sweep sets {flat} itself (use --seeds, --out)")
+    study = Study(axes=axes, seeds=seed_list, train=fixed, train_args=tuple(tokens),
+                  description=str(data.get("description", "")))
+    _check_overlap(study)
+    return study, data
+
+
+def _check_overlap(study: Study) -> None:
+    """A fixed option that is also an axis is an error: one of the two would silently win.
+
+    (A fixed option or an axis may override an option of a method preset, as options typed
+    after ``rt deep train --preset NAME`` do; :func:`plan` names each such override and
+    refuses two runs that would train the same config.)"""
+    given = parse_train_args(study.train_args)
+    for k in {**study.train, **given}:
+        if k in study.axes:
+            where = "train_args" if k in given else "[train]"
+            raise ValueError(f"{where} sets {k}: the sweep sets {k} itself per run (its grid "
+                             f"axis); remove it from {where}")
+
+
+# ------------------------------------------------------------------------------ names
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        return "x".join(map(_fmt, v))
+    return str(v)
+
+
+def _safe(text: str) -> str:
+    """Only letters, digits and ``._+-`` (others become ``_``); no leading dot or dash."""
+    out = re.sub(r"[^A-Za-z0-9._+-]", "_", text)
+    return re.sub(r"^[.-]+", "_", out)
+
+
+def _hash(values: dict[str, Any]) -> str:
+    text = json.dumps({k: _fmt(v) for k, v in values.items()}, sort_keys=True)
+    return "h" + hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def run_name(method: str, gamma: float, seed: int, values: dict[str, Any]) -> str:
+    """The folder name of a run: ``[<env>-]<method>-g<gamma>[-<axis><value>...]-s<seed>``.
+
+    ``values`` are the run's grid values (``method`` and ``gamma`` among them are not
+    repeated; ``env`` becomes the prefix, without its namespace: ``rt/ContinuousPuddle-v0``
+    -> ``ContinuousPuddle-v0``; a bool axis is ``-<axis>`` or ``-no-<axis>``).
+    Filesystem-safe; :func:`plan` makes the names of a study unique.
+    """
+    parts = [_safe(str(values["env"]).rsplit("/", 1)[-1])] if "env" in values else []
+    parts += [_safe(method), f"g{float(gamma)!r}"]
+    for axis, v in values.items():
+        if axis in (METHOD, "gamma", "env"):
+            continue
+        if isinstance(v, bool):
+            parts.append(axis if v else f"no-{axis}")
+        else:
+            parts.append(_safe(f"{axis}{_fmt(v)}"))
+    stem = "-".join(parts)
+    if len(stem) > MAX_NAME:
+        stem = f"{stem[:MAX_NAME - 10]}-{_hash(values)}"
+    return f"{stem}-s{int(seed)}"
+
+
+def _unique_names(cells: list[tuple[str, dict[str, Any], int]]) -> list[str]:
+    """Names made unique: runs whose names collide (case-insensitively) while their values
+    differ get ``-h<hash of their values>`` before the seed."""
+    groups: dict[str, list[int]] = {}
+    for i, (name, _, _) in enumerate(cells):
+        groups.setdefault(name.lower(), []).append(i)
+    names = [c[0] for c in cells]
+    for idx in groups.values():
+        if len(idx) > 1:
+            for i in idx:
+                name, values, seed = cells[i]
+                stem = name[: -len(f"-s{seed}")]
+                names[i] = f"{stem}-{_hash(values)}-s{seed}"
+    if len({n.lower() for n in names}) != len(names):  # pragma: no cover - a hash collision
+        raise ValueError("two runs of the grid got the same folder name: " + ", ".join(
+            n for n in names if sum(m.lower() == n.lower() for m in names) > 1))
+    return names
+
+
+# ------------------------------------------------------------------------------- plan
+def _status(run_dir: Path, cfg: TrainConfig) -> str:
+    """``done`` / ``resume`` / ``new``; ``ValueError`` if the folder holds a run of another
+    config (it names the folder and the differing options)."""
+    if (run_dir / runs.CONFIG).exists():
+        try:
+            runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+        except ValueError as e:
+            detail = str(e).split("config differs ", 1)[-1]
+            what = "finished" if (run_dir / runs.FINAL).exists() else "started"
+            raise ValueError(f"{run_dir} holds a {what} run with another config {detail}: "
+                             "choose another --out, or remove the folder to run it "
+                             "again") from None
+    if (run_dir / runs.FINAL).exists():
+        return "done"
+    if (run_dir / runs.CHECKPOINT).exists():
+        return "resume"
+    return "new"
+
+
+def start_flags(run_dir: Path) -> list[str]:
+    """What a run's ``rt deep train`` needs besides its config when it starts now:
+    ``--resume`` after a checkpoint, ``--overwrite`` if it stopped before its first
+    checkpoint (its files hold nothing to continue), else nothing."""
+    if (run_dir / runs.CHECKPOINT).exists():
+        return ["--resume"]
+    if runs.existing_run_files(run_dir):
+        return ["--overwrite"]
+    return []
+
+
+def _check_env(env: str) -> None:
+    from rt.deep.train import check_env
+
+    check_env(env)
+
+
+def plan(study: Study, out: str | Path) -> list[Run]:
+    """The study's runs in grid order (axes in order, the last fastest, then the seeds).
+
+    Every run's arguments are parsed as ``rt deep train`` parses them and must give a config
+    that holds the run's grid values (an option of ``train_args`` that reached a grid option
+    some other way would silently merge two cells). ``ValueError`` (nothing written) for a bad
+    option or value, an unknown env, a folder holding a run of another config, or a stored
+    ``study.json`` whose run of the same folder has other grid values or fixed options.
+    """
+    import itertools
+
+    from rt.deep.presets import get_preset, method_of, preset_argv
+
+    out = Path(out)
+    axes = list(study.axes)
+    fixed = study.fixed
+    fixed_argv: list[str] = []
+    for k, v in study.train.items():
+        fixed_argv += option_argv(k, v)
+    cells = []
+    for combo in itertools.product(*(study.axes[a] for a in axes)):
+        values = dict(zip(axes, combo, strict=True))
+        for seed in study.seeds:
+            preset = get_preset(values[METHOD]) if METHOD in values else {}
+            argv = preset_argv(values[METHOD]) if METHOD in values else []
+            want = dict(preset)
+            for axis, v in values.items():
+                if axis != METHOD:
+                    want[axis] = v
+                    argv += option_argv(axis, v)
+            want.update(fixed)
+            want["seed"] = seed
+            argv += ["--seed", str(seed), *fixed_argv, "--no-progress"]
+            overrides = {k: (preset[k], want[k]) for k in preset if want[k] != preset[k]}
+            cells.append((values, seed, want, argv, overrides))
+    if len(cells) > 100_000:
+        raise ValueError(f"the grid has {len(cells)} runs: more than 100000")
+    # names: from the parsed configs (gamma and method also when they are not axes)
+    parsed = []
+    for values, seed, want, argv, overrides in cells:
+        tc = _train_config([*argv, *study.train_args])  # (train_args hold no --run-dir)
+        got = flatten(tc)
+        want = {**want, "progress": False}
+        bad = {k: (got[k], v) for k, v in want.items() if got[k] != v}
+        if bad:
+            detail = ", ".join(f"{k}={a!r} instead of {b!r}" for k, (a, b) in bad.items())
+            raise ValueError(f"train_args overrides the grid ({detail}): remove it from "
+                             "train_args")
+        method = values.get(METHOD) or method_of(got)
+        name = run_name(method, tc.gamma, seed, values)
+        parsed.append((name, values, seed, tc, got, argv, method, overrides))
+    names = _unique_names([(p[0], p[1], p[2]) for p in parsed])
+    stored = _stored_runs(out)
+    checked_envs: set[str] = set()
+    configs: dict[str, str] = {}
+    result = []
+    for name, (_, values, seed, tc, got, argv, method, overrides) in zip(names, parsed,
+                                                                          strict=True):
+        run_dir = out / name
+        argv = [*argv, "--run-dir", str(run_dir), *study.train_args]
+        tc = dataclasses.replace(tc, run=dataclasses.replace(tc.run, run_dir=str(run_dir)))
+        key = json.dumps({k: _fmt(v) for k, v in got.items() if k not in RUN_ONLY},
+                         sort_keys=True)
+        if key in configs:
+            raise ValueError(f"runs {configs[key]} and {name} would train the same config: an "
+                             "option of train_args / [train] (or an axis) overrides what tells "
+                             "their methods apart; remove it")
+        configs[key] = name
+        if tc.env not in checked_envs:
+            _check_env(tc.env)
+            checked_envs.add(tc.env)
+        _check_stored(stored, name, run_dir, method, values, seed, fixed)
+        status = _status(run_dir, tc)
+        if status != "done":
+            argv += start_flags(run_dir)
+        result.append(Run(name, run_dir, tc, status, tuple(argv), method=method, seed=seed,
+                          values=dict(values), overrides=overrides))
+    return result
+
+
+def _jsonable(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _stored_runs(out: Path) -> dict[str, Any]:
+    path = out / STUDY_FILE
+    if not path.exists():
+        return {}
+    data = runs.read_json(path)
+    return {"fixed": data.get("fixed", {}),
+            "runs": {r.get("name"): r for r in data.get("runs", []) if isinstance(r, dict)}}
+
+
+def _check_stored(stored: dict[str, Any], name: str, run_dir: Path, method: str,
+                  values: dict[str, Any], seed: int, fixed: dict[str, Any]) -> None:
+    """A run folder that exists and that the stored ``study.json`` lists must have the same
+    grid values and fixed options now (else the sweep would mix two studies in one folder)."""
+    if not stored or name not in stored["runs"] or not runs.existing_run_files(run_dir):
+        return
+    old = stored["runs"][name]
+    now = {"method": method, "seed": seed, **{f"grid {k}": _jsonable(v)
+                                              for k, v in values.items()}}
+    before = {"method": old.get("method"), "seed": old.get("seed"),
+              **{f"grid {k}": v for k, v in old.get("values", {}).items()}}
+    old_fixed, new_fixed = stored["fixed"], {k: _jsonable(v) for k, v in fixed.items()}
+    default = {k: _jsonable(v) for k, v in flatten(TrainConfig()).items()}
+    for k in sorted(set(old_fixed) | set(new_fixed)):  # an option not set is its default
+        before[f"fixed {k}"] = old_fixed.get(k, default.get(k, "(not set)"))
+        now[f"fixed {k}"] = new_fixed.get(k, default.get(k, "(not set)"))
+    diff = [k for k in now if before.get(k) != now[k]]
+    diff += [k for k in before if k not in now]
+    if diff:
+        detail = ", ".join(f"{k}: stored {before.get(k, '(none)')!r} vs now "
+                           f"{now.get(k, '(none)')!r}" for k in diff)
+        raise ValueError(f"{run_dir} belongs to the study in {run_dir.parent / STUDY_FILE} "
+                         f"with other options ({detail}): run the stored study's command "
+                         "again, choose another --out, or remove the folder")
+
+
+def study_json(study: Study, planned: list[Run], out: str | Path, command: str) -> dict:
+    """The ``study.json`` payload (version 1), the contract with ``rt deep report``::
+
+        {"version": 1, "env": str (or [str, ...] when env is an axis),
+         "description": str, "axes": {axis: [values]}, "seeds": [int],
+         "fixed": {flat option: value},
+         "runs": [{"name", "run_dir" (relative to the study folder), "method", "env",
+                   "gamma", "seed", "values": {axis: value},
+                   "overrides": {option of the method preset replaced: value}}],
+         "command": "rt deep sweep ..."}
+    """
+    out = Path(out)
+    envs = list(dict.fromkeys(r.config.env for r in planned))
+    return {
+        "version": 1,
+        "env": envs[0] if len(envs) == 1 else envs,
+        "description": study.description,
+        "axes": {k: [_jsonable(v) for v in vs] for k, vs in study.axes.items()},
+        "seeds": list(study.seeds),
+        "fixed": {k: _jsonable(v) for k, v in study.fixed.items()},
+        "runs": [{"name": r.name, "run_dir": str(r.run_dir.relative_to(out)),
+                  "method": r.method, "env": r.config.env, "gamma": r.gamma, "seed": r.seed,
+                  "values": {k: _jsonable(v) for k, v in r.values.items()},
+                  "overrides": {k: _jsonable(v[1]) for k, v in r.overrides.items()}}
+                 for r in planned],
+        "command": command,
+    }
+
+
+def write_study(study: Study, planned: list[Run], out: str | Path, command: str) -> Path:
+    """Write ``<out>/study.json`` atomically (see :func:`study_json`)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return runs.write_json(out / STUDY_FILE, study_json(study, planned, out, command))
+
+
+# ---------------------------------------------------------------------------- engines
+def _lock(run_dir: Path) -> runs.RunLock | None:
+    """The sweep's lock ``run_dir/.sweep.lock`` while it trains the run (None if another
+    sweep holds it, or if a trainer -- an orphan of a killed sweep, say -- holds the run's
+    own lock :class:`rt.deep.runs.RunLock`)."""
+    try:
+        runs.RunLock(run_dir).acquire().release()  # is a trainer already in there?
+        return runs.RunLock(run_dir, SWEEP_LOCK).acquire()
+    except runs.RunFolderError:
+        return None
+
+
+def _die_with_parent() -> None:
+    """``preexec_fn`` of a training child: SIGTERM it when its parent dies (Linux
+    ``PR_SET_PDEATHSIG``; a SIGTERM-ed run checkpoints and exits), so that a ``kill -9`` of
+    the sweep (or of a Ray worker) leaves no orphans training on. Elsewhere: nothing."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
+def _start(argv: Sequence[str], log_path: Path) -> subprocess.Popen:
+    """``rt deep train argv`` as a child (dies with this process), output appended to
+    ``log_path``."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "rt.cli", "deep", "train", *argv]
+    with log_path.open("a") as log:
+        log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
+        log.flush()
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                preexec_fn=_die_with_parent)
+
+
+def final_line(run_dir: Path) -> str:
+    """``last ..., best ...`` of a finished run, or why there is none."""
+    try:
+        final = runs.read_json(run_dir / runs.FINAL)
+        return f"last {final['last']['mean']:.1f}, best {final['best']['mean']:.1f}"
+    except (OSError, KeyError, ValueError, TypeError):
+        return f"stopped before the end (no {runs.FINAL}; run the sweep again to continue)"
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
+    try:
+        yield
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _progress(total: int, initial: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="run", dynamic_ncols=True,
+                disable=not sys.stderr.isatty())
+
+
+def _report(name: str, rc: int, wall: float, run_dir: Path, log: Path,
+            failed: list[str]) -> None:
+    if rc == 0:
+        print(f"done   {name} in {wall:.0f} s: {final_line(run_dir)}", flush=True)
+    else:
+        failed.append(name)
+        print(f"FAILED {name} (exit {rc}): see {log}", flush=True)
+
+
+def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool]:
+    """Train the runs that are not done, ``jobs`` child processes at a time.
+
+    Returns (names of the failed runs, interrupted). Ctrl-C / SIGTERM passes SIGTERM on to
+    the running trainings, which checkpoint and exit.
+    """
+    todo = [r for r in planned if r.status != "done"]
+    failed: list[str] = []
+    running: dict[str, tuple[subprocess.Popen, runs.RunLock, float, Run]] = {}
+    queue = list(todo)
+    bar = _progress(len(planned), len(planned) - len(todo))
+    with _sigterm_as_interrupt():
+        try:
+            while queue or running:
+                while queue and len(running) < jobs:
+                    r = queue.pop(0)
+                    lock = _lock(r.run_dir)
+                    if lock is None:
+                        print(f"skip   {r.name}: another process is training it (its lock is "
+                              "held); run the sweep again when it has stopped")
+                        bar.update(1)
+                        continue
+                    argv = [*r.base_argv, *start_flags(r.run_dir)]
+                    proc = _start(argv, out / "logs" / f"{r.name}.log")
+                    running[r.name] = (proc, lock, time.perf_counter(), r)
+                    print(f"start  {r.name} ({r.status})", flush=True)
+                time.sleep(0.2)
+                for name, (proc, lock, t0, r) in list(running.items()):
+                    if proc.poll() is None:
+                        continue
+                    lock.release()
+                    del running[name]
+                    bar.update(1)
+                    _report(name, proc.returncode, time.perf_counter() - t0, r.run_dir,
+                            out / "logs" / f"{name}.log", failed)
+        except KeyboardInterrupt:
+            for proc, *_ in running.values():
+                proc.send_signal(signal.SIGTERM)  # each run checkpoints, then exits
+            for proc, lock, *_ in running.values():
+                proc.wait()
+                lock.release()
+            return failed, True
+        finally:
+            bar.close()
+    return failed, False
+
+
+# ------------------------------------------------------------------------------- ray
+def check_ray_address(address: str, timeout: float = 3.0) -> None:
+    """``ValueError`` naming ``address`` if nothing answers there within ``timeout`` s
+    (``HOST:PORT``, or ``ray://HOST:PORT`` for Ray Client; ``auto`` is left to Ray)."""
+    import socket
+
+    if address in ("", "auto"):
+        return
+    text = address
+    default_port = 6379
+    if text.startswith("ray://"):
+        text, default_port = text[len("ray://"):], 10001
+    host, sep, port_text = text.rpartition(":")
+    if not sep:
+        host, port_text = text, str(default_port)
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"ray_address={address!r}: expected HOST:PORT, e.g. "
+                         "10.0.0.1:6379") from None
+    try:
+        with socket.create_connection((host.strip("[]"), port), timeout=timeout):
+            pass
+    except OSError as e:
+        raise ValueError(f"ray_address={address!r} does not answer ({e.strerror or e}): start "
+                         "the head with `ray start --head --port=6379` (see docs/cluster.md), "
+                         "or leave --ray-address out for a local Ray instance") from None
+
+
+def _ray_task(base_argv: list[str], run_dir: str, log: str, lock_wait: float = 120.0
+              ) -> tuple[str, int]:
+    """One run on a Ray worker: ``rt deep train`` as a child (``--resume`` after a
+    checkpoint, so a retried task continues a preempted run). Returns (status, exit code):
+    ``done`` (finished before), ``busy`` (another trainer held the run's lock for
+    ``lock_wait`` s) or ``ran``."""
+    path = Path(run_dir)
+    if (path / runs.FINAL).exists():
+        return "done", 0
+    deadline = time.monotonic() + lock_wait
+    while True:  # a preempted attempt's child may still be writing its checkpoint
+        try:
+            runs.RunLock(path).acquire().release()
+            break
+        except runs.RunFolderError:
+            if time.monotonic() > deadline:
+                return "busy", 0
+            time.sleep(0.5)
+    if (path / runs.FINAL).exists():
+        return "done", 0
+    proc = _start([*base_argv, *start_flags(path)], Path(log))
+    try:
+        while proc.poll() is None:  # (not proc.wait(): ray.cancel's KeyboardInterrupt is
+            time.sleep(0.2)          # raised only while Python bytecode runs)
+        return "ran", proc.returncode
+    except KeyboardInterrupt:  # ray.cancel: the training checkpoints, then stops
+        proc.send_signal(signal.SIGTERM)
+        while proc.poll() is None:
+            with contextlib.suppress(KeyboardInterrupt):
+                time.sleep(0.2)
+        raise
+
+
+def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: int = 3,
+            num_cpus: int | None = None, num_gpus: float = 0.0) -> tuple[list[str], bool]:
+    """Train the runs that are not done as Ray tasks (``num_cpus=1`` and ``num_gpus`` each,
+    retried ``max_retries`` times if their worker dies), on the cluster at ``address`` or on
+    a local instance (``num_cpus`` CPUs; an instance this process already started is used as
+    is).
+
+    The run folders must be on storage every worker reads and writes (``out`` should be
+    absolute). Returns (names of the failed runs, interrupted).
+    """
+    import ray
+
+    todo = [r for r in planned if r.status != "done"]
+    started = False
+    if not ray.is_initialized():
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError) as e:
+            raise ValueError(f"ray_address={address!r}: ray.init failed ({e})") from None
+        started = True
+    task = ray.remote(num_cpus=1, num_gpus=num_gpus, max_retries=max_retries)(_ray_task)
+    failed: list[str] = []
+    bar = _progress(len(planned), len(planned) - len(todo))
+    pending: dict[Any, tuple[Run, runs.RunLock, float]] = {}
+    try:
+        with _sigterm_as_interrupt():
+            try:
+                for r in todo:
+                    lock = _lock(r.run_dir)
+                    if lock is None:
+                        print(f"skip   {r.name}: another process is training it (its lock is "
+                              "held); run the sweep again when it has stopped")
+                        bar.update(1)
+                        continue
+                    ref = task.remote(list(r.base_argv), str(r.run_dir),
+                                      str(out / "logs" / f"{r.name}.log"))
+                    pending[ref] = (r, lock, time.perf_counter())
+                    print(f"submit {r.name} ({r.status})", flush=True)
+                while pending:
+                    ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                    for ref in ready:
+                        r, lock, t0 = pending.pop(ref)
+                        lock.release()
+                        bar.update(1)
+                        try:
+                            status, rc = ray.get(ref)
+                        except Exception as e:  # noqa: BLE001 - a task that failed for good
+                            print(f"FAILED {r.name}: {type(e).__name__}: "
+                                  f"{str(e).strip().splitlines()[-1][:300]}", flush=True)
+                            failed.append(r.name)
+                            continue
+                        if status == "busy":
+                            print(f"skip   {r.name}: another process is training it (its lock "
+                                  "is held); run the sweep again when it has stopped")
+                            continue
+                        _report(r.name, rc, time.perf_counter() - t0, r.run_dir,
+                                out / "logs" / f"{r.name}.log", failed)
+            except KeyboardInterrupt:
+                for ref in pending:
+                    ray.cancel(ref)  # the task SIGTERMs its training: it checkpoints
+                with contextlib.suppress(Exception):
+                    ray.wait(list(pending), num_returns=len(pending), timeout=120)
+                for _r, lock, _t0 in pending.values():
+                    lock.release()
+                return failed, True
+    finally:
+        bar.close()
+        if started:
+            ray.shutdown()
+    return failed, False

@@ -1,0 +1,401 @@
+"""``rt deep report``: known statistics of synthetic run folders, checked against rliable.
+
+No training: every run folder is written here (config.json, evals.csv, final.json) with known
+numbers. Bootstraps use 2,000 resamples and a fixed seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+from rliable import metrics
+
+from rt.cli import main
+from rt.deep import report, runs
+from rt.deep.train import TrainConfig
+
+REPS = 2_000
+BEST_TD3 = [1.0, 2.0, 3.0, 4.0, 100.0]  # mean 22, IQM 3 (mean of the middle 3), max 100
+BEST_RT = [200.0, 210.0, 220.0, 230.0, 240.0]  # beats every td3 seed
+
+
+def make_run(path: Path, *, gamma: float, seed: int, tweak: bool = False, env: str = "Hopper-v5",
+             best: float | None = None, last: float | None = None, length: float | None = None,
+             distance: float | None = None, steps=(1000, 2000, 3000), returns=None) -> Path:
+    """A run folder: config.json of TrainConfig(env, gamma, seed, tweak), evals.csv, and
+    final.json when ``best`` is given (finished)."""
+    path.mkdir(parents=True)
+    cfg = TrainConfig.flat(env=env, gamma=gamma, seed=seed, tweak=tweak)
+    (path / runs.CONFIG).write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
+    rets = list(returns) if returns is not None else [0.0] * len(steps)
+    runs.write_evals(path, [{"step": float(s), "return_mean": float(r), "return_std": 0.0}
+                            for s, r in zip(steps, rets, strict=True)])
+    if best is not None:
+        b = {"mean": best, "std": 1.0, "episodes": 100, "step": 3000}
+        lst = {"mean": best / 2 if last is None else last, "std": 1.0, "episodes": 100}
+        if length is not None:
+            b["length"] = lst["length"] = length
+        if distance is not None:
+            b["distance"] = lst["distance"] = distance
+        (path / runs.FINAL).write_text(json.dumps({"best": b, "last": lst}))
+    return path
+
+
+@pytest.fixture
+def sweep(tmp_path) -> Path:
+    """A folder of run folders (the ``runs/sweep`` layout, no study.json): td3 and rt at
+    gamma 0.9 and 0.99, 5 seeds each, plus one unfinished rt run at 0.99."""
+    root = tmp_path / "sweep"
+    for g, shift in ((0.9, 0.0), (0.99, 1000.0)):
+        for s, b in enumerate(BEST_TD3):
+            make_run(root / f"g{g}-no-tweak-s{s}", gamma=g, seed=s, best=b + shift,
+                     length=100.0 + s, distance=2.0 * s, returns=[0, b, b + shift])
+        for s, b in enumerate(BEST_RT):
+            make_run(root / f"g{g}-tweak-s{s}", gamma=g, seed=s, tweak=True, best=b + shift,
+                     returns=[0, b, b + shift])
+    make_run(root / "g0.99-tweak-s9", gamma=0.99, seed=9, tweak=True, returns=[0, 5e6, 5e6])
+    return root
+
+
+def _cell(cells, method, gamma):
+    (c,) = [c for c in cells if c.method == method and c.gamma == gamma]
+    return c
+
+
+# ------------------------------------------------------------------ statistics
+def test_cells_have_the_papers_columns_and_iqm_of_known_scores(sweep):
+    records = report.collect([sweep])
+    assert len(records) == 21
+    assert {r.method for r in records} == {"td3", "rt"}  # from config.json via method_of
+    cells = report.cell_table(records, REPS, seed=0)
+    c = _cell(cells, "td3", 0.9)
+    assert (c.n, c.n_unfinished, c.seeds) == (5, 0, (0, 1, 2, 3, 4))
+    assert c.mean == pytest.approx(22.0)
+    assert c.std == pytest.approx(math.sqrt(7610 / 4))  # ddof=1: sum of squares / (n - 1)
+    assert c.std == pytest.approx(np.std(BEST_TD3, ddof=1))
+    assert (c.max, c.min) == (100.0, 1.0)
+    assert c.iqm == pytest.approx(3.0)  # middle three of five: (2 + 3 + 4) / 3
+    assert c.iqm == pytest.approx(metrics.aggregate_iqm(np.array(BEST_TD3)[:, None]))
+    assert c.iqm == pytest.approx(scipy.stats.trim_mean(BEST_TD3, 0.25))
+    assert c.iqm_lo <= c.iqm <= c.iqm_hi and c.mean_lo <= c.mean <= c.mean_hi
+    assert c.iqm_lo >= 1.0 and c.iqm_hi <= 100.0 and c.iqm_hi > c.iqm_lo
+    assert c.last_mean == pytest.approx(11.0)  # make_run: last = best / 2
+    assert c.length == pytest.approx(102.0) and c.distance == pytest.approx(4.0)
+    assert math.isnan(_cell(cells, "rt", 0.9).length)  # rt runs have no length in final.json
+    assert c.t_eff == pytest.approx(10.0)
+
+
+def test_unfinished_runs_are_excluded_from_the_final_scores(sweep):
+    cells = report.cell_table(report.collect([sweep]), REPS, seed=0)
+    c = _cell(cells, "rt", 0.99)
+    assert (c.n, c.n_unfinished) == (5, 1)
+    assert c.mean == pytest.approx(1220.0) and c.max == 1240.0  # not the unfinished 5e6
+    assert 9 not in c.seeds
+    # a run trained with final_episodes=0 (best.mean NaN) has no final score either
+    nan_run = make_run(sweep / "g0.99-tweak-s8", gamma=0.99, seed=8, tweak=True, best=1.0)
+    (nan_run / runs.FINAL).write_text('{"best": {"mean": NaN}, "last": {"mean": NaN}}')
+    records = report.collect([sweep])
+    assert next(r for r in records if r.seed == 8).status == "no final score"
+    c = _cell(report.cell_table(records, REPS, seed=0), "rt", 0.99)
+    assert (c.n, c.n_unfinished, c.mean) == (5, 2, pytest.approx(1220.0))
+
+
+def test_iqm_ci_agrees_with_rliable_stratified_bootstrap():
+    """Same scores, same reps: our percentile CI and rliable.library.get_interval_estimates'
+    agree to Monte Carlo error (rliable draws from numpy's global RNG: seeded here)."""
+    rly = _rliable_library()
+    x = np.random.default_rng(1).normal(10.0, 2.0, size=12)
+    point, lo, hi = report.iqm_ci(x, reps=REPS, seed=0)
+    pe, ie = _rliable_intervals(
+        rly, {"m": x[:, None]}, lambda s: np.array([metrics.aggregate_iqm(s)]))
+    assert point == pytest.approx(float(pe["m"][0]))
+    width = hi - lo
+    assert width > 0.5
+    assert lo == pytest.approx(float(ie["m"][0, 0]), abs=0.1 * width)
+    assert hi == pytest.approx(float(ie["m"][1, 0]), abs=0.1 * width)
+    # reproducible: the same seed gives the same interval, another seed a different one
+    assert report.iqm_ci(x, reps=REPS, seed=0) == (point, lo, hi)
+    assert report.iqm_ci(x, reps=REPS, seed=1) != (point, lo, hi)
+
+
+def test_probability_of_improvement_against_rliable():
+    rly = _rliable_library()
+    rt, td3 = np.array(BEST_RT), np.array(BEST_TD3)
+    assert report.probability_of_improvement(rt, td3, REPS, 0) == (1.0, 1.0, 1.0)
+    assert report.probability_of_improvement(td3, rt, REPS, 0) == (0.0, 0.0, 0.0)
+    assert report.probability_of_improvement(td3, td3, REPS, 0)[0] == 0.5
+    x = np.array([1.0, 3.0, 5.0, 7.0, 9.0, 11.0])
+    y = np.array([2.0, 4.0, 4.0, 6.0, 8.0])
+    p, lo, hi = report.probability_of_improvement(x, y, REPS, 0)
+    # P(X > Y) + P(X = Y) / 2 by counting the 30 pairs: 0 + 1 + 3 + 4 + 5 + 5 wins, no ties
+    assert p == pytest.approx(18 / 30)
+    assert p == pytest.approx(metrics.probability_of_improvement(x[:, None], y[:, None]))
+    assert lo <= p <= hi
+    poi = lambda a, b: np.array([metrics.probability_of_improvement(a, b)])  # noqa: E731
+    _, ie = _rliable_intervals(rly, {"xy": [x[:, None], y[:, None]]}, poi, reps=1000)
+    assert lo == pytest.approx(float(ie["xy"][0, 0]), abs=0.08)
+    assert hi == pytest.approx(float(ie["xy"][1, 0]), abs=0.08)
+    # ties count one half, in every bootstrap resample too (a third of these pairs tie)
+    t = np.array([1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
+    p, lo, hi = report.probability_of_improvement(t, t, REPS, 0)
+    _, ie = _rliable_intervals(rly, {"tt": [t[:, None], t[:, None]]}, poi, reps=1000)
+    assert p == 0.5 and lo < 0.5 < hi
+    assert (lo, hi) == pytest.approx((float(ie["tt"][0, 0]), float(ie["tt"][1, 0])), abs=0.06)
+
+
+def test_poi_table_is_against_td3_per_gamma(sweep):
+    cells = report.cell_table(report.collect([sweep]), REPS, seed=0)
+    pois = report.poi_table(cells, "", REPS, 0)
+    assert [(p.gamma, p.x, p.y, p.n_x, p.n_y, p.p) for p in pois] == [
+        (0.9, "rt", "td3", 5, 5, 1.0), (0.99, "rt", "td3", 5, 5, 1.0)]
+    assert all(p.lo == p.hi == 1.0 for p in pois)
+    every = report.poi_table(cells, "all", REPS, 0)  # alphabetical: X = td3, Y = rt
+    assert [(p.x, p.y, p.p) for p in every] == [("td3", "rt", 0.0)] * 2
+
+
+def test_one_seed_gives_no_interval():
+    assert report.iqm_ci([5.0], REPS, 0)[0] == 5.0
+    assert all(math.isnan(v) for v in report.iqm_ci([5.0], REPS, 0)[1:])
+    assert all(math.isnan(v) for v in report.iqm_ci([], REPS, 0))
+
+
+def test_learning_curve_averages_the_seeds_that_reached_each_step(tmp_path):
+    a = make_run(tmp_path / "a", gamma=0.9, seed=0, steps=(0, 100, 200, 300),
+                 returns=(0, 10, 20, 30))
+    b = make_run(tmp_path / "b", gamma=0.9, seed=1, steps=(50, 150, 250), returns=(5, 5, 5))
+    c = make_run(tmp_path / "c", gamma=0.9, seed=2, steps=(50, 150, 250), returns=(7, 7, 7))
+    d = make_run(tmp_path / "d", gamma=0.9, seed=3, steps=(0, 300), returns=(1, 1))
+    e = make_run(tmp_path / "e", gamma=0.9, seed=4, steps=(0, 400), returns=(0, 40))
+    steps, mean, lo, hi, n = report.curve(report.collect([a, b, c, d, e]), REPS, 0)
+    # the union of the steps that 3 of the 5 seeds reach (400: e alone, left out)
+    np.testing.assert_array_equal(steps, [0, 50, 100, 150, 200, 250, 300])
+    np.testing.assert_array_equal(n, [3, 5, 5, 5, 5, 5, 3])
+    inner = slice(1, 6)  # a and e: 0.1 per step (e interpolated), b = 5, c = 7, d = 1
+    np.testing.assert_allclose(mean[inner], (0.2 * steps[inner] + 13) / 5)
+    np.testing.assert_allclose(mean[[0, -1]], [1 / 3, 61 / 3])  # b, c not extrapolated
+    assert np.all(lo <= mean) and np.all(mean <= hi) and np.all(hi - lo > 0)
+    single = report.curve(report.collect([a]), REPS, 0)
+    np.testing.assert_allclose(single[1], [0, 10, 20, 30])
+    assert np.isnan(single[2]).all() and np.isnan(single[3]).all()  # one seed: no CI
+
+
+# ------------------------------------------------------------------ inputs
+def test_study_json_gives_method_and_lists_runs_not_started(tmp_path):
+    study = tmp_path / "study"
+    make_run(study / "runs" / "a", gamma=0.95, seed=0, tweak=True, best=7.0)
+    make_run(study / "runs" / "b", gamma=0.95, seed=1, tweak=True)  # unfinished
+    (study / report.STUDY).write_text(json.dumps({
+        "version": 1, "env": "Hopper-v5", "axes": {"method": ["mine"]}, "seeds": [0, 1, 2],
+        "fixed": {}, "command": "rt deep sweep ...",
+        "runs": [{"name": n, "run_dir": f"runs/{n}", "method": "mine", "gamma": 0.95,
+                  "seed": s, "values": {"method": "mine"}}
+                 for n, s in (("a", 0), ("b", 1), ("c", 2))]}))
+    records = report.collect([study])
+    assert [(r.path.name, r.method, r.status) for r in records] == [
+        ("a", "mine", "finished"), ("b", "mine", "unfinished"), ("c", "mine", "not started")]
+    (c,) = report.cell_table(records, REPS, 0)
+    assert (c.method, c.n, c.n_unfinished, c.mean) == ("mine", 1, 2, 7.0)
+    # another axis of the study (here tweak_lr) becomes part of the method: never pooled
+    study2 = tmp_path / "study2"
+    for s, lr in ((0, 1e-4), (0, 1e-5)):
+        make_run(study2 / f"lr{lr}", gamma=0.95, seed=s, tweak=True, best=lr * 1e5)
+    (study2 / report.STUDY).write_text(json.dumps({
+        "version": 1, "env": "Hopper-v5", "axes": {"tweak_lr": [1e-4, 1e-5]}, "seeds": [0],
+        "fixed": {}, "command": "rt deep sweep ...",
+        "runs": [{"name": f"lr{lr}", "run_dir": f"lr{lr}", "method": "rt", "env": "Hopper-v5",
+                  "gamma": 0.95, "seed": 0, "values": {"tweak_lr": lr, "method": "rt"}}
+                 for lr in (1e-4, 1e-5)]}))
+    cells = report.cell_table(report.collect([study2]), REPS, 0)
+    assert [(c.method, c.mean) for c in cells] == [("rt tweak_lr=0.0001", 10.0),
+                                                   ("rt tweak_lr=1e-05", 1.0)]
+    from rt.deep.study import STUDY_FILE
+
+    assert report.STUDY == STUDY_FILE
+    # a study entry that contradicts the run's config.json is refused, naming the run
+    text = (study / report.STUDY).read_text().replace('"gamma": 0.95, "seed": 0',
+                                                      '"gamma": 0.9, "seed": 0')
+    (study / report.STUDY).write_text(text)
+    with pytest.raises(ValueError, match=r"runs/a: study.json says gamma=0.9"):
+        report.collect([study])
+
+
+def test_bad_inputs_are_refused_naming_them(tmp_path, sweep):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match=r"empty is neither a run folder .* nor a study"):
+        report.collect([empty])
+    with pytest.raises(ValueError, match=r"nowhere: no such folder"):
+        report.collect([tmp_path / "nowhere"])
+    bad = make_run(tmp_path / "bad", gamma=0.9, seed=0, best=1.0)
+    (bad / runs.CONFIG).write_text("{not json")
+    with pytest.raises(ValueError, match=r"bad/config.json is damaged"):
+        report.collect([bad])
+    (bad / runs.CONFIG).write_text(json.dumps({"config": {"gamma": 0.9, "no_such": 1}}))
+    with pytest.raises(ValueError, match=r"bad/config.json cannot be read"):
+        report.collect([bad])
+    unf = make_run(tmp_path / "unf" / "r", gamma=0.9, seed=0)
+    with pytest.raises(ValueError, match=r"no finished runs .*unf"):
+        main(["deep", "report", str(tmp_path / "unf"), "--out", str(tmp_path / "o")])
+    twice = make_run(tmp_path / "twice", gamma=0.9, seed=0, best=1.0)
+    with pytest.raises(ValueError, match=r"twice and .* are both Hopper-v5 td3 gamma=0.9 seed=0"):
+        report.cell_table(report.collect([twice, sweep / "g0.9-no-tweak-s0"]), REPS, 0)
+    assert unf.exists()
+    for argv, msg in ((["--bootstrap", "10"], "bootstrap=10, expected an integer >= 100"),
+                      (["--baseline", "sac"], "baseline='sac' has no finished runs"),
+                      (["--out", ""], "out is empty")):
+        with pytest.raises(ValueError, match=msg):
+            main(["deep", "report", str(sweep), "--out", str(tmp_path / "o"), *argv])
+
+
+# ------------------------------------------------------------------ command and files
+def _md_table(md: str, first_header: str) -> list[list[str]]:
+    lines = md.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def test_command_writes_consistent_files(sweep, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["deep", "report", str(sweep), "--out", str(out), "--bootstrap", str(REPS),
+                 "--curve-bootstrap", "200", "--seed", "3"]) == 0
+    stdout = capsys.readouterr().out
+    names = ["report.md", "report.csv", "poi.csv", "report.tex", "return_vs_gamma.png",
+             "learning_curves.png"]
+    for name in names:
+        assert (out / name).stat().st_size > 0
+        assert f"wrote {out / name}" in stdout
+    command = f"rt deep report {sweep} --out {out} --format png --bootstrap {REPS}"
+    md = (out / "report.md").read_text()
+    for name in ("report.md", "report.csv", "poi.csv", "report.tex"):
+        assert command in (out / name).read_text().splitlines()[0], name
+    assert md.count(command) == 3  # first line and both figure captions
+    assert "| td3 | 0.9 |" in stdout and "P(X > Y)" in stdout  # the tables on stdout
+    assert "excluded" in stdout and "g0.99-tweak-s9" in stdout
+
+    # the Markdown table's numbers are the CSV's, rounded
+    with (out / "report.csv").open() as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    md_rows = _md_table(md, "env")
+    assert len(md_rows) == len(rows) == 4
+    for m, c in zip(md_rows, rows, strict=True):
+        assert (m[1], float(m[2])) == (c["method"], float(c["gamma"]))
+        assert (int(m[4]), int(m[5])) == (int(c["n"]), int(c["n_unfinished"]))
+        mean, std = (float(v) for v in m[6].split("±"))
+        assert mean == pytest.approx(float(c["best_mean"]), abs=0.051)
+        assert std == pytest.approx(float(c["best_std"]), abs=0.051)
+        assert float(m[7]) == pytest.approx(float(c["best_max"]), abs=0.051)
+        iqm, lo, hi = (float(v) for v in re.findall(r"-?\d+\.\d+", m[8]))
+        for v, k in ((iqm, "iqm"), (lo, "iqm_ci_low"), (hi, "iqm_ci_high")):
+            assert v == pytest.approx(float(c[k]), abs=0.051)
+    td3 = next(c for c in rows if c["method"] == "td3" and c["gamma"] == "0.9")
+    assert float(td3["best_mean"]) == 22.0 and float(td3["iqm"]) == pytest.approx(3.0)
+    assert [r for r in md_rows if r[1] == "rt"][0][10] == ""  # no length: blank
+    assert "## Unfinished runs" in md and "g0.99-tweak-s9" in md
+    assert b"rt deep report" in (out / "return_vs_gamma.png").read_bytes()  # PNG text chunk
+
+    # LaTeX: one row per cell in the first tabular, one per pair in the second
+    tex = (out / "report.tex").read_text()
+    tabulars = re.findall(r"\\midrule\n(.*?)\\bottomrule", tex, flags=re.S)
+    assert [t.count("\\\\") for t in tabulars] == [4, 2]
+    assert "$22.0 \\pm 43.6$" in tex
+    with (out / "poi.csv").open() as f:
+        poi = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    assert [(p["x"], p["y"], float(p["p_x_beats_y"])) for p in poi] == [("rt", "td3", 1.0)] * 2
+
+
+def test_pdf_and_svg_figures(sweep, tmp_path, capsys):
+    for fmt, magic in (("pdf", b"%PDF"), ("svg", b"<?xml")):
+        out = tmp_path / fmt
+        assert main(["deep", "report", "--runs", str(sweep), "--out", str(out), "--format", fmt,
+                     "--bootstrap", "200", "--curve-bootstrap", "100"]) == 0
+        assert (out / f"return_vs_gamma.{fmt}").read_bytes().startswith(magic)
+        assert (out / f"learning_curves.{fmt}").stat().st_size > 0
+
+
+def test_return_vs_gamma_plots_the_table(sweep):
+    cells = report.cell_table(report.collect([sweep]), REPS, 0)
+    fig = report.plot_return_vs_gamma(cells)
+    (ax,) = [a for a in fig.axes if a.get_title() == "Hopper-v5"]
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    for m in ("td3", "rt"):
+        cs = sorted((c for c in cells if c.method == m), key=lambda c: c.gamma)
+        np.testing.assert_allclose(lines[f"{m} mean"].get_xdata(), [1 - c.gamma for c in cs])
+        np.testing.assert_allclose(lines[f"{m} mean"].get_ydata(), [c.mean for c in cs])
+        np.testing.assert_allclose(lines[f"{m} max"].get_ydata(), [c.max for c in cs])
+        assert lines[f"{m} max"].get_linestyle() == "--"
+    np.testing.assert_allclose(lines["td3 mean"].get_ydata(), [22.0, 1022.0])
+    assert ax.get_xscale() == "log"
+    # the top axis's T_eff = 10 and 100 sit exactly above gamma = 0.9 and 0.99
+    fig.canvas.draw()
+    (top,) = [c for c in ax.child_axes]
+    assert "T_{\\mathrm{eff}}" in top.get_xlabel()
+    np.testing.assert_allclose(top.get_xticks(), [10.0, 100.0])
+    for g in (0.9, 0.99):
+        px = ax.transData.transform((1 - g, 0))[0]
+        assert top.transData.transform((1 / (1 - g), 0))[0] == pytest.approx(px)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_learning_curves_plot_seed_means(sweep):
+    records = report.collect([sweep])
+    fig = report.plot_learning_curves(records, 200, 0)
+    ax = next(a for a in fig.axes if "0.99" in a.get_title())
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert set(lines) == {"td3 (n=5)", "rt (n=6)"}  # the unfinished rt run enters
+    np.testing.assert_allclose(lines["td3 (n=5)"].get_xdata(), [1000, 2000, 3000])
+    np.testing.assert_allclose(lines["td3 (n=5)"].get_ydata(),
+                               [0, 22, 1022])  # means of [0, b, b + 1000] over seeds
+    np.testing.assert_allclose(lines["rt (n=6)"].get_ydata()[1], (sum(BEST_RT) + 5e6) / 6)
+    np.testing.assert_allclose(lines["rt (n=6)"].get_ydata()[2],
+                               (sum(BEST_RT) + 5e6 + 5000) / 6)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _rliable_library():
+    """``rliable.library`` (importable with the report extra's ``pandas<3``: rliable 1.2 needs
+    arch < 8, which does not import with pandas 3)."""
+    from rliable import library
+
+    return library
+
+
+def test_gamma_one_is_drawn_right_of_the_largest_gamma_below_one():
+    np.testing.assert_allclose(report.gamma_position([0.9, 0.99, 1.0]), [0.1, 0.01, 0.0025])
+    cells = [report.Cell("E", "td3", g, 2, 0, (0, 1), np.array([1.0, 3.0]), 2.0, 1.4, 3.0,
+                         1.0, 1.0, 3.0, 2.0, 1.0, 3.0, *[math.nan] * 6) for g in (0.9, 1.0)]
+    fig = report.plot_return_vs_gamma(cells)
+    ax = fig.axes[0]
+    np.testing.assert_allclose(ax.get_lines()[0].get_xdata(), [0.1, 0.025])
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0.9", "1"]
+    assert [t.get_text() for t in ax.child_axes[0].get_xticklabels()] == ["10", r"$\infty$"]
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _rliable_intervals(rly, scores: dict, func, reps: int = REPS):
+    """``rly.get_interval_estimates(scores, func, reps=reps)`` with numpy's global RNG seeded
+    (rliable 1.2 draws its resamples from it, whatever ``random_state`` says) and restored."""
+    state = np.random.get_state()  # noqa: NPY002 - rliable uses the legacy global RNG
+    np.random.seed(0)  # noqa: NPY002
+    try:
+        return rly.get_interval_estimates(scores, func, reps=reps)
+    finally:
+        np.random.set_state(state)  # noqa: NPY002

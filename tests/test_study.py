@@ -1,0 +1,351 @@
+"""Studies without training: grid and seed parsing, TOML study files, run names, the plan,
+``study.json``, ``--dry-run`` and the errors of bad input (before anything is written)."""
+
+import json
+import re
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from rt.cli import main as cli_main
+from rt.deep import runs, study
+from rt.deep.commands import sweep
+from rt.deep.envs import PUDDLE_ID
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+BASE = f"--env {PUDDLE_ID} --total-steps 600"
+
+
+def config(out, **kw):
+    base = dict(grid=("gamma=0.9", "method=td3,rt"), seeds=("3",), out=str(out),
+                train_args=BASE)
+    return sweep.Config(**{**base, **kw})
+
+
+# ----------------------------------------------------------------------------- parsing
+def test_grid_values_are_typed_as_rt_deep_train_types_them():
+    axes = study.parse_grid(["gamma=0.95,0.97", "tweak=true,false", "hidden=64 64,32x32",
+                             "batch-size=64,128", f"env={PUDDLE_ID}", "method=td3,rt",
+                             "tweak_lr=1e-5,3e-4"])
+    assert axes == {"gamma": (0.95, 0.97), "tweak": (True, False),
+                    "hidden": ((64, 64), (32, 32)), "batch_size": (64, 128),
+                    "env": (PUDDLE_ID,), "method": ("td3", "rt"), "tweak_lr": (1e-5, 3e-4)}
+    assert list(axes) == ["gamma", "tweak", "hidden", "batch_size", "env", "method",
+                          "tweak_lr"]
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("gama=0.9", "grid axis 'gama' is not an option.*did you mean gamma"),
+    ("gamma=", "grid axis 'gamma' has no values"),
+    ("gamma", "expected AXIS=VALUE"),
+    ("tweak=maybe", "grid tweak='maybe': expected true or false"),
+    ("batch_size=many", "grid batch_size='many': expected an integer"),
+    ("gamma=high", "grid gamma='high': expected a number"),
+    ("mode=sometimes", "grid mode='sometimes': expected one of finite, infinite"),
+    ("gamma=0.9,0.9", "holds 0.9 twice"),
+    ("method=td3,nope", "preset='nope' is not a method preset"),
+    ("run_dir=x", "the sweep sets it for every run"),
+    ("progress=true", "the sweep sets it for every run"),
+])
+def test_bad_grid_is_named(spec, match):
+    with pytest.raises(ValueError, match=match):
+        study.parse_grid([spec])
+
+
+def test_an_axis_given_twice_is_an_error():
+    with pytest.raises(ValueError, match="'gamma' is given twice"):
+        study.parse_grid(["gamma=0.9", "gamma=0.99"])
+
+
+@pytest.mark.parametrize("spec, seeds", [
+    ("0-4", (0, 1, 2, 3, 4)), ("0,1,2", (0, 1, 2)), ("0-2,7", (0, 1, 2, 7)),
+    (["0", "5"], (0, 5)), ([3, 1], (3, 1)), (["0-1", "4"], (0, 1, 4)), (7, (7,)),
+])
+def test_seeds_take_ranges_and_lists(spec, seeds):
+    assert study.parse_seeds(spec) == seeds
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("", "empty"), ("a", "neither a seed"), ("-1", "neither a seed"), ("3-1", "reversed"),
+    ("1,1", "seed 1 twice"), ("0-2,2", "seed 2 twice"), ([True], "not a seed"),
+])
+def test_bad_seeds_are_named(spec, match):
+    with pytest.raises(ValueError, match=f"seeds=.*{match}"):
+        study.parse_seeds(spec)
+
+
+def test_repeated_grid_options_are_merged():
+    argv = ["deep", "sweep", "--grid", "gamma=0.9", "--seeds", "0-1", "--grid", "tweak=true",
+            "--grid=mode=finite", "--train-args", "--grid"]
+    assert sweep.expand_argv(argv) == ["deep", "sweep", "--grid", "gamma=0.9", "tweak=true",
+                                       "mode=finite", "--seeds", "0-1", "--train-args",
+                                       "--grid"]
+
+
+# -------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("kw, match", [
+    (dict(grid=()), "the grid is empty"),
+    (dict(grid=("gamma=1.5",)), "gamma=1.5, expected"),
+    (dict(grid=("env=Nope-v0",), train_args=""), "env=.Nope-v0. is not a registered"),
+    (dict(train_args="--gamma 0.5"), "train_args sets gamma: the sweep sets gamma itself"),
+    (dict(train_args="--seed 2"), "the sweep sets seed itself"),
+    (dict(train_args="--run-dir=x"), "the sweep sets run_dir itself"),
+    (dict(train_args="--bogus 1"), "no option '--bogus'"),
+    (dict(train_args="--batch-size many"), "rejects it"),
+    (dict(train_args="--no-tweak"), "rt-g0.9-s3 would train the same config"),
+    (dict(grid=("gamma=0.9", "method=td3,rt", "tweak=true,false")), "the same config"),
+    (dict(seeds=("0", "0")), "seed 0 twice"),
+    (dict(grid=("gamma=0.9", "seed=1"), seeds=("2",)), "--seeds and --grid seed"),
+])
+def test_bad_input_is_named_before_anything_is_written(tmp_path, kw, match):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=match):
+        sweep.run(config(out, **kw))
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args", ["--see 5", "--gam 0.5", "--no-tw", "--run-d X"])
+def test_abbreviated_train_args_are_refused(tmp_path, args):
+    """Abbreviations used to override the grid silently (two "seeds" were one run)."""
+    with pytest.raises(ValueError, match="no option"):
+        sweep.plan(config(tmp_path / "out", train_args=f"{BASE} {args}"))
+
+
+@pytest.mark.parametrize("field, value", [("engine", "slurm"), ("jobs", 0),
+                                          ("max_retries", -1), ("ray_address", "h:1"),
+                                          ("ray_gpus", -0.5)])
+def test_bad_config_is_named(tmp_path, field, value):
+    with pytest.raises(ValueError, match=field):
+        config(tmp_path, **{field: value})
+
+
+# ------------------------------------------------------------------ plan and dry run
+def test_dry_run_prints_folder_status_and_command(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli_main(["deep", "sweep", "--grid", "method=td3,rt", "--grid", "gamma=0.97",
+                     "--seeds", "0-1", "--train-args", f"{BASE} --td3-compile --batch-size 64",
+                     "--out", str(out), "--dry-run"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "rt deep train" in ln]
+    assert len(lines) == 4
+    assert lines[1].split()[:2] == ["new", str(out / "td3-g0.97-s1")]
+    assert "--no-tweak --gamma 0.97 --seed 1" in lines[1]
+    assert lines[2].split()[1] == str(out / "rt-g0.97-s0") and " --tweak " in lines[2]
+    assert lines[0].endswith("--td3-compile --batch-size 64")
+    assert not out.exists()
+
+
+def test_a_single_option_as_train_args_is_accepted(tmp_path, capsys):
+    """``--train-args "--td3-compile"`` used to be rejected by argparse."""
+    assert cli_main(["deep", "sweep", "--grid", "gamma=0.9", "--train-args", "--td3-compile",
+                     "--out", str(tmp_path / "o"), "--dry-run"]) == 0
+    assert capsys.readouterr().out.rstrip().endswith("--td3-compile")
+
+
+def test_any_option_is_an_axis_and_names_are_unique(tmp_path):
+    cfg = config(tmp_path, grid=(f"env={PUDDLE_ID}", "gamma=0.5", "tweak=true,false",
+                                 "hidden=16 16,32", "eval_episodes=2"), seeds=("0-1",),
+                 train_args="")
+    planned = sweep.plan(cfg)
+    names = [r.name for r in planned]
+    assert names[:3] == ["ContinuousPuddle-v0-rt-g0.5-tweak-hidden16x16-eval_episodes2-s0",
+                         "ContinuousPuddle-v0-rt-g0.5-tweak-hidden16x16-eval_episodes2-s1",
+                         "ContinuousPuddle-v0-rt-g0.5-tweak-hidden32-eval_episodes2-s0"]
+    assert len(set(names)) == 8
+    # no method axis: the method is the preset the config matches
+    assert {r.method for r in planned} == {"rt", "td3"}
+    r = planned[-1]
+    assert (r.config.tweak, r.config.td3.hidden, r.config.run.eval_episodes, r.seed) == \
+        (False, (32,), 2, 1)
+    assert r.values == {"env": PUDDLE_ID, "gamma": 0.5, "tweak": False, "hidden": (32,),
+                        "eval_episodes": 2}
+
+
+SAFE = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9._+-]*")
+
+
+@given(st.lists(st.text(min_size=1, max_size=300), min_size=1, max_size=8, unique=True))
+def test_run_names_are_filesystem_safe_and_unique(texts):
+    cells = []
+    for text in texts:
+        for seed in (0, 12):
+            values = {"reward_from": text, "gamma": 0.9}
+            cells.append((study.run_name("rt", 0.9, seed, values), values, seed))
+    names = study._unique_names(cells)
+    assert len({n.lower() for n in names}) == len(names)
+    for n in names:
+        assert SAFE.fullmatch(n) and len(n.encode()) < 255 and n not in (".", "..")
+        assert re.search(r"-s(0|12)$", n)  # compare groups by the name without the seed
+
+
+def test_names_that_collide_get_a_hash(tmp_path):
+    a = {"reward_from": "runs/a b", "gamma": 0.9}
+    b = {"reward_from": "runs/a_b", "gamma": 0.9}
+    cells = [(study.run_name("td3", 0.9, 0, v), v, 0) for v in (a, b)]
+    assert cells[0][0] == cells[1][0]
+    names = study._unique_names(cells)
+    assert names[0] != names[1] and all(re.fullmatch(r".*-h[0-9a-f]{8}-s0", n) for n in names)
+
+
+def test_method_preset_options_can_be_replaced_and_are_named(tmp_path, capsys, monkeypatch):
+    """As after ``rt deep train --preset NAME``, a fixed option replaces a preset's (and the
+    sweep says so); two methods that become one config are refused."""
+    from rt.deep import presets
+
+    monkeypatch.setitem(presets.PRESETS, "tiny-rt", {"tweak": True, "tweak_lr": 1e-3})
+    out = tmp_path / "o"
+    cfg = config(out, grid=("gamma=0.9", "method=td3,tiny-rt"),
+                 train_args=f"{BASE} --tweak-lr 0.002")
+    [td3, tiny] = sweep.plan(cfg)
+    assert td3.overrides == {} and tiny.overrides == {"tweak_lr": (1e-3, 0.002)}
+    assert tiny.config.tweaker.lr == 0.002 and tiny.config.tweak
+    assert sweep.run(sweep.Config(**{**cfg.__dict__, "dry_run": True})) == 0
+    assert "note   tiny-rt: tweak_lr=0.002 replaces the preset's tweak_lr=0.001" in \
+        capsys.readouterr().out
+    with pytest.raises(ValueError, match="rt-g0.9-s3 and tiny-rt-g0.9-s3 would train the same"):
+        sweep.plan(config(out, grid=("gamma=0.9", "method=rt,tiny-rt"),
+                          train_args=f"{BASE} --tweak-lr 0.002"))
+
+
+# ---------------------------------------------------------------------- study files
+def write(tmp_path, text):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+TOML = f"""
+description = "tiny"
+out = "{{out}}"
+seeds = "0-2"
+[grid]
+method = ["td3", "rt"]
+gamma = [0.5, 0.7]
+[train]
+env = "{PUDDLE_ID}"
+total_steps = 600
+hidden = [16, 16]
+td3_compile = false
+"""
+
+
+def test_a_study_file_gives_grid_seeds_fixed_options_and_out(tmp_path):
+    out = tmp_path / "o"
+    path = write(tmp_path, TOML.format(out=out))
+    planned = sweep.plan(sweep.Config(study=path))
+    assert len(planned) == 12 and planned[0].run_dir == out / "td3-g0.5-s0"
+    assert planned[0].config.td3.hidden == (16, 16) and planned[0].config.total_steps == 600
+    # the command line wins: an axis, the seeds and a fixed option
+    planned = sweep.plan(sweep.Config(study=path, grid=("gamma=0.9",), seeds=("4",),
+                                      train_args="--total-steps 700", out=str(tmp_path / "p")))
+    assert [(r.name, r.config.total_steps) for r in planned] == [("td3-g0.9-s4", 700),
+                                                                ("rt-g0.9-s4", 700)]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[grid]\nmethod = ['td3', 'nope']\n", "preset='nope' is not a method preset"),
+    (f"[grid]\nenv = ['{PUDDLE_ID}', 'rt/NoSuchPuddle-v0']\n", "rt/NoSuchPuddle-v0"),
+    ("[grid]\ngama = [0.9]\n", "grid axis 'gama' is not an option"),
+    ("[grid]\ngamma = [0.9, 'x']\n", "grid gamma='x': expected a number"),
+    ("[grid]\ngamma = []\n", "'gamma' has no values"),
+    ("[grid]\ngamma = [0.9]\n[train]\ngamma = 0.5\n", r"\[train\] sets gamma"),
+    ("[grid]\ngamma = [0.9]\n[train]\nseed = 1\n", "use --seeds"),
+    ("[grid]\ngamma = [0.9]\n[train]\ntotal_steps = 1.5\n", "expected an integer"),
+    ("[grid]\ngamma = [0.9]\n[tarin]\n", "unknown key 'tarin'"),
+    ("seeds = '2-1'\n[grid]\ngamma = [0.9]\n", "reversed"),
+    ("grid = 3\n", "grid must be a table"),
+    ("[grid\n", "not valid TOML"),
+])
+def test_bad_study_files_are_named(tmp_path, text, match):
+    out = tmp_path / "o"
+    with pytest.raises(ValueError, match=match):
+        sweep.run(sweep.Config(study=write(tmp_path, text), out=str(out)))
+    assert not out.exists()
+
+
+def test_a_missing_study_file_is_named(tmp_path):
+    with pytest.raises(ValueError, match="study=.*does not exist"):
+        sweep.plan(sweep.Config(study=str(tmp_path / "none.toml")))
+
+
+def test_the_paper_study_is_the_papers_table(tmp_path):
+    """studies/paper-hopper.toml: the appendix table's 8 discounts x FH / RT x 5 seeds."""
+    planned = sweep.plan(sweep.Config(study=str(STUDIES / "paper-hopper.toml"),
+                                      out=str(tmp_path / "p")))
+    assert len(planned) == 80
+    assert sorted({r.gamma for r in planned}) == [0.9, 0.95, 0.97, 0.98, 0.985, 0.99, 0.995,
+                                                  1.0]
+    assert {r.method for r in planned} == {"td3", "rt"}
+    assert {r.seed for r in planned} == set(range(5))
+    assert {(r.config.env, r.config.total_steps) for r in planned} == {("Hopper-v5", 10**6)}
+
+
+@pytest.mark.parametrize("name", ["hopper-g0.97.toml", "testbed.toml"])
+def test_the_other_study_files_read(name):
+    """(Their presets and envs come from elsewhere: only the file is checked here.)"""
+    data = study.load_study_file(STUDIES / name)
+    assert {"td3", "rt"} <= set(data["grid"]["method"]) and data["out"].startswith("runs/")
+    assert study.parse_seeds(data["seeds"])
+
+
+# ------------------------------------------------------------------------ study.json
+def test_study_json_is_the_contract_with_rt_deep_report(tmp_path):
+    out = tmp_path / "o"
+    cfg = config(out, grid=("gamma=0.9,0.5", "method=td3,rt"), seeds=("0-1",))
+    s, out_ = sweep.load(cfg)
+    planned = study.plan(s, out_)
+    path = study.write_study(s, planned, out_, sweep.command_line(cfg))
+    data = json.loads(path.read_text())
+    assert data["version"] == 1 and data["env"] == PUDDLE_ID
+    assert data["axes"] == {"gamma": [0.9, 0.5], "method": ["td3", "rt"]}
+    assert data["seeds"] == [0, 1]
+    assert data["fixed"] == {"env": PUDDLE_ID, "total_steps": 600}
+    assert len(data["runs"]) == 8
+    assert data["runs"][1] == {"name": "td3-g0.9-s1", "run_dir": "td3-g0.9-s1",
+                               "method": "td3", "env": PUDDLE_ID, "gamma": 0.9, "seed": 1,
+                               "values": {"gamma": 0.9, "method": "td3"}, "overrides": {}}
+    assert data["command"] == ("rt deep sweep --grid gamma=0.9,0.5 method=td3,rt --seeds 0-1 "
+                               f"'--train-args={BASE}' --out={out}")
+    assert not list(out.glob(".*.tmp"))  # written atomically
+    # the command line it stores plans the same study
+    import shlex
+
+    argv = shlex.split(data["command"])[1:] + ["--dry-run"]
+    assert cli_main(argv) == 0
+
+
+def test_a_restart_with_another_fixed_option_names_the_folder(tmp_path):
+    out = tmp_path / "o"
+    cfg = config(out)
+    s, out_ = sweep.load(cfg)
+    planned = study.plan(s, out_)
+    study.write_study(s, planned, out_, sweep.command_line(cfg))
+    run_dir = planned[0].run_dir
+    run_dir.mkdir(parents=True)
+    runs.write_config(run_dir, planned[0].config)  # started, stopped before a checkpoint
+    [first, _] = sweep.plan(cfg)
+    assert first.status == "new" and first.argv[-1] == "--overwrite"  # nothing to continue
+    with pytest.raises(ValueError, match=r"td3-g0.9-s3 belongs to the study.*fixed "
+                                         r"total_steps: stored 600 vs now 700"):
+        sweep.plan(config(out, train_args=BASE.replace("600", "700")))
+    # an option at its default, now given explicitly, is the same study
+    assert len(sweep.plan(config(out, train_args=f"{BASE} --threads 1"))) == 2
+
+
+# ------------------------------------------------------------------------ Ray address
+def test_a_ray_address_that_does_not_answer_is_named_quickly(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "o"
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=f"ray_address='127.0.0.1:{port}' does not answer"):
+        sweep.run(config(out, engine="ray", ray_address=f"127.0.0.1:{port}"))
+    assert time.perf_counter() - t0 < 10
+    assert not out.exists()
+    with pytest.raises(ValueError, match="expected HOST:PORT"):
+        study.check_ray_address("head:port")
