@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -62,10 +63,17 @@ def _default(f: dataclasses.Field) -> Any:
     return dataclasses.MISSING
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """``typing.get_type_hints(cls)``, once per class (it evaluates the annotations' strings:
+    most of the time of planning a large sweep, otherwise)."""
+    return typing.get_type_hints(cls)
+
+
 def leaves(cls: type, *, prefix: str = "", path: tuple[str, ...] = (),
            flags: dict[str, str] | None = None, default_obj: Any = None) -> Iterator[Leaf]:
     """The options of ``cls``, nested configs flattened (see the module docstring)."""
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     flags = flags or {}
     for f in dataclasses.fields(cls):
         tp = hints[f.name]

@@ -272,14 +272,14 @@ def test_command_writes_consistent_files(sweep, tmp_path, capsys):
     assert main(["deep", "report", str(sweep), "--out", str(out), "--bootstrap", str(REPS),
                  "--curve-bootstrap", "200", "--seed", "3"]) == 0
     stdout = capsys.readouterr().out
-    names = ["report.md", "report.csv", "poi.csv", "report.tex", "return_vs_gamma.png",
-             "learning_curves.png"]
+    names = ["report.md", "report.csv", "poi.csv", "paper_table.csv", "report.tex",
+             "return_vs_gamma.png", "learning_curves.png"]
     for name in names:
         assert (out / name).stat().st_size > 0
         assert f"wrote {out / name}" in stdout
     command = f"rt deep report {sweep} --out {out} --format png --bootstrap {REPS}"
     md = (out / "report.md").read_text()
-    for name in ("report.md", "report.csv", "poi.csv", "report.tex"):
+    for name in ("report.md", "report.csv", "poi.csv", "paper_table.csv", "report.tex"):
         assert command in (out / name).read_text().splitlines()[0], name
     assert md.count(command) == 3  # first line and both figure captions
     assert "| td3 | 0.9 |" in stdout and "P(X > Y)" in stdout  # the tables on stdout
@@ -304,12 +304,17 @@ def test_command_writes_consistent_files(sweep, tmp_path, capsys):
     assert float(td3["best_mean"]) == 22.0 and float(td3["iqm"]) == pytest.approx(3.0)
     assert [r for r in md_rows if r[1] == "rt"][0][10] == ""  # no length: blank
     assert "## Unfinished runs" in md and "g0.99-tweak-s9" in md
+    assert "Few seeds" not in md and "scores file" not in md.split("Final score")[0]
+    assert "| td3 | 22.0 ± 43.6 | 1022.0 ± 43.6 |" not in md  # gammas decrease: 0.99 first
+    assert "| td3 | 1022.0 ± 43.6 | 22.0 ± 43.6 |" in md
     assert b"rt deep report" in (out / "return_vs_gamma.png").read_bytes()  # PNG text chunk
 
-    # LaTeX: one row per cell in the first tabular, one per pair in the second
+    # LaTeX: one row per cell in the first tabular, one per pair in the second, then the
+    # paper's layout: 2 methods' mean +- std and 2 methods' max
     tex = (out / "report.tex").read_text()
     tabulars = re.findall(r"\\midrule\n(.*?)\\bottomrule", tex, flags=re.S)
-    assert [t.count("\\\\") for t in tabulars] == [4, 2]
+    assert [t.count("\\\\") for t in tabulars] == [4, 2, 4]
+    assert "Hopper-v5 & $\\gamma = 0.99$ & $\\gamma = 0.9$ \\\\" in tex
     assert "$22.0 \\pm 43.6$" in tex
     with (out / "poi.csv").open() as f:
         poi = list(csv.DictReader(line for line in f if not line.startswith("#")))
@@ -399,3 +404,186 @@ def _rliable_intervals(rly, scores: dict, func, reps: int = REPS):
         return rly.get_interval_estimates(scores, func, reps=reps)
     finally:
         np.random.set_state(state)  # noqa: NPY002
+
+
+# ------------------------------------------------------------------ scores files
+def _scores_of(records, path: Path, *, comment: str = "# from the synthetic sweep") -> Path:
+    """A scores file with the final numbers of ``records`` (finished run folders)."""
+    lines = [comment, "env,method,gamma,seed,best,last,length,distance,steps,last_length,"
+                      "last_distance"]
+    for r in records:
+        b, lst = r.final["best"], r.final["last"]
+        lines.append(",".join([r.env, r.method, repr(r.gamma), str(r.seed), repr(b["mean"]),
+                               repr(lst["mean"]), str(b.get("length", "")),
+                               str(b.get("distance", "")), "3000", str(lst.get("length", "")),
+                               str(lst.get("distance", ""))]))
+        if r.seed == 2:
+            lines.append("# a comment between rows")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _csv_rows(path: Path) -> list[list[str]]:
+    with path.open() as f:
+        return list(csv.reader(line for line in f if not line.startswith("#")))
+
+
+def test_scores_file_gives_the_cells_of_equivalent_run_folders(sweep, tmp_path, capsys):
+    import shutil
+
+    shutil.rmtree(sweep / "g0.99-tweak-s9")  # the unfinished run: a scores file has none
+    folders = report.collect([sweep])
+    scores = _scores_of(folders, tmp_path / "scores.csv")
+    from_csv = report.read_scores(scores)
+    assert len(from_csv) == len(folders) == 20
+    assert all(r.finished and r.steps.size == 0 and r.path == scores for r in from_csv)
+    assert from_csv[0].line == 3 and from_csv[0].where == f"{scores}, line 3"  # after 2 lines
+    a = report.cell_table(folders, REPS, 0)
+    b = report.cell_table(from_csv, REPS, 0)
+    assert len(a) == len(b) == 4
+    for ca, cb in zip(a, b, strict=True):
+        for f in dataclasses.fields(report.Cell):
+            va, vb = getattr(ca, f.name), getattr(cb, f.name)
+            if isinstance(va, np.ndarray):
+                np.testing.assert_array_equal(va, vb)
+            elif isinstance(va, float) and math.isnan(va):
+                assert math.isnan(vb), f.name
+            else:
+                assert va == vb, f.name
+    td3 = _cell(b, "td3", 0.9)
+    assert (td3.mean, td3.max, td3.iqm, td3.last_mean) == (22.0, 100.0, pytest.approx(3.0), 11.0)
+    assert td3.length == pytest.approx(102.0) and math.isnan(_cell(b, "rt", 0.9).length)
+
+    # the command: the same report.csv and paper_table.csv as from the folders
+    outs = {}
+    for kind, argv in (("folders", [str(sweep)]), ("scores", ["--scores", str(scores)])):
+        outs[kind] = tmp_path / kind
+        assert main(["deep", "report", *argv, "--out", str(outs[kind]), "--bootstrap",
+                     str(REPS), "--curve-bootstrap", "100"]) == 0
+    stdout = capsys.readouterr().out
+    for name in ("report.csv", "paper_table.csv", "poi.csv"):
+        assert _csv_rows(outs["folders"] / name) == _csv_rows(outs["scores"] / name), name
+    first = (outs["scores"] / "report.csv").read_text().splitlines()[0]
+    assert first == (f"# regenerate with: rt deep report --scores {scores} --out "
+                     f"{outs['scores']} --format png --bootstrap {REPS} --curve-bootstrap 100 "
+                     "--seed 0")
+    md = (outs["scores"] / "report.md").read_text()
+    assert "20 of the runs come from scores files" in md and "no learning curves" in md
+    assert "environment steps per run: 3000" in md
+    assert "No learning curves (learning_curves.png not written)" in md
+    assert not (outs["scores"] / "learning_curves.png").exists()
+    assert (outs["scores"] / "return_vs_gamma.png").stat().st_size > 0
+    assert "20 run(s) from scores files: final numbers only, no learning curves" in stdout
+
+
+def test_scores_file_beside_run_folders(sweep, tmp_path):
+    extra = tmp_path / "extra.csv"
+    extra.write_text("env,method,gamma,seed,best\nHopper-v5,td3,0.9,7,50\n")
+    records = report.collect([sweep], [extra, extra])  # the same file twice: once
+    assert len(records) == 22 and records[-1].where == f"{extra}, line 2"
+    c = _cell(report.cell_table(records, REPS, 0), "td3", 0.9)
+    assert c.seeds == (0, 1, 2, 3, 4, 7) and c.mean == pytest.approx((110.0 + 50.0) / 6)
+    assert math.isnan(c.last_mean)  # seed 7 has no last: no mean of last over the cell
+    # a row that is also a run folder is refused, naming both
+    extra.write_text("env,method,gamma,seed,best\nHopper-v5,td3,0.9,0,50\n")
+    with pytest.raises(ValueError, match=r"g0.9-no-tweak-s0 and .*extra.csv, line 2 are both "
+                                         r"Hopper-v5 td3 gamma=0.9 seed=0"):
+        report.cell_table(report.collect([sweep], [extra]), REPS, 0)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("# c\nenv,method,gamma,seed\n", r"line 2 \(header\): no column 'best'"),
+    ("env,method,gamma,seed,best,lenght\n", r"line 1 \(header\): column 'lenght' unknown"),
+    ("env,method,gamma,seed,best\nH,td3,0.9,0,1\nH,td3,0.9,1,abc\n",
+     r"line 3, column 'best': 'abc' is not a number"),
+    ("env,method,gamma,seed,best,last\nH,td3,0.9,0,1,\nH,td3,0.9,1,2,x\n",
+     r"line 3, column 'last': 'x' is not a number"),
+    ("env,method,gamma,seed,best\nH,td3,0.9,0,1\n# c\nH,rt,0.9,0,1\nH,td3,0.90,0,2\n",
+     r"line 5, columns env, method, gamma, seed: H td3 gamma=0.9 seed=0 again \(first on "
+     r"line 2\)"),
+    ("env,method,gamma,seed,best\nH,td3,0.9,0.5,1\n", r"line 2, column 'seed': '0.5' is not an"),
+    ("env,method,gamma,seed,best\nH,td3,1.5,0,1\n", r"line 2, column 'gamma': '1.5', expected"),
+    ("env,method,gamma,seed,best\nH,,0.9,0,1\n", r"line 2, column 'method': empty"),
+    ("env,method,gamma,seed,best\nH,td3,0.9,0,nan\n", r"line 2, column 'best': 'nan', expected"),
+    ("env,method,gamma,seed,best\nH,td3,0.9,0\n", r"line 2: 4 values, the header has 5"),
+    ("# only a comment\n", r"no header line"),
+    ("env,method,gamma,seed,best\n", r"a header but no rows"),
+])
+def test_bad_scores_files_are_refused_naming_file_line_and_column(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=re.escape(str(path)) + r".*" + message):
+        report.read_scores(path)
+
+
+def test_scores_option_is_checked(tmp_path):
+    with pytest.raises(ValueError, match=r"nowhere.csv: cannot read the scores file"):
+        main(["deep", "report", "--scores", str(tmp_path / "nowhere.csv"), "--out",
+              str(tmp_path / "o")])
+    with pytest.raises(ValueError, match=r"runs and scores are empty"):
+        main(["deep", "report", "--out", str(tmp_path / "o")])
+    two = tmp_path / "two.csv"  # 2 seeds: the report warns that its CIs are not reliable
+    two.write_text("env,method,gamma,seed,best\nH,td3,0.9,0,1\nH,td3,0.9,1,3\n")
+    assert main(["deep", "report", "--scores", str(two), "--out", str(tmp_path / "o"),
+                 "--bootstrap", "100"]) == 0
+    md = (tmp_path / "o" / "report.md").read_text()
+    assert "Few seeds: 1 of the 1 cells have fewer than 5" in md
+    assert "| H | td3 | 0.9 | 10.0 | 2 | 0 | 2.0 ± 1.4 | 3.0 | 2.0 [1.0, 3.0] |" in md
+
+
+# ------------------------------------------------------------------ the paper's layout
+def test_paper_layout_has_the_per_cell_numbers_gammas_decreasing(tmp_path):
+    path = tmp_path / "s.csv"
+    rows = ["env,method,gamma,seed,best"]
+    for g, shift in ((0.99, 0), (1.0, 100), (0.995, 200)):
+        rows += [f"Hopper-v5,td3,{g},{s},{b + shift}" for s, b in enumerate(BEST_TD3)]
+        rows += [f"Hopper-v5,rt,{g},{s},{b + shift}" for s, b in enumerate(BEST_RT)]
+    rows += ["Walker2d-v5,rt,0.99,0,5", "Walker2d-v5,rt,0.99,1,7", "Walker2d-v5,td3,0.9,0,3"]
+    path.write_text("\n".join(rows) + "\n")
+    cells = report.cell_table(report.read_scores(path), REPS, 0)
+    md = report.paper_markdown(cells)
+    for name in ("mean ± std", "max"):
+        table = _md_table(md, f"Hopper-v5: {name}")
+        header = next(line for line in md.splitlines()
+                      if line.startswith(f"| Hopper-v5: {name} |"))
+        assert header == f"| Hopper-v5: {name} | γ = 1 | γ = 0.995 | γ = 0.99 |"
+        assert [r[0] for r in table] == ["td3", "rt"]  # td3 first, as the per-cell table
+        for r in table:
+            for text, g in zip(r[1:], (1.0, 0.995, 0.99), strict=True):
+                c = _cell([c for c in cells if c.env == "Hopper-v5"], r[0], g)
+                want = f"{c.mean:.1f} ± {c.std:.1f}" if name != "max" else f"{c.max:.1f}"
+                assert text == want
+    assert _md_table(md, "Hopper-v5: mean ± std")[0][1] == "122.0 ± 43.6"  # td3, gamma 1
+    assert _md_table(md, "Hopper-v5: max")[1][2] == "440.0"  # rt, gamma 0.995
+    assert "Hopper-v5, final score of the best checkpoint over seeds (5 seeds per cell)" in md
+    # Walker2d: cells of 2 and 1 seeds (each cell says its n), a gamma one method lacks
+    walker = _md_table(md, "Walker2d-v5: mean ± std")
+    assert walker == [["td3", "", "3.0 (n=1)"], ["rt", "6.0 ± 1.4 (n=2)", ""]]
+    # the CSV: the same numbers at full precision, gammas decreasing over all envs
+    csv_rows = list(csv.DictReader(io_lines(report.paper_csv_text(cells, "rt deep report x"))))
+    assert list(csv_rows[0]) == ["env", "method", "statistic", "1.0", "0.995", "0.99", "0.9"]
+    for r in csv_rows:
+        for g in ("1.0", "0.995", "0.99", "0.9"):
+            cs = [c for c in cells if (c.env, c.method, c.gamma) == (r["env"], r["method"],
+                                                                       float(g))]
+            if not cs:
+                assert r[g] == ""
+                continue
+            want = getattr(cs[0], r["statistic"])
+            if math.isnan(want):  # the std of one seed
+                assert (r[g], r["statistic"], cs[0].n) == ("", "std", 1)
+            else:
+                assert float(r[g]) == pytest.approx(want, rel=1e-15)
+    by = {(r["env"], r["method"], r["statistic"]): r for r in csv_rows}
+    assert float(by[("Hopper-v5", "td3", "std")]["0.99"]) == pytest.approx(np.std(BEST_TD3,
+                                                                                 ddof=1))
+    assert by[("Walker2d-v5", "rt", "std")]["0.99"] == repr(float(np.std([5.0, 7.0], ddof=1)))
+    tex = report.paper_latex(cells)
+    assert r"Hopper-v5 & $\gamma = 1$ & $\gamma = 0.995$ & $\gamma = 0.99$ \\" in tex
+    assert r"td3 avg. & $122.0 \pm 43.6$ & $222.0 \pm 43.6$ & $22.0 \pm 43.6$ \\" in tex
+    assert r"rt max & 340.0 & 440.0 & 240.0 \\" in tex
+    assert r"rt avg. & $6.0 \pm 1.4$ (n=2) &  \\" in tex
+
+
+def io_lines(text: str) -> list[str]:
+    return [line for line in text.splitlines() if not line.startswith("#")]

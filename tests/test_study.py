@@ -349,3 +349,35 @@ def test_a_ray_address_that_does_not_answer_is_named_quickly(tmp_path):
     assert not out.exists()
     with pytest.raises(ValueError, match="expected HOST:PORT"):
         study.check_ray_address("head:port")
+
+
+def test_a_cancelled_ray_task_stops_its_training_even_with_sigint_ignored(tmp_path,
+                                                                          monkeypatch):
+    """ray.cancel raises KeyboardInterrupt in the task through SIGINT's handler; a sweep
+    started in the background by a script passed SIGINT *ignored* on to its workers, and the
+    cancelled training trained on. (The task without Ray: a child that exits 7 on SIGTERM.)"""
+    import _thread
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    started = []
+
+    def fake_start(argv, log_path):
+        code = ("import signal, sys, time; signal.signal(signal.SIGTERM, lambda *a: "
+                "sys.exit(7)); time.sleep(20)")
+        started.append(subprocess.Popen([sys.executable, "-c", code]))
+        return started[-1]
+
+    monkeypatch.setattr(study, "_start", fake_start)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    timer = threading.Timer(1.5, _thread.interrupt_main)  # what ray.cancel does
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            study._ray_task(["--seed", "0"], str(tmp_path / "run"), str(tmp_path / "log"))
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
+    assert started[0].returncode == 7  # SIGTERM-ed (it checkpoints), waited for

@@ -97,20 +97,32 @@ def preset_argv(name: str) -> list[str]:
     return argv
 
 
+#: Options a preset may set that say how much work, not which method: a run that changes them
+#: (the testbed's smaller ``tweak_pairs``, say) is still the method whose other options hold.
+SCALE_OPTIONS = frozenset({"tweak_pairs", "tweak_segments", "tweak_warmup", "tweak_max_len",
+                           "tweak_every", "tweak_hidden"})
+
+
 def method_of(flat: dict[str, Any]) -> str:
-    """The name of the preset whose options all hold in the flat config ``flat`` and that
-    sets the most options (the most specific match); ``"custom"`` if none does. Options
-    that no preset sets (gamma, seed, sizes) do not matter."""
+    """The preset that the flat config ``flat`` is an instance of; ``"custom"`` if none.
+
+    Preset ``P`` matches when every option ``P`` sets holds in ``flat``, except the
+    :data:`SCALE_OPTIONS` (how many pairs, segments, ... a study chose), and every other
+    option that some preset sets is at its default (so a run with ``tweak_standardize`` on
+    is not called ``rt``). Options that no preset sets (gamma, seed, network sizes) do not
+    matter.
+    """
     from rt.config import flatten
     from rt.deep.train import TrainConfig
 
     default = flatten(TrainConfig())
-    best, n_best = "custom", -1
+    method_keys = _all_preset_keys() - SCALE_OPTIONS
     for name, opts in PRESETS.items():
-        full = {**{k: default[k] for k in _all_preset_keys()}, **opts}
-        if all(flat.get(k, default.get(k)) == v for k, v in full.items()) and len(opts) > n_best:
-            best, n_best = name, len(opts)
-    return best
+        want = {**{k: default[k] for k in method_keys}, **opts}
+        if all(flat.get(k, default.get(k)) == v for k, v in want.items()
+               if k not in SCALE_OPTIONS):
+            return name
+    return "custom"
 
 
 def _all_preset_keys() -> set[str]:

@@ -3,13 +3,16 @@
 Pure functions, testable without the command line:
 
 * :func:`collect` reads run folders, folders of run folders and study folders (``study.json``)
-  into :class:`RunRecord` s;
+  into :class:`RunRecord` s, and scores files (:func:`read_scores`: one CSV row per run with
+  its recorded final numbers, for studies whose run folders are gone);
 * :func:`cell_table` groups the finished runs by (env, method, gamma) and computes, over seeds,
   the paper's columns (mean +- std and max of the best checkpoint's re-evaluation mean) and the
   interquartile mean (IQM) with a 95% bootstrap confidence interval (:func:`iqm_ci`);
 * :func:`poi_table` gives the probability that one method beats another at each gamma, with its
   95% bootstrap CI (:func:`probability_of_improvement`);
-* :func:`markdown_tables`, :func:`csv_text`, :func:`latex_text` format them;
+* :func:`markdown_tables`, :func:`csv_text`, :func:`latex_text` format them; :func:`paper_table`
+  (:func:`paper_markdown`, :func:`paper_csv_text`, :func:`paper_latex`) lays them out as the
+  paper's appendix tables: one row per method, one column per gamma (decreasing);
 * :func:`plot_return_vs_gamma` and :func:`plot_learning_curves` draw the figures and return the
   :class:`matplotlib.figure.Figure` (so that tests can read the plotted data).
 
@@ -52,7 +55,9 @@ from scipy import stats
 
 from rt.deep import runs
 
-__all__ = ["STUDY", "DDOF", "RunRecord", "Cell", "Poi", "collect", "cell_table", "iqm_ci",
+__all__ = ["STUDY", "DDOF", "RunRecord", "Cell", "Poi", "collect", "read_scores",
+           "SCORES_REQUIRED", "SCORES_OPTIONAL", "paper_table", "paper_markdown",
+           "paper_csv_text", "paper_latex", "cell_table", "iqm_ci",
            "mean_ci", "probability_of_improvement", "poi_table", "curve", "markdown_tables",
            "csv_text", "poi_csv_text", "md_table", "latex_text", "plot_return_vs_gamma",
            "plot_learning_curves", "t_eff", "method_key", "method_label",
@@ -74,7 +79,9 @@ class RunRecord:
     ``final.json``), ``"no final score"`` (``final.json`` without a finite ``best.mean``: trained
     with ``final_episodes=0``) or ``"not started"`` (listed in a ``study.json``, no
     ``config.json`` yet). Only finished runs enter the final-score statistics.
-    ``steps`` / ``returns`` are the evaluations of ``evals.csv`` (empty if none).
+    ``steps`` / ``returns`` are the evaluations of ``evals.csv`` (empty if none). A run read
+    from a scores file (:func:`read_scores`) has ``path`` = the file, ``line`` = its line
+    (1-based; 0 for run folders), a ``final`` built from the row and no evaluations.
     """
 
     path: Path
@@ -87,10 +94,16 @@ class RunRecord:
     steps: np.ndarray = field(default_factory=lambda: np.zeros(0))
     returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
     study: str = ""
+    line: int = 0
 
     @property
     def finished(self) -> bool:
         return self.status == "finished"
+
+    @property
+    def where(self) -> str:
+        """The run's folder, or ``"<scores file>, line <n>"`` for a row of a scores file."""
+        return f"{self.path}, line {self.line}" if self.line else str(self.path)
 
     def final_value(self, which: str, key: str) -> float:
         """``final.json``'s ``[which][key]`` as a float (NaN if absent or not finished)."""
@@ -103,8 +116,9 @@ class RunRecord:
             return NAN
 
 
-def collect(paths: Iterable[str | Path]) -> list[RunRecord]:
-    """The runs under ``paths``: run folders, folders of run folders, or study folders.
+def collect(paths: Iterable[str | Path], scores: Iterable[str | Path] = ()) -> list[RunRecord]:
+    """The runs under ``paths`` (run folders, folders of run folders, or study folders) and
+    in the ``scores`` files (:func:`read_scores`), in this order.
 
     A folder with ``study.json`` is a study: its ``runs`` list gives each run's folder
     (relative to the study), method, gamma and seed. A folder with ``config.json`` is a run:
@@ -116,13 +130,14 @@ def collect(paths: Iterable[str | Path]) -> list[RunRecord]:
     ValueError
         naming the path, for a path that does not exist or is neither a run nor a study
         folder, a ``config.json`` or ``final.json`` that cannot be read, a run whose config
-        contradicts its study entry, or no runs at all.
+        contradicts its study entry, a bad scores file (:func:`read_scores`), or no inputs.
     """
     out: list[RunRecord] = []
     seen: set[Path] = set()
     paths = [Path(p) for p in paths]
-    if not paths:
-        raise ValueError("no inputs: pass run folders or study folders")
+    scores = [Path(p) for p in scores]
+    if not paths and not scores:
+        raise ValueError("no inputs: pass run folders, study folders or scores files")
     for p in paths:
         if not p.is_dir():
             raise ValueError(f"{p}: no such folder (expected a run folder or a study folder)")
@@ -142,6 +157,110 @@ def collect(paths: Iterable[str | Path]) -> list[RunRecord]:
             if key not in seen:
                 seen.add(key)
                 out.append(r)
+    done: set[Path] = set()
+    for f in scores:
+        if f.resolve() not in done:  # the same file twice: once
+            done.add(f.resolve())
+            out.extend(read_scores(f))
+    return out
+
+
+#: Columns a scores file must have (:func:`read_scores`).
+SCORES_REQUIRED: tuple[str, ...] = ("env", "method", "gamma", "seed", "best")
+#: Columns a scores file may have.
+SCORES_OPTIONAL: tuple[str, ...] = ("last", "length", "distance", "steps", "last_length",
+                                    "last_distance")
+
+
+def read_scores(path: str | Path) -> list[RunRecord]:
+    """The runs of a scores file: a CSV with one row per finished run.
+
+    Columns (header line, any order): ``env, method, gamma, seed, best`` (required; ``best``
+    is the best checkpoint's re-evaluation mean, ``final.json``'s ``best.mean``) and optionally
+    ``last`` (the last policy's re-evaluation mean, ``last.mean``), ``length`` and ``distance``
+    (mean episode length and forward distance of the best checkpoint's re-evaluation),
+    ``steps`` (environment steps of the run), ``last_length`` and ``last_distance`` (those of
+    the last policy). A blank optional value means "not recorded".
+    Lines starting with ``#`` and blank lines are skipped. Each row gives a finished
+    :class:`RunRecord` with no evaluations (no learning curve), so that a study whose run
+    folders are gone can be re-reported from its recorded per-run numbers.
+
+    Raises
+    ------
+    ValueError
+        naming the file, the line and the column: a missing or unknown column, a row with
+        too many or too few values, an empty required value, a value that is not a number
+        (``seed`` and ``steps``: an integer; ``gamma`` in (0, 1]; numbers finite), two rows
+        with the same (env, method, gamma, seed), or no rows.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read the scores file ({e})") from None
+    numbered = [(i, line) for i, line in enumerate(text.splitlines(), start=1)
+                if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise ValueError(f"{path}: no header line (expected the columns "
+                         f"{', '.join(SCORES_REQUIRED)})")
+    head_no, head_line = numbered[0]
+    header = [h.strip() for h in next(csv.reader([head_line]))]
+    for col in SCORES_REQUIRED:
+        if col not in header:
+            raise ValueError(f"{path}, line {head_no} (header): no column {col!r} (required: "
+                             f"{', '.join(SCORES_REQUIRED)})")
+    for col in header:
+        if col not in SCORES_REQUIRED + SCORES_OPTIONAL or header.count(col) > 1:
+            why = "twice" if header.count(col) > 1 else "unknown"
+            raise ValueError(f"{path}, line {head_no} (header): column {col!r} {why} "
+                             f"(columns: {', '.join(SCORES_REQUIRED + SCORES_OPTIONAL)})")
+    out: list[RunRecord] = []
+    first: dict[tuple[str, str, float, int], int] = {}
+    for no, line in numbered[1:]:
+        values = [v.strip() for v in next(csv.reader([line]))]
+        if len(values) != len(header):
+            raise ValueError(f"{path}, line {no}: {len(values)} values, the header has "
+                             f"{len(header)} columns ({', '.join(header)})")
+        row = dict(zip(header, values, strict=True))
+
+        def where(col: str, row=row, no=no) -> str:
+            return f"{path}, line {no}, column {col!r}"
+
+        for col in SCORES_REQUIRED:
+            if row[col] == "":
+                raise ValueError(f"{where(col)}: empty (required)")
+        nums: dict[str, float] = {}
+        for col in ("gamma", "seed", "best", *SCORES_OPTIONAL):
+            if row.get(col, "") == "":
+                continue
+            try:
+                v = float(row[col])
+            except ValueError:
+                raise ValueError(f"{where(col)}: {row[col]!r} is not a number") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{where(col)}: {row[col]!r}, expected a finite number")
+            if col in ("seed", "steps") and not v.is_integer():
+                raise ValueError(f"{where(col)}: {row[col]!r} is not an integer")
+            nums[col] = v
+        if not 0.0 < nums["gamma"] <= 1.0:
+            raise ValueError(f"{where('gamma')}: {row['gamma']!r}, expected 0 < gamma <= 1")
+        key = (row["env"], row["method"], nums["gamma"], int(nums["seed"]))
+        if key in first:
+            raise ValueError(f"{path}, line {no}, columns env, method, gamma, seed: "
+                             f"{key[0]} {key[1]} gamma={key[2]:g} seed={key[3]} again "
+                             f"(first on line {first[key]})")
+        first[key] = no
+        best = {"mean": nums["best"]}
+        best.update({k: nums[k] for k in ("length", "distance") if k in nums})
+        last = {"mean": nums.get("last", NAN)}
+        last.update({k[5:]: nums[k] for k in ("last_length", "last_distance") if k in nums})
+        final: dict[str, Any] = {"best": best, "last": last}
+        if "steps" in nums:
+            final["steps"] = int(nums["steps"])
+        out.append(RunRecord(path, key[0], key[1], key[2], key[3], "finished", final,
+                             line=no))
+    if not out:
+        raise ValueError(f"{path}: a header but no rows")
     return out
 
 
@@ -419,8 +538,9 @@ def cell_table(records: Sequence[RunRecord], reps: int = 50_000, seed: int = 0,
         by_seed: dict[int, RunRecord] = {}
         for r in done:
             if r.seed in by_seed:
-                raise ValueError(f"{by_seed[r.seed].path} and {r.path} are both {env} {method} "
-                                 f"gamma={gamma} seed={r.seed}: report them separately")
+                raise ValueError(f"{by_seed[r.seed].where} and {r.where} are both {env} "
+                                 f"{method} gamma={gamma} seed={r.seed}: report them "
+                                 "separately")
             by_seed[r.seed] = r
         best = np.array([r.final_value("best", "mean") for r in done])
         last = np.array([r.final_value("last", "mean") for r in done])
@@ -633,7 +753,8 @@ def _tex(s: str) -> str:
 
 def latex_text(cells: Sequence[Cell], pois: Sequence[Poi], command: str = "") -> str:
     """``report.tex``: two booktabs ``tabular`` s (final scores; probability of improvement),
-    one row per cell / pair; first line ``% <command>``."""
+    one row per cell / pair, then :func:`paper_latex` (one tabular per env in the paper's
+    layout); first line ``% <command>``."""
     lines = [f"% regenerate with: {command}"] if command else []
     lines += [
         "% final scores: best checkpoint's re-evaluation mean, over seeds (std: ddof=1);",
@@ -657,6 +778,119 @@ def latex_text(cells: Sequence[Cell], pois: Sequence[Poi], command: str = "") ->
                                  str(p.n_y), f"{_f(p.p, 3)} {_ci(p.lo, p.hi, 3)}".strip()])
                      + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", ""]
+    if any(c.n for c in cells):
+        lines += ["% the same numbers in the paper's appendix layout", paper_latex(cells)]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- paper layout
+@dataclass(frozen=True)
+class PaperTable:
+    """One env's table in the paper's appendix layout: ``cells[(method, gamma)]`` (absent:
+    no finished seed there), ``methods`` in :func:`method_key` order, ``gammas`` decreasing
+    (1, 0.995, 0.99, ... as in the paper)."""
+
+    env: str
+    methods: tuple[str, ...]
+    gammas: tuple[float, ...]
+    cells: dict[tuple[str, float], Cell]
+
+    @property
+    def seeds(self) -> set[int]:
+        """The distinct numbers of finished seeds of the table's cells."""
+        return {c.n for c in self.cells.values()}
+
+
+def paper_table(cells: Sequence[Cell]) -> list[PaperTable]:
+    """The cells with finished seeds, one :class:`PaperTable` per env (sorted by env)."""
+    done = [c for c in cells if c.n]
+    out = []
+    for env in sorted({c.env for c in done}):
+        here = [c for c in done if c.env == env]
+        out.append(PaperTable(
+            env, tuple(sorted({c.method for c in here}, key=method_key)),
+            tuple(sorted({c.gamma for c in here}, reverse=True)),
+            {(c.method, c.gamma): c for c in here}))
+    return out
+
+
+def _paper_cell(t: PaperTable, m: str, g: float, stat: str, pm: str = " ± ",
+                math_mode: bool = False) -> str:
+    """``mean ± std`` or ``max`` of one cell ("" if absent), followed by `` (n=<seeds>)``
+    when the table's cells differ in their numbers of seeds."""
+    c = t.cells.get((m, g))
+    if c is None:
+        return ""
+    text = _pm(c.mean, c.std, sep=pm) if stat == "mean" else _f(c.max)
+    if math_mode:
+        text = f"${text}$"
+    return text + (f" (n={c.n})" if len(t.seeds) > 1 else "")
+
+
+def _paper_caption(t: PaperTable) -> str:
+    n = t.seeds
+    seeds = f"{next(iter(n))} seeds per cell" if len(n) == 1 else "n: seeds of the cell"
+    return f"{t.env}, final score of the best checkpoint over seeds ({seeds})"
+
+
+def paper_markdown(cells: Sequence[Cell]) -> str:
+    """The paper's appendix tables in Markdown: per env, a table of mean ± std (``ddof=1``)
+    and one of the max over seeds, one row per method, one column per gamma (decreasing);
+    the numbers of :func:`markdown_tables`' per-cell table."""
+    parts = []
+    for t in paper_table(cells):
+        head = [f"γ = {_g(g)}" for g in t.gammas]
+        for stat, name in (("mean", "mean ± std"), ("max", "max")):
+            parts += [f"**{_paper_caption(t)}: {name}**", "",
+                      md_table([f"{t.env}: {name}", *head],
+                               ([m, *(_paper_cell(t, m, g, stat) for g in t.gammas)]
+                                for m in t.methods)), ""]
+    return "\n".join(parts).rstrip("\n")
+
+
+def paper_csv_text(cells: Sequence[Cell], command: str = "") -> str:
+    """``paper_table.csv``: the paper's layout at full precision. Columns ``env, method,
+    statistic`` (``mean``, ``std``, ``max``, ``n``) and one per gamma of any env, decreasing
+    (header: the gamma); blank where the cell has no finished seed. First line ``# <command>``.
+    """
+    tables = paper_table(cells)
+    gammas = sorted({g for t in tables for g in t.gammas}, reverse=True)
+    buf = io.StringIO()
+    if command:
+        buf.write(f"# regenerate with: {command}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["env", "method", "statistic", *(repr(g) for g in gammas)])
+    for t in tables:
+        for stat in ("mean", "std", "max", "n"):
+            for m in t.methods:
+                row = []
+                for g in gammas:
+                    c = t.cells.get((m, g))
+                    row.append("" if c is None else str(c.n) if stat == "n"
+                               else _num(getattr(c, stat)))
+                w.writerow([t.env, m, stat, *row])
+    return buf.getvalue()
+
+
+def paper_latex(cells: Sequence[Cell]) -> str:
+    """The paper's appendix tables as booktabs tabulars, one per env: a block of
+    :math:`\\mathrm{mean} \\pm \\mathrm{std}` rows and a block of max rows, one row per
+    method, one column per gamma (decreasing)."""
+    lines = []
+    pm = r" \pm "
+    for t in paper_table(cells):
+        lines += [f"% {_paper_caption(t)}; top: mean $\\pm$ std (ddof={DDOF}), bottom: max",
+                  r"\begin{tabular}{l" + "r" * len(t.gammas) + "}", r"\toprule",
+                  f"{_tex(t.env)} & " + " & ".join(f"$\\gamma = {_g(g)}$" for g in t.gammas)
+                  + r" \\", r"\midrule"]
+        for m in t.methods:
+            lines.append(" & ".join([f"{_tex(m)} avg.", *(
+                _paper_cell(t, m, g, "mean", pm, math_mode=True) for g in t.gammas)]) + r" \\")
+        lines.append(r"\midrule")
+        for m in t.methods:
+            lines.append(" & ".join([f"{_tex(m)} max", *(
+                _paper_cell(t, m, g, "max") for g in t.gammas)]) + r" \\")
+        lines += [r"\bottomrule", r"\end{tabular}", ""]
     return "\n".join(lines)
 
 
@@ -705,7 +939,7 @@ def plot_return_vs_gamma(cells: Sequence[Cell]):
     cells = [c for c in cells if c.n]
     envs = sorted({c.env for c in cells})
     colors = _colors({c.method for c in cells})
-    fig, axes = plt.subplots(1, max(1, len(envs)), figsize=(6.4 * max(1, len(envs)), 4.8),
+    fig, axes = plt.subplots(1, max(1, len(envs)), figsize=(6.4 * max(1, len(envs)), 5.6),
                              squeeze=False)
     for ax, env in zip(axes[0], envs, strict=False):
         here = [c for c in cells if c.env == env]
@@ -719,7 +953,12 @@ def plot_return_vs_gamma(cells: Sequence[Cell]):
             lo, hi = np.array([c.mean_lo for c in cs]), np.array([c.mean_hi for c in cs])
             ax.fill_between(x, lo, hi, color=colors[m], alpha=0.2, lw=0,
                             label=f"{m} 95% CI of the mean")
-            ax.plot(x, [c.max for c in cs], "--", color=colors[m], lw=1.3, label=f"{m} max")
+            if x.size == 1:  # a band of one point is invisible: a bar instead
+                ax.vlines(x, lo, hi, color=colors[m], alpha=0.3, lw=8)
+            ax.plot(x, [c.max for c in cs], "--x", color=colors[m], lw=1.3, ms=5,
+                    label=f"{m} max")
+        if gammas.size == 1:  # one gamma: a factor 2 either side, not an empty x range
+            ax.set_xlim(where[gammas[0]] / 2, where[gammas[0]] * 2)
         ax.set_xscale("log")
         xt = [where[g] for g in gammas]
         ax.set_xticks(xt, [_g(g) for g in gammas])
@@ -734,7 +973,9 @@ def plot_return_vs_gamma(cells: Sequence[Cell]):
         ax.set_ylabel("return of the best checkpoint (re-evaluation)")
         ax.set_title(env)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # below the panel, one column per method (mean, CI, max): never over the data
+        ax.legend(fontsize=8, ncol=max(1, len({c.method for c in here})), loc="upper center",
+                  bbox_to_anchor=(0.5, -0.14), frameon=False)
     fig.tight_layout()
     return fig
 

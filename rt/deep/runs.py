@@ -224,7 +224,9 @@ def check_resumable(run_dir: Path, cfg: Any, ignore: Sequence[str] = ("resume", 
 
     Configs are compared by their flat option names (:func:`rt.config.flatten`); the saved
     one is read with ``type(cfg).from_saved`` where it exists (old layouts, options that did
-    not exist yet count as their default).
+    not exist yet count as their default). Options that have no effect on either run
+    (``cfg.inactive_options()`` where it exists, e.g. the ``tweak_*`` options of a run
+    without r~) are not compared.
     """
     from rt.config import flatten, from_flat
 
@@ -236,6 +238,9 @@ def check_resumable(run_dir: Path, cfg: Any, ignore: Sequence[str] = ("resume", 
         raise RunFolderError(f"{Path(run_dir) / CONFIG}: saved config cannot be read ({e})") \
             from None
     a, b = flatten(saved), flatten(cfg)
+    inactive = getattr(cfg, "inactive_options", None)
+    if inactive is not None and inactive() == saved.inactive_options():
+        ignore = (*ignore, *inactive())  # options with no effect on either run
     diff = {k: (a[k], b[k]) for k in b if k not in ignore and a[k] != b[k]}
     if diff:
         detail = ", ".join(f"{k}: saved {x!r} vs now {y!r}" for k, (x, y) in diff.items())

@@ -55,9 +55,9 @@ from rt.config import Leaf, add_dataclass_args, flatten, from_namespace, leaves
 from rt.deep import runs
 from rt.deep.train import RUN_ONLY, TrainConfig
 
-__all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "parse_grid",
-           "parse_seeds", "parse_value", "plan", "run_local", "run_name", "run_ray",
-           "study_json", "write_study"]
+__all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "make_study",
+           "option_argv", "parse_grid", "parse_seeds", "parse_train_args", "parse_value", "plan",
+           "run_local", "run_name", "run_ray", "start_flags", "study_json", "write_study"]
 
 #: The axis of method presets (:func:`rt.deep.presets.get_preset`).
 METHOD = "method"
@@ -386,10 +386,23 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
 
 def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequence[str] = (),
                train_args: str = "") -> tuple[Study, dict[str, Any]]:
-    """The :class:`Study` of a study file and / or the command line (which wins), and the
-    raw file contents (``{}`` without a file).
+    """The :class:`Study` of a study file and / or the command line (which wins).
 
-    ``ValueError`` naming the first bad axis, value, seed or option, or an empty grid.
+    Parameters
+    ----------
+    study_file : a TOML study file (``""``: none).
+    grid : ``AXIS=V1,V2`` specs (replace the file's axis of the same name).
+    seeds : seed specs (``"0-4"``, ``"0,1"``; replace the file's seeds).
+    train_args : ``rt deep train`` options for every run, one string (win over ``[train]``).
+
+    Returns
+    -------
+    (study, data) : the study and the raw file contents (``{}`` without a file).
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad axis, value, seed or option, or an empty grid.
     """
     data = load_study_file(study_file) if study_file else {}
     where = f"study={study_file!r}: " if study_file else ""
@@ -565,9 +578,23 @@ def plan(study: Study, out: str | Path) -> list[Run]:
 
     Every run's arguments are parsed as ``rt deep train`` parses them and must give a config
     that holds the run's grid values (an option of ``train_args`` that reached a grid option
-    some other way would silently merge two cells). ``ValueError`` (nothing written) for a bad
-    option or value, an unknown env, a folder holding a run of another config, or a stored
-    ``study.json`` whose run of the same folder has other grid values or fixed options.
+    some other way would silently merge two cells); no two runs may train the same config.
+
+    Parameters
+    ----------
+    study : the grid, seeds and fixed options.
+    out : the study folder (its run folders are ``out / Run.name``).
+
+    Returns
+    -------
+    list of Run : with status ``new`` / ``resume`` / ``done`` read from the folders.
+
+    Raises
+    ------
+    ValueError
+        Nothing written: a bad option or value, an unknown env, two runs of one config, a
+        folder holding a run of another config, or a stored ``study.json`` whose run of the
+        same folder has other grid values or fixed options (each names the run folder).
     """
     import itertools
 
@@ -796,8 +823,16 @@ def _report(name: str, rc: int, wall: float, run_dir: Path, log: Path,
 def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool]:
     """Train the runs that are not done, ``jobs`` child processes at a time.
 
-    Returns (names of the failed runs, interrupted). Ctrl-C / SIGTERM passes SIGTERM on to
-    the running trainings, which checkpoint and exit.
+    Parameters
+    ----------
+    planned : the runs of :func:`plan`.
+    out : the study folder (logs in ``out/logs``).
+    jobs : trainings at a time.
+
+    Returns
+    -------
+    (failed, interrupted) : names of the runs that failed; whether Ctrl-C / SIGTERM stopped
+        the sweep (it passed SIGTERM on to the running trainings, which checkpoint and exit).
     """
     todo = [r for r in planned if r.status != "done"]
     failed: list[str] = []
@@ -875,6 +910,10 @@ def _ray_task(base_argv: list[str], run_dir: str, log: str, lock_wait: float = 1
     checkpoint, so a retried task continues a preempted run). Returns (status, exit code):
     ``done`` (finished before), ``busy`` (another trainer held the run's lock for
     ``lock_wait`` s) or ``ran``."""
+    with contextlib.suppress(ValueError):  # (not the main thread: nothing to do)
+        # ray.cancel raises KeyboardInterrupt through SIGINT's handler: restore it where the
+        # worker inherited SIGINT ignored (a sweep started in the background by a script)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     path = Path(run_dir)
     if (path / runs.FINAL).exists():
         return "done", 0
@@ -904,13 +943,22 @@ def _ray_task(base_argv: list[str], run_dir: str, log: str, lock_wait: float = 1
 
 def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: int = 3,
             num_cpus: int | None = None, num_gpus: float = 0.0) -> tuple[list[str], bool]:
-    """Train the runs that are not done as Ray tasks (``num_cpus=1`` and ``num_gpus`` each,
-    retried ``max_retries`` times if their worker dies), on the cluster at ``address`` or on
-    a local instance (``num_cpus`` CPUs; an instance this process already started is used as
-    is).
+    """Train the runs that are not done as Ray tasks (see :func:`_ray_task`).
 
-    The run folders must be on storage every worker reads and writes (``out`` should be
-    absolute). Returns (names of the failed runs, interrupted).
+    Parameters
+    ----------
+    planned : the runs of :func:`plan`; their folders must be on storage every worker reads
+        and writes at the same (absolute) path.
+    out : the study folder (logs in ``out/logs``).
+    address : the cluster's head (``HOST:6379``); ``""``: a local instance of ``num_cpus``
+        CPUs (an instance this process already started is used as it is).
+    max_retries : retries of a task whose worker died (the retry resumes the run).
+    num_cpus, num_gpus : CPUs of a local instance; GPUs reserved per run.
+
+    Returns
+    -------
+    (failed, interrupted) : as :func:`run_local` (Ctrl-C / SIGTERM cancel the tasks, whose
+        trainings checkpoint and exit).
     """
     import ray
 

@@ -133,10 +133,13 @@ class TrainConfig:
         "and evaluated returns stay those of r; not with --tweak or --reward-from; 0: off "
         "(paper)"))
     reward_from: str = field(default="", metadata=_h(
-        "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the best "
-        "checkpoint's tweaker, its widths from that run's config) from the first update, with "
+        "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the tweaker "
+        "of --reward-from-which, its widths from that run's config) from the first update, with "
         "no tweaker updates, so the --tweak-* options are unused; the env and mode must be "
         "the run's"))
+    reward_from_which: str = field(default="best", metadata=_h(
+        "with --reward-from: best (the r~ saved with the best checkpoint's actor) or last (the "
+        "r~ at the end of that run, its last checkpoint)", choices=("best", "last")))
     td3: TD3Config = field(default_factory=TD3Config, metadata={
         "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
     tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
@@ -155,6 +158,9 @@ class TrainConfig:
         if not isinstance(self.tweak, bool):
             raise ValueError(f"tweak={self.tweak!r}, expected True or False")
         check_range("alive_bonus", self.alive_bonus)
+        if self.reward_from_which not in ("best", "last"):
+            raise ValueError(f"reward_from_which={self.reward_from_which!r}, expected 'best' "
+                             "or 'last'")
         if self.alive_bonus and (self.tweak or self.reward_from):
             other = "tweak=True" if self.tweak else f"reward_from={self.reward_from!r}"
             raise ValueError(f"alive_bonus={self.alive_bonus!r} with {other}: the alive bonus "
@@ -211,6 +217,14 @@ class TrainConfig:
         prefix = f"{self.env.replace('/', '_')}-{self.mode}"
         return Path("runs") / runs.run_name(self.gamma, self.tweak, self.seed, prefix=prefix,
                                             tag=runs.options_tag(other))
+
+    def inactive_options(self) -> tuple[str, ...]:
+        """Flat names of the options that cannot change this run: the ``tweak_*`` options
+        when no r~ is learned here (no ``--tweak``; a ``--reward-from`` r~ is used with its
+        own run's options). Resume and sweep checks do not compare them."""
+        if self.tweak:
+            return ()
+        return tuple(leaf.flat for leaf in leaves(TrainConfig) if leaf.path[0] == "tweaker")
 
     def command(self, run_dir: Path | None = None, *, resume: bool = False) -> str:
         """The ``rt deep train`` command line of this config (defaults left out)."""
@@ -678,7 +692,7 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
 
 
 def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, TweakerConfig]:
-    """The r~ of ``cfg.reward_from``'s best checkpoint, frozen (``requires_grad`` off), and
+    """The r~ of ``cfg.reward_from``'s best or last checkpoint (``reward_from_which``), frozen (``requires_grad`` off), and
     that run's tweaker options (how it used r~: bound, combine, beta, standardize).
 
     ``ValueError`` naming the option if the run is not a tweaking run of the same env and
@@ -689,7 +703,7 @@ def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, Twea
     if cfg.tweak:
         raise ValueError(f"reward_from={cfg.reward_from!r} and tweak=True: a frozen r~ is not "
                          "trained; drop --tweak")
-    src = load_run(cfg.reward_from, "best")
+    src = load_run(cfg.reward_from, cfg.reward_from_which)
     if (src.config.env, src.config.mode) != (cfg.env, cfg.mode):
         raise ValueError(f"reward_from={cfg.reward_from!r} was trained on env="
                          f"{src.config.env!r}, mode={src.config.mode!r}, not env={cfg.env!r}, "

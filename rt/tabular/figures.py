@@ -461,5 +461,5 @@ def study_figure(summary: dict, worlds, gammas, params, losses) -> plt.Figure:
         ax.set_title(f"{w}: fraction of seeds with " + r"$v_1^{\pi_\gamma} = v_1^*$" + "\n"
                      r"($\pi_\gamma$ plans with the learned $\tilde r$)")
     cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9)
-    cb.set_label("fraction of seeds reaching the optimal total")
+    cb.set_label("fraction of seeds")
     return fig

@@ -1,7 +1,9 @@
 """``rt tabular tweak``: Algorithm 1 (reward tweaking, paper Sec. 4) in a tabular world, per
 gamma and seed: the plain gamma-agent's total, the total of the gamma-agent planning with the
 learned r~, whether that is the optimum ``v_1^*`` (exact backward induction, for reporting
-only), the episodes it took, the last fit's status and margin, and ``max |r~| / max |r|``.
+only), the episodes it took, the last fit's status, its margin ``min_p D_p w`` and the
+normalized direction's margin ``min_p D_p w / ||w||_2`` (``dir.marg``; for the logistic loss
+the direction tends to the L2 max-margin one), and ``max |r~| / max |r|``.
 
 The settings of Algorithm 1 are :class:`rt.tabular.tweak.TweakConfig` itself, nested with its
 own names and defaults (``--param stationary|time|theorem2``, ``--loss lp|qp|logistic``,
@@ -46,7 +48,7 @@ def run(cfg: Config) -> int:
           f"bound={t.box if t.box is not None else 'none'} explore={t.explore} "
           f"stop_when_optimal={t.stop_when_optimal}")
     print(f"{'gamma':>6} {'seed':>5} {'plain':>8} {'tweaked':>8} {'optimal':>7} {'episodes':>9} "
-          f"{'fit':>13} {'margin':>9} {'|r~|/|r|':>9}")
+          f"{'fit':>13} {'margin':>9} {'dir.marg':>9} {'|r~|/|r|':>9}")
     seeds = range(t.seed, t.seed + cfg.n_seeds)
     for g in cfg.gamma:
         reached = []
@@ -59,7 +61,7 @@ def run(cfg: Config) -> int:
                 f"{g:>6.3g} {seed:>5} {res.plain_total:>8.3g} {res.final_total:>8.3g} "
                 f"{'yes' if res.reached_optimum else 'no':>7} "
                 f"{'-' if reach is None else reach:>9} {last.fit_status:>13} "
-                f"{last.margin:>9.3g} {res.r_scale:>9.3g}"
+                f"{last.margin:>9.3g} {last.direction_margin:>9.3g} {res.r_scale:>9.3g}"
             )
         if cfg.n_seeds > 1:
             print(f"gamma={g:g}: the gamma-agent with the learned r~ ends at the optimum {opt:g} "

@@ -1,0 +1,48 @@
+"""Method presets: expansion on the command line and recognising a run's method."""
+
+import pytest
+
+from rt.deep.presets import PRESETS, get_preset, method_of, preset_argv
+
+
+def test_every_preset_is_a_valid_config_and_is_recognised_as_itself():
+    from rt.config import flatten
+    from rt.deep.train import TrainConfig
+
+    for name in PRESETS:
+        flat = flatten(TrainConfig.flat(**get_preset(name)))
+        assert method_of(flat) == name
+        preset_argv(name)  # builds, i.e. every option exists with a valid value
+
+
+def test_scale_options_do_not_change_the_method_but_method_options_do():
+    assert method_of({"tweak": True, "tweak_pairs": 1024, "tweak_warmup": 4000}) == "rt"
+    assert method_of({"tweak": True, "tweak_standardize": True}) == "custom"
+    assert method_of({"tweak": False, "alive_bonus": 0.5}) == "custom"
+    assert method_of({"gamma": 0.5, "hidden": (64, 64)}) == "td3"
+
+
+def test_preset_on_the_command_line_is_overridden_by_later_options():
+    from rt.cli import build_parser  # noqa: F401 - the CLI module imports
+    from rt.deep.commands.train import expand_argv
+
+    argv = expand_argv(["--preset", "rt-authors", "--tweak-lr", "0.001"])
+    assert argv[:2] == ["--tweak", "--tweak-lr"] and argv[-2:] == ["--tweak-lr", "0.001"]
+    assert expand_argv(["--preset=td3"]) == ["--no-tweak"]
+    with pytest.raises(ValueError, match="preset='nope'"):
+        expand_argv(["--preset", "nope"])
+    with pytest.raises(ValueError, match="needs a name"):
+        expand_argv(["--preset"])
+
+
+def test_rt_deep_train_preset_reaches_the_config(monkeypatch):
+    import rt.deep.commands.train as cmd
+    from rt.cli import main
+
+    seen = {}
+    monkeypatch.setattr(cmd, "run", lambda cfg: seen.setdefault("cfg", cfg) and 0)
+    main(["deep", "train", "--preset", "rt-calibrated", "--gamma", "0.5"])
+    cfg = seen["cfg"]
+    assert cfg.tweak and cfg.tweaker.standardize and cfg.gamma == 0.5
+    assert method_of(__import__("rt.config", fromlist=["flatten"]).flatten(cfg)) == \
+        "rt-calibrated"
