@@ -692,8 +692,9 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
 
 
 def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, TweakerConfig]:
-    """The r~ of ``cfg.reward_from``'s best or last checkpoint (``reward_from_which``), frozen (``requires_grad`` off), and
-    that run's tweaker options (how it used r~: bound, combine, beta, standardize).
+    """The r~ of ``cfg.reward_from``'s best or last checkpoint (``reward_from_which``), frozen
+    (``requires_grad`` off), and that run's tweaker options (how it used r~: bound, combine,
+    beta, standardize).
 
     ``ValueError`` naming the option if the run is not a tweaking run of the same env and
     mode (its r~ would see other observations), or if this run also tweaks.
