@@ -23,7 +23,8 @@ from rt.config import add_dataclass_args, from_namespace
 COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     "tabular": {
         "solve": ("rt.tabular.commands.solve", "solve a world exactly and print v_1^{pi_gamma}"),
-        "figures": ("rt.tabular.commands.figures", "write the paper's tabular figures as PNG"),
+        "figures": ("rt.tabular.commands.figures",
+                    "write the paper's tabular figures (PNG, PDF or SVG)"),
         "critical": ("rt.tabular.commands.critical", "exact gamma_crit and the good discounts"),
         "theory": ("rt.tabular.commands.theory", "check Sec. 3's theorems on the paper's examples"),
         "tweak": ("rt.tabular.commands.tweak", "Algorithm 1: learn r~ from ranked trajectories"),

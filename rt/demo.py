@@ -75,8 +75,10 @@ def sections(cfg: Config) -> list[tuple[str, list[str]]]:
     ]
     if cfg.deep:
         items.append((
-            "Continuous puddle testbed: TD3 with a small gamma, with and without reward tweaking",
-            ["deep", "testbed", "--out", str(out / "runs")],
+            "Continuous puddle testbed, gamma = 0.5 < gamma_crit: TD3 with and without reward "
+            "tweaking, seeds 0, 1, 2 (the 10-seed study with its controls and the two variants "
+            "of the testbed: docs/results.md)",
+            ["deep", "testbed", "--seeds", "0", "1", "2", "--out", str(out / "runs")],
         ))
     return items
 

@@ -32,6 +32,7 @@ def test_tabular_core_never_imports_torch():
             "rt.tabular.surrogate", "rt.tabular.counterexample", "rt.tabular.bounds",
             "rt.tabular.worlds", "rt.tabular.envs", "rt.tabular.trajectories",
             "rt.tabular.maxmargin", "rt.tabular.modelbased", "rt.tabular.tweak",
+            "rt.tabular.tweak_study", "rt.tabular.existence",
             "rt.tabular.plot", "rt.tabular.figures", "rt.cli"]
     code = ";".join(f"import {m}" for m in mods)
     code += ";import sys;assert 'torch' not in sys.modules, 'torch was imported'"

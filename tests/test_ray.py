@@ -37,9 +37,11 @@ def config(out, **kw):
 def _kill_worker_of(run_dir: Path, killed: list[int]) -> None:
     """Once the run wrote its first checkpoint (step 200 of 400), SIGKILL its Ray worker
     (the parent of its trainer), as a preempted node would die."""
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # Ray runs its workers niced: slow on a loaded machine
     while time.time() < deadline and not (run_dir / runs.CHECKPOINT).exists():
         time.sleep(0.02)
+    if not (run_dir / runs.CHECKPOINT).exists():
+        return  # the test then fails on ``killed``, saying the worker was not killed
     trainer = int((run_dir / runs.LOCK).read_text())
     worker = int(Path(f"/proc/{trainer}/stat").read_text().rsplit(")", 1)[1].split()[1])
     os.kill(worker, signal.SIGKILL)

@@ -308,8 +308,9 @@ def _panel_titles(panels: list[Panel], what: str) -> list[str]:
     titles = []
     for p in panels:
         tot = "" if np.isnan(p.total) else r"$v_1^{\pi_\gamma}$" + f" = {p.total:g}"
-        note = f" ({p.note})" if p.note else ""
-        titles.append(f"{what}, " + r"$\gamma$" + f" = {p.gamma:g}\n{tot}{note}")
+        # one line each (a long note on the total's line would be cut off), none empty
+        lines = [f"{what}, " + r"$\gamma$" + f" = {p.gamma:g}", tot, p.note]
+        titles.append("\n".join(line for line in lines if line))
     return titles
 
 
