@@ -20,6 +20,7 @@ def test_scale_options_do_not_change_the_method_but_method_options_do():
     assert method_of({"tweak": True, "tweak_standardize": True}) == "custom"
     assert method_of({"tweak": False, "alive_bonus": 0.5}) == "custom"
     assert method_of({"gamma": 0.5, "hidden": (64, 64)}) == "td3"
+    assert method_of({"reward_from": "runs/a", "reward_from_which": "last"}) == "frozen-last"
 
 
 def test_preset_on_the_command_line_is_overridden_by_later_options():

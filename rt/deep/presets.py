@@ -110,11 +110,14 @@ def method_of(flat: dict[str, Any]) -> str:
     :data:`SCALE_OPTIONS` (how many pairs, segments, ... a study chose), and every other
     option that some preset sets is at its default (so a run with ``tweak_standardize`` on
     is not called ``rt``). Options that no preset sets (gamma, seed, network sizes) do not
-    matter.
+    matter. A fresh agent on another run's frozen r~ (``reward_from``) is ``"frozen-best"``
+    or ``"frozen-last"`` (``reward_from_which``).
     """
     from rt.config import flatten
     from rt.deep.train import TrainConfig
 
+    if flat.get("reward_from"):  # TD3 on another run's frozen r~ (rt deep train --reward-from)
+        return f"frozen-{flat.get('reward_from_which', 'best')}"
     default = flatten(TrainConfig())
     method_keys = _all_preset_keys() - SCALE_OPTIONS
     for name, opts in PRESETS.items():

@@ -986,6 +986,7 @@ def plot_learning_curves(records: Sequence[RunRecord], reps: int = 2_000, seed: 
     (:func:`curve`: at each step the seeds that reached it, percentile bootstrap of the mean).
     Unfinished runs enter (their evaluations so far). Returns the Figure."""
     plt = _plt()
+    from matplotlib.ticker import EngFormatter
     rs = [r for r in records if r.steps.size]
     panels = sorted({(r.env, r.gamma) for r in rs})
     colors = _colors({r.method for r in rs})
@@ -1004,6 +1005,8 @@ def plot_learning_curves(records: Sequence[RunRecord], reps: int = 2_000, seed: 
         ax.set_title(rf"{env}, $\gamma$ = {_g(gamma)} ($T_{{\mathrm{{eff}}}}$ = "
                      f"{_f(float(t_eff(gamma)))})", fontsize=10)
         ax.set_xlabel("environment steps")
+        # 20k, 1M: long step numbers would run into each other on a small panel
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.set_ylabel("evaluation return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
