@@ -24,9 +24,14 @@ NAMES = ("td3-g0.9-s3", "rt-g0.9-s3")
 
 @pytest.fixture(scope="module")
 def ray_instance():
+    # ray.init installs its own SIGTERM / SIGINT handlers in this (the pytest) process and
+    # ray.shutdown leaves them: restore ours, so that later tests see the process as it was
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
 
 
 def config(out, **kw):

@@ -195,11 +195,12 @@ def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypa
             os.kill(os.getpid(), signal.SIGTERM)
 
     monkeypatch.setattr(train_mod.Trainer, "env_step", env_step_then_sigterm_at_437)
+    before = signal.getsignal(signal.SIGTERM)
     train(cfg)  # returns instead of dying; the last periodic checkpoint was at step 300
     assert runs.load(tmp_path / "term" / runs.CHECKPOINT)["step"] == 437
     assert not (tmp_path / "term" / runs.FINAL).exists()
     assert "stopped by signal 15 at step 437" in capsys.readouterr().err
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
+    assert signal.getsignal(signal.SIGTERM) is before  # handler restored
     monkeypatch.setattr(train_mod.Trainer, "env_step", real_step)
     resumed = train(cfg.replace(resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
