@@ -178,14 +178,19 @@ def to_argv(cfg: Any, *, skip: tuple[str, ...] = ()) -> list[str]:
     for flat, v in flatten(cfg).items():
         if flat in skip or v == default[flat]:
             continue
-        flag = "--" + flat.replace("_", "-")
-        if isinstance(v, bool):
-            argv.append(flag if v else "--no-" + flag[2:])
-        elif isinstance(v, (tuple, list)):
-            argv += [flag, *map(str, v)]
-        else:
-            argv += [flag, repr(v) if isinstance(v, float) else str(v)]
+        argv += option_argv(flat, v)
     return argv
+
+
+def option_argv(flat: str, value: Any) -> list[str]:
+    """The command-line arguments that set option ``flat`` to ``value`` (``["--lr", "0.001"]``,
+    ``["--no-tweak"]``, ``["--hidden", "64", "64"]``)."""
+    flag = "--" + flat.replace("_", "-")
+    if isinstance(value, bool):
+        return [flag if value else "--no-" + flag[2:]]
+    if isinstance(value, (tuple, list)):
+        return [flag, *map(str, value)]
+    return [flag, repr(value) if isinstance(value, float) else str(value)]
 
 
 def check_finite(name: str, value: float) -> float:

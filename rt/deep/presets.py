@@ -81,20 +81,12 @@ def get_preset(name: str) -> dict[str, Any]:
 
 def preset_argv(name: str) -> list[str]:
     """The ``rt deep train`` arguments of preset ``name`` (``["--tweak", ...]``)."""
+    from rt.config import option_argv
     from rt.deep.train import TrainConfig
 
     opts = get_preset(name)
     TrainConfig.flat(**opts)  # a preset that is not a valid config fails here, naming it
-    argv: list[str] = []
-    for flat, v in opts.items():
-        flag = "--" + flat.replace("_", "-")
-        if isinstance(v, bool):
-            argv.append(flag if v else "--no-" + flag[2:])
-        elif isinstance(v, (tuple, list)):
-            argv += [flag, *map(str, v)]
-        else:
-            argv += [flag, repr(v) if isinstance(v, float) else str(v)]
-    return argv
+    return [arg for flat, v in opts.items() for arg in option_argv(flat, v)]
 
 
 #: Options a preset may set that say how much work, not which method: a run that changes them
