@@ -52,6 +52,10 @@ NEW_TWEAK = ("weight_decay", "pairing", "bound", "standardize", "combine", "beta
     ({"tweak": True, "alive_bonus": 1.0}, "alive_bonus=1.0 with tweak=True"),
     ({"reward_from": "runs/x", "alive_bonus": 0.5}, "alive_bonus=0.5 with reward_from"),
     ({"alive_bonus": math.inf}, "alive_bonus"),
+    ({"tweak": True, "reward_scale": 0.0, "alive_bonus": 0.0}, "reward_scale=0.0 with tweak"),
+    ({"reward_from": "runs/x", "reward_scale": 2.0}, "reward_scale=2.0 with reward_from"),
+    ({"reward_scale": 0.0}, "reward_scale=0.0 with alive_bonus=0.0"),
+    ({"reward_scale": math.nan}, "reward_scale"),
     ({"tweak": True, "mode": "infinite", "tweak_pairing": "same-time"},
      "tweak_pairing='same-time' with mode='infinite'"),
 ])
@@ -64,7 +68,7 @@ def test_the_defaults_are_the_papers():
     tw = TweakerConfig()
     assert (tw.weight_decay, tw.pairing, tw.bound, tw.standardize, tw.combine, tw.beta,
             tw.time_labels) == (0.0, "paper", 0.0, False, "replace", 1.0, "relabel")
-    assert TrainConfig().alive_bonus == 0.0
+    assert (TrainConfig().alive_bonus, TrainConfig().reward_scale) == (0.0, 1.0)
 
 
 def test_help_lists_every_new_option_with_its_paper_default(capsys):
@@ -74,7 +78,7 @@ def test_help_lists_every_new_option_with_its_paper_default(capsys):
     for flag, default in (("--tweak-weight-decay", "0.0"), ("--tweak-pairing", "paper"),
                           ("--tweak-bound", "0.0"), ("--tweak-combine", "replace"),
                           ("--tweak-beta", "1.0"), ("--tweak-time-labels", "relabel"),
-                          ("--alive-bonus", "0.0")):
+                          ("--alive-bonus", "0.0"), ("--reward-scale", "1.0")):
         assert flag in text
         start = text.rindex(flag + " ")
         assert f"(default: {default})" in text[start:start + 700], flag
@@ -89,7 +93,7 @@ def test_an_old_config_without_the_new_options_loads_as_their_defaults(tmp_path)
     payload = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
     for name in NEW_TWEAK:
         del payload["config"]["tweaker"][name]
-    del payload["config"]["alive_bonus"]
+    del payload["config"]["alive_bonus"], payload["config"]["reward_scale"]
     assert TrainConfig.from_saved(payload["config"]) == cfg
     runs.check_resumable(tmp_path / "r", cfg)  # an old run folder still resumes
     changed = cfg.replace(tweak_pairing="same-time")

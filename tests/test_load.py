@@ -169,12 +169,35 @@ def test_a_run_without_tweaking_has_no_reward(plain_run):
         LearnedReward(gym.make(PUDDLE_ID), run)
 
 
+def test_last_actor_file_equals_the_checkpoint(tweak_run, tmp_path):
+    """A finished run's last_actor.pt alone (no checkpoint.pt, as a study keeps it in git)
+    loads the same last policy and r~ as its checkpoint.pt alone."""
+    run_dir, _ = tweak_run
+    only_last, only_ckpt = tmp_path / "only-last", tmp_path / "only-checkpoint"
+    shutil.copytree(run_dir, only_last)
+    shutil.copytree(run_dir, only_ckpt)
+    for f in (runs.CHECKPOINT, runs.PREVIOUS):
+        (only_last / f).unlink(missing_ok=True)
+    (only_ckpt / runs.LAST).unlink()
+    a, b = load_run(only_last, "last"), load_run(only_ckpt, "last")
+    assert a.step == b.step == TINY["total_steps"]
+    _, aug, _, _ = rollout(seed=5)
+    for w in aug:
+        assert np.array_equal(a.policy.predict(w), b.policy.predict(w))
+    assert np.array_equal(a.reward(aug), b.reward(aug))
+    r = np.linspace(-1, 0, len(aug)).astype(np.float32)
+    assert np.array_equal(a.reward.used(aug, None, r), b.reward.used(aug, None, r))
+    assert runs.load(only_last / runs.LAST)["return_mean"] == runs.read_evals(run_dir)[-1][
+        "return_mean"]
+
+
 def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     run_dir, _ = tweak_run
     for name, which in ((runs.BEST, "best"), (runs.CHECKPOINT, "last"), (runs.CONFIG, "best")):
         d = tmp_path / name
         shutil.copytree(run_dir, d)
         (d / name).unlink()
+        (d / runs.LAST).unlink()  # "last" falls back to checkpoint.pt only without it
         with pytest.raises(runs.RunFolderError, match=name.replace(".", r"\.")):
             load_run(d, which)
     d = tmp_path / "old"
@@ -189,6 +212,7 @@ def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     with pytest.raises(runs.RunFolderError, match="no key 'actor'"):
         load_run(d)
     # a checkpoint of the two-critic agent before rt.deep.td3 (layout "agent": "actor.*")
+    (d / runs.LAST).unlink()  # a run from before last_actor.pt
     state = runs.load(d / runs.CHECKPOINT)
     td3 = state.pop("td3")
     state["agent"] = {f"actor.{k}": v for k, v in td3["actor"].items()}

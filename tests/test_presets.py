@@ -19,6 +19,9 @@ def test_scale_options_do_not_change_the_method_but_method_options_do():
     assert method_of({"tweak": True, "tweak_pairs": 1024, "tweak_warmup": 4000}) == "rt"
     assert method_of({"tweak": True, "tweak_standardize": True}) == "custom"
     assert method_of({"tweak": False, "alive_bonus": 0.5}) == "custom"
+    assert method_of({"tweak": False, "alive_bonus": -1.0, "reward_scale": 0.0}) == \
+        "constant-cost"
+    assert method_of({"tweak": False, "alive_bonus": -1.0}) == "custom"  # r - 1: not constant
     assert method_of({"gamma": 0.5, "hidden": (64, 64)}) == "td3"
     assert method_of({"reward_from": "runs/a", "reward_from_which": "last"}) == "frozen-last"
 

@@ -81,19 +81,27 @@ MODES = {"replace": {}, "add": {"tweak_combine": "add", "tweak_beta": 5.0},
          "standardize": {"tweak_standardize": True}, "bound": {"tweak_bound": 0.05}}
 
 
-@pytest.mark.parametrize("mode", [*MODES, "alive-bonus"])
+CONTROLS = {"alive-bonus": ({"tweak": False, "alive_bonus": 1.0}, lambda r: r + 1.0),
+            "constant-cost": ({"tweak": False, "reward_scale": 0.0, "alive_bonus": -1.0},
+                              lambda r: torch.full_like(r, -1.0)),
+            "scaled": ({"tweak": False, "reward_scale": 0.5, "alive_bonus": 0.25},
+                       lambda r: 0.5 * r + 0.25)}
+
+
+@pytest.mark.parametrize("mode", [*MODES, *CONTROLS])
 def test_the_critic_gets_r_before_the_warmup_and_r_tilde_of_s_t_after(tmp_path, spy, mode):
     seen, holder = spy
-    opts = ({"tweak": False, "alive_bonus": 1.0} if mode == "alive-bonus" else MODES[mode])
+    opts = CONTROLS[mode][0] if mode in CONTROLS else MODES[mode]
     cfg = TrainConfig.flat(**{**TINY, **opts, "total_steps": 340}, run_dir=str(tmp_path))
     trainer = holder["trainer"] = Trainer(cfg, tmp_path)
     run_steps(trainer, 340)
     before = [s for s in seen if s[0] < WARMUP]
     after = [s for s in seen if s[0] >= WARMUP]
     assert len(before) == WARMUP - TINY["start_steps"] and len(after) == 40
-    if mode == "alive-bonus":  # r + c at every update, before and after "warm-up"
+    if mode in CONTROLS:  # k r + c at every update, before and after "warm-up"
         for _, batch, reward, _, _ in seen:
-            torch.testing.assert_close(reward, batch.reward + 1.0, rtol=0, atol=0)
+            torch.testing.assert_close(reward, CONTROLS[mode][1](batch.reward), rtol=0, atol=0)
+        assert len({float(b.reward.std()) for _, b, _, _, _ in seen}) > 1  # r did vary
         return
     assert all(reward is None for _, _, reward, _, _ in before)  # TD3 uses r itself
     for _, batch, reward, on_s, on_next in after:

@@ -1,7 +1,9 @@
 """Use what a run learned: :func:`load_run` gives a run folder's config, policy, r~ and history.
 
-* ``which="last"``: the networks of ``checkpoint.pt`` (``["td3"]["actor"]``, ``["tweaker"]``;
-  the legacy layout ``["agent"]["actor.*"]`` too);
+* ``which="last"``: ``last_actor.pt`` of a finished run (the layout of ``best_actor.pt``,
+  written at the end), else the networks of ``checkpoint.pt`` (``["td3"]["actor"]``,
+  ``["tweaker"]``; the legacy layout ``["agent"]["actor.*"]`` too) of a run that stopped or
+  finished before ``last_actor.pt`` existed;
 * ``which="best"``: ``best_actor.pt`` (``"actor"``, ``"tweaker"``: the r~ that was current
   when the best evaluation was taken). A ``best_actor.pt`` written before it held
   ``"tweaker"`` loads with ``reward=None`` and :attr:`Run.reward_note` saying so.
@@ -227,7 +229,8 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     Parameters
     ----------
     path : the run folder (holds ``config.json`` and ``best_actor.pt`` / ``checkpoint.pt``).
-    which : ``"best"`` (``best_actor.pt``) or ``"last"`` (``checkpoint.pt``).
+    which : ``"best"`` (``best_actor.pt``) or ``"last"`` (``last_actor.pt``, written when the
+        run finished; else the training state ``checkpoint.pt`` of a run that stopped).
 
     Raises
     ------
@@ -251,13 +254,19 @@ def load_run(path: str | Path, which: str = "best") -> Run:
             raise
         raise RunFolderError(f"{run_dir / runs.CONFIG}: saved config cannot be read ({e})") \
             from None
-    file = run_dir / (runs.BEST if which == "best" else runs.CHECKPOINT)
+    if which == "best":
+        file = run_dir / runs.BEST
+    else:  # a finished run's last_actor.pt, else the training checkpoint (a stopped run)
+        file = run_dir / runs.LAST
+        if not file.exists():
+            file = run_dir / runs.CHECKPOINT
     if not file.exists():
         raise RunFolderError(f"{file} does not exist: no {which!r} policy in {run_dir}"
-                             + (" (try which='last')" if which == "best" else ""))
+                             + (" (try which='last')" if which == "best" else
+                                f" (nor {runs.LAST})"))
     state = runs.load(file)
     note = ""
-    if which == "best":
+    if file.name in (runs.BEST, runs.LAST):
         actor_sd = _key(state, "actor", file)
         if "tweaker" in state:
             tweaker_sd = state["tweaker"]

@@ -35,6 +35,12 @@ presets an axis of a grid.
   tells such shaping from more.  1.0 is Hopper-v5's own ``healthy_reward`` (so the control
   doubles the survival incentive there) and the magnitude of the testbed's per-step
   reward (-1), i.e. a bonus of the reward's own scale, not a tuned value.
+* ``constant-cost``: the sharper control of a learned r~ that is a time cost: TD3 on a
+  constant reward -1 per step that *replaces* r (``reward_scale=0``, ``alive_bonus=-1``),
+  so the only thing left to learn is "end the episode soon". Where the paper's r~ is a
+  large negative constant plus little else (the testbed, docs/results.md), this run is what
+  it amounts to; the ``alive-bonus`` control adds its constant to r and keeps r's ranking of
+  states. (``--alive-bonus 1 --reward-scale 0`` is the survival-only analogue.)
 * ``rt-calibrated``: placeholder for the calibrated method (to be checked on the testbed
   studies): ``tweak_pairing="same-time"`` with ``tweak_time_labels="true"``: pairs start
   at the same time step, so neither a constant r~ (equal start time, lengths equal unless a
@@ -65,6 +71,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                    "tweak_pairing": "start", "tweak_pairs": 256, "tweak_segments": 512,
                    "tweak_warmup": 26_000},
     "alive-bonus": {"tweak": False, "alive_bonus": 1.0},
+    "constant-cost": {"tweak": False, "reward_scale": 0.0, "alive_bonus": -1.0},
     "rt-calibrated": {"tweak": True, "tweak_pairing": "same-time", "tweak_time_labels": "true",
                       "tweak_standardize": True, "tweak_weight_decay": 1e-3},
 }

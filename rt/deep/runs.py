@@ -13,7 +13,9 @@ Layout of a run directory (the file names below are the only place they are spel
     final.json           re-evaluation of the best and of the last policy (the run finished)
     checkpoint.pt        latest full training state (networks, optimizers, buffer, RNGs)
     checkpoint.prev.pt   the checkpoint before it (the way back if checkpoint.pt is damaged)
-    best_actor.pt        actor weights of the best evaluation so far
+    best_actor.pt        actor weights of the best evaluation so far, with the r~ of then
+    last_actor.pt        the same for the last policy, written when the run finishes (a
+                         finished run needs no checkpoint.pt to be loaded or reused)
     tb/                  TensorBoard events
     .lock                held (flock) by the process training in the folder
 
@@ -55,10 +57,11 @@ FINAL = "final.json"
 CHECKPOINT = "checkpoint.pt"
 PREVIOUS = "checkpoint.prev.pt"
 BEST = "best_actor.pt"
+LAST = "last_actor.pt"
 TB = "tb"
 LOCK = ".lock"
 #: The files (and folder) that make a folder a run folder.
-RUN_FILES = (CONFIG, EVALS, FINAL, CHECKPOINT, PREVIOUS, BEST, CURVE, TB)
+RUN_FILES = (CONFIG, EVALS, FINAL, CHECKPOINT, PREVIOUS, BEST, LAST, CURVE, TB)
 #: First bytes of a checksummed ``.pt`` file; a sha256 digest (32 bytes) follows, then the
 #: ``torch.save`` payload.
 MAGIC = b"RTCKPT1\n"

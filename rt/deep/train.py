@@ -132,6 +132,11 @@ class TrainConfig:
         "control: the critic learns from r + c per step (a survival bonus, no r~); the logged "
         "and evaluated returns stay those of r; not with --tweak or --reward-from; 0: off "
         "(paper)"))
+    reward_scale: float = field(default=1.0, metadata=_h(
+        "control: the critic learns from reward_scale * r + alive_bonus; 0 with an alive "
+        "bonus c is a constant reward c that ignores r (what an r~ that is only a "
+        "time cost, c < 0, or only a survival bonus, c > 0, amounts to); not with --tweak or "
+        "--reward-from; 1: off (paper)"))
     reward_from: str = field(default="", metadata=_h(
         "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the tweaker "
         "of --reward-from-which, its widths from that run's config) from the first update, with "
@@ -139,7 +144,8 @@ class TrainConfig:
         "the run's"))
     reward_from_which: str = field(default="best", metadata=_h(
         "with --reward-from: best (the r~ saved with the best checkpoint's actor) or last (the "
-        "r~ at the end of that run, its last checkpoint)", choices=("best", "last")))
+        "r~ at the end of that run: last_actor.pt, else its last checkpoint)",
+        choices=("best", "last")))
     td3: TD3Config = field(default_factory=TD3Config, metadata={
         "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
     tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
@@ -161,11 +167,19 @@ class TrainConfig:
         if self.reward_from_which not in ("best", "last"):
             raise ValueError(f"reward_from_which={self.reward_from_which!r}, expected 'best' "
                              "or 'last'")
+        check_range("reward_scale", self.reward_scale)
+        other = "tweak=True" if self.tweak else f"reward_from={self.reward_from!r}"
         if self.alive_bonus and (self.tweak or self.reward_from):
-            other = "tweak=True" if self.tweak else f"reward_from={self.reward_from!r}"
             raise ValueError(f"alive_bonus={self.alive_bonus!r} with {other}: the alive bonus "
                              "is the control of reward tweaking (TD3 on r + c), not a term "
                              "added to r~; use --tweak-combine add for r + beta r~")
+        if self.reward_scale != 1.0 and (self.tweak or self.reward_from):
+            raise ValueError(f"reward_scale={self.reward_scale!r} with {other}: the reward "
+                             "scale is a control of reward tweaking (TD3 on k r + c), not a "
+                             "scale of r~; use --tweak-combine add with --tweak-beta")
+        if self.reward_scale == 0.0 and not self.alive_bonus:
+            raise ValueError("reward_scale=0.0 with alive_bonus=0.0: the critic's reward would "
+                             "be 0 everywhere; set alive_bonus=c for a constant reward c")
         for name, cls in (("td3", TD3Config), ("tweaker", TweakerConfig), ("run", RunConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name}={getattr(self, name)!r}, expected a {cls.__name__}")
@@ -441,7 +455,7 @@ class Trainer:
             self._begin_episode()
 
     def learn(self) -> None:
-        """TD3 update (r, r + alive bonus, or r~ as used) and, every ``tweak_every`` steps,
+        """TD3 update (r; the controls k r + c; or r~ as used) and, every ``tweak_every`` steps,
         one tweaker update (from the tweaker's own streams ``tweak_rng`` / ``tweak_gen``)."""
         cfg, tw = self.cfg, self.cfg.tweaker
         if self.step < cfg.start_steps:
@@ -451,6 +465,8 @@ class Trainer:
         reward = None
         if self.tweaker is not None and (self.frozen or self.step >= tw.warmup):
             reward = self.critic_reward(batch)
+        elif cfg.reward_scale != 1.0:  # the controls: TD3 on k r + c (k = 0: a constant)
+            reward = cfg.reward_scale * batch.reward + cfg.alive_bonus
         elif cfg.alive_bonus:  # the control: TD3 on r + c (plain TD3 passes None: r itself)
             reward = batch.reward + cfg.alive_bonus
         self.n_updates += 1
@@ -504,14 +520,20 @@ class Trainer:
             # best_actor.pt: the actor and the r~ that was current with it (None without
             # tweaking), so that a run's best policy and its reward can be used together;
             # reward_affine: the standardization of r~ on the last TD3 batch (None if unused)
-            self.best_state = {"actor": {k: _cpu_copy(v) for k, v in
-                                         self.agent.actor.state_dict().items()},
-                               "tweaker": None if self.tweaker is None else
-                               {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
-                               "step": self.step, "return_mean": self.best,
-                               "reward_affine": self.reward_affine}
+            self.best_state = self.policy_state(self.best)
             runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
+
+    def policy_state(self, return_mean: float) -> dict:
+        """The layout of ``best_actor.pt`` and ``last_actor.pt``: CPU copies of the actor and
+        of the r~ current with it (None without tweaking), the step, the evaluation return
+        and ``reward_affine`` (the standardization of r~ on the last TD3 batch; None if
+        unused), so that a policy and its reward can be used together."""
+        return {"actor": {k: _cpu_copy(v) for k, v in self.agent.actor.state_dict().items()},
+                "tweaker": None if self.tweaker is None else
+                {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
+                "step": self.step, "return_mean": return_mean,
+                "reward_affine": self.reward_affine}
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
@@ -684,6 +706,10 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                       file=sys.stderr)
                 return run_dir
         trainer.save_checkpoint()
+        # the last policy and r~ without the replay buffer: a finished run can be used (and
+        # kept, e.g. in git) without checkpoint.pt
+        runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
+                         run_dir / runs.LAST)
         runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
         writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
         writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)

@@ -21,7 +21,8 @@ __all__ = ["Config", "evaluate_run", "run"]
 class Config:
     run: str = field(default="", metadata={"help": "the run folder"})
     which: str = field(default="best", metadata={
-        "help": "best (best_actor.pt) or last (checkpoint.pt) policy", "choices": WHICH})
+        "help": "best (best_actor.pt) or last (last_actor.pt, else checkpoint.pt) policy",
+        "choices": WHICH})
     episodes: int = field(default=10, metadata={"help": "episodes to roll out"})
     seed: int = field(default=-1, metadata={
         "help": "seed S of the reset seeds eval_seeds(S, N, final=True) (-1: the run's seed)"})
