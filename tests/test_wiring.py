@@ -387,3 +387,43 @@ def test_a_checkpoint_from_before_the_tweaker_streams_still_loads(tmp_path):
     b.load_state_dict(old)  # keeps its freshly seeded tweaker streams
     assert b.tweak_rng.bit_generator.state == fresh and b.reward_affine is None
     assert b.step == a.step and b.rng.bit_generator.state == a.rng.bit_generator.state
+
+
+@pytest.mark.parametrize("pairing", ["paper", "same-time"])
+def test_the_own_pairing_diagnostic_draws_nothing_from_the_training_streams(tmp_path, pairing):
+    """``rank_accuracy_own`` is r~'s accuracy on held-out pairs of the run's own pairing
+    (recomputed here from the same segments and the diagnostic generator); for the paper's
+    pairing it is ``rank_accuracy``; either way the tweaker streams advance exactly as they
+    do for the paper's diagnostics alone."""
+    from rt.deep.tweaker import ranking_diagnostics
+
+    cfg = TrainConfig.flat(**{**TINY, "tweak_pairing": pairing, "tweak_time_labels": "true",
+                              "total_steps": 400}, run_dir=str(tmp_path))
+    trainer = Trainer(cfg, tmp_path)
+    run_steps(trainer, WARMUP + 40)
+    tw = cfg.tweaker
+    rng0, gen0 = copy.deepcopy(trainer.tweak_rng.bit_generator.state), \
+        trainer.tweak_gen.get_state()
+    row = trainer.heldout_diagnostics()
+    # the draws of the paper's diagnostics alone, replayed from the same stream states
+    trainer.tweak_rng.bit_generator.state = copy.deepcopy(rng0)
+    trainer.tweak_gen.set_state(gen0)
+    segs = trainer.buffer.sample_segments(tw.segments, tw.max_len, trainer.tweak_rng,
+                                          split="heldout", holdout_every=tw.holdout_every,
+                                          relabel_time=False)
+    paper = ranking_diagnostics(trainer.tweaker, segs, cfg.gamma, tw.pairs, trainer.tweak_gen)
+    after_rng, after_gen = trainer.tweak_rng.bit_generator.state, trainer.tweak_gen.get_state()
+    trainer.tweak_rng.bit_generator.state = copy.deepcopy(rng0)
+    trainer.tweak_gen.set_state(gen0)
+    trainer.heldout_diagnostics()
+    assert trainer.tweak_rng.bit_generator.state == after_rng
+    assert torch.equal(trainer.tweak_gen.get_state(), after_gen)
+    assert row["rank_accuracy"] == paper.accuracy
+    if pairing == "paper":
+        assert row["rank_accuracy_own"] == row["rank_accuracy"]
+        return
+    own = ranking_diagnostics(trainer.tweaker, segs, cfg.gamma, tw.pairs,
+                              trainer.diagnostics_generator(), pairing="same-time")
+    assert (row["rank_accuracy_own"], row["rank_accuracy_constant_own"]) == \
+        (own.accuracy, own.constant_accuracy)
+    assert row["rank_accuracy_own"] != row["rank_accuracy"]

@@ -7,8 +7,9 @@ Layout of a run directory (the file names below are the only place they are spel
                          returns, episode length, forward distance and speed (blank where
                          the env reports no position), critic loss and mean Q1; with r~:
                          held-out ranking accuracy beside a constant r~'s and on equal-length
-                         pairs, r~ mean / std / min / max on the TD3 batch, its correlation
-                         with r, the tweaker loss (rt.deep.train.HELDOUT/REWARD_COLUMNS)
+                         pairs (and both on the run's own tweak_pairing), r~ mean / std /
+                         min / max on the TD3 batch, its correlation with r, the tweaker
+                         loss (rt.deep.train.HELDOUT/REWARD_COLUMNS)
     learning_curve.png   mean +- std of the evaluation return against env steps
     final.json           re-evaluation of the best and of the last policy (the run finished)
     checkpoint.pt        latest full training state (networks, optimizers, buffer, RNGs)

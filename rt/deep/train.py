@@ -282,7 +282,7 @@ class ActionScale:
 #: Ranking diagnostics of r~ on held-out segments (columns of ``evals.csv``).
 HELDOUT_COLUMNS = ("rank_loss", "rank_accuracy", "tie_fraction", "return_correlation",
                    "rank_accuracy_constant", "rank_accuracy_equal_length",
-                   "equal_length_fraction")
+                   "equal_length_fraction", "rank_accuracy_own", "rank_accuracy_constant_own")
 #: r~ on the last TD3 batch (columns of ``evals.csv``).
 REWARD_COLUMNS = ("r_tilde_mean", "r_tilde_std", "r_tilde_min", "r_tilde_max", "r_mean",
                   "r_tilde_r_correlation", "tweak_loss")
@@ -541,7 +541,10 @@ class Trainer:
         With ``tweak_holdout_every = 0`` they come from the training data instead.  The
         segments carry the time labels of training (``tweak_time_labels``); the pairs are
         the paper's all-offset pairs whatever ``tweak_pairing`` is, so that the columns mean
-        the same in every run.  Draws come from the tweaker's streams only.
+        the same in every run; ``rank_accuracy_own`` / ``rank_accuracy_constant_own`` are
+        r~'s and the best constant's accuracy on pairs of the run's own ``tweak_pairing``
+        drawn from the same segments (the paper's columns again for the paper's pairing).
+        Draws come from the tweaker's streams and :meth:`diagnostics_generator` only.
         """
         cfg, tw = self.cfg, self.cfg.tweaker
         split = "heldout" if tw.holdout_every else "all"
@@ -552,11 +555,24 @@ class Trainer:
         except ValueError:  # no held-out episode stored yet
             return dict.fromkeys(HELDOUT_COLUMNS, math.nan)
         st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.tweak_gen)
+        own = st  # the paper's pairing is the run's own
+        if tw.pairing != "paper":
+            own = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs,
+                                      self.diagnostics_generator(), pairing=tw.pairing)
         return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
                 "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation,
                 "rank_accuracy_constant": st.constant_accuracy,
                 "rank_accuracy_equal_length": st.equal_length_accuracy,
-                "equal_length_fraction": st.equal_length_fraction}
+                "equal_length_fraction": st.equal_length_fraction,
+                "rank_accuracy_own": own.accuracy,
+                "rank_accuracy_constant_own": own.constant_accuracy}
+
+    def diagnostics_generator(self) -> torch.Generator:
+        """A generator for the pairs of the own-pairing diagnostic, seeded from (seed, step):
+        it draws nothing from the training streams, so adding the diagnostic changed no
+        run's training."""
+        seed = int(np.random.SeedSequence([self.cfg.seed, self.step, 14]).generate_state(1)[0])
+        return torch.Generator().manual_seed(seed)
 
     @torch.no_grad()
     def reward_diagnostics(self) -> dict[str, float]:
