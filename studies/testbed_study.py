@@ -1,0 +1,272 @@
+"""The testbed study (issues "Deep reward tweaking, measured" and "Use what a run learned").
+
+Reads finished runs of the continuous puddle testbeds (``studies/testbed.toml``: the base env,
+the absorbing-goal and the terminal-trap variants of :mod:`rt.deep.envs`; every method preset
+of :mod:`rt.deep.presets` and the fresh agents on a frozen r~, ``rt deep train --reward-from
+RUN --reward-from-which last``) and writes, as Markdown on stdout and, with ``--out DIR``, as
+``DIR/testbed_study.md`` and ``DIR/testbed_study.png``:
+
+1. an overview per env: per method and gamma, the IQM of the last policy's final return with
+   its 95% percentile-bootstrap CI over seeds (:func:`rt.deep.report.iqm_ci`, Agarwal et al.
+   2021) and the seeds whose last policy reaches the goal (and, on the trap variant, ends in
+   the trap);
+2. per (env, gamma): last policy, best checkpoint and the training steps until an evaluated
+   policy first reached the goal, each as IQM [95% CI] (mean);
+3. per (env, gamma), what r~ is at the last evaluation (``evals.csv`` diagnostics, median
+   [min, max] over seeds): r~ on the TD3 batch beside r, held-out ranking accuracy beside a
+   constant r~'s on the same pairs, on equal-length pairs and on the run's own pairing, and
+   the correlation of the last r~ with progress (the x coordinate) over the box;
+4. the figure: IQM and CI of the last return, and the fraction of seeds that reach the goal,
+   against gamma, one column per env.
+
+Outcomes (exact, from the envs' totals; the start and the evaluation are deterministic): a
+policy reaches the goal iff its return is above -50 (a path that never reaches it collects
+at most -0.5 a step for 100 steps, in all three envs); it ends in the trap iff its episode
+ends before T = 100 with a return of at most -60 (the trap's reward; the goal's paths total
+more). Regenerate the tables and figure of ``docs/results.md`` with::
+
+    python studies/testbed_study.py studies/results/testbed studies/results/testbed-frozen \\
+        --out docs/figures/testbed_study
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from rt.config import flatten
+from rt.deep import runs
+from rt.deep.presets import method_of
+from rt.deep.report import iqm_ci
+from rt.deep.train import TrainConfig
+
+T = 100
+GOAL_ABOVE, TRAP_AT_MOST = -50.0, -60.0
+ORDER = ("td3", "alive-bonus", "constant-cost", "rt", "rt-calibrated", "frozen-last",
+         "frozen-best", "rt-authors")
+DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
+               ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
+               ("rank_accuracy", "held-out accuracy (paper's all-offset pairs)"),
+               ("rank_accuracy_constant", "same pairs, best constant r~"),
+               ("rank_accuracy_equal_length", "equal-length pairs only"),
+               ("rank_accuracy_own", "held-out accuracy, the run's own pairing"),
+               ("rank_accuracy_constant_own", "own pairing, best constant r~"),
+               ("x_correlation", "corr(r~(s), x) over the box, t = 10"))
+
+
+def short(env: str) -> str:
+    return env.split("/")[-1]
+
+
+def steps_to_goal(rows: list[dict[str, float]]) -> float:
+    """First evaluation step whose policy reached the goal (return above -50); the run's last
+    step if none did."""
+    for row in rows:
+        if row["return_mean"] > GOAL_ABOVE:
+            return row["step"]
+    return rows[-1]["step"] if rows else math.nan
+
+
+def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
+    """Correlation of the run's last r~ with the x coordinate (progress towards the goal, the
+    right wall) over an n x n grid of the testbed's box at time step ``t``: a reward that pays
+    progress (shaping) correlates positively; a survival bonus or a constant cost does not
+    depend on x at all."""
+    from rt.deep.load import load_run
+
+    fn = load_run(run_dir, "last").reward
+    u = (np.arange(n) + 0.5) / n  # positions / size, in (0, 1)
+    xx, yy = np.meshgrid(u, u, indexing="ij")
+    obs = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.float32)
+    r = np.asarray(fn(obs, np.full(len(obs), t)), float)
+    return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else math.nan
+
+
+def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
+    """(env, gamma, method) -> one record per finished run: seed, last, best, length, steps to
+    the goal, goal / trap flags and (tweaking runs) the last evaluation's diagnostics."""
+    cells: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
+    for folder in folders:
+        for run_dir in sorted(Path(folder).iterdir()):
+            if not (run_dir / runs.FINAL).exists():
+                continue
+            cfg = TrainConfig.from_saved(runs.read_config(run_dir))
+            final, rows = runs.read_json(run_dir / runs.FINAL), runs.read_evals(run_dir)
+            last = final["last"]
+            rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
+                   "best": final["best"]["mean"], "steps": steps_to_goal(rows),
+                   "goal": last["mean"] > GOAL_ABOVE,
+                   "trap": last["length"] < T and last["mean"] <= TRAP_AT_MOST}
+            if cfg.tweak:
+                rec["diag"] = {**rows[-1], "x_correlation": x_correlation(run_dir)}
+            cells[(cfg.env, float(cfg.gamma), method_of(flatten(cfg)))].append(rec)
+    for (env, gamma, method), recs in cells.items():
+        seeds = [r["seed"] for r in recs]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"{env} gamma={gamma} {method}: a seed twice among "
+                             f"{[r['run'] for r in recs]}")
+    return cells
+
+
+def _methods(cells, env: str) -> list[str]:
+    here = {m for (e, _, m) in cells if e == env}
+    return sorted(here, key=lambda m: (ORDER.index(m) if m in ORDER else len(ORDER), m))
+
+
+def _iqm_cell(x, reps: int, digits: int = 1, mean: bool = True) -> str:
+    x = np.asarray(x, float)
+    iqm, lo, hi = iqm_ci(x, reps=reps, seed=0)
+    ci = f" [{lo:.{digits}f}, {hi:.{digits}f}]" if np.isfinite(lo) else ""
+    return f"{iqm:.{digits}f}{ci}" + (f" ({x.mean():.{digits}f})" if mean else "")
+
+
+def overview(cells, env: str, reps: int) -> str:
+    gammas = sorted({g for (e, g, _) in cells if e == env})
+    trap = "Trap" in env
+    out = [f"{short(env)}: last policy, IQM [95% CI] over seeds; goal: seeds whose last policy "
+           "reaches it" + ("; trap: seeds whose last policy ends in the trap" if trap else ""),
+           "| method | " + " | ".join(f"gamma = {g}" for g in gammas) + " |",
+           "|---" * (1 + len(gammas)) + "|"]
+    for m in _methods(cells, env):
+        row = []
+        for g in gammas:
+            recs = cells.get((env, g, m), [])
+            if not recs:
+                row.append("-")
+                continue
+            n, goal = len(recs), sum(r["goal"] for r in recs)
+            text = f"{_iqm_cell([r['last'] for r in recs], reps, mean=False)}; goal {goal}/{n}"
+            if trap:
+                text += f", trap {sum(r['trap'] for r in recs)}/{n}"
+            row.append(text)
+        out.append(f"| {m} | " + " | ".join(row) + " |")
+    return "\n".join(out)
+
+
+def detail(cells, env: str, gamma: float, reps: int) -> str:
+    out = [f"{short(env)}, gamma = {gamma}: IQM [95% CI] (mean) over seeds",
+           "| method | n | last policy | best checkpoint | steps until the goal is first "
+           "reached | goal | trap |", "|---|---|---|---|---|---|---|"]
+    for m in _methods(cells, env):
+        recs = cells.get((env, gamma, m), [])
+        if not recs:
+            continue
+        n = len(recs)
+        out.append(f"| {m} | {n} | {_iqm_cell([r['last'] for r in recs], reps)} | "
+                   f"{_iqm_cell([r['best'] for r in recs], reps)} | "
+                   f"{_iqm_cell([r['steps'] for r in recs], reps, digits=0)} | "
+                   f"{sum(r['goal'] for r in recs)}/{n} | {sum(r['trap'] for r in recs)}/{n} |")
+    return "\n".join(out)
+
+
+def diagnostics(cells, env: str, gamma: float) -> str:
+    tweaking = [m for m in _methods(cells, env)
+                if any("diag" in r for r in cells.get((env, gamma, m), []))]
+    if not tweaking:
+        return ""
+    groups = {m: [r["diag"] for r in cells[(env, gamma, m)]] for m in tweaking}
+    out = [f"{short(env)}, gamma = {gamma}, what r~ is at the last evaluation: median [min, "
+           "max] over seeds",
+           "| diagnostic | " + " | ".join(f"{m} (n={len(v)})" for m, v in groups.items())
+           + " |", "|---" * (1 + len(groups)) + "|"]
+    for key, label in DIAGNOSTICS:
+        row = []
+        for diags in groups.values():
+            x = np.array([d.get(key, math.nan) for d in diags], float)
+            x = x[np.isfinite(x)]
+            row.append(f"{np.median(x):.3g} [{x.min():.3g}, {x.max():.3g}]" if x.size else "-")
+        out.append(f"| {label} | " + " | ".join(row) + " |")
+    return "\n".join(out)
+
+
+def figure(cells, reps: int):
+    """IQM of the last return (95% CI bars) and the fraction of seeds reaching the goal against
+    gamma, one column per env, one colour per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = sorted({e for (e, _, _) in cells})
+    all_methods = sorted({m for (_, _, m) in cells},
+                         key=lambda m: (ORDER.index(m) if m in ORDER else len(ORDER), m))
+    color = {m: f"C{i}" for i, m in enumerate(all_methods)}
+    fig, axes = plt.subplots(2, len(envs), figsize=(5.2 * len(envs), 7.4), squeeze=False,
+                             sharex=True)
+    for col, env in enumerate(envs):
+        top, bottom = axes[0, col], axes[1, col]
+        methods = _methods(cells, env)
+        for k, m in enumerate(methods):
+            gs = sorted(g for (e, g, mm) in cells if e == env and mm == m)
+            dx = 0.008 * (k - (len(methods) - 1) / 2)  # side by side, not on top of another
+            stats = [iqm_ci([r["last"] for r in cells[(env, g, m)]], reps=reps, seed=0)
+                     for g in gs]
+            iqm = np.array([s[0] for s in stats])
+            lo, hi = np.array([s[1] for s in stats]), np.array([s[2] for s in stats])
+            goal = [np.mean([r["goal"] for r in cells[(env, g, m)]]) for g in gs]
+            x = np.array(gs) + dx
+            top.errorbar(x, iqm, yerr=np.abs(np.vstack([iqm - lo, hi - iqm])), fmt="-o",
+                         color=color[m], label=m, lw=1.6, ms=4, capsize=3)
+            bottom.plot(x, goal, "-o", color=color[m], label=m, lw=1.6, ms=4)
+        top.axhline(-4.5, color="k", ls=":", lw=1)
+        top.axhline(-50, color="0.5", ls="--", lw=1)
+        top.set_title(f"{short(env)}\n(optimum -4.5 dotted, puddle-staying -50 dashed)",
+                      fontsize=10)
+        top.set_ylabel("last policy's return: IQM, 95% CI")
+        bottom.set_ylabel("fraction of seeds reaching the goal")
+        bottom.set_ylim(-0.05, 1.05)
+        bottom.set_xlabel(r"$\gamma$ (the testbed's $\gamma_{crit} = 1/\sqrt{2}$)")
+        bottom.set_xticks(sorted({g for (e, g, _) in cells if e == env}))
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+    legend: dict[str, object] = {}  # label -> handle, over every panel
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend),
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folders", nargs="+", help="folders holding run folders")
+    p.add_argument("--out", default="", help="also write testbed_study.md / .png here")
+    p.add_argument("--reps", type=int, default=20_000, help="bootstrap resamples")
+    args = p.parse_args(argv)
+    cells = collect(args.folders)
+    if not cells:
+        print(f"no finished runs in {args.folders}", file=sys.stderr)
+        return 1
+    command = "python studies/testbed_study.py " + " ".join(
+        [*args.folders, *(["--out", args.out] if args.out else []),
+         *([] if args.reps == 20_000 else ["--reps", str(args.reps)])])
+    parts = [f"<!-- regenerate with: {command} -->"]
+    for env in sorted({e for (e, _, _) in cells}):
+        parts.append(overview(cells, env, args.reps))
+        for gamma in sorted({g for (e, g, _) in cells if e == env}):
+            parts.append(detail(cells, env, gamma, args.reps))
+            d = diagnostics(cells, env, gamma)
+            if d:
+                parts.append(d)
+    text = "\n\n".join(parts) + "\n"
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "testbed_study.md").write_text(text)
+        fig = figure(cells, args.reps)
+        fig.savefig(out / "testbed_study.png", dpi=110)
+        print(f"wrote {out / 'testbed_study.md'} and {out / 'testbed_study.png'}",
+              file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
