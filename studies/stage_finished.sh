@@ -1,15 +1,22 @@
 #!/usr/bin/env bash
-# Stage (git add) the finished runs of every study under studies/results: the folders that
-# hold final.json (with the files studies/results/.gitignore lets through), and each
-# study.json. Runs still training are left out; a study resumed from a fresh clone trains
-# them again from the start (their checkpoints are not kept). Usage:
+# Stage (git add) the finished runs of every study under studies/results: of each folder
+# that holds final.json, config.json, evals.csv and final.json (what a study and a report
+# read), and the policy / r~ files best_actor.pt and last_actor.pt of the runs that learned
+# or used an r~ (what load_run, --reward-from and the r~ diagnostics read; a plain TD3
+# run's actor is left out to keep the repository small); and each study.json. Runs still
+# training are left out: a study resumed from a fresh clone trains them again from the
+# start (checkpoints are not kept). Usage:
 #   bash studies/stage_finished.sh && git commit -m "studies: finished runs"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 shopt -s nullglob
 n=0
 for f in studies/results/*/*/final.json; do
-  git add -- "$(dirname "$f")"
+  d=$(dirname "$f")
+  git add -- "$d/config.json" "$d/evals.csv" "$d/final.json"
+  if grep -q -e '"tweak": true' -e '"reward_from": "[^"]' "$d/config.json"; then
+    git add -- "$d"/*_actor.pt
+  fi
   n=$((n + 1))
 done
 for f in studies/results/*/study.json; do

@@ -286,7 +286,9 @@ def test_the_paper_study_is_the_papers_table(tmp_path):
 def test_the_other_study_files_read(name):
     """(Their presets and envs come from elsewhere: only the file is checked here.)"""
     data = study.load_study_file(STUDIES / name)
-    assert {"td3", "rt"} <= set(data["grid"]["method"]) and data["out"].startswith("runs/")
+    assert {"td3", "rt", "rt-calibrated", "alive-bonus"} <= set(data["grid"]["method"])
+    # kept in git (studies/results/.gitignore), so the study continues from a fresh clone
+    assert data["out"].startswith("studies/results/")
     assert study.parse_seeds(data["seeds"])
 
 

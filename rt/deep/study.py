@@ -743,6 +743,17 @@ def write_study(study: Study, planned: list[Run], out: str | Path, command: str)
 
 
 # ---------------------------------------------------------------------------- engines
+def _claim(r: Run, bar) -> runs.RunLock | None:
+    """The lock of run ``r`` for this sweep, or None (said, and counted on ``bar``) when
+    another process is training it."""
+    lock = _lock(r.run_dir)
+    if lock is None:
+        print(f"skip   {r.name}: another process is training it (its lock is held); run the "
+              "sweep again when it has stopped")
+        bar.update(1)
+    return lock
+
+
 def _lock(run_dir: Path) -> runs.RunLock | None:
     """The sweep's lock ``run_dir/.sweep.lock`` while it trains the run (None if another
     sweep holds it, or if a trainer -- an orphan of a killed sweep, say -- holds the run's
@@ -844,11 +855,8 @@ def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool
             while queue or running:
                 while queue and len(running) < jobs:
                     r = queue.pop(0)
-                    lock = _lock(r.run_dir)
+                    lock = _claim(r, bar)
                     if lock is None:
-                        print(f"skip   {r.name}: another process is training it (its lock is "
-                              "held); run the sweep again when it has stopped")
-                        bar.update(1)
                         continue
                     argv = [*r.base_argv, *start_flags(r.run_dir)]
                     proc = _start(argv, out / "logs" / f"{r.name}.log")
@@ -981,11 +989,8 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
         with _sigterm_as_interrupt():
             try:
                 for r in todo:
-                    lock = _lock(r.run_dir)
+                    lock = _claim(r, bar)
                     if lock is None:
-                        print(f"skip   {r.name}: another process is training it (its lock is "
-                              "held); run the sweep again when it has stopped")
-                        bar.update(1)
                         continue
                     ref = task.remote(list(r.base_argv), str(r.run_dir),
                                       str(out / "logs" / f"{r.name}.log"))
