@@ -15,7 +15,7 @@ for f in studies/results/*/*/final.json; do
   d=$(dirname "$f")
   git add -- "$d/config.json" "$d/evals.csv" "$d/final.json"
   if grep -q -e '"tweak": true' -e '"reward_from": "[^"]' "$d/config.json"; then
-    git add -- "$d"/*_actor.pt
+    git add -f -- "$d"/*_actor.pt  # (*.pt is ignored in studies/results)
   fi
   n=$((n + 1))
 done

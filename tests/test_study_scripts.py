@@ -1,0 +1,106 @@
+"""The study scripts behind docs/results.md: studies/testbed_study.py (outcomes, tables) and
+studies/frozen_runs.py (fresh agents on a study's frozen r~)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from rt.config import flatten
+from rt.deep import runs
+from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
+from rt.deep.presets import method_of
+from rt.deep.report import iqm_ci
+from rt.deep.train import TrainConfig, train
+from tests.test_train import TINY
+
+torch.set_num_threads(1)
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+
+
+def script(name: str):
+    spec = importlib.util.spec_from_file_location(name, STUDIES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def fake_run(folder: Path, seed: int, last: float, length: float, returns: list[float],
+             env: str = PUDDLE_TRAP_ID, **opts) -> Path:
+    """A finished run folder with a given final "last" evaluation and evaluation returns."""
+    d = folder / f"run-{opts.get('alive_bonus', 0)}-s{seed}"
+    d.mkdir(parents=True)
+    runs.write_config(d, TrainConfig.flat(env=env, gamma=0.5, seed=seed, tweak=False, **opts))
+    runs.write_evals(d, [{"step": 2000.0 * (i + 1), "return_mean": r}
+                         for i, r in enumerate(returns)])
+    runs.write_json(d / runs.FINAL, {"best": {"mean": max(returns)},
+                                     "last": {"mean": last, "length": length}})
+    return d
+
+
+def test_outcomes_and_tables_of_the_testbed_study(tmp_path):
+    tb = script("testbed_study")
+    fake_run(tmp_path, 0, -60.0, 2, [-100.0, -60.0])             # into the trap
+    fake_run(tmp_path, 1, -5.0, 8, [-100.0, -50.0, -5.0])        # the goal, at step 6000
+    fake_run(tmp_path, 2, -50.0, 100, [-50.0, -50.0])            # the puddle: neither
+    fake_run(tmp_path, 3, -49.5, 100, [-49.5], alive_bonus=1.0)  # the goal, late (absorbing)
+    cells = tb.collect([str(tmp_path)])
+    td3 = sorted(cells[(PUDDLE_TRAP_ID, 0.5, "td3")], key=lambda r: r["seed"])
+    assert [(r["goal"], r["trap"]) for r in td3] == [(False, True), (True, False),
+                                                     (False, False)]
+    assert [r["steps"] for r in td3] == [4000.0, 6000.0, 4000.0]  # never: the last step
+    assert cells[(PUDDLE_TRAP_ID, 0.5, "alive-bonus")][0]["goal"]
+    text = tb.overview(cells, PUDDLE_TRAP_ID, reps=200)
+    iqm = iqm_ci([-60.0, -5.0, -50.0], reps=200, seed=0)
+    row = next(line for line in text.splitlines() if line.startswith("| td3 |"))
+    assert f"{iqm[0]:.1f} [{iqm[1]:.1f}, {iqm[2]:.1f}]; goal 1/3, trap 1/3" in row
+    assert text.index("| td3 |") < text.index("| alive-bonus |")  # the documented order
+    detail = tb.detail(cells, PUDDLE_TRAP_ID, 0.5, reps=200)
+    assert "| td3 | 3 |" in detail and "| 1/3 | 1/3 |" in detail
+    fake_run(tmp_path / "again", 1, -5.0, 8, [-5.0])
+    with pytest.raises(ValueError, match="a seed twice"):
+        tb.collect([str(tmp_path), str(tmp_path / "again")])
+
+
+def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
+    fr = script("frozen_runs")
+    study, out = tmp_path / "study", tmp_path / "frozen"
+    src = train(TrainConfig.flat(**{**TINY, "total_steps": 400}, seed=1,
+                                 run_dir=str(study / "rt-g0.9-s1")))
+    train(TrainConfig.flat(**{**TINY, "total_steps": 400, "tweak": False}, seed=1,
+                           run_dir=str(study / "td3-g0.9-s1")))  # not a source: no r~
+    assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0", "2"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["ContinuousPuddle-v0-frozen-last-g0.9-r1-s0",
+                     "ContinuousPuddle-v0-frozen-last-g0.9-r1-s2"]
+    source = TrainConfig.from_saved(runs.read_config(src))
+    for name, seed in zip(names, (0, 2), strict=True):
+        cfg = TrainConfig.from_saved(runs.read_config(out / name))
+        assert (cfg.tweak, cfg.reward_from, cfg.reward_from_which, cfg.seed) == \
+            (False, str(src), "last", seed)
+        assert (cfg.env, cfg.gamma, cfg.total_steps, cfg.td3.hidden) == \
+            (source.env, source.gamma, source.total_steps, source.td3.hidden)
+        assert method_of(flatten(cfg)) == "frozen-last"
+        # the r~ it was paid, stored with its last policy, is the source's last r~
+        frozen = runs.load(out / name / runs.LAST)["tweaker"]
+        want = runs.load(src / runs.LAST)["tweaker"]
+        assert frozen.keys() == want.keys()
+        assert all(torch.equal(frozen[k], want[k]) for k in want)
+    stamp = (out / names[0] / runs.FINAL).stat().st_mtime_ns
+    capsys.readouterr()
+    assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0"]) == 0
+    assert "done" in capsys.readouterr().out  # finished: not trained again
+    assert (out / names[0] / runs.FINAL).stat().st_mtime_ns == stamp
+    assert fr.main([str(study), "--out", str(out), "--method", "rt-calibrated"]) == 1
+    assert math.isfinite(runs.read_json(out / names[1] / runs.FINAL)["last"]["mean"])
+
+
+def test_testbed_study_reads_a_frozen_run_as_frozen_last(tmp_path):
+    tb = script("testbed_study")
+    fake_run(tmp_path, 0, -5.0, 8, [-5.0], env=PUDDLE_ID, reward_from="elsewhere",
+             reward_from_which="last")
+    assert list(tb.collect([str(tmp_path)])) == [(PUDDLE_ID, 0.5, "frozen-last")]
