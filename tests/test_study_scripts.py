@@ -90,6 +90,9 @@ def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
         want = runs.load(src / runs.LAST)["tweaker"]
         assert frozen.keys() == want.keys()
         assert all(torch.equal(frozen[k], want[k]) for k in want)
+        from rt.deep import load_run
+
+        assert "frozen r~ of reward_from=" in load_run(out / name, "last").reward_note
     stamp = (out / names[0] / runs.FINAL).stat().st_mtime_ns
     capsys.readouterr()
     assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0"]) == 0

@@ -292,6 +292,9 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         raise RunFolderError(f"{file}: the run tweaked (tweak=True) but its 'tweaker' is None")
     if not cfg.tweak:
         note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
+        if cfg.reward_from:
+            note += (f"; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
+                     f"({cfg.reward_from_which!r}): load that run for it")
 
     check_env(cfg.env)
     env = make_env(cfg.env, cfg.mode)
