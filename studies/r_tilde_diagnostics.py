@@ -1,33 +1,40 @@
 """What r~ learned: the diagnostics of ``evals.csv`` at the last evaluation, per method.
 
-For every finished tweaking run of the given env and gamma: r~ on the last TD3 batch (mean,
-std, its correlation with the true r there) and the held-out ranking accuracy of r~ beside
-the accuracy of the best constant r~ on the same pairs and r~'s accuracy on equal-length
-pairs only (where a constant cannot help). Median [min, max] over seeds. Regenerate the
-table of ``docs/results.md`` with::
+For every finished tweaking run of the given folders (optionally only of ``--env`` and
+``--gamma``): r~ on the last TD3 batch (mean, its correlation with the true r there, beside
+r's mean), the held-out ranking accuracy of r~ beside the accuracy of the best constant r~
+on the same pairs, r~'s accuracy on equal-length pairs only (where a constant cannot
+help), both accuracies on the run's own pairing (``tweak_pairing``), and, on the continuous
+puddles, the correlation of the last r~ with progress (the x coordinate) over the box.
+Median [min, max] over seeds, one table per (env, gamma). ``studies/testbed_study.py`` uses
+the same table. The Hopper table of ``docs/results.md``::
 
-    python studies/r_tilde_diagnostics.py runs/studies/testbed --env rt/ContinuousPuddle-v0
+    python studies/r_tilde_diagnostics.py studies/results/hopper-g0.97
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from rt.config import flatten
 from rt.deep import runs
+from rt.deep.envs import PUDDLE_IDS
 from rt.deep.presets import method_of
 from rt.deep.train import TrainConfig
 
-COLUMNS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
-           ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
-           ("rank_accuracy", "held-out accuracy"),
-           ("rank_accuracy_constant", "same pairs, best constant r~"),
-           ("rank_accuracy_equal_length", "equal-length pairs only"),
-           ("equal_length_fraction", "fraction of equal-length pairs"),
-           ("x_correlation", "corr(r~(s), x) over the box, t = 10"))
+DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
+               ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
+               ("rank_accuracy", "held-out accuracy (paper's all-offset pairs)"),
+               ("rank_accuracy_constant", "same pairs, best constant r~"),
+               ("rank_accuracy_equal_length", "equal-length pairs only"),
+               ("rank_accuracy_own", "held-out accuracy, the run's own pairing"),
+               ("rank_accuracy_constant_own", "own pairing, best constant r~"),
+               ("x_correlation", "corr(r~(s), x) over the box, t = 10"))
 
 
 def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
@@ -42,38 +49,52 @@ def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
     xx, yy = np.meshgrid(u, u, indexing="ij")
     obs = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.float32)
     r = np.asarray(fn(obs, np.full(len(obs), t)), float)
-    return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else float("nan")
+    return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else math.nan
+
+
+def last_diagnostics(run_dir: Path, cfg: TrainConfig) -> dict[str, float]:
+    """The last evaluation row of a tweaking run, with ``x_correlation`` on the puddles."""
+    row = dict(runs.read_evals(run_dir)[-1])
+    row["x_correlation"] = x_correlation(run_dir) if cfg.env in PUDDLE_IDS else math.nan
+    return row
+
+
+def diagnostics_table(title: str, groups: dict[str, list[dict[str, float]]]) -> str:
+    """Markdown: one row per diagnostic, one column per method (median [min, max]); rows
+    that no run has are left out."""
+    out = [title, "| diagnostic | " + " | ".join(f"{m} (n={len(v)})" for m, v in groups.items())
+           + " |", "|---" * (1 + len(groups)) + "|"]
+    for key, label in DIAGNOSTICS:
+        row = []
+        for diags in groups.values():
+            x = np.array([d.get(key, math.nan) for d in diags], float)
+            x = x[np.isfinite(x)]
+            row.append(f"{np.median(x):.3g} [{x.min():.3g}, {x.max():.3g}]" if x.size else "-")
+        if any(cell != "-" for cell in row):
+            out.append(f"| {label} | " + " | ".join(row) + " |")
+    return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folders", nargs="+", help="folders holding run folders")
-    p.add_argument("--env", default="rt/ContinuousPuddle-v0")
-    p.add_argument("--gamma", type=float, default=0.5)
+    p.add_argument("--env", default="", help="only runs of this env")
+    p.add_argument("--gamma", type=float, default=None, help="only runs of this gamma")
     args = p.parse_args(argv)
-    last: dict[str, list[dict[str, float]]] = {}
+    cells: dict[tuple[str, float], dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for folder in args.folders:
         for run_dir in sorted(Path(folder).iterdir()):
             if not (run_dir / runs.FINAL).exists():
                 continue
             cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-            if not cfg.tweak or cfg.env != args.env or cfg.gamma != args.gamma:
+            if not cfg.tweak or (args.env and cfg.env != args.env) or \
+                    (args.gamma is not None and cfg.gamma != args.gamma):
                 continue
-            row = dict(runs.read_evals(run_dir)[-1])
-            row["x_correlation"] = x_correlation(run_dir)
-            last.setdefault(method_of(flatten(cfg)), []).append(row)
-    print(f"{args.env}, gamma = {args.gamma}, last evaluation: median [min, max] over seeds")
-    print("| " + " | ".join(["diagnostic", *(f"{m} (n={len(v)})" for m, v in last.items())])
-          + " |")
-    print("|---" * (1 + len(last)) + "|")
-    for key, label in COLUMNS:
-        cells = []
-        for rows in last.values():
-            x = np.array([r[key] for r in rows], float)
-            x = x[np.isfinite(x)]
-            cells.append(f"{np.median(x):.3g} [{x.min():.3g}, {x.max():.3g}]" if x.size
-                         else "-")
-        print(f"| {label} | " + " | ".join(cells) + " |")
+            cells[(cfg.env, cfg.gamma)][method_of(flatten(cfg))].append(
+                last_diagnostics(run_dir, cfg))
+    for (env, gamma), groups in sorted(cells.items()):
+        print(diagnostics_table(f"{env}, gamma = {gamma}, last evaluation: median [min, max] "
+                                "over seeds", dict(groups)) + "\n")
 
 
 if __name__ == "__main__":

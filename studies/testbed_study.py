@@ -11,7 +11,7 @@ RUN --reward-from-which last``) and writes, as Markdown on stdout and, with ``--
    2021) and the seeds whose last policy reaches the goal (and, on the trap variant, ends in
    the trap);
 2. per (env, gamma): last policy, best checkpoint and the training steps until an evaluated
-   policy first reached the goal, each as IQM [95% CI] (mean);
+   policy first reached the goal (see "goal" below), each as IQM [95% CI] (mean);
 3. per (env, gamma), what r~ is at the last evaluation (``evals.csv`` diagnostics, median
    [min, max] over seeds): r~ on the TD3 batch beside r, held-out ranking accuracy beside a
    constant r~'s on the same pairs, on equal-length pairs and on the run's own pairing, and
@@ -19,11 +19,12 @@ RUN --reward-from-which last``) and writes, as Markdown on stdout and, with ``--
 4. the figure: IQM and CI of the last return, and the fraction of seeds that reach the goal,
    against gamma, one column per env.
 
-Outcomes (exact, from the envs' totals; the start and the evaluation are deterministic): a
-policy reaches the goal iff its return is above -50 (a path that never reaches it collects
-at most -0.5 a step for 100 steps, in all three envs); it ends in the trap iff its episode
-ends before T = 100 with a return of at most -60 (the trap's reward; the goal's paths total
-more). Regenerate the tables and figure of ``docs/results.md`` with::
+Outcomes (exact, from the envs' totals; the start and the evaluation are deterministic):
+"goal" means the policy beats puddle-staying, a return above -50, which only a path that
+reaches the goal can (one that never reaches it collects at most -0.5 a step for 100 steps,
+in all three envs; a long detour that reaches the goal with less is not counted); "trap"
+means the episode ended before T = 100 with a return of at most -60 (the trap's reward;
+every path to the goal totals more). Regenerate the tables and figure of ``docs/results.md`` with::
 
     python studies/testbed_study.py studies/results/testbed studies/results/testbed-frozen \\
         --out docs/figures/testbed_study
@@ -45,18 +46,14 @@ from rt.deep.presets import method_of
 from rt.deep.report import iqm_ci
 from rt.deep.train import TrainConfig
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path
+from r_tilde_diagnostics import diagnostics_table, last_diagnostics  # noqa: E402
+
 T = 100
 GOAL_ABOVE, TRAP_AT_MOST = -50.0, -60.0
 ORDER = ("td3", "alive-bonus", "constant-cost", "rt", "rt-calibrated", "frozen-last",
          "frozen-best", "rt-authors")
-DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
-               ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
-               ("rank_accuracy", "held-out accuracy (paper's all-offset pairs)"),
-               ("rank_accuracy_constant", "same pairs, best constant r~"),
-               ("rank_accuracy_equal_length", "equal-length pairs only"),
-               ("rank_accuracy_own", "held-out accuracy, the run's own pairing"),
-               ("rank_accuracy_constant_own", "own pairing, best constant r~"),
-               ("x_correlation", "corr(r~(s), x) over the box, t = 10"))
+
 
 
 def short(env: str) -> str:
@@ -64,27 +61,12 @@ def short(env: str) -> str:
 
 
 def steps_to_goal(rows: list[dict[str, float]]) -> float:
-    """First evaluation step whose policy reached the goal (return above -50); the run's last
-    step if none did."""
+    """First evaluation step whose policy beat puddle-staying (return above -50: it reached
+    the goal); the run's last step if none did."""
     for row in rows:
         if row["return_mean"] > GOAL_ABOVE:
             return row["step"]
     return rows[-1]["step"] if rows else math.nan
-
-
-def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
-    """Correlation of the run's last r~ with the x coordinate (progress towards the goal, the
-    right wall) over an n x n grid of the testbed's box at time step ``t``: a reward that pays
-    progress (shaping) correlates positively; a survival bonus or a constant cost does not
-    depend on x at all."""
-    from rt.deep.load import load_run
-
-    fn = load_run(run_dir, "last").reward
-    u = (np.arange(n) + 0.5) / n  # positions / size, in (0, 1)
-    xx, yy = np.meshgrid(u, u, indexing="ij")
-    obs = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.float32)
-    r = np.asarray(fn(obs, np.full(len(obs), t)), float)
-    return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else math.nan
 
 
 def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
@@ -103,7 +85,7 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
                    "goal": last["mean"] > GOAL_ABOVE,
                    "trap": last["length"] < T and last["mean"] <= TRAP_AT_MOST}
             if cfg.tweak:
-                rec["diag"] = {**rows[-1], "x_correlation": x_correlation(run_dir)}
+                rec["diag"] = last_diagnostics(run_dir, cfg)
             cells[(cfg.env, float(cfg.gamma), method_of(flatten(cfg)))].append(rec)
     for (env, gamma, method), recs in cells.items():
         seeds = [r["seed"] for r in recs]
@@ -165,23 +147,13 @@ def detail(cells, env: str, gamma: float, reps: int) -> str:
 
 
 def diagnostics(cells, env: str, gamma: float) -> str:
-    tweaking = [m for m in _methods(cells, env)
-                if any("diag" in r for r in cells.get((env, gamma, m), []))]
-    if not tweaking:
+    groups = {m: [r["diag"] for r in cells[(env, gamma, m)] if "diag" in r]
+              for m in _methods(cells, env) if (env, gamma, m) in cells}
+    groups = {m: v for m, v in groups.items() if v}
+    if not groups:
         return ""
-    groups = {m: [r["diag"] for r in cells[(env, gamma, m)]] for m in tweaking}
-    out = [f"{short(env)}, gamma = {gamma}, what r~ is at the last evaluation: median [min, "
-           "max] over seeds",
-           "| diagnostic | " + " | ".join(f"{m} (n={len(v)})" for m, v in groups.items())
-           + " |", "|---" * (1 + len(groups)) + "|"]
-    for key, label in DIAGNOSTICS:
-        row = []
-        for diags in groups.values():
-            x = np.array([d.get(key, math.nan) for d in diags], float)
-            x = x[np.isfinite(x)]
-            row.append(f"{np.median(x):.3g} [{x.min():.3g}, {x.max():.3g}]" if x.size else "-")
-        out.append(f"| {label} | " + " | ".join(row) + " |")
-    return "\n".join(out)
+    return diagnostics_table(f"{short(env)}, gamma = {gamma}, what r~ is at the last "
+                             "evaluation: median [min, max] over seeds", groups)
 
 
 def figure(cells, reps: int):
