@@ -191,6 +191,28 @@ def test_last_actor_file_equals_the_checkpoint(tweak_run, tmp_path):
         "return_mean"]
 
 
+def test_last_actor_written_from_the_checkpoint_of_an_older_run(tweak_run, tmp_path):
+    from rt.deep.load import write_last_actor
+
+    run_dir, _ = tweak_run
+    old = tmp_path / "old"
+    shutil.copytree(run_dir, old)
+    (old / runs.LAST).unlink()  # a run from before last_actor.pt
+    written = runs.load(write_last_actor(old))
+    now = runs.load(run_dir / runs.LAST)  # what the trainer itself wrote
+    assert written.keys() == now.keys()
+    for key in ("actor", "tweaker"):
+        assert all(torch.equal(written[key][k], now[key][k]) for k in now[key])
+    assert (written["step"], written["return_mean"], written["reward_affine"]) == \
+        (now["step"], now["return_mean"], now["reward_affine"])
+    with pytest.raises(runs.RunFolderError, match="exists already"):
+        write_last_actor(old)
+    (old / runs.LAST).unlink()
+    (old / runs.FINAL).unlink()
+    with pytest.raises(runs.RunFolderError, match="final.json"):
+        write_last_actor(old)
+
+
 def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     run_dir, _ = tweak_run
     for name, which in ((runs.BEST, "best"), (runs.CHECKPOINT, "last"), (runs.CONFIG, "best")):

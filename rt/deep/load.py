@@ -33,7 +33,7 @@ import torch
 from rt.deep import runs
 from rt.deep.runs import RunFolderError
 
-__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "with_time"]
+__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "with_time", "write_last_actor"]
 
 WHICH = ("best", "last")
 
@@ -321,3 +321,32 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     final = runs.read_json(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
+
+
+def write_last_actor(path: str | Path) -> Path:
+    """Write ``last_actor.pt`` of a run that finished before runs wrote it, from its
+    ``checkpoint.pt`` (the last policy, the r~ of then, the step, the last evaluation's
+    return and ``reward_affine``: the layout of ``best_actor.pt``), so that the run can be
+    kept and reused without its checkpoint. Returns the file.
+
+    Raises
+    ------
+    RunFolderError
+        The run has not finished (no ``final.json``), ``last_actor.pt`` exists already, or
+        the checkpoint is missing or of the layout before ``rt.deep.td3`` (key ``td3``).
+    """
+    run_dir = Path(path)
+    target, ckpt = run_dir / runs.LAST, run_dir / runs.CHECKPOINT
+    if not (run_dir / runs.FINAL).exists():
+        raise RunFolderError(f"{run_dir} has no {runs.FINAL}: its last policy is not final")
+    if target.exists():
+        raise RunFolderError(f"{target} exists already")
+    if not ckpt.exists():
+        raise RunFolderError(f"{ckpt} does not exist: nothing to write {runs.LAST} from")
+    state = runs.load(ckpt)
+    evals = _key(state, "evals", ckpt)
+    payload = {"actor": _key(_key(state, "td3", ckpt), "actor", ckpt),
+               "tweaker": state.get("tweaker"), "step": int(_key(state, "step", ckpt)),
+               "return_mean": float(evals[-1]["return_mean"]) if evals else float("nan"),
+               "reward_affine": state.get("reward_affine")}
+    return runs.save_atomic(payload, target)
