@@ -318,6 +318,26 @@ def test_study_json_is_the_contract_with_rt_deep_report(tmp_path):
     assert cli_main(argv) == 0
 
 
+def test_study_json_keeps_the_parts_of_a_study_run_part_by_part(tmp_path):
+    out = tmp_path / "o"
+    for part, seeds in (("gamma=0.9", "0-1"), ("gamma=0.5", "0-1"), ("gamma=0.5", "1")):
+        cfg = config(out, grid=(part, "method=td3,rt"), seeds=(seeds,))
+        s, out_ = sweep.load(cfg)
+        study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    data = json.loads((out / study.STUDY_FILE).read_text())
+    assert data["axes"] == {"gamma": [0.5, 0.9], "method": ["td3", "rt"]}
+    assert sorted(r["name"] for r in data["runs"]) == sorted(
+        f"{m}-g{g}-s{k}" for m in ("td3", "rt") for g in (0.9, 0.5) for k in (0, 1))
+    assert "gamma=0.5" in data["command"] and data["seeds"] == [0, 1]
+    # another study (other fixed options) in the folder replaces the file
+    cfg = config(out, grid=("gamma=0.7", "method=td3"), seeds=("0",),
+                 train_args=BASE.replace("600", "300"))
+    s, out_ = sweep.load(cfg)
+    study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    data = json.loads((out / study.STUDY_FILE).read_text())
+    assert [r["name"] for r in data["runs"]] == ["td3-g0.7-s0"]
+
+
 def test_a_restart_with_another_fixed_option_names_the_folder(tmp_path):
     out = tmp_path / "o"
     cfg = config(out)

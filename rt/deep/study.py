@@ -736,10 +736,31 @@ def study_json(study: Study, planned: list[Run], out: str | Path, command: str) 
 
 
 def write_study(study: Study, planned: list[Run], out: str | Path, command: str) -> Path:
-    """Write ``<out>/study.json`` atomically (see :func:`study_json`)."""
+    """Write ``<out>/study.json`` atomically (see :func:`study_json`).
+
+    A study run part by part (``--grid gamma=0.5``, then ``--grid gamma=0.3``) keeps every
+    part: when the stored file has the same fixed options, its runs that this plan does not
+    list stay listed (after this plan's) and the axes and seeds are the union of both,
+    so that ``rt deep report <out>`` sees the whole study. With other fixed options the
+    file is replaced, as the study is another one.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    return runs.write_json(out / STUDY_FILE, study_json(study, planned, out, command))
+    payload = study_json(study, planned, out, command)
+    path = out / STUDY_FILE
+    if path.exists():
+        old = runs.read_json(path)
+        if old.get("version") == 1 and old.get("fixed") == payload["fixed"]:
+            names = {r["name"] for r in payload["runs"]}
+            kept = [r for r in old.get("runs", []) if r.get("name") not in names]
+            payload["runs"] += kept
+            for axis, values in old.get("axes", {}).items():
+                now = payload["axes"].setdefault(axis, [])
+                now += [v for v in values if v not in now]
+            payload["seeds"] = sorted({*payload["seeds"], *old.get("seeds", [])})
+            envs = list(dict.fromkeys(r["env"] for r in payload["runs"]))
+            payload["env"] = envs[0] if len(envs) == 1 else envs
+    return runs.write_json(path, payload)
 
 
 # ---------------------------------------------------------------------------- engines
