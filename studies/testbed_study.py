@@ -23,8 +23,8 @@ Outcomes (exact, from the envs' totals; the start and the evaluation are determi
 "goal" means the policy beats puddle-staying, a return above -50, which only a path that
 reaches the goal can (one that never reaches it collects at most -0.5 a step for 100 steps,
 in all three envs; a long detour that reaches the goal with less is not counted); "trap"
-means the episode ended before T = 100 with a return of at most -60 (the trap's reward;
-every path to the goal totals more). Regenerate the tables and figure of ``docs/results.md`` with::
+means, on the trap variant, that the episode ended before T = 100 with a return of at most
+-60 (the trap's reward; every path to the goal totals more). Regenerate the tables and figure of ``docs/results.md`` with::
 
     python studies/testbed_study.py studies/results/testbed studies/results/testbed-frozen \\
         --out docs/figures/testbed_study
@@ -42,6 +42,7 @@ import numpy as np
 
 from rt.config import flatten
 from rt.deep import runs
+from rt.deep.envs import PUDDLE_TRAP_ID
 from rt.deep.presets import method_of
 from rt.deep.report import iqm_ci
 from rt.deep.train import TrainConfig
@@ -83,7 +84,8 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
             rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
                    "best": final["best"]["mean"], "steps": steps_to_goal(rows),
                    "goal": last["mean"] > GOAL_ABOVE,
-                   "trap": last["length"] < T and last["mean"] <= TRAP_AT_MOST}
+                   "trap": cfg.env == PUDDLE_TRAP_ID and last["length"] < T
+                   and last["mean"] <= TRAP_AT_MOST}
             if cfg.tweak:
                 rec["diag"] = last_diagnostics(run_dir, cfg)
             cells[(cfg.env, float(cfg.gamma), method_of(flatten(cfg)))].append(rec)

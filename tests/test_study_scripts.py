@@ -106,4 +106,7 @@ def test_testbed_study_reads_a_frozen_run_as_frozen_last(tmp_path):
     tb = script("testbed_study")
     fake_run(tmp_path, 0, -5.0, 8, [-5.0], env=PUDDLE_ID, reward_from="elsewhere",
              reward_from_which="last")
-    assert list(tb.collect([str(tmp_path)])) == [(PUDDLE_ID, 0.5, "frozen-last")]
+    fake_run(tmp_path, 1, -79.0, 60, [-79.0], env=PUDDLE_ID)  # a long detour to the goal
+    cells = tb.collect([str(tmp_path)])
+    assert sorted(cells) == [(PUDDLE_ID, 0.5, "frozen-last"), (PUDDLE_ID, 0.5, "td3")]
+    assert not cells[(PUDDLE_ID, 0.5, "td3")][0]["trap"]  # the base env has no trap
