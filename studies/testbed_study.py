@@ -24,7 +24,8 @@ Outcomes (exact, from the envs' totals; the start and the evaluation are determi
 reaches the goal can (one that never reaches it collects at most -0.5 a step for 100 steps,
 in all three envs; a long detour that reaches the goal with less is not counted); "trap"
 means, on the trap variant, that the episode ended before T = 100 with a return of at most
--60 (the trap's reward; every path to the goal totals more). Regenerate the tables and figure of ``docs/results.md`` with::
+-60 (the trap's reward; every path to the goal totals more). Regenerate the tables and
+figure of ``docs/results.md`` with::
 
     python studies/testbed_study.py studies/results/testbed studies/results/testbed-frozen \\
         --out docs/figures/testbed_study
