@@ -6,15 +6,16 @@ default) in the study folder (optionally only those of ``--env`` / ``--gamma``),
 a fresh TD3 agent with the source run's own settings (env, gamma, networks, budget, taken
 from its ``config.json``) but no tweaker: from its first update the critic is paid the
 source's frozen r~ as the source used it (bound, standardization, combine). The agent's
-seed is the source's, or each of ``--agent-seeds``. Folders:
-``<out>/[<env>-]frozen-<which>-g<gamma>-r<source seed>-s<agent seed>``; a finished one is
-skipped, a stopped one resumed, one that another process is training is skipped. Commands
-of ``docs/results.md``::
+seed is the source's, or each of ``--agent-seeds``; the budget the source's, or
+``--total-steps``. Folders:
+``<out>/[<env>-]frozen-<which>-g<gamma>-r<source seed>-s<agent seed>[-steps<N>]``; a
+finished one is skipped, a stopped one resumed, one that another process is training is
+skipped. Commands of ``docs/results.md``::
 
     python studies/frozen_runs.py studies/results/testbed --env rt/ContinuousPuddle-v0 \\
         --gamma 0.5 --out studies/results/testbed-frozen
     python studies/frozen_runs.py studies/results/hopper-g0.97 --seeds 0 --agent-seeds 0 1 \\
-        --out studies/results/hopper-g0.97-frozen
+        --total-steps 100000 --out studies/results/hopper-g0.97-frozen
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from rt.deep.train import TrainConfig, train
 
 
 def plan(study: Path, method: str, env: str, gamma: float | None, seeds: list[int] | None,
-         agent_seeds: list[int] | None, which: str, out: Path) -> list[TrainConfig]:
+         agent_seeds: list[int] | None, which: str, out: Path,
+         total_steps: int | None = None) -> list[TrainConfig]:
     """The frozen-r~ configs, one per (finished source run, agent seed), in folder order."""
     todo = []
     for src in sorted(p for p in study.iterdir() if (p / runs.FINAL).exists()):
@@ -42,9 +44,12 @@ def plan(study: Path, method: str, env: str, gamma: float | None, seeds: list[in
         prefix = "" if "Hopper" in cfg.env else cfg.env.split("/")[-1] + "-"
         for agent in agent_seeds if agent_seeds is not None else [cfg.seed]:
             name = f"{prefix}frozen-{which}-g{cfg.gamma:g}-r{cfg.seed}-s{agent}"
+            steps = cfg.total_steps if total_steps is None else total_steps
+            if steps != cfg.total_steps:
+                name += f"-steps{steps}"
             todo.append(cfg.replace(tweak=False, reward_from=str(src), reward_from_which=which,
                                     seed=agent, run_dir=str(out / name), resume=False,
-                                    overwrite=False, progress=False))
+                                    overwrite=False, progress=False, total_steps=steps))
     return todo
 
 
@@ -60,10 +65,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="the fresh agents' seeds (default: each source's own seed)")
     p.add_argument("--which", choices=("best", "last"), default="last",
                    help="the source's r~ of its best checkpoint or of its end")
+    p.add_argument("--total-steps", type=int, default=None,
+                   help="the fresh agents' budget (default: the source's; another budget "
+                   "adds -steps<N> to the folder name)")
     p.add_argument("--dry-run", action="store_true", help="print the plan only")
     args = p.parse_args(argv)
     todo = plan(Path(args.study), args.method, args.env, args.gamma, args.seeds,
-                args.agent_seeds, args.which, Path(args.out))
+                args.agent_seeds, args.which, Path(args.out), args.total_steps)
     if not todo:
         print(f"no finished {args.method!r} runs in {args.study} match", file=sys.stderr)
         return 1
