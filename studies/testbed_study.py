@@ -53,8 +53,8 @@ from r_tilde_diagnostics import diagnostics_table, last_diagnostics  # noqa: E40
 
 T = 100
 GOAL_ABOVE, TRAP_AT_MOST = -50.0, -60.0
-ORDER = ("td3", "alive-bonus", "constant-cost", "rt", "rt-calibrated", "frozen-last",
-         "frozen-best", "rt-authors")
+ORDER = ("td3", "td3, r -1 per step", "alive-bonus", "constant-cost", "rt", "rt-calibrated",
+         "frozen-last", "frozen-best", "rt-authors")
 
 
 
@@ -89,7 +89,11 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
                    and last["mean"] <= TRAP_AT_MOST}
             if cfg.tweak:
                 rec["diag"] = last_diagnostics(run_dir, cfg)
-            cells[(cfg.env, float(cfg.gamma), method_of(flatten(cfg)))].append(rec)
+            method = method_of(flatten(cfg))
+            if method == "custom" and not cfg.tweak and cfg.alive_bonus and \
+                    cfg.reward_scale == 1.0:
+                method = f"td3, r {cfg.alive_bonus:+g} per step"  # e.g. the time-cost control
+            cells[(cfg.env, float(cfg.gamma), method)].append(rec)
     for (env, gamma, method), recs in cells.items():
         seeds = [r["seed"] for r in recs]
         if len(set(seeds)) != len(seeds):
