@@ -15,7 +15,7 @@ skipped. Commands of ``docs/results.md``::
     python studies/frozen_runs.py studies/results/testbed --env rt/ContinuousPuddle-v0 \\
         --gamma 0.5 --out studies/results/testbed-frozen
     python studies/frozen_runs.py studies/results/hopper-g0.97 --seeds 0 --agent-seeds 0 1 \\
-        --total-steps 100000 --out studies/results/hopper-g0.97-frozen
+        --total-steps 100000 --final-episodes 20 --out studies/results/hopper-g0.97-frozen
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from rt.deep.train import TrainConfig, train
 
 def plan(study: Path, method: str, env: str, gamma: float | None, seeds: list[int] | None,
          agent_seeds: list[int] | None, which: str, out: Path,
-         total_steps: int | None = None) -> list[TrainConfig]:
+         total_steps: int | None = None, final_episodes: int | None = None
+         ) -> list[TrainConfig]:
     """The frozen-r~ configs, one per (finished source run, agent seed), in folder order."""
     todo = []
     for src in sorted(p for p in study.iterdir() if (p / runs.FINAL).exists()):
@@ -49,7 +50,9 @@ def plan(study: Path, method: str, env: str, gamma: float | None, seeds: list[in
                 name += f"-steps{steps}"
             todo.append(cfg.replace(tweak=False, reward_from=str(src), reward_from_which=which,
                                     seed=agent, run_dir=str(out / name), resume=False,
-                                    overwrite=False, progress=False, total_steps=steps))
+                                    overwrite=False, progress=False, total_steps=steps,
+                                    final_episodes=cfg.run.final_episodes
+                                    if final_episodes is None else final_episodes))
     return todo
 
 
@@ -68,10 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--total-steps", type=int, default=None,
                    help="the fresh agents' budget (default: the source's; another budget "
                    "adds -steps<N> to the folder name)")
+    p.add_argument("--final-episodes", type=int, default=None,
+                   help="episodes of the final re-evaluation (default: the source's)")
     p.add_argument("--dry-run", action="store_true", help="print the plan only")
     args = p.parse_args(argv)
     todo = plan(Path(args.study), args.method, args.env, args.gamma, args.seeds,
-                args.agent_seeds, args.which, Path(args.out), args.total_steps)
+                args.agent_seeds, args.which, Path(args.out), args.total_steps,
+                args.final_episodes)
     if not todo:
         print(f"no finished {args.method!r} runs in {args.study} match", file=sys.stderr)
         return 1

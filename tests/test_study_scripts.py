@@ -102,8 +102,10 @@ def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
     assert "done" in capsys.readouterr().out  # finished: not trained again
     assert (out / names[0] / runs.FINAL).stat().st_mtime_ns == stamp
     assert fr.main([str(study), "--out", str(out), "--method", "rt-calibrated"]) == 1
-    [short] = fr.plan(study, "rt", "", None, None, [0], "last", out, total_steps=200)
+    [short] = fr.plan(study, "rt", "", None, None, [0], "last", out, total_steps=200,
+                      final_episodes=3)
     assert short.total_steps == 200 and short.run.run_dir.endswith("-r1-s0-steps200")
+    assert short.run.final_episodes == 3
     assert math.isfinite(runs.read_json(out / names[1] / runs.FINAL)["last"]["mean"])
 
 
