@@ -343,10 +343,12 @@ def write_last_actor(path: str | Path) -> Path:
         raise RunFolderError(f"{target} exists already")
     if not ckpt.exists():
         raise RunFolderError(f"{ckpt} does not exist: nothing to write {runs.LAST} from")
+    from rt.deep.train import policy_file
+
     state = runs.load(ckpt)
     evals = _key(state, "evals", ckpt)
-    payload = {"actor": _key(_key(state, "td3", ckpt), "actor", ckpt),
-               "tweaker": state.get("tweaker"), "step": int(_key(state, "step", ckpt)),
-               "return_mean": float(evals[-1]["return_mean"]) if evals else float("nan"),
-               "reward_affine": state.get("reward_affine")}
+    payload = policy_file(_key(_key(state, "td3", ckpt), "actor", ckpt), state.get("tweaker"),
+                          _key(state, "step", ckpt),
+                          evals[-1]["return_mean"] if evals else float("nan"),
+                          state.get("reward_affine"))
     return runs.save_atomic(payload, target)

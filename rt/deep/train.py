@@ -465,10 +465,8 @@ class Trainer:
         reward = None
         if self.tweaker is not None and (self.frozen or self.step >= tw.warmup):
             reward = self.critic_reward(batch)
-        elif cfg.reward_scale != 1.0:  # the controls: TD3 on k r + c (k = 0: a constant)
-            reward = cfg.reward_scale * batch.reward + cfg.alive_bonus
-        elif cfg.alive_bonus:  # the control: TD3 on r + c (plain TD3 passes None: r itself)
-            reward = batch.reward + cfg.alive_bonus
+        elif cfg.reward_scale != 1.0 or cfg.alive_bonus:  # the controls: TD3 on k r + c
+            reward = cfg.reward_scale * batch.reward + cfg.alive_bonus  # (plain TD3: None, r)
         self.n_updates += 1
         actor_step = self.n_updates % cfg.td3.policy_delay == 0
         self.last_td3 = self.agent.update(batch, cfg.gamma, reward, update_actor=actor_step,
@@ -529,11 +527,11 @@ class Trainer:
         of the r~ current with it (None without tweaking), the step, the evaluation return
         and ``reward_affine`` (the standardization of r~ on the last TD3 batch; None if
         unused), so that a policy and its reward can be used together."""
-        return {"actor": {k: _cpu_copy(v) for k, v in self.agent.actor.state_dict().items()},
-                "tweaker": None if self.tweaker is None else
-                {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
-                "step": self.step, "return_mean": return_mean,
-                "reward_affine": self.reward_affine}
+        return policy_file(
+            {k: _cpu_copy(v) for k, v in self.agent.actor.state_dict().items()},
+            None if self.tweaker is None else
+            {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
+            self.step, return_mean, self.reward_affine)
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
@@ -643,6 +641,14 @@ class Trainer:
     def save_checkpoint(self) -> Path:
         return runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
                                 keep_previous=True)
+
+
+def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float,
+                reward_affine: tuple[float, float] | None) -> dict:
+    """The payload of ``best_actor.pt`` / ``last_actor.pt`` (read by :func:`rt.deep.load.
+    load_run`): actor and r~ state dicts, step, evaluation return, ``reward_affine``."""
+    return {"actor": actor, "tweaker": tweaker, "step": int(step),
+            "return_mean": float(return_mean), "reward_affine": reward_affine}
 
 
 def _cpu_copy(v: torch.Tensor) -> torch.Tensor:
