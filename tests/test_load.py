@@ -302,3 +302,30 @@ def test_eval_reports_the_forward_distance_where_the_env_has_x(capsys):
             done, n = term or trunc, n + 1
         assert out["distances"][i] == info["x_position"] - x0 and out["lengths"][i] == n
     assert out["distance"] == out["distances"].mean()
+
+
+def test_a_frozen_r_tilde_run_loads_the_r_tilde_it_was_paid(tmp_path):
+    """A run paid a frozen r~ (--reward-from) loads that r~ with its source's options (here a
+    bound and combine='add', so the frozen run's own default options would give other
+    values); without the source's config it says so; and it is not itself a source."""
+    opts = {**TINY, "total_steps": 300, "start_steps": 100, "eval_every": 300}
+    source = train(TrainConfig.flat(**opts, seed=3, tweak_bound=0.05, tweak_combine="add",
+                                    tweak_beta=0.5, run_dir=str(tmp_path / "src")))
+    frozen = train(TrainConfig.flat(**{**opts, "tweak": False}, seed=4,
+                                    reward_from=str(source), reward_from_which="last",
+                                    run_dir=str(tmp_path / "frozen")))
+    want, got = load_run(source, "last").reward, load_run(frozen, "last")
+    assert got.reward is not None and got.reward_note == ""
+    assert (got.reward.combine, got.reward.beta, got.reward.tweaker.bound) == ("add", 0.5, 0.05)
+    obs, ts = np.random.default_rng(0).uniform(-1, 1, (20, 2)).astype(np.float32), \
+        np.arange(20)
+    r = np.linspace(-1, 0, 20, dtype=np.float32)
+    np.testing.assert_array_equal(got.reward(obs, ts), want(obs, ts))
+    assert np.abs(want(obs, ts)).max() <= 0.05  # the bound is in the rebuilt network
+    np.testing.assert_array_equal(got.reward.used(obs, ts, r), want.used(obs, ts, r))
+    with pytest.raises(ValueError, match="did not learn r~.*pass that run"):
+        train(TrainConfig.flat(**{**opts, "tweak": False}, reward_from=str(frozen),
+                               run_dir=str(tmp_path / "again")))
+    source.rename(tmp_path / "moved")
+    gone = load_run(frozen, "last")
+    assert gone.reward is None and "config.json is not found" in gone.reward_note

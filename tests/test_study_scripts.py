@@ -7,6 +7,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -95,7 +96,9 @@ def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
         assert all(torch.equal(frozen[k], want[k]) for k in want)
         from rt.deep import load_run
 
-        assert "frozen r~ of reward_from=" in load_run(out / name, "last").reward_note
+        paid, obs = load_run(out / name, "last").reward, np.zeros((3, 2), np.float32)
+        np.testing.assert_array_equal(paid(obs, np.arange(3)),
+                                      load_run(src, "last").reward(obs, np.arange(3)))
     stamp = (out / names[0] / runs.FINAL).stat().st_mtime_ns
     capsys.readouterr()
     assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0"]) == 0

@@ -193,7 +193,9 @@ class Run:
     evals : rows of ``evals.csv`` (``[]`` if absent).
     final : ``final.json`` (None while the run has not finished).
     policy : the loaded :class:`Policy`.
-    reward : the loaded :class:`LearnedRewardFn`, or None (see ``reward_note``).
+    reward : the loaded :class:`LearnedRewardFn`, or None (see ``reward_note``). For a
+        run paid a frozen r~ (``--reward-from``): that r~, stored with its policy, with
+        the options of the run it came from (read from that run's ``config.json``).
     reward_note : why ``reward`` is None (``""`` when it is not).
     """
 
@@ -290,11 +292,21 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         step = int(_key(state, "step", file))
     if cfg.tweak and tweaker_sd is None and not note:
         raise RunFolderError(f"{file}: the run tweaked (tweak=True) but its 'tweaker' is None")
+    #: the tweaker options of the r~ in the file: this run's, or for a run paid a frozen
+    #: r~ (--reward-from) those of the run it came from (its bound is part of the network)
+    use = cfg.tweaker if cfg.tweak else None
     if not cfg.tweak:
         note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
         if cfg.reward_from:
-            note += (f"; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
-                     f"({cfg.reward_from_which!r}): load that run for it")
+            use, why = _source_options(cfg.reward_from)
+            if tweaker_sd is None:
+                why = f"{file} holds no r~ (no key 'tweaker')"
+            if why:
+                note += (f"; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
+                         f"({cfg.reward_from_which!r}), but {why}")
+                use = None
+            else:
+                note = ""
 
     check_env(cfg.env)
     env = make_env(cfg.env, cfg.mode)
@@ -309,8 +321,8 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     _load_into(actor, actor_sd, file, "actor")
     actor.requires_grad_(False).eval()
     reward = None
-    if cfg.tweak and tweaker_sd is not None:
-        tw = cfg.tweaker
+    if use is not None and tweaker_sd is not None:
+        tw = use
         tweaker = RewardTweaker(obs_dim, tw.hidden, bound=tw.bound)
         _load_into(tweaker, tweaker_sd, file, "tweaker")
         affine = state.get("reward_affine")
@@ -321,6 +333,23 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     final = runs.read_json(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
+
+
+def _source_options(source: str):
+    """The tweaker options (:class:`rt.deep.train.TweakerConfig`) of the run a frozen r~ came
+    from, read from its ``config.json`` at ``source`` as the run recorded it (absolute, or
+    relative to the working directory), and ``""``; or None and why they cannot be read."""
+    from rt.deep.train import TrainConfig
+
+    src = Path(source)
+    if not (src / runs.CONFIG).exists():
+        return None, (f"{src / runs.CONFIG} is not found (the r~ is stored, its options "
+                      "bound/combine/beta/standardize are in that file): run from the folder "
+                      "the run was trained from")
+    try:
+        return TrainConfig.from_saved(runs.read_config(src)).tweaker, ""
+    except (TypeError, ValueError) as e:
+        return None, f"{src / runs.CONFIG} cannot be read ({e})"
 
 
 def write_last_actor(path: str | Path) -> Path:

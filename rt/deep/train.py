@@ -759,6 +759,9 @@ def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, Twea
                          f"mode={cfg.mode!r}")
     if src.reward is None:
         raise ValueError(f"reward_from={cfg.reward_from!r} has no r~: {src.reward_note}")
+    if not src.config.tweak:  # its r~ is loaded, but a frozen one of a third run
+        raise ValueError(f"reward_from={cfg.reward_from!r} did not learn r~: it was paid the "
+                         f"frozen r~ of reward_from={src.config.reward_from!r}; pass that run")
     tweaker = src.reward.tweaker
     if int(tweaker.obs_dim) != obs_dim:
         raise ValueError(f"reward_from={cfg.reward_from!r}: its r~ takes {tweaker.obs_dim} "
