@@ -120,3 +120,48 @@ def test_testbed_study_reads_a_frozen_run_as_frozen_last(tmp_path):
     cells = tb.collect([str(tmp_path)])
     assert sorted(cells) == [(PUDDLE_ID, 0.5, "frozen-last"), (PUDDLE_ID, 0.5, "td3")]
     assert not cells[(PUDDLE_ID, 0.5, "td3")][0]["trap"]  # the base env has no trap
+
+
+def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
+    """Stays up / travels from the last policy's length and distance (T = 100 here), the
+    periodic evaluation at --at, a seed given twice refused, the files of --out."""
+    hs = script("hopper_study")
+
+    def run(name, seed, length, distance, **opts):
+        d = tmp_path / "study" / name
+        d.mkdir(parents=True)
+        runs.write_config(d, TrainConfig.flat(env=PUDDLE_ID, gamma=0.5, seed=seed, tweak=False,
+                                              total_steps=4000, **opts))
+        runs.write_evals(d, [{"step": 2000.0, "return_mean": -50.0, "episode_length": 100.0,
+                              "forward_distance": 0.0},
+                             {"step": 4000.0, "return_mean": -9.0 - seed,
+                              "episode_length": 7.0, "forward_distance": 1.5}])
+        runs.write_json(d / runs.FINAL, {
+            "best": {"mean": -5.0, "std": 0.5, "length": 6.0, "distance": 2.5, "step": 4000},
+            "last": {"mean": -6.0 - seed, "std": 0.0, "length": length,
+                     "distance": distance}})
+
+    run("a", 0, 100.0, 0.1)                   # up the whole episode, no travel
+    run("b", 1, 50.0, 3.0)                    # falls, travels
+    run("c", 0, 99.0, 2.0, alive_bonus=1.0)   # 99% of T counts as up; 2 m as travel
+    rows = hs.gather([str(tmp_path / "study")], 4000)
+    assert [(r["method"], r["seed"]) for r in rows] == [("td3", 0), ("td3", 1),
+                                                        ("alive-bonus", 0)]
+    assert [hs.outcome(r, 100, 2.0) for r in rows] == [(True, False), (False, True),
+                                                       (True, True)]
+    assert rows[1]["at"] == {"return_mean": -10.0, "episode_length": 7.0,
+                             "forward_distance": 1.5}
+    assert math.isnan(hs.gather([str(tmp_path / "study")], 3000)[0]["at"]["return_mean"])
+    table = hs.per_method(rows, 4000, 2.0, {PUDDLE_ID: 100})
+    td3 = next(line for line in table.splitlines() if line.startswith("| td3 |"))
+    assert td3.startswith("| td3 | 2 | -6.5 [-7.0, -6.0] | 75 [50, 100] |")
+    assert "| 1/2 | 1/2 |" in td3 and td3.endswith("| -9.5 [-10.0, -9.0] |")
+    assert "| td3 | 1 | 4k | -5.0 ± 0.5, 6, 2.50 m (4k) | -7.0 ± 0.0, 50, 3.00 m | " \
+           "-10.0, 7, 1.50 m |" in hs.per_run(rows, 4000)
+    assert hs.main([str(tmp_path / "study"), "--at", "4000", "--out", str(tmp_path / "o")]) == 0
+    md = (tmp_path / "o" / "hopper_study.md").read_text()
+    assert md.startswith("<!-- regenerate with: python studies/hopper_study.py ")
+    assert "--at 4000" in md and (tmp_path / "o" / "hopper_study.png").stat().st_size > 0
+    run("d", 1, 100.0, 0.0)  # td3 seed 1 again
+    with pytest.raises(ValueError, match="seed 1 twice"):
+        hs.gather([str(tmp_path / "study")], 4000)

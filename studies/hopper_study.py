@@ -1,0 +1,215 @@
+"""Hopper study: does the agent stand or hop? Returns beside episode length and distance.
+
+On Hopper-v5 a return near 1000 is what standing still earns (999 +- 0.7 over 1000 steps,
+< 2 cm: ``python -m rt.deep.baselines``), and each metre of forward travel adds about 125.
+So for every finished run of the given folders this prints the best checkpoint and the last
+policy (``final.json``: return +- std over the final episodes, episode length, forward
+distance) and the periodic evaluation at one step (``--at``, default 100k: the budget of the
+fresh agents on a frozen r~, so that every method is read at the same step), then per
+method: mean [min, max] over seeds and how many last policies stay up the whole episode
+(mean length >= 99% of the time limit) and travel (distance >= ``--travel`` metres, default
+2: more forward motion than any standing policy of ours drifted, <= 1 m). ``--out`` also
+writes ``hopper_study.md`` and ``hopper_study.png`` (return, episode length and distance
+against the step, one line per run, one colour per method). The tables of
+``docs/results.md``::
+
+    python studies/hopper_study.py studies/results/hopper-g0.97 \
+        studies/results/hopper-g0.97-frozen --out docs/figures/hopper_study
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from rt.deep import runs
+from rt.deep.report import collect, method_key
+
+NAN = float("nan")
+
+
+def horizon(env: str) -> int:
+    """The env's time limit T (the episode length of a policy that never falls)."""
+    from rt.deep.envs import make_env, time_limit
+
+    e = make_env(env, "finite")
+    try:
+        return int(time_limit(e))
+    finally:
+        e.close()
+
+
+def at_step(rows: list[dict[str, float]], step: int) -> dict[str, float]:
+    """The periodic evaluation of ``evals.csv`` taken at ``step`` (return_mean,
+    episode_length, forward_distance; NaN where the run has none at that step)."""
+    for r in rows:
+        if r.get("step") == step:
+            return {k: r.get(k, NAN) for k in ("return_mean", "episode_length",
+                                              "forward_distance")}
+    return {"return_mean": NAN, "episode_length": NAN, "forward_distance": NAN}
+
+
+def gather(folders: list[str], step: int) -> list[dict]:
+    """One row per finished run: method, seed, steps, its final.json's best and last, its
+    evaluation rows and the evaluation at ``step``. ``ValueError`` if a method has a seed
+    twice (the same run given twice under two folders)."""
+    out, seen = [], set()
+    for rec in collect(folders):
+        if not rec.finished:
+            continue
+        if (rec.method, rec.seed) in seen:
+            raise ValueError(f"{rec.where}: method {rec.method!r} has seed {rec.seed} twice")
+        seen.add((rec.method, rec.seed))
+        cfg = runs.read_config(rec.path)
+        rows = runs.read_evals(rec.path) if (rec.path / runs.EVALS).exists() else []
+        out.append({"method": rec.method, "seed": rec.seed, "env": rec.env,
+                    "steps": int(cfg["total_steps"]), "best": rec.final["best"],
+                    "last": rec.final["last"], "rows": rows, "at": at_step(rows, step)})
+    out.sort(key=lambda r: (method_key(r["method"]), r["seed"]))
+    return out
+
+
+def _f(v, digits: int = 1) -> str:
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "-"
+    return "-" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _k(steps: float) -> str:
+    return f"{int(steps) // 1000}k" if math.isfinite(float(steps)) else "-"
+
+
+def per_run(rows: list[dict], step: int) -> str:
+    """The per-run table (markdown)."""
+    head = (f"| method | seed | steps | best checkpoint: return, length, distance (step) | "
+            f"last policy: return, length, distance | evaluation at {_k(step)}: return, "
+            "length, distance |\n|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        b, la, a = r["best"], r["last"], r["at"]
+        lines.append(
+            f"| {r['method']} | {r['seed']} | {_k(r['steps'])} | "
+            f"{_f(b['mean'])} ± {_f(b.get('std'))}, {_f(b.get('length'), 0)}, "
+            f"{_f(b.get('distance'), 2)} m ({_k(b.get('step', NAN))}) | "
+            f"{_f(la['mean'])} ± {_f(la.get('std'))}, {_f(la.get('length'), 0)}, "
+            f"{_f(la.get('distance'), 2)} m | "
+            f"{_f(a['return_mean'])}, {_f(a['episode_length'], 0)}, "
+            f"{_f(a['forward_distance'], 2)} m |")
+    return "\n".join(lines)
+
+
+def _spread(x: list[float], digits: int = 1) -> str:
+    x = [v for v in x if math.isfinite(v)]
+    if not x:
+        return "-"
+    if len(x) == 1:
+        return _f(x[0], digits)
+    return f"{_f(np.mean(x), digits)} [{_f(min(x), digits)}, {_f(max(x), digits)}]"
+
+
+def outcome(run: dict, T: int, travel: float) -> tuple[bool, bool]:
+    """(stays up, travels): the last policy's mean episode length >= 0.99 T; its mean forward
+    distance >= ``travel`` metres."""
+    length = float(run["last"].get("length", NAN))
+    distance = float(run["last"].get("distance", NAN))
+    return bool(length >= 0.99 * T), bool(distance >= travel)
+
+
+def per_method(rows: list[dict], step: int, travel: float, horizons: dict[str, int]) -> str:
+    """The per-method table (markdown): mean [min, max] over seeds."""
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[r["method"]].append(r)
+    lines = [f"| method | n | last policy: return | length | distance (m) | stays up | "
+             f"travels >= {travel:g} m | best checkpoint: return | distance (m) | "
+             f"evaluation at {_k(step)}: return |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for m in sorted(groups, key=method_key):
+        g = groups[m]
+        ups = [outcome(r, horizons[r["env"]], travel) for r in g]
+        lines.append(
+            f"| {m} | {len(g)} | {_spread([r['last']['mean'] for r in g])} | "
+            f"{_spread([float(r['last'].get('length', NAN)) for r in g], 0)} | "
+            f"{_spread([float(r['last'].get('distance', NAN)) for r in g], 2)} | "
+            f"{sum(u for u, _ in ups)}/{len(g)} | {sum(t for _, t in ups)}/{len(g)} | "
+            f"{_spread([r['best']['mean'] for r in g])} | "
+            f"{_spread([float(r['best'].get('distance', NAN)) for r in g], 2)} | "
+            f"{_spread([r['at']['return_mean'] for r in g])} |")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict]):
+    """Return, episode length and forward distance of the periodic evaluations against the
+    step: one line per run, one colour per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = sorted({r["method"] for r in rows}, key=method_key)
+    color = {m: f"C{i}" for i, m in enumerate(methods)}
+    keys = (("return_mean", "return (standing still: 999)"),
+            ("episode_length", "episode length"), ("forward_distance", "forward distance (m)"))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for r in rows:
+        steps = np.array([row.get("step", NAN) for row in r["rows"]], dtype=float)
+        for ax, (k, _) in zip(axes, keys, strict=True):
+            y = np.array([row.get(k, NAN) for row in r["rows"]], dtype=float)
+            ax.plot(steps, y, color=color[r["method"]], lw=1.2, alpha=0.8,
+                    label=r["method"])
+    axes[0].axhline(999.0, color="k", ls=":", lw=1)
+    for ax, (_, label) in zip(axes, keys, strict=True):
+        ax.set_xlabel("env step")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    legend: dict[str, object] = {}
+    for h, lab in zip(*axes[0].get_legend_handles_labels(), strict=True):
+        legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend),
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return fig
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folders", nargs="+", help="study folders or folders holding run folders")
+    p.add_argument("--at", type=int, default=100_000,
+                   help="env step of the periodic evaluation read for every run")
+    p.add_argument("--travel", type=float, default=2.0,
+                   help="forward distance (m) a last policy must cover to count as travelling")
+    p.add_argument("--out", default="", help="also write hopper_study.md / .png here")
+    args = p.parse_args(argv)
+    if args.at < 0 or not (math.isfinite(args.travel) and args.travel > 0):
+        p.error(f"--at must be >= 0 and --travel > 0, got --at {args.at} --travel "
+                f"{args.travel}")
+    rows = gather(args.folders, args.at)
+    if not rows:
+        print(f"no finished runs in {args.folders}", file=sys.stderr)
+        return 1
+    horizons = {env: horizon(env) for env in {r["env"] for r in rows}}
+    command = "python studies/hopper_study.py " + " ".join(
+        [*args.folders, *([] if args.at == 100_000 else ["--at", str(args.at)]),
+         *([] if args.travel == 2.0 else ["--travel", str(args.travel)]),
+         *(["--out", args.out] if args.out else [])])
+    text = (f"<!-- regenerate with: {command} -->\n\n"
+            f"{per_method(rows, args.at, args.travel, horizons)}\n\n{per_run(rows, args.at)}\n")
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "hopper_study.md").write_text(text)
+        figure(rows).savefig(out / "hopper_study.png", dpi=110)
+        print(f"wrote {out / 'hopper_study.md'} and {out / 'hopper_study.png'}",
+              file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
