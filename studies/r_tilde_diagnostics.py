@@ -24,7 +24,7 @@ import numpy as np
 from rt.config import flatten
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_IDS
-from rt.deep.presets import method_of
+from rt.deep.presets import describe
 from rt.deep.train import TrainConfig
 
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
             if not cfg.tweak or (args.env and cfg.env != args.env) or \
                     (args.gamma is not None and cfg.gamma != args.gamma):
                 continue
-            cells[(cfg.env, cfg.gamma)][method_of(flatten(cfg))].append(
+            cells[(cfg.env, cfg.gamma)][describe(flatten(cfg))].append(
                 last_diagnostics(run_dir, cfg))
     for (env, gamma), groups in sorted(cells.items()):
         print(diagnostics_table(f"{env}, gamma = {gamma}, last evaluation: median [min, max] "

@@ -44,7 +44,7 @@ import numpy as np
 from rt.config import flatten
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_TRAP_ID
-from rt.deep.presets import method_of
+from rt.deep.presets import describe, method_of
 from rt.deep.report import iqm_ci
 from rt.deep.train import TrainConfig
 
@@ -93,6 +93,8 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
             if method == "custom" and not cfg.tweak and cfg.alive_bonus and \
                     cfg.reward_scale == 1.0:
                 method = f"td3, r {cfg.alive_bonus:+g} per step"  # e.g. the time-cost control
+            elif method == "custom":  # an ablation: its nearest preset and what differs
+                method = describe(flatten(cfg))
             cells[(cfg.env, float(cfg.gamma), method)].append(rec)
     for (env, gamma, method), recs in cells.items():
         seeds = [r["seed"] for r in recs]

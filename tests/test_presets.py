@@ -2,7 +2,7 @@
 
 import pytest
 
-from rt.deep.presets import PRESETS, get_preset, method_of, preset_argv
+from rt.deep.presets import PRESETS, describe, get_preset, method_of, preset_argv
 
 
 def test_every_preset_is_a_valid_config_and_is_recognised_as_itself():
@@ -50,3 +50,18 @@ def test_rt_deep_train_preset_reaches_the_config(monkeypatch):
     assert cfg.tweak and cfg.tweaker.standardize and cfg.gamma == 0.5
     assert method_of(__import__("rt.config", fromlist=["flatten"]).flatten(cfg)) == \
         "rt-calibrated"
+
+
+def test_describe_names_an_ablation_by_its_nearest_preset():
+    for name, opts in PRESETS.items():
+        assert describe(opts) == name
+    ablated = {**PRESETS["rt-calibrated"], "tweak_standardize": False, "tweak_pairs": 64}
+    assert describe(ablated) == "rt-calibrated tweak_standardize=False"
+    assert describe({"tweak": True, "tweak_combine": "add"}) == "rt tweak_combine=add"
+    assert method_of({"tweak": True, "tweak_combine": "add"}) == "custom"  # not the paper's rt
+    bounded = {**PRESETS["rt-calibrated"], "tweak_bound": 2.0, "tweak_beta": 0.5}
+    assert describe(bounded) == "rt-calibrated tweak_beta=0.5 tweak_bound=2.0"
+    # two options from rt-calibrated and two from rt: the earlier preset, rt
+    two = {**PRESETS["rt-calibrated"], "tweak_pairing": "paper", "tweak_weight_decay": 0.0}
+    assert describe(two) == "rt tweak_standardize=True tweak_time_labels=true"
+    assert describe({"tweak": False, "alive_bonus": -1.0}) == "td3 alive_bonus=-1.0"  # a tie

@@ -58,6 +58,9 @@ def test_outcomes_and_tables_of_the_testbed_study(tmp_path):
     fake_run(tmp_path, 4, -50.0, 100, [-50.0], alive_bonus=-1.0)  # the time-cost control
     assert [r["seed"] for r in tb.collect([str(tmp_path)])[
         (PUDDLE_TRAP_ID, 0.5, "td3, r -1 per step")]] == [4]
+    fake_run(tmp_path / "abl", 4, -50.0, 100, [-50.0], alive_bonus=-1.0, reward_scale=0.5)
+    assert (PUDDLE_TRAP_ID, 0.5, "constant-cost reward_scale=0.5") in \
+        tb.collect([str(tmp_path / "abl")])  # an ablation: nearest preset and what differs
     text = tb.overview(cells, PUDDLE_TRAP_ID, reps=200)
     iqm = iqm_ci([-60.0, -5.0, -50.0], reps=200, seed=0)
     row = next(line for line in text.splitlines() if line.startswith("| td3 |"))

@@ -61,7 +61,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PRESETS", "get_preset", "preset_argv", "method_of"]
+__all__ = ["PRESETS", "get_preset", "preset_argv", "method_of", "describe"]
 
 #: name -> flat ``rt deep train`` options (see the module docstring).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -108,9 +108,10 @@ def method_of(flat: dict[str, Any]) -> str:
     Preset ``P`` matches when every option ``P`` sets holds in ``flat``, except the
     :data:`SCALE_OPTIONS` (how many pairs, segments, ... a study chose), and every other
     option that some preset sets is at its default (so a run with ``tweak_standardize`` on
-    is not called ``rt``). Options that no preset sets (gamma, seed, network sizes) do not
-    matter. A fresh agent on another run's frozen r~ (``reward_from``) is ``"frozen-best"``
-    or ``"frozen-last"`` (``reward_from_which``).
+    is not called ``rt``), and so is each of :data:`TWEAK_OPTIONS`. Other options that no
+    preset sets (gamma, seed, network sizes) do not matter. A fresh agent on another run's
+    frozen r~ (``reward_from``) is ``"frozen-best"`` or ``"frozen-last"``
+    (``reward_from_which``).
     """
     from rt.config import flatten
     from rt.deep.train import TrainConfig
@@ -127,5 +128,36 @@ def method_of(flat: dict[str, Any]) -> str:
     return "custom"
 
 
+def describe(flat: dict[str, Any]) -> str:
+    """A name for the method of flat config ``flat``: :func:`method_of`'s, or for a
+    ``"custom"`` run the preset it differs from in the fewest method options, followed by
+    those options (``"rt-calibrated tweak_standardize=False"``: an ablation), the order of
+    :data:`PRESETS` breaking ties. Options no preset sets do not count, as in
+    :func:`method_of`; so two runs with the same description differ only in those.
+    """
+    from rt.config import flatten
+    from rt.deep.train import TrainConfig
+
+    name = method_of(flat)
+    if name != "custom":
+        return name
+    default = flatten(TrainConfig())
+    keys = sorted(_all_preset_keys() - SCALE_OPTIONS)
+    best: tuple[int, str, list[str]] | None = None
+    for preset, opts in PRESETS.items():
+        want = {**{k: default[k] for k in keys}, **opts}
+        diff = [f"{k}={flat.get(k, default.get(k))}" for k in keys
+                if k not in SCALE_OPTIONS and flat.get(k, default.get(k)) != want[k]]
+        if best is None or len(diff) < best[0]:
+            best = (len(diff), preset, diff)
+    assert best is not None
+    return " ".join([best[1], *best[2]])
+
+
+#: Options that change how r~ is learned or used though no preset sets them: a run that
+#: changes one is not its preset (``rt`` with ``tweak_combine="add"`` is an ablation).
+TWEAK_OPTIONS = frozenset({"tweak_bound", "tweak_combine", "tweak_beta"})
+
+
 def _all_preset_keys() -> set[str]:
-    return {k for opts in PRESETS.values() for k in opts}
+    return {k for opts in PRESETS.values() for k in opts} | TWEAK_OPTIONS

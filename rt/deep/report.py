@@ -122,7 +122,7 @@ def collect(paths: Iterable[str | Path], scores: Iterable[str | Path] = ()) -> l
 
     A folder with ``study.json`` is a study: its ``runs`` list gives each run's folder
     (relative to the study), method, gamma and seed. A folder with ``config.json`` is a run:
-    method = :func:`rt.deep.presets.method_of` of its flat config, env / gamma / seed from the
+    method = :func:`rt.deep.presets.describe` of its flat config, env / gamma / seed from the
     config. Any other folder must hold run folders (one level down, e.g. ``runs/sweep``).
 
     Raises
@@ -304,7 +304,7 @@ def method_label(method: str, values: dict[str, Any]) -> str:
 
 def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = "") -> RunRecord:
     from rt.config import flatten
-    from rt.deep.presets import method_of
+    from rt.deep.presets import describe
     from rt.deep.train import TrainConfig
 
     if not (run_dir / runs.CONFIG).exists():
@@ -316,7 +316,7 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
     except (ValueError, TypeError, AttributeError) as e:
         raise ValueError(f"{run_dir / runs.CONFIG} cannot be read as a training config "
                          f"({e})") from None
-    method = method_of(flatten(cfg))
+    method = describe(flatten(cfg))
     if meta is not None:
         if (not math.isclose(meta["gamma"], cfg.gamma) or meta["seed"] != cfg.seed
                 or meta["env"] not in ("", cfg.env)):
