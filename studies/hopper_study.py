@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from rt.deep import runs
-from rt.deep.report import collect, method_key
+from rt.deep.report import collect, figure_legend, method_key
 
 NAN = float("nan")
 
@@ -168,12 +168,7 @@ def figure(rows: list[dict]):
         ax.set_xlabel("env step")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    legend: dict[str, object] = {}
-    for h, lab in zip(*axes[0].get_legend_handles_labels(), strict=True):
-        legend.setdefault(lab, h)
-    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend),
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    figure_legend(fig, axes[:1], bottom=0.08)
     return fig
 
 

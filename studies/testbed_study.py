@@ -45,7 +45,7 @@ from rt.config import flatten
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_TRAP_ID
 from rt.deep.presets import describe, method_of
-from rt.deep.report import iqm_ci
+from rt.deep.report import figure_legend, iqm_ci
 from rt.deep.train import TrainConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path
@@ -205,13 +205,7 @@ def figure(cells, reps: int):
         bottom.set_xticks(sorted({g for (e, g, _) in cells if e == env}))
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
-    legend: dict[str, object] = {}  # label -> handle, over every panel
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            legend.setdefault(lab, h)
-    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=len(legend),
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    figure_legend(fig, axes[0], bottom=0.05)
     return fig
 
 

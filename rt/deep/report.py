@@ -904,6 +904,18 @@ def _plt():
     return plt
 
 
+def figure_legend(fig, axes, bottom: float) -> None:
+    """One legend for the whole figure, below the panels: each label of ``axes`` once (the
+    first handle drawn with it), then ``tight_layout`` above ``bottom`` (figure fraction)."""
+    legend: dict[str, object] = {}  # label -> handle, over every panel
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), loc="lower center",
+               ncol=max(1, len(legend)), frameon=False)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
+
+
 def _recip(v):
     with np.errstate(divide="ignore"):
         return 1.0 / np.asarray(v, dtype=float)
