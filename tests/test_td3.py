@@ -18,6 +18,7 @@ from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.envs import PUDDLE_ID, RemainingTime, bootstrap_mask
 from rt.deep.td3 import TD3Agent, TD3Config, policy_action
 from rt.deep.train import TrainConfig, train
+from tests.test_device import flat_state
 
 torch.set_num_threads(1)
 
@@ -99,31 +100,20 @@ def test_infinite_horizon_critic_bootstraps_through_time_limit():
     np.testing.assert_allclose(critic_at(agent, np.zeros((1, 1))), [1 / (1 - gamma)], atol=0.3)
 
 
-def _flat_state(agent: TD3Agent) -> dict[str, torch.Tensor]:
-    st = agent.get_state()
-    out = {f"{net}.{k}": v for net in ("actor", "critic", "actor_target", "critic_target")
-           for k, v in st[net].items()}
-    for opt in ("actor_opt", "critic_opt"):
-        out[f"{opt}.step"] = torch.tensor(st[opt]["step"])
-        for m in ("exp_avg", "exp_avg_sq"):
-            out.update({f"{opt}.{m}.{k}": v for k, v in st[opt][m].items()})
-    return out
-
-
 def test_policy_delay_only_touches_actor_and_targets_when_asked():
     torch.manual_seed(0)
     buf, d = filled_buffer("finite", 5, episodes=4)
     agent = TD3Agent(d, 1, TD3Config(hidden=(16, 16)))
     rng = np.random.default_rng(0)
-    snap = _flat_state(agent)
+    snap = flat_state(agent)
     info = agent.update(buf.sample(32, rng), 0.9, update_actor=False)
     assert "actor_loss" not in info
-    now = _flat_state(agent)
+    now = flat_state(agent)
     changed = {k.split(".")[0] for k in snap if not torch.equal(snap[k], now[k])}
     assert changed == {"critic", "critic_opt"}
     info = agent.update(buf.sample(32, rng), 0.9, update_actor=True)
     assert "actor_loss" in info
-    now = _flat_state(agent)
+    now = flat_state(agent)
     changed = {k.split(".")[0] for k in snap if not torch.equal(snap[k], now[k])}
     assert changed == {"actor", "critic", "actor_target", "critic_target", "actor_opt",
                        "critic_opt"}

@@ -266,23 +266,16 @@ def test_evaluation_logs_length_and_leaves_distance_blank_without_a_position(tmp
     assert 1 <= float(row["episode_length"]) <= 100
 
 
-def test_reward_from_trains_a_fresh_agent_on_a_frozen_r_tilde(tmp_path, monkeypatch):
+def test_reward_from_trains_a_fresh_agent_on_a_frozen_r_tilde(tmp_path, td3_rewards):
     """``--reward-from RUN``: the critic gets the source run's best r~ from the first
     update on, r~ never changes, and a stop + resume gives the uninterrupted numbers."""
     from rt.deep.load import load_run
-    from rt.deep.td3 import TD3Agent
 
     source = train(TrainConfig.flat(**TINY, seed=1, run_dir=str(tmp_path / "src")))
     frozen = load_run(source, "best").reward.tweaker
     plain = {**TINY, "tweak": False, "total_steps": 400}
-    seen = []
-    real = TD3Agent.update
-
-    def spy(self, batch, gamma, reward=None, **kw):
-        seen.append((batch.obs.clone(), reward))
-        return real(self, batch, gamma, reward, **kw)
-
-    monkeypatch.setattr(TD3Agent, "update", spy)
+    seen = td3_rewards
+    seen.clear()  # the source run's updates
     cfg = TrainConfig.flat(**plain, seed=2, reward_from=str(source),
                            run_dir=str(tmp_path / "fresh"))
     full = train(cfg)
@@ -293,7 +286,6 @@ def test_reward_from_trains_a_fresh_agent_on_a_frozen_r_tilde(tmp_path, monkeypa
     assert_same_params(runs.load(full / runs.CHECKPOINT)["tweaker"], frozen.state_dict())
     rows = runs.read_evals(full)
     assert all(math.isfinite(r["r_tilde_mean"]) for r in rows if r["step"] > 150)
-    monkeypatch.setattr(TD3Agent, "update", real)
     cut = cfg.replace(run_dir=str(tmp_path / "cut"))
     train(cut, stop_at=350)  # checkpoint at 300
     train(cut.replace(resume=True))

@@ -60,9 +60,8 @@ def test_options_without_effect_are_not_compared_on_resume(tmp_path):
 
 
 def test_reward_from_which_last_uses_the_r_tilde_at_the_end_of_the_source_run(tmp_path,
-                                                                              monkeypatch):
+                                                                              td3_rewards):
     from rt.deep.load import load_run
-    from rt.deep.td3 import TD3Agent
     from rt.deep.train import TrainConfig, train
 
     src_cfg = TrainConfig.flat(**FAST, run_dir=str(tmp_path / "src"))
@@ -75,14 +74,8 @@ def test_reward_from_which_last_uses_the_r_tilde_at_the_end_of_the_source_run(tm
     runs.save_atomic(best_file, source / runs.BEST)
     last = load_run(source, "last").reward.tweaker
     best = load_run(source, "best").reward.tweaker
-    seen = []
-    real = TD3Agent.update
-
-    def spy(self, batch, gamma, reward=None, **kw):
-        seen.append((batch.obs.clone(), reward))
-        return real(self, batch, gamma, reward, **kw)
-
-    monkeypatch.setattr(TD3Agent, "update", spy)
+    seen = td3_rewards
+    seen.clear()  # the source run's updates
     plain = {**FAST, "tweak": False, "total_steps": 300}
     train(TrainConfig.flat(**plain, seed=1, reward_from=str(source), reward_from_which="last",
                            run_dir=str(tmp_path / "fresh")))
