@@ -55,22 +55,25 @@ def at_step(rows: list[dict[str, float]], step: int) -> dict[str, float]:
 
 
 def gather(folders: list[str], step: int) -> list[dict]:
-    """One row per finished run: method, seed, steps, its final.json's best and last, its
+    """One row per finished run: method, seed, source (the folder name of the run whose
+    frozen r~ it was paid, ``""`` if none), steps, its final.json's best and last, its
     evaluation rows and the evaluation at ``step``. ``ValueError`` if a method has a seed
-    twice (the same run given twice under two folders)."""
+    twice for one source (the same run given twice under two folders)."""
     out, seen = [], set()
     for rec in collect(folders):
         if not rec.finished:
             continue
-        if (rec.method, rec.seed) in seen:
-            raise ValueError(f"{rec.where}: method {rec.method!r} has seed {rec.seed} twice")
-        seen.add((rec.method, rec.seed))
         cfg = runs.read_config(rec.path)
+        source = Path(cfg.get("reward_from") or "").name
+        if (rec.method, rec.seed, source) in seen:
+            raise ValueError(f"{rec.where}: method {rec.method!r} has seed {rec.seed} twice"
+                             + (f" on the r~ of {source}" if source else ""))
+        seen.add((rec.method, rec.seed, source))
         rows = runs.read_evals(rec.path) if (rec.path / runs.EVALS).exists() else []
-        out.append({"method": rec.method, "seed": rec.seed, "env": rec.env,
+        out.append({"method": rec.method, "seed": rec.seed, "source": source, "env": rec.env,
                     "steps": int(cfg["total_steps"]), "best": rec.final["best"],
                     "last": rec.final["last"], "rows": rows, "at": at_step(rows, step)})
-    out.sort(key=lambda r: (method_key(r["method"]), r["seed"]))
+    out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
     return out
 
 
@@ -94,8 +97,9 @@ def per_run(rows: list[dict], step: int) -> str:
     lines = [head]
     for r in rows:
         b, la, a = r["best"], r["last"], r["at"]
+        seed = f"{r['seed']} (r~ of {r['source']})" if r["source"] else str(r["seed"])
         lines.append(
-            f"| {r['method']} | {r['seed']} | {_k(r['steps'])} | "
+            f"| {r['method']} | {seed} | {_k(r['steps'])} | "
             f"{_f(b['mean'])} ± {_f(b.get('std'))}, {_f(b.get('length'), 0)}, "
             f"{_f(b.get('distance'), 2)} m ({_k(b.get('step', NAN))}) | "
             f"{_f(la['mean'])} ± {_f(la.get('std'))}, {_f(la.get('length'), 0)}, "

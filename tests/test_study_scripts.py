@@ -165,6 +165,12 @@ def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
     md = (tmp_path / "o" / "hopper_study.md").read_text()
     assert md.startswith("<!-- regenerate with: python studies/hopper_study.py ")
     assert "--at 4000" in md and (tmp_path / "o" / "hopper_study.png").stat().st_size > 0
+    run("e", 1, 100.0, 0.0, reward_from="studies/x/rt-s0")  # fresh agents on two r~'s:
+    run("f", 1, 100.0, 0.0, reward_from="studies/x/rt-s1")  # the same seed, two runs
+    frozen = [r for r in hs.gather([str(tmp_path / "study")], 4000) if r["source"]]
+    assert [(r["method"], r["seed"], r["source"]) for r in frozen] == \
+        [("frozen-best", 1, "rt-s0"), ("frozen-best", 1, "rt-s1")]
+    assert "| frozen-best | 1 (r~ of rt-s1) | 4k |" in hs.per_run(frozen, 4000)
     run("d", 1, 100.0, 0.0)  # td3 seed 1 again
     with pytest.raises(ValueError, match="seed 1 twice"):
         hs.gather([str(tmp_path / "study")], 4000)
