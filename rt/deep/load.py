@@ -298,9 +298,8 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     if not cfg.tweak:
         note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
         if cfg.reward_from:
-            use, why = _source_options(cfg.reward_from)
-            if tweaker_sd is None:
-                why = f"{file} holds no r~ (no key 'tweaker')"
+            use, why = ((None, f"{file} holds no r~ (no key 'tweaker')")
+                        if tweaker_sd is None else _source_options(cfg.reward_from))
             if why:
                 note += (f"; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
                          f"({cfg.reward_from_which!r}), but {why}")

@@ -119,11 +119,8 @@ def method_of(flat: dict[str, Any]) -> str:
     if flat.get("reward_from"):  # TD3 on another run's frozen r~ (rt deep train --reward-from)
         return f"frozen-{flat.get('reward_from_which', 'best')}"
     default = flatten(TrainConfig())
-    method_keys = _all_preset_keys() - SCALE_OPTIONS
     for name, opts in PRESETS.items():
-        want = {**{k: default[k] for k in method_keys}, **opts}
-        if all(flat.get(k, default.get(k)) == v for k, v in want.items()
-               if k not in SCALE_OPTIONS):
+        if not _differences(flat, opts, default):
             return name
     return "custom"
 
@@ -142,16 +139,22 @@ def describe(flat: dict[str, Any]) -> str:
     if name != "custom":
         return name
     default = flatten(TrainConfig())
-    keys = sorted(_all_preset_keys() - SCALE_OPTIONS)
-    best: tuple[int, str, list[str]] | None = None
-    for preset, opts in PRESETS.items():
-        want = {**{k: default[k] for k in keys}, **opts}
-        diff = [f"{k}={flat.get(k, default.get(k))}" for k in keys
-                if k not in SCALE_OPTIONS and flat.get(k, default.get(k)) != want[k]]
-        if best is None or len(diff) < best[0]:
-            best = (len(diff), preset, diff)
-    assert best is not None
-    return " ".join([best[1], *best[2]])
+    diffs = {preset: _differences(flat, opts, default) for preset, opts in PRESETS.items()}
+    nearest = min(diffs, key=lambda p: len(diffs[p]))  # the first of equals: PRESETS order
+    return " ".join([nearest, *diffs[nearest]])
+
+
+def _differences(flat: dict[str, Any], opts: dict[str, Any], default: dict[str, Any]
+                 ) -> list[str]:
+    """``"key=value"`` of ``flat`` for every method option (those some preset sets, and
+    :data:`TWEAK_OPTIONS`; not the :data:`SCALE_OPTIONS`) where ``flat`` differs from preset
+    ``opts`` (an option ``opts`` does not set: from its default), in key order."""
+    out = []
+    for k in sorted(_all_preset_keys() - SCALE_OPTIONS):
+        v = flat.get(k, default.get(k))
+        if v != opts.get(k, default[k]):
+            out.append(f"{k}={v}")
+    return out
 
 
 #: Options that change how r~ is learned or used though no preset sets them: a run that
