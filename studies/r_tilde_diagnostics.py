@@ -2,10 +2,11 @@
 
 For every finished tweaking run of the given folders (optionally only of ``--env`` and
 ``--gamma``): r~ on the last TD3 batch (mean, its correlation with the true r there, beside
-r's mean), the held-out ranking accuracy of r~ beside the accuracy of the best constant r~
-on the same pairs, r~'s accuracy on equal-length pairs only (where a constant cannot
-help), both accuracies on the run's own pairing (``tweak_pairing``), and, on the continuous
-puddles, the correlation of the last r~ with progress (the x coordinate) over the box.
+r's mean and the mean of the critic's reward, r~ as used), the held-out ranking accuracy of
+r~ beside the accuracy of the best constant r~ on the same pairs, r~'s accuracy on
+equal-length pairs only (where a constant cannot help), both accuracies on the run's own
+pairing (``tweak_pairing``), and, on the continuous puddles, the correlation of the last r~
+with progress (the x coordinate) over the box.
 Median [min, max] over seeds, one table per (env, gamma). ``studies/testbed_study.py`` uses
 the same table. The Hopper table of ``docs/results.md``::
 
@@ -28,6 +29,7 @@ from rt.deep.presets import describe
 from rt.deep.train import TrainConfig
 
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
+               ("used_mean", "mean critic reward on the batch (r~ as used)"),
                ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
                ("rank_accuracy", "held-out accuracy (paper's all-offset pairs)"),
                ("rank_accuracy_constant", "same pairs, best constant r~"),
@@ -52,9 +54,22 @@ def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
     return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else math.nan
 
 
+def used_mean(row: dict[str, float], cfg: TrainConfig) -> float:
+    """The batch mean of the critic's reward, from the logged batch means of r~ and r and the
+    run's options (:func:`rt.deep.tweaker.reward_as_used`): with ``tweak_standardize`` the
+    standardized r~ has r's batch mean whatever r~ learned; ``combine="add"`` adds
+    ``r + beta x``. Exact, since both steps are affine. The logged ``r_tilde_mean`` is
+    r~ before these steps, so on a standardized run it is not what the critic sees."""
+    tw = cfg.tweaker
+    x = row.get("r_mean", math.nan) if tw.standardize else row.get("r_tilde_mean", math.nan)
+    return row.get("r_mean", math.nan) + tw.beta * x if tw.combine == "add" else x
+
+
 def last_diagnostics(run_dir: Path, cfg: TrainConfig) -> dict[str, float]:
-    """The last evaluation row of a tweaking run, with ``x_correlation`` on the puddles."""
+    """The last evaluation row of a tweaking run, with ``used_mean`` and, on the puddles,
+    ``x_correlation``."""
     row = dict(runs.read_evals(run_dir)[-1])
+    row["used_mean"] = used_mean(row, cfg)
     row["x_correlation"] = x_correlation(run_dir) if cfg.env in PUDDLE_IDS else math.nan
     return row
 

@@ -174,3 +174,21 @@ def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
     run("d", 1, 100.0, 0.0)  # td3 seed 1 again
     with pytest.raises(ValueError, match="seed 1 twice"):
         hs.gather([str(tmp_path / "study")], 4000)
+
+
+@pytest.mark.parametrize("standardize", [False, True])
+@pytest.mark.parametrize("combine", ["replace", "add"])
+def test_r_tilde_diagnostics_mean_as_used_matches_reward_as_used(standardize, combine):
+    """The "r~ as used" row is the batch mean of rt.deep.tweaker.reward_as_used itself."""
+    from rt.deep.tweaker import reward_as_used
+
+    diag = script("r_tilde_diagnostics")
+    g = torch.Generator().manual_seed(3)
+    r_tilde, r = 5.0 + 3.0 * torch.randn(64, generator=g), torch.randn(64, generator=g) - 1.0
+    beta = 0.5 if combine == "add" else 1.0  # beta weighs r~ only with "add"
+    cfg = TrainConfig.flat(env=PUDDLE_ID, tweak=True, tweak_standardize=standardize,
+                           tweak_combine=combine, tweak_beta=beta)
+    used, _ = reward_as_used(r_tilde.double(), r.double(), combine=combine, beta=beta,
+                             standardize=standardize)
+    row = {"r_tilde_mean": float(r_tilde.double().mean()), "r_mean": float(r.double().mean())}
+    assert diag.used_mean(row, cfg) == pytest.approx(float(used.mean()), abs=1e-9)
