@@ -5,7 +5,8 @@
 # or used an r~ (what load_run, --reward-from and the r~ diagnostics read; a plain TD3
 # run's actor is left out to keep the repository small); and each study.json. Runs still
 # training are left out: a study resumed from a fresh clone trains them again from the
-# start (checkpoints are not kept). Usage:
+# start (checkpoints are not kept; studies/carry_unfinished.sh carries them to a machine
+# that gets this checkout's untracked files). Usage:
 #   bash studies/stage_finished.sh && git commit -m "studies: finished runs"
 set -euo pipefail
 cd "$(dirname "$0")/.."

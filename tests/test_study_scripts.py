@@ -192,3 +192,35 @@ def test_r_tilde_diagnostics_mean_as_used_matches_reward_as_used(standardize, co
                              standardize=standardize)
     row = {"r_tilde_mean": float(r_tilde.double().mean()), "r_mean": float(r.double().mean())}
     assert diag.used_mean(row, cfg) == pytest.approx(float(used.mean()), abs=1e-9)
+
+
+def test_carry_unfinished_keeps_and_restores_a_checkpoint_byte_for_byte(tmp_path):
+    """studies/carry_unfinished.sh: the parts of an unfinished run's checkpoint join back into
+    the same bytes; a finished run is left alone; a damaged part is refused, not restored."""
+    import subprocess
+
+    def carry(mode: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", str(STUDIES / "carry_unfinished.sh"), mode],
+                              env={"PATH": "/usr/bin:/bin", "RESULTS": str(tmp_path)},
+                              capture_output=True, text=True)
+
+    run, done = tmp_path / "study" / "run-s0", tmp_path / "study" / "run-s1"
+    run.mkdir(parents=True)
+    done.mkdir()
+    data = np.random.default_rng(0).bytes(20 * 2**20 + 123)  # three parts of 8 MiB
+    (run / runs.CHECKPOINT).write_bytes(data)
+    (done / runs.CHECKPOINT).write_bytes(b"finished")
+    (done / runs.FINAL).write_text("{}")
+    assert carry("keep").returncode == 0
+    assert len(list(run.glob("carry.checkpoint.part-*"))) == 3
+    assert not list(done.glob("carry.*"))
+    (run / runs.CHECKPOINT).unlink()  # what the next machine lacks: the ignored files
+    assert carry("restore").returncode == 0
+    assert (run / runs.CHECKPOINT).read_bytes() == data and not list(run.glob("carry.*"))
+    assert carry("keep").returncode == 0
+    (run / runs.CHECKPOINT).unlink()
+    part = run / "carry.checkpoint.part-ab"
+    part.write_bytes(b"x" + part.read_bytes()[1:])
+    bad = carry("restore")
+    assert bad.returncode == 1 and "does not match" in bad.stderr
+    assert not (run / runs.CHECKPOINT).exists()

@@ -58,6 +58,7 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
     assert config["config"]["env"] == "Hopper-v5" and config["config"]["tweak"] is True
     assert set(config["versions"]) >= {"gymnasium", "mujoco", "torch", "rt"}
     assert config["machine"]["auto_precision"] in ("fp32", "bf16")
+    assert isinstance(config["machine"]["cpu"], str)
     rows = runs.read_evals(run_dir)
     assert [r["step"] for r in rows] == [150.0, 300.0]
     for r in rows:  # the ranking diagnostics are there and are numbers in range
@@ -115,6 +116,32 @@ def test_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
     _, agent_r, tw_r = final_params(resumed)
     assert_same_params(agent_f, agent_r)
     assert_same_params(tw_f, tw_r)
+
+
+def test_resume_records_its_machine_and_warns_when_auto_precision_resolves_otherwise(
+        tmp_path, monkeypatch, capsys):
+    """A checkpoint may travel to another machine (studies/carry_unfinished.sh): the resume
+    is recorded in config.json, and an "auto" precision that resolves differently there
+    (bf16 on AMX, fp32 without) is said, not silently switched."""
+    cfg = TrainConfig.flat(**TINY, seed=0, tweak_precision="auto",
+                           run_dir=str(tmp_path / "r"))
+    train(cfg, stop_at=310)
+    first = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
+    other = "bf16" if first["machine"]["auto_precision"] == "fp32" else "fp32"
+    real = runs.machine
+    monkeypatch.setattr(runs, "machine", lambda: {**real(), "auto_precision": other})
+    capsys.readouterr()
+    train(cfg.replace(resume=True), stop_at=310)  # already past 310: resumes, stops at once
+    saved = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
+    assert saved["machine"] == first["machine"]  # where it started, unchanged
+    assert [(r["step"], r["machine"]["auto_precision"]) for r in saved["resumed"]] == \
+        [(300, other)]
+    err = capsys.readouterr().err
+    assert f"tweak_precision='auto' resolved to {first['machine']['auto_precision']}" in err
+    assert f"resolves to {other} here" in err
+    monkeypatch.setattr(runs, "machine", real)
+    train(cfg.replace(resume=True, tweak_precision="auto"))  # last ran with `other`: warns again
+    assert "resolved to " + other in capsys.readouterr().err
 
 
 def test_resume_rejects_a_changed_config(tmp_path):

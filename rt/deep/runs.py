@@ -185,12 +185,28 @@ def versions() -> dict[str, str]:
     return out
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s first ``model name``; else
+    ``platform.processor()``, which may be empty): two machines of one kind can differ in
+    speed by 2x, and this is what tells them apart in a run's config."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def machine() -> dict[str, object]:
-    """What the arithmetic depends on: CPU, AMX bf16 support and what ``auto`` resolves to."""
+    """What the arithmetic and the speed depend on: platform, CPU model, AMX bf16 support
+    and what ``auto`` resolves to."""
     from rt.deep.cpu import has_amx_bf16, resolve_precision
 
     return {"platform": platform.platform(), "processor": platform.machine(),
-            "amx_bf16": has_amx_bf16(), "auto_precision": resolve_precision("auto")}
+            "cpu": cpu_model(), "amx_bf16": has_amx_bf16(),
+            "auto_precision": resolve_precision("auto")}
 
 
 def remove_stale_temporaries(run_dir: Path) -> None:
@@ -207,6 +223,29 @@ def write_config(run_dir: Path, cfg: Any) -> Path:
     payload = {"config": dataclasses.asdict(cfg), "versions": versions(), "machine": machine()}
     write_text_atomic(path, json.dumps(payload, indent=2, default=str) + "\n")
     return path
+
+
+def record_resume(run_dir: Path, step: int, cfg: Any) -> str:
+    """Append ``{"step", "machine"}`` to ``config.json``'s ``resumed`` list (the machine a run
+    continued on, since a checkpoint may travel to another machine) and return a warning
+    (``""`` if none): where an option ``*precision`` of ``cfg`` is ``"auto"`` and ``auto``
+    resolves otherwise here than on the machine the run last ran on (e.g. bf16 on AMX, fp32
+    without), the rest of the run computes in the other precision."""
+    path = Path(run_dir) / CONFIG
+    payload = json.loads(path.read_text())
+    here = machine()
+    before = (payload.get("resumed") or [{}])[-1].get("machine") or payload.get("machine", {})
+    payload.setdefault("resumed", []).append({"step": int(step), "machine": here})
+    write_text_atomic(path, json.dumps(payload, indent=2, default=str) + "\n")
+    from rt.config import flatten
+
+    autos = sorted(k for k, v in flatten(cfg).items() if k.endswith("precision") and v == "auto")
+    was = before.get("auto_precision")
+    if autos and was is not None and was != here["auto_precision"]:
+        return (f"{', '.join(autos)}='auto' resolved to {was} where this run ran until step "
+                f"{step} and resolves to {here['auto_precision']} here: the rest of the run "
+                f"computes in {here['auto_precision']} (recorded in {path.name}, 'resumed')")
+    return ""
 
 
 def read_config(run_dir: Path) -> dict:

@@ -694,6 +694,9 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                     "first checkpoint, or it was deleted): start it afresh with --overwrite")
             trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
             runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
+            warning = runs.record_resume(run_dir, trainer.step, cfg)
+            if warning:
+                print(f"[rt] warning: {warning}", file=sys.stderr)
         else:
             runs.prepare_fresh(run_dir, cfg.run.overwrite)
             runs.write_config(run_dir, cfg)
