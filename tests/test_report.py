@@ -587,3 +587,30 @@ def test_paper_layout_has_the_per_cell_numbers_gammas_decreasing(tmp_path):
 
 def io_lines(text: str) -> list[str]:
     return [line for line in text.splitlines() if not line.startswith("#")]
+
+
+def test_a_cell_that_pools_precisions_is_named_and_the_report_warns(tmp_path, capsys):
+    """``auto`` resolves per machine (bf16 with AMX, fp32 without); a cell whose seeds
+    computed in different precisions is pooled, and said so: by seed, with a resume on the
+    other kind of machine shown as fp32->bf16."""
+    root = tmp_path / "study"
+    fp32, bf16 = {"auto_precision": "fp32"}, {"auto_precision": "bf16"}
+    for seed, resumed in ((0, []), (1, []), (2, [{"step": 1000, "machine": bf16}])):
+        run = make_run(root / f"rt-s{seed}", gamma=0.9, seed=seed, tweak=True, best=10.0 + seed)
+        payload = json.loads((run / runs.CONFIG).read_text())
+        (run / runs.CONFIG).write_text(json.dumps({**payload, "machine": fp32,
+                                                   "resumed": resumed}))
+    for seed in (0, 1):  # TD3 has no tweaker: its tweak_precision does not count
+        make_run(root / f"td3-s{seed}", gamma=0.9, seed=seed, best=5.0)
+    records = report.collect([root])
+    by_seed = {r.seed: r.precision for r in records if r.method != "td3"}
+    assert by_seed[0] == by_seed[1] != by_seed[2]
+    assert "tweak_precision=fp32->bf16" in by_seed[2] and "tweak_precision=fp32" in by_seed[0]
+    assert all("tweak" not in r.precision for r in records if r.method == "td3")
+    (line,) = report.mixed_precision(records)
+    assert line.startswith("Hopper-v5 rt gamma=0.9 pools runs of different precisions")
+    assert "seeds 0, 1: " in line and "seeds 2: " in line
+    assert main(["deep", "report", str(root), "--out", str(tmp_path / "out"),
+                 "--bootstrap", "200"]) == 0
+    assert f"warning: {line}" in capsys.readouterr().out
+    assert report.mixed_precision([r for r in records if r.seed != 2]) == []

@@ -8,6 +8,10 @@ Pure functions, testable without the command line:
 * :func:`cell_table` groups the finished runs by (env, method, gamma) and computes, over seeds,
   the paper's columns (mean +- std and max of the best checkpoint's re-evaluation mean) and the
   interquartile mean (IQM) with a 95% bootstrap confidence interval (:func:`iqm_ci`);
+* :func:`mixed_precision` names the cells whose seeds computed in different precisions
+  (``auto`` resolves to bf16 with AMX, fp32 without, so a study run on two kinds of machine,
+  or a run resumed on another, can mix them; :attr:`RunRecord.precision`); the command
+  prints them as warnings;
 * :func:`poi_table` gives the probability that one method beats another at each gamma, with its
   95% bootstrap CI (:func:`probability_of_improvement`);
 * :func:`markdown_tables`, :func:`csv_text`, :func:`latex_text` format them; :func:`paper_table`
@@ -60,7 +64,7 @@ __all__ = ["STUDY", "DDOF", "RunRecord", "Cell", "Poi", "collect", "read_scores"
            "paper_csv_text", "paper_latex", "cell_table", "iqm_ci",
            "mean_ci", "probability_of_improvement", "poi_table", "curve", "markdown_tables",
            "csv_text", "poi_csv_text", "md_table", "latex_text", "plot_return_vs_gamma",
-           "plot_learning_curves", "t_eff", "method_key", "method_label",
+           "plot_learning_curves", "t_eff", "method_key", "method_label", "mixed_precision",
            "gamma_position"]
 
 #: The study file of a sweep folder (``rt.deep.study.STUDY_FILE``, written by ``rt deep sweep``).
@@ -95,6 +99,8 @@ class RunRecord:
     returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
     study: str = ""
     line: int = 0
+    #: the arithmetic it computed in (:func:`rt.deep.runs.resolved_precision`; "" if unknown)
+    precision: str = ""
 
     @property
     def finished(self) -> bool:
@@ -341,7 +347,23 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
     if final is not None and not math.isfinite(float(final["best"]["mean"])):
         status = "no final score"  # trained with final_episodes=0: nothing to report
     return RunRecord(run_dir, cfg.env, method, float(cfg.gamma), int(cfg.seed), status, final,
-                     steps, rets, study)
+                     steps, rets, study,
+                     precision=runs.resolved_precision(cfg, runs.read_machines(run_dir)))
+
+
+def mixed_precision(records: Sequence[RunRecord]) -> list[str]:
+    """One line per (env, method, gamma) whose finished runs computed in different
+    precisions (``auto`` resolves to bf16 on a CPU with AMX, to fp32 elsewhere, so one study
+    run on two kinds of machine can mix them): the report pools them, and says so."""
+    groups: dict[tuple[str, str, float], dict[str, list[int]]] = defaultdict(
+        lambda: defaultdict(list))
+    for r in records:
+        if r.finished and r.precision:
+            groups[(r.env, r.method, r.gamma)][r.precision].append(r.seed)
+    return [f"{env} {method} gamma={gamma:g} pools runs of different precisions: "
+            + "; ".join(f"seeds {', '.join(map(str, sorted(seeds)))}: {prec}"
+                        for prec, seeds in sorted(by.items()))
+            for (env, method, gamma), by in sorted(groups.items()) if len(by) > 1]
 
 
 # ----------------------------------------------------------------------------- statistics

@@ -248,6 +248,33 @@ def record_resume(run_dir: Path, step: int, cfg: Any) -> str:
     return ""
 
 
+def read_machines(run_dir: Path) -> list[dict]:
+    """The machines a run computed on, in order: ``config.json``'s ``machine`` (where it
+    started; ``{}`` in configs older than that field) and those of its ``resumed`` list."""
+    payload = json.loads((Path(run_dir) / CONFIG).read_text())
+    return [payload.get("machine") or {}] + [r.get("machine") or {}
+                                             for r in payload.get("resumed") or []]
+
+
+def resolved_precision(cfg: Any, machines: Sequence[dict]) -> str:
+    """The arithmetic a run computed in: its active ``*precision`` options, ``auto`` resolved
+    on each machine it ran on (``"td3_precision=fp32 tweak_precision=fp32"``; a run resumed on
+    a machine where ``auto`` resolves otherwise: ``"tweak_precision=fp32->bf16"``; ``auto``
+    on a machine that did not record it: ``"auto?"``)."""
+    from rt.config import flatten
+
+    inactive = set(getattr(cfg, "inactive_options", tuple)())
+    out = []
+    for k, v in sorted(flatten(cfg).items()):
+        if not k.endswith("precision") or k in inactive:
+            continue
+        if v == "auto":
+            seen = [m.get("auto_precision") or "auto?" for m in machines] or ["auto?"]
+            v = "->".join(dict.fromkeys(seen))
+        out.append(f"{k}={v}")
+    return " ".join(out)
+
+
 def read_config(run_dir: Path) -> dict:
     """The ``config`` part of ``config.json``; :class:`RunFolderError` naming the file if it
     is missing or not valid JSON."""

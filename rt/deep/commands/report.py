@@ -219,6 +219,8 @@ def run(cfg: Config) -> int:
     if unfinished:
         print(f"\n{len(unfinished)} unfinished run(s) excluded from the final scores: "
               + ", ".join(r.path.name for r in unfinished))
+    for line in report.mixed_precision(records):
+        print(f"\nwarning: {line}")
     print()
     for p in written:
         print(f"wrote {p}")
