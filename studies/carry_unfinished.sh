@@ -12,7 +12,8 @@
 # parts of 8 MiB, carry.checkpoint.part-aa, -ab, ... (untracked, not ignored; never staged
 # by stage_finished.sh), and write their sha256 to carry.checkpoint.sha256.
 # restore: join the parts back into checkpoint.pt where none is, check the sha256, and delete
-# the parts. `rt deep sweep` then lists the run as "to resume". The checkpoint holds all a
+# the parts. `rt deep sweep` then lists the run as "to resume" (before the restore it refuses
+# to start a run that holds parts, rt.deep.runs.CARRIED). The checkpoint holds all a
 # resume needs (networks, optimizers, replay buffer, random states, evaluations and the best
 # policy, which it writes back to best_actor.pt); TensorBoard events are not carried.
 set -euo pipefail

@@ -93,6 +93,19 @@ def test_rerun_reuses_finished_runs_and_resumes_interrupted_ones(swept, capsys):
     assert (swept / "rt-g0.9-s3" / runs.EVALS).read_text() == evals_before
 
 
+def test_a_run_carried_in_parts_is_not_started_again(tmp_path):
+    """A checkpoint carried in parts (studies/carry_unfinished.sh) but not yet joined: the
+    sweep refuses to start the run anew (which would drop the carried steps) and says how."""
+    cfg = config(tmp_path / "out", grid=("gamma=0.9", "method=td3"))
+    run_dir = sweep.plan(cfg)[0].run_dir
+    run_dir.mkdir(parents=True)
+    (run_dir / runs.CARRIED).write_text("0" * 64 + "  checkpoint.pt\n")
+    with pytest.raises(ValueError, match="carry_unfinished.sh restore"):
+        sweep.plan(cfg)
+    (run_dir / runs.CARRIED).unlink()
+    assert sweep.plan(cfg)[0].status == "new"
+
+
 def test_finished_run_with_another_config_is_an_error(swept):
     with pytest.raises(ValueError, match="td3-g0.9-s3.*batch_size"):
         sweep.plan(config(swept, train_args=TRAIN_ARGS.replace("--batch-size 32",

@@ -56,6 +56,9 @@ EVALS = "evals.csv"
 CURVE = "learning_curve.png"
 FINAL = "final.json"
 CHECKPOINT = "checkpoint.pt"
+#: A checkpoint carried to another machine in parts (studies/carry_unfinished.sh keep): the
+#: parts' sha256; ``restore`` joins them back into checkpoint.pt.
+CARRIED = "carry.checkpoint.sha256"
 PREVIOUS = "checkpoint.prev.pt"
 BEST = "best_actor.pt"
 LAST = "last_actor.pt"

@@ -553,6 +553,11 @@ def _status(run_dir: Path, cfg: TrainConfig) -> str:
         return "done"
     if (run_dir / runs.CHECKPOINT).exists():
         return "resume"
+    if (run_dir / runs.CARRIED).exists():  # starting it anew would throw the carried steps away
+        raise ValueError(f"{run_dir} holds a checkpoint carried in parts ({runs.CARRIED}, "
+                         "carry.checkpoint.part-*) and no checkpoint.pt: join it with `bash "
+                         "studies/carry_unfinished.sh restore`, or delete the parts to train "
+                         "the run again from the start")
     return "new"
 
 
