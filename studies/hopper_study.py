@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from rt.deep import runs
-from rt.deep.report import collect, figure_legend, method_key
+from rt.deep.report import collect, figure_legend, method_key, pooled_precisions
 
 NAN = float("nan")
 
@@ -57,7 +57,8 @@ def at_step(rows: list[dict[str, float]], step: int) -> dict[str, float]:
 def gather(folders: list[str], step: int) -> list[dict]:
     """One row per finished run: method, seed, source (the folder name of the run whose
     frozen r~ it was paid, ``""`` if none), steps, its final.json's best and last, its
-    evaluation rows and the evaluation at ``step``. ``ValueError`` if a method has a seed
+    evaluation rows, the evaluation at ``step`` and the precision it computed in
+    (:func:`rt.deep.runs.resolved_precision`). ``ValueError`` if a method has a seed
     twice for one source (the same run given twice under two folders)."""
     out, seen = [], set()
     for rec in collect(folders):
@@ -72,9 +73,20 @@ def gather(folders: list[str], step: int) -> list[dict]:
         rows = runs.read_evals(rec.path) if (rec.path / runs.EVALS).exists() else []
         out.append({"method": rec.method, "seed": rec.seed, "source": source, "env": rec.env,
                     "steps": int(cfg["total_steps"]), "best": rec.final["best"],
-                    "last": rec.final["last"], "rows": rows, "at": at_step(rows, step)})
+                    "last": rec.final["last"], "rows": rows, "at": at_step(rows, step),
+                    "precision": rec.precision})
     out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
     return out
+
+
+def mixed_precision(rows: list[dict]) -> list[str]:
+    """A line per table row (method, and source for frozen agents) that pools seeds computed
+    in different precisions (``auto`` resolves per machine; a run resumed on another kind of
+    machine changes mid-run): the tables print them as warnings above themselves."""
+    return pooled_precisions(
+        ((method_key(r["method"]), r["source"]), r["method"] + (
+            f" on the r~ of {r['source']}" if r["source"] else ""), r["seed"], r["precision"])
+        for r in rows)
 
 
 def _f(v, digits: int = 1) -> str:
@@ -197,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         [*args.folders, *([] if args.at == 100_000 else ["--at", str(args.at)]),
          *([] if args.travel == 2.0 else ["--travel", str(args.travel)]),
          *(["--out", args.out] if args.out else [])])
-    text = (f"<!-- regenerate with: {command} -->\n\n"
+    warnings = "".join(f"> warning: {line}\n\n" for line in mixed_precision(rows))
+    text = (f"<!-- regenerate with: {command} -->\n\n{warnings}"
             f"{per_method(rows, args.at, args.travel, horizons)}\n\n{per_run(rows, args.at)}\n")
     print(text)
     if args.out:

@@ -45,7 +45,7 @@ from rt.config import flatten
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_TRAP_ID
 from rt.deep.presets import describe, method_of
-from rt.deep.report import figure_legend, iqm_ci
+from rt.deep.report import figure_legend, iqm_ci, pooled_precisions
 from rt.deep.train import TrainConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path
@@ -73,7 +73,8 @@ def steps_to_goal(rows: list[dict[str, float]]) -> float:
 
 def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
     """(env, gamma, method) -> one record per finished run: seed, last, best, length, steps to
-    the goal, goal / trap flags and (tweaking runs) the last evaluation's diagnostics."""
+    the goal, goal / trap flags, the precision it computed in and (tweaking runs) the last
+    evaluation's diagnostics."""
     cells: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
     for folder in folders:
         for run_dir in sorted(Path(folder).iterdir()):
@@ -86,7 +87,8 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
                    "best": final["best"]["mean"], "steps": steps_to_goal(rows),
                    "goal": last["mean"] > GOAL_ABOVE,
                    "trap": cfg.env == PUDDLE_TRAP_ID and last["length"] < T
-                   and last["mean"] <= TRAP_AT_MOST}
+                   and last["mean"] <= TRAP_AT_MOST,
+                   "precision": runs.resolved_precision(cfg, runs.read_machines(run_dir))}
             if cfg.tweak:
                 rec["diag"] = last_diagnostics(run_dir, cfg)
             method = method_of(flatten(cfg))
@@ -209,6 +211,15 @@ def figure(cells, reps: int):
     return fig
 
 
+def mixed_precision(cells) -> list[str]:
+    """A line per cell (env, gamma, method) whose seeds computed in different precisions
+    (``auto`` resolves per machine): the tables print them as warnings above themselves."""
+    return pooled_precisions(((env, gamma, method), f"{short(env)} gamma={gamma:g} {method}",
+                              r["seed"], r["precision"])
+                             for (env, gamma, method), recs in sorted(cells.items())
+                             for r in recs)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folders", nargs="+", help="folders holding run folders")
@@ -222,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     command = "python studies/testbed_study.py " + " ".join(
         [*args.folders, *(["--out", args.out] if args.out else []),
          *([] if args.reps == 20_000 else ["--reps", str(args.reps)])])
-    parts = [f"<!-- regenerate with: {command} -->"]
+    parts = [f"<!-- regenerate with: {command} -->",
+             *(f"> warning: {line}" for line in mixed_precision(cells))]
     for env in sorted({e for (e, _, _) in cells}):
         parts.append(overview(cells, env, args.reps))
         for gamma in sorted({g for (e, g, _) in cells if e == env}):

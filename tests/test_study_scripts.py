@@ -73,6 +73,34 @@ def test_outcomes_and_tables_of_the_testbed_study(tmp_path):
         tb.collect([str(tmp_path), str(tmp_path / "again")])
 
 
+def test_study_tables_warn_when_a_cell_pools_precisions(tmp_path, capsys):
+    """A cell whose seeds computed in different precisions (here td3_precision; ``auto``
+    options resolve per machine) is named above the testbed and Hopper tables."""
+    tb, hs = script("testbed_study"), script("hopper_study")
+    fake_run(tmp_path / "tb", 0, -5.0, 8, [-5.0])
+    fake_run(tmp_path / "tb", 1, -5.0, 8, [-5.0])
+    assert tb.mixed_precision(tb.collect([str(tmp_path / "tb")])) == []
+    fake_run(tmp_path / "tb", 2, -5.0, 8, [-5.0], td3_precision="bf16")
+    (line,) = tb.mixed_precision(tb.collect([str(tmp_path / "tb")]))
+    assert line.startswith("ContinuousPuddleTrap-v0 gamma=0.5 td3 pools runs of different "
+                           "precisions")
+    assert "seeds 0, 1: td3_precision=fp32" in line and "seeds 2: td3_precision=bf16" in line
+    assert tb.main([str(tmp_path / "tb"), "--reps", "200"]) == 0
+    assert f"> warning: {line}" in capsys.readouterr().out
+    for seed, prec in ((0, "fp32"), (1, "bf16")):
+        d = fake_run(tmp_path / "hop", seed, -5.0, 8, [-5.0], td3_precision=prec)
+        runs.write_json(d / runs.FINAL, {"best": {"mean": -5.0, "std": 0.0, "length": 8.0,
+                                                  "distance": 0.0, "step": 2000},
+                                         "last": {"mean": -5.0, "std": 0.0, "length": 8.0,
+                                                  "distance": 0.0}})
+    rows = hs.gather([str(tmp_path / "hop")], 2000)
+    (line,) = hs.mixed_precision(rows)
+    assert line.startswith("td3 pools runs of different precisions") and "seeds 1: " in line
+    assert hs.mixed_precision([r for r in rows if r["seed"] == 0]) == []
+    assert hs.main([str(tmp_path / "hop"), "--at", "2000"]) == 0
+    assert f"> warning: {line}" in capsys.readouterr().out
+
+
 def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
     fr = script("frozen_runs")
     study, out = tmp_path / "study", tmp_path / "frozen"

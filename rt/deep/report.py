@@ -65,6 +65,7 @@ __all__ = ["STUDY", "DDOF", "RunRecord", "Cell", "Poi", "collect", "read_scores"
            "mean_ci", "probability_of_improvement", "poi_table", "curve", "markdown_tables",
            "csv_text", "poi_csv_text", "md_table", "latex_text", "plot_return_vs_gamma",
            "plot_learning_curves", "t_eff", "method_key", "method_label", "mixed_precision",
+           "pooled_precisions",
            "gamma_position"]
 
 #: The study file of a sweep folder (``rt.deep.study.STUDY_FILE``, written by ``rt deep sweep``).
@@ -355,15 +356,25 @@ def mixed_precision(records: Sequence[RunRecord]) -> list[str]:
     """One line per (env, method, gamma) whose finished runs computed in different
     precisions (``auto`` resolves to bf16 on a CPU with AMX, to fp32 elsewhere, so one study
     run on two kinds of machine can mix them): the report pools them, and says so."""
-    groups: dict[tuple[str, str, float], dict[str, list[int]]] = defaultdict(
-        lambda: defaultdict(list))
-    for r in records:
-        if r.finished and r.precision:
-            groups[(r.env, r.method, r.gamma)][r.precision].append(r.seed)
-    return [f"{env} {method} gamma={gamma:g} pools runs of different precisions: "
+    return pooled_precisions(((r.env, r.method, r.gamma), f"{r.env} {r.method} gamma={r.gamma:g}",
+                              r.seed, r.precision) for r in records if r.finished)
+
+
+def pooled_precisions(items: Iterable[tuple[Any, str, int, str]]) -> list[str]:
+    """The lines of :func:`mixed_precision` for any pooling: ``items`` are (cell key, cell
+    label, seed, precision) of the runs a table pools; one line per cell whose seeds computed
+    in more than one precision (empty precisions, runs with no precision options, skipped),
+    in the order of the cell keys."""
+    groups: dict[Any, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
+    labels: dict[Any, str] = {}
+    for key, label, seed, precision in items:
+        if precision:
+            groups[key][precision].append(int(seed))
+            labels[key] = label
+    return [f"{labels[key]} pools runs of different precisions: "
             + "; ".join(f"seeds {', '.join(map(str, sorted(seeds)))}: {prec}"
                         for prec, seeds in sorted(by.items()))
-            for (env, method, gamma), by in sorted(groups.items()) if len(by) > 1]
+            for key, by in sorted(groups.items()) if len(by) > 1]
 
 
 # ----------------------------------------------------------------------------- statistics
