@@ -216,7 +216,7 @@ def mixed_precision(cells) -> list[str]:
     (``auto`` resolves per machine): the tables print them as warnings above themselves."""
     return pooled_precisions(((env, gamma, method), f"{short(env)} gamma={gamma:g} {method}",
                               r["seed"], r["precision"])
-                             for (env, gamma, method), recs in sorted(cells.items())
+                             for (env, gamma, method), recs in cells.items()
                              for r in recs)
 
 
