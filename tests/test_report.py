@@ -29,11 +29,12 @@ BEST_RT = [200.0, 210.0, 220.0, 230.0, 240.0]  # beats every td3 seed
 
 def make_run(path: Path, *, gamma: float, seed: int, tweak: bool = False, env: str = "Hopper-v5",
              best: float | None = None, last: float | None = None, length: float | None = None,
-             distance: float | None = None, steps=(1000, 2000, 3000), returns=None) -> Path:
-    """A run folder: config.json of TrainConfig(env, gamma, seed, tweak), evals.csv, and
-    final.json when ``best`` is given (finished)."""
+             distance: float | None = None, steps=(1000, 2000, 3000), returns=None,
+             **options) -> Path:
+    """A run folder: config.json of TrainConfig(env, gamma, seed, tweak, **options),
+    evals.csv, and final.json when ``best`` is given (finished)."""
     path.mkdir(parents=True)
-    cfg = TrainConfig.flat(env=env, gamma=gamma, seed=seed, tweak=tweak)
+    cfg = TrainConfig.flat(env=env, gamma=gamma, seed=seed, tweak=tweak, **options)
     (path / runs.CONFIG).write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
     rets = list(returns) if returns is not None else [0.0] * len(steps)
     runs.write_evals(path, [{"step": float(s), "return_mean": float(r), "return_std": 0.0}
@@ -225,6 +226,21 @@ def test_study_json_gives_method_and_lists_runs_not_started(tmp_path):
     (study / report.STUDY).write_text(text)
     with pytest.raises(ValueError, match=r"runs/a: study.json says gamma=0.9"):
         report.collect([study])
+
+
+def test_fresh_agents_of_two_sources_sharing_seeds_pool_as_distinct_samples(tmp_path):
+    """Agents trained on the frozen r~ of different runs are told apart by their source."""
+    frozen = [make_run(tmp_path / "frozen" / f"r{src}-s{seed}", gamma=0.9, seed=seed,
+                       best=10.0 * src + seed, reward_from=f"studies/x/rt-g0.9-s{src}")
+              for src in (0, 1) for seed in (0, 1)]
+    (cell,) = report.cell_table(report.collect([tmp_path / "frozen"]), REPS, 0)
+    assert cell.method == "frozen-best" and cell.n == 4
+    assert cell.seeds == ("rt-g0.9-s0:0", "rt-g0.9-s0:1", "rt-g0.9-s1:0", "rt-g0.9-s1:1")
+    assert cell.scores.tolist() == [0.0, 1.0, 10.0, 11.0]
+    again = make_run(tmp_path / "again", gamma=0.9, seed=1, best=5.0,
+                     reward_from="elsewhere/rt-g0.9-s1")  # same source name, same seed
+    with pytest.raises(ValueError, match=r"are both .* seed=1 on the r~ of rt-g0.9-s1"):
+        report.cell_table(report.collect([frozen[3], again]), REPS, 0)
 
 
 def test_bad_inputs_are_refused_naming_them(tmp_path, sweep):

@@ -102,6 +102,15 @@ class RunRecord:
     line: int = 0
     #: the arithmetic it computed in (:func:`rt.deep.runs.resolved_precision`; "" if unknown)
     precision: str = ""
+    #: for an agent trained on another run's frozen r~ (``reward_from``), that run's folder
+    #: name: agents of different sources are different samples even where their seeds agree
+    source: str = ""
+
+    @property
+    def unit(self) -> int | str:
+        """The run's sample label within its cell: its seed, ``"<source>:<seed>"`` for an
+        agent on a frozen r~ (``rt-g0.97-s1:0``)."""
+        return f"{self.source}:{self.seed}" if self.source else self.seed
 
     @property
     def finished(self) -> bool:
@@ -347,9 +356,11 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
     status = "unfinished" if final is None else "finished"
     if final is not None and not math.isfinite(float(final["best"]["mean"])):
         status = "no final score"  # trained with final_episodes=0: nothing to report
+    source = flatten(cfg).get("reward_from") or ""
     return RunRecord(run_dir, cfg.env, method, float(cfg.gamma), int(cfg.seed), status, final,
                      steps, rets, study,
-                     precision=runs.resolved_precision(cfg, runs.read_machines(run_dir)))
+                     precision=runs.resolved_precision(cfg, runs.read_machines(run_dir)),
+                     source=Path(source).name if source else "")
 
 
 def mixed_precision(records: Sequence[RunRecord]) -> list[str]:
@@ -357,19 +368,19 @@ def mixed_precision(records: Sequence[RunRecord]) -> list[str]:
     precisions (``auto`` resolves to bf16 on a CPU with AMX, to fp32 elsewhere, so one study
     run on two kinds of machine can mix them): the report pools them, and says so."""
     return pooled_precisions(((r.env, r.method, r.gamma), f"{r.env} {r.method} gamma={r.gamma:g}",
-                              r.seed, r.precision) for r in records if r.finished)
+                              r.unit, r.precision) for r in records if r.finished)
 
 
-def pooled_precisions(items: Iterable[tuple[Any, str, int, str]]) -> list[str]:
+def pooled_precisions(items: Iterable[tuple[Any, str, int | str, str]]) -> list[str]:
     """The lines of :func:`mixed_precision` for any pooling: ``items`` are (cell key, cell
-    label, seed, precision) of the runs a table pools; one line per cell whose seeds computed
-    in more than one precision (empty precisions, runs with no precision options, skipped),
-    in the order of the cell keys."""
-    groups: dict[Any, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
+    label, seed or :attr:`RunRecord.unit`, precision) of the runs a table pools; one line
+    per cell whose seeds computed in more than one precision (empty precisions, runs with
+    no precision options, skipped), in the order of the cell keys."""
+    groups: dict[Any, dict[str, list[int | str]]] = defaultdict(lambda: defaultdict(list))
     labels: dict[Any, str] = {}
     for key, label, seed, precision in items:
         if precision:
-            groups[key][precision].append(int(seed))
+            groups[key][precision].append(seed if isinstance(seed, str) else int(seed))
             labels[key] = label
     return [f"{labels[key]} pools runs of different precisions: "
             + "; ".join(f"seeds {', '.join(map(str, sorted(seeds)))}: {prec}"
@@ -509,7 +520,9 @@ class Cell:
     gamma: float
     n: int  # finished seeds
     n_unfinished: int  # unfinished or not started (excluded from the statistics)
-    seeds: tuple[int, ...]
+    #: the finished runs' :attr:`RunRecord.unit`: seeds, ``"<source>:<seed>"`` for agents on
+    #: a frozen r~
+    seeds: tuple[int | str, ...]
     scores: np.ndarray  # (n,) best.mean per finished seed, in the order of ``seeds``
     mean: float
     std: float
@@ -552,11 +565,16 @@ def cell_table(records: Sequence[RunRecord], reps: int = 50_000, seed: int = 0,
     Unfinished runs only count in ``n_unfinished``; a cell of unfinished runs only has n = 0
     and NaN statistics.
 
+    Fresh agents on frozen r~ (``source`` set) are told apart by their source and seed, so
+    that agents of several sources sharing agent seeds pool as distinct samples. The
+    bootstrap resamples them as independent although agents on one source share its r~:
+    where a source has several agents, read the CIs as too narrow.
+
     Raises
     ------
     ValueError
-        naming both folders if two finished runs share env, method, gamma and seed (e.g. two
-        studies with different fixed options: report them separately).
+        naming both folders if two finished runs share env, method, gamma and seed (and
+        source; e.g. two studies with different fixed options: report them separately).
     """
     groups: dict[tuple[str, str, float], list[RunRecord]] = defaultdict(list)
     for r in records:
@@ -567,21 +585,22 @@ def cell_table(records: Sequence[RunRecord], reps: int = 50_000, seed: int = 0,
         return (env, method_key(method), gamma)
 
     for (env, method, gamma), items in sorted(groups.items(), key=order):
-        done = sorted((r for r in items if r.finished), key=lambda r: r.seed)
-        by_seed: dict[int, RunRecord] = {}
+        done = sorted((r for r in items if r.finished), key=lambda r: (r.source, r.seed))
+        by_unit: dict[int | str, RunRecord] = {}
         for r in done:
-            if r.seed in by_seed:
-                raise ValueError(f"{by_seed[r.seed].where} and {r.where} are both {env} "
-                                 f"{method} gamma={gamma} seed={r.seed}: report them "
+            if r.unit in by_unit:
+                of = f" on the r~ of {r.source}" if r.source else ""
+                raise ValueError(f"{by_unit[r.unit].where} and {r.where} are both {env} "
+                                 f"{method} gamma={gamma} seed={r.seed}{of}: report them "
                                  "separately")
-            by_seed[r.seed] = r
+            by_unit[r.unit] = r
         best = np.array([r.final_value("best", "mean") for r in done])
         last = np.array([r.final_value("last", "mean") for r in done])
         m, lo, hi = mean_ci(best, reps, seed, confidence)
         iqm, ilo, ihi = iqm_ci(best, reps, seed, confidence)
         cells.append(Cell(
             env=env, method=method, gamma=gamma, n=len(done), n_unfinished=len(items) - len(done),
-            seeds=tuple(r.seed for r in done), scores=best, mean=m,
+            seeds=tuple(r.unit for r in done), scores=best, mean=m,
             std=_std(best), max=float(best.max()) if best.size else NAN,
             min=float(best.min()) if best.size else NAN, mean_lo=lo, mean_hi=hi,
             iqm=iqm, iqm_lo=ilo, iqm_hi=ihi, last_mean=_nanmean(last), last_std=_std(last),
