@@ -372,6 +372,30 @@ def test_return_vs_gamma_plots_the_table(sweep):
     plt.close(fig)
 
 
+def test_return_vs_gamma_legend_lies_inside_the_figure_below_the_panels():
+    """Seven methods on three envs (the testbed study): one legend, each label once, a column
+    per method, fully inside the saved figure and below every panel's decorations."""
+    methods = [f"method-{i} with a long name" for i in range(7)]
+    cells = [report.Cell(env, m, g, 2, 0, (0, 1), np.array([1.0, 3.0]), 2.0, 1.4, 3.0,
+                         1.0, 1.0, 3.0, 2.0, 1.0, 3.0, *[math.nan] * 6)
+             for env in ("E1", "E2", "E3") for m in methods for g in (0.3, 0.5, 0.7)]
+    fig = report.plot_return_vs_gamma(cells)
+    fig.canvas.draw()
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert len(labels) == len(set(labels)) == 3 * len(methods)
+    assert legend._ncols == len(methods)
+    box, renderer = legend.get_window_extent(), fig.canvas.get_renderer()
+    assert fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1
+    assert fig.bbox.y0 <= box.y0 and box.y1 <= fig.bbox.y1
+    for ax in fig.axes:
+        if ax.get_title():
+            assert box.y1 <= ax.get_tightbbox(renderer).y0  # under the x label, not over it
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
 def test_learning_curves_plot_seed_means(sweep):
     records = report.collect([sweep])
     fig = report.plot_learning_curves(records, 200, 0)

@@ -956,15 +956,22 @@ def _plt():
     return plt
 
 
-def figure_legend(fig, axes, bottom: float) -> None:
+def figure_legend(fig, axes, bottom: float, ncol: int | None = None,
+                  fontsize: float | None = None) -> None:
     """One legend for the whole figure, below the panels: each label of ``axes`` once (the
-    first handle drawn with it), then ``tight_layout`` above ``bottom`` (figure fraction)."""
+    first handle drawn with it), in ``ncol`` columns (default: one row; matplotlib fills
+    the columns first), then ``tight_layout`` above ``bottom`` (figure fraction). A legend
+    wider than the figure widens the figure to fit it."""
     legend: dict[str, object] = {}  # label -> handle, over every panel
     for ax in np.ravel(axes):
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             legend.setdefault(lab, h)
-    fig.legend(list(legend.values()), list(legend), loc="lower center",
-               ncol=max(1, len(legend)), frameon=False)
+    leg = fig.legend(list(legend.values()), list(legend), loc="lower center",
+                     ncol=max(1, len(legend) if ncol is None else ncol), frameon=False,
+                     fontsize=fontsize)
+    width = leg.get_window_extent(fig.canvas.get_renderer()).width / fig.dpi  # inches
+    if width > 0.98 * fig.get_figwidth():
+        fig.set_size_inches(width / 0.98, fig.get_figheight())
     fig.tight_layout(rect=(0, bottom, 1, 1))
 
 
@@ -997,12 +1004,14 @@ def plot_return_vs_gamma(cells: Sequence[Cell]):
     labelled with gamma (the plotted x data are :func:`gamma_position`: ``1 - gamma``, and
     gamma = 1 just right of the largest gamma below 1), so that 0.9, 0.99, 0.999 are evenly
     spaced and 0.3 ... 0.7 nearly so. The top axis shows
-    :math:`T_{\\mathrm{eff}} = 1/(1-\\gamma)`. Returns the Figure.
+    :math:`T_{\\mathrm{eff}} = 1/(1-\\gamma)`. One legend for all panels, below them
+    (:func:`figure_legend`), a column per method. Returns the Figure.
     """
     plt = _plt()
     cells = [c for c in cells if c.n]
     envs = sorted({c.env for c in cells})
-    colors = _colors({c.method for c in cells})
+    methods = {c.method for c in cells}
+    colors = _colors(methods)
     fig, axes = plt.subplots(1, max(1, len(envs)), figsize=(6.4 * max(1, len(envs)), 5.6),
                              squeeze=False)
     for ax, env in zip(axes[0], envs, strict=False):
@@ -1037,10 +1046,8 @@ def plot_return_vs_gamma(cells: Sequence[Cell]):
         ax.set_ylabel("return of the best checkpoint (re-evaluation)")
         ax.set_title(env)
         ax.grid(alpha=0.3)
-        # below the panel, one column per method (mean, CI, max): never over the data
-        ax.legend(fontsize=8, ncol=max(1, len({c.method for c in here})), loc="upper center",
-                  bbox_to_anchor=(0.5, -0.14), frameon=False)
-    fig.tight_layout()
+    # below the panels, one column per method (mean, CI, max): never over the data
+    figure_legend(fig, axes, bottom=0.15, ncol=max(1, len(methods)), fontsize=8)
     return fig
 
 
