@@ -41,20 +41,29 @@ presets an axis of a grid.
   large negative constant plus little else (the testbed, docs/results.md), this run is what
   it amounts to; the ``alive-bonus`` control adds its constant to r and keeps r's ranking of
   states. (``--alive-bonus 1 --reward-scale 0`` is the survival-only analogue.)
-* ``rt-calibrated``: placeholder for the calibrated method (to be checked on the testbed
-  studies): ``tweak_pairing="same-time"`` with ``tweak_time_labels="true"``: pairs start
-  at the same time step, so neither a constant r~ (equal start time, lengths equal unless a
-  segment ended early -- by a fall, which *should* rank lower) nor the time feature can
-  win the ranking, and r~ is trained at the remaining times it is applied at (no
-  extrapolation beyond L / T); ``tweak_standardize=True``: the critic's reward keeps r's
-  batch mean and scale, so TD3's settings tuned for r (learning rates, target noise,
-  gamma's effective horizon) stay valid whatever offset and scale the ranking loss leaves
-  r~ (with equal-length pairs a constant added to r~ moves both U's equally, so the loss
-  does not determine r~'s mean at all, and it rewards ever larger |U| differences, so r~'s
-  scale drifts); ``tweak_bound=0`` (standardization already fixes the scale;
-  a bound would only clip its tails) and ``replace`` (the paper's use of r~);
-  ``tweak_weight_decay=1e-3`` (the authors' value) against that drift. Mode ``finite``
-  only (same-time needs the time feature).
+* ``rt-calibrated``: the calibrated method, chosen before the testbed studies from the
+  issue's diagnosis and one pilot seed: ``tweak_pairing="same-time"`` with
+  ``tweak_time_labels="true"``: pairs start at the same time step, so neither a constant r~
+  (equal start time, lengths equal unless a segment ended early -- by a fall, which
+  *should* rank lower) nor the time feature can win the ranking, and r~ is trained at the
+  remaining times it is applied at (no extrapolation beyond L / T);
+  ``tweak_standardize=True``: the critic's reward keeps r's batch mean and scale, so TD3's
+  settings tuned for r (learning rates, target noise, gamma's effective horizon) stay
+  valid whatever offset and scale the ranking loss leaves r~ (with equal-length pairs a
+  constant added to r~ moves both U's equally, so the loss does not determine r~'s mean at
+  all, and it rewards ever larger |U| differences, so r~'s scale drifts);
+  ``tweak_bound=0`` (standardization already fixes the scale; a bound would only clip its
+  tails) and ``replace`` (the paper's use of r~); ``tweak_weight_decay=1e-3`` (the
+  authors' value) against that drift. Mode ``finite`` only (same-time needs the time
+  feature). What the testbed ablations (``docs/results.md``, "Ablations"; 10 seeds) show of
+  these parts: the true remaining time and standardization matter (relabelled, the last
+  policy reaches the goal on 5/10 base and 1/10 trap seeds at gamma = 0.5, against 10/10
+  and 9/10; unstandardized, 5/10 trap seeds end in the trap); weight decay makes no
+  difference there; and the same-time pairs are not needed: with the paper's all-offset
+  pairs and the other three parts kept (``--preset rt-calibrated --tweak-pairing paper``)
+  the results are as good at gamma = 0.5 and better on the trap at 0.7 (goal 10/10
+  against 7/10). The preset is kept as it was so that the studies' rows stay what they
+  were run as.
 """
 
 from __future__ import annotations
