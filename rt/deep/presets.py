@@ -61,9 +61,9 @@ presets an axis of a grid.
   and 9/10; unstandardized, 5/10 trap seeds end in the trap); weight decay makes no
   difference there; and the same-time pairs are not needed: with the paper's all-offset
   pairs and the other three parts kept (``--preset rt-calibrated --tweak-pairing paper``)
-  the results are as good at gamma = 0.5 and better on the trap at 0.7 (goal 10/10
-  against 7/10). The preset is kept as it was so that the studies' rows stay what they
-  were run as.
+  the last policy reaches the goal on 88 of the study's 90 seeds (3 variants x 3 gammas x
+  10) against 82, most clearly on the trap at 0.7 (10/10 against 7/10). The preset is kept
+  as it was so that the studies' rows stay what they were run as.
 """
 
 from __future__ import annotations
