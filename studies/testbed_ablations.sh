@@ -17,10 +17,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 JOBS=${JOBS:-2}
-part() {
-    rt deep sweep --study studies/testbed.toml \
-        --grid env=rt/ContinuousPuddleTrap-v0,rt/ContinuousPuddle-v0 --grid gamma=0.5 \
-        --grid "$@" --out studies/results/testbed-ablations --jobs "$JOBS"
+sweep() {  # one part: the study's settings, its grid narrowed by "$@"
+    rt deep sweep --study studies/testbed.toml "$@" \
+        --out studies/results/testbed-ablations --jobs "$JOBS"
+}
+part() {  # parts 1-5: gamma 0.5, base and trap
+    sweep --grid env=rt/ContinuousPuddleTrap-v0,rt/ContinuousPuddle-v0 --grid gamma=0.5 \
+        --grid "$@"
 }
 part method=rt tweak_combine=add
 part method=rt-calibrated tweak_standardize=false
@@ -29,19 +32,15 @@ part method=rt-calibrated tweak_time_labels=relabel
 part method=rt-calibrated tweak_weight_decay=0
 # 6. r~ added to r at gamma = 0.7 on the trap variant, where both rt and rt-calibrated
 #    (r~ replacing r) enter the trap on some seeds.
-rt deep sweep --study studies/testbed.toml --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
-    --grid method=rt,rt-calibrated --grid tweak_combine=add \
-    --out studies/results/testbed-ablations --jobs "$JOBS"
+sweep --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
+    --grid method=rt,rt-calibrated --grid tweak_combine=add
 # 7. rt-calibrated with the paper's all-offset pairs on the trap variant at gamma = 0.7 (at
 #    0.5 that pairing did as well as same-time pairs).
-rt deep sweep --study studies/testbed.toml --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
-    --grid method=rt-calibrated --grid tweak_pairing=paper \
-    --out studies/results/testbed-ablations --jobs "$JOBS"
+sweep --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
+    --grid method=rt-calibrated --grid tweak_pairing=paper
 # 8. The control of part 6's rt: TD3 on r - 5 per step (a time cost of that r~'s batch mean,
 #    -5.1, added to r) on the trap variant at gamma = 0.7.
-rt deep sweep --study studies/testbed.toml --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
-    --grid method=td3 --grid alive_bonus=-5 \
-    --out studies/results/testbed-ablations --jobs "$JOBS"
+sweep --grid env=rt/ContinuousPuddleTrap-v0 --grid gamma=0.7 \
+    --grid method=td3 --grid alive_bonus=-5
 # 9. Part 7's variant (rt-calibrated with all-offset pairs) on every env and gamma of the study.
-rt deep sweep --study studies/testbed.toml --grid method=rt-calibrated --grid tweak_pairing=paper \
-    --out studies/results/testbed-ablations --jobs "$JOBS"
+sweep --grid method=rt-calibrated --grid tweak_pairing=paper

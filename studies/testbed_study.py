@@ -204,9 +204,9 @@ def figure(cells, reps: int):
         bottom.set_ylabel("fraction of seeds reaching the goal")
         bottom.set_ylim(-0.05, 1.05)
         bottom.set_xlabel(r"$\gamma$ (the testbed's $\gamma_{crit} = 1/\sqrt{2}$)")
-        bottom.set_xticks(sorted({g for (_, g, _) in cells}))  # the x axis is shared
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
+    axes[1, 0].set_xticks(sorted({g for (_, g, _) in cells}))  # the x axis is shared
     figure_legend(fig, axes[0], bottom=0.05)
     return fig
 
