@@ -58,7 +58,7 @@ presets an axis of a grid.
   feature). What the testbed ablations (``docs/results.md``, "Ablations"; 10 seeds) show of
   these parts: the true remaining time and standardization matter (relabelled, the last
   policy reaches the goal on 5/10 base and 1/10 trap seeds at gamma = 0.5, against 10/10
-  and 9/10; unstandardized, 5/10 trap seeds end in the trap); weight decay makes no
+  and 9/10; unstandardized, 5/10 trap seeds end in the trap); weight decay makes no measurable
   difference there; and the same-time pairs are not needed: with the paper's all-offset
   pairs and the other three parts kept (``--preset rt-calibrated --tweak-pairing paper``)
   the last policy reaches the goal on 88 of the study's 90 seeds (3 variants x 3 gammas x
