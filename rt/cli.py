@@ -148,6 +148,12 @@ def console_main(argv: list[str] | None = None) -> int:
         text = e.strerror if e.strerror and e.filename is None else str(e)
         print(f"rt: error: {' '.join(text.split())}", file=sys.stderr)
         return 1
+    except RuntimeError as e:
+        if not type(e).__module__.startswith("rt."):
+            raise  # not ours (a bug, or a library's): the traceback
+        # rt's own (rt.tabular.maxmargin.MaxMarginError: a solver gave no solution)
+        print(f"rt: error: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)
+        return 1
 
 
 def _one_line(e: BaseException) -> str:

@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"skip   {run_dir}: {e}", flush=True)
             continue
         if (run_dir / runs.FINAL).exists():
-            final = runs.read_json(run_dir / runs.FINAL)
+            final = runs.read_final(run_dir / runs.FINAL)
             print(f"done   {run_dir}: last {final['last']['mean']:.1f}, best "
                   f"{final['best']['mean']:.1f}", flush=True)
         else:

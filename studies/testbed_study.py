@@ -81,7 +81,7 @@ def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
             if not (run_dir / runs.FINAL).exists():
                 continue
             cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-            final, rows = runs.read_json(run_dir / runs.FINAL), runs.read_evals(run_dir)
+            final, rows = runs.read_final(run_dir / runs.FINAL), runs.read_evals(run_dir)
             last = final["last"]
             rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
                    "best": final["best"]["mean"], "steps": steps_to_goal(rows),

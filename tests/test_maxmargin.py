@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+
+import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.optimize
@@ -16,11 +19,18 @@ from rt.tabular.maxmargin import (
     logistic_loss,
     max_margin,
     ranking_accuracy,
+    solve_box_qp,
+    solve_max_margin,
 )
 from rt.tabular.mdp import MDP
 from rt.tabular.modelbased import achieved_gap, kappa_pi_comparison, max_gap_reward
 from rt.tabular.solve import backward_induction, policy_value
-from rt.tabular.trajectories import Trajectories, enumerate_trajectories, make_pairs
+from rt.tabular.trajectories import (
+    Trajectories,
+    enumerate_trajectories,
+    make_pairs,
+    sample_trajectories,
+)
 from rt.tabular.worlds import chain_mdp, four_state_mdp, puddle_world
 from tests.strategies import mdps
 
@@ -233,3 +243,127 @@ def test_model_based_lp_in_the_paper_worlds():
     four = four_state_mdp()
     assert max_gap_reward(four, 0.0, form="time_state").margin == pytest.approx(0.0, abs=1e-9)
     assert max_gap_reward(four, 0.0, form="time_state_action").margin > 0
+
+
+# ------------------------------------------------------------------ scale of the bound, statuses
+@functools.cache
+def _puddle_pairs():
+    """Random-policy puddle trajectories (seeded) and their same-start pairs: separable with
+    a time r~ at gamma = 0.5, margin about 7e-3 in units of the box."""
+    mdp = puddle_world()
+    traj = sample_trajectories(mdp, np.full((mdp.T, mdp.S, mdp.A), 1 / mdp.A), 30,
+                               np.random.default_rng(0))
+    return traj, make_pairs(traj)
+
+
+@functools.cache
+def _solved_at(norm, fixed, bound):
+    """``max_margin`` of :func:`_puddle_pairs` (time r~, gamma = 0.5) with box ``bound``;
+    ``fixed``: the last three rows held at ``bound`` times their free optimum at B = 1, so
+    that the fixed entries contribute a constant ``c = D w != 0``."""
+    traj, pairs = _puddle_pairs()
+    kw = {}
+    if fixed:
+        free = _solved_at(norm, False, 1.0)
+        mask = np.zeros(free.w.shape, bool)
+        mask[-3:] = True
+        kw = dict(fixed_mask=mask, fixed_values=bound * free.w)
+    return max_margin(traj, pairs, 0.5, norm=norm, bound=bound, parametrization="r", **kw)
+
+
+@pytest.mark.parametrize("norm, fixed", [("linf", False), ("linf", True), ("l2", False),
+                                         ("l2", True), ("l2_qp", False)])
+@pytest.mark.parametrize("bound", [1e-300, 1e-12, 1e-6, 1e6, 1e15, 1e300])
+def test_max_margin_is_scale_invariant_in_the_bound(norm, fixed, bound):
+    """``w(B) = B w(1)`` and the same separability verdict at any box: the solvers'
+    tolerances are absolute, so the problem is solved in units of the bound (before, the LP
+    said 'not separable' at B = 1e-6, and 'unbounded' or a plain ValueError above 1e15)."""
+    ref, res = _solved_at(norm, fixed, 1.0), _solved_at(norm, fixed, bound)
+    assert ref.separable and ref.margin > 1e-3
+    assert res.separable and res.status == ref.status == "optimal"
+    assert res.bound == bound
+    if not fixed:  # the very same problem in units of B: the same solution
+        np.testing.assert_allclose(res.w / bound, ref.w, rtol=1e-9, atol=1e-12)
+        assert res.margin / bound == pytest.approx(ref.margin, rel=1e-9)
+        assert res.min_gap / bound == pytest.approx(ref.min_gap, rel=1e-9)
+    else:  # c = D_fixed w / B rounds differently: the same optimum, an LP may pick another w
+        mask = np.zeros(ref.w.shape, bool)
+        mask[-3:] = True
+        np.testing.assert_array_equal(res.w[mask], bound * _solved_at(norm, False, 1.0).w[mask])
+        assert res.margin / bound == pytest.approx(ref.margin, rel=1e-6)
+        assert res.min_gap / bound == pytest.approx(ref.min_gap, rel=1e-6)
+    if norm == "linf":
+        assert np.abs(res.w).max() <= bound * (1 + 1e-9)  # HiGHS's feasibility tolerance
+
+
+def test_separability_is_judged_relative_to_the_bound():
+    """``margin_tol`` is in units of the box: the same verdict at every B."""
+    D = np.array([[1.0, 0.0], [-1.0, 1e-6]])  # max margin 5e-7 B, at w = (5e-7, 1) B
+    for bound in (1e-12, 1e-6, 1.0, 1e12):
+        w, info = solve_max_margin(D, bound=bound)
+        assert info["separable"] and info["min_gap"] == pytest.approx(5e-7 * bound, rel=1e-6)
+        assert not solve_max_margin(D, bound=bound, margin_tol=1e-6)[1]["separable"]
+        assert not solve_max_margin(D[[0, 0]] * [[1], [-1]], bound=bound)[1]["separable"]
+
+
+def _fake_solve(outcome):
+    """A ``cp.Problem.solve`` that raises ``outcome`` or sets the status ``outcome``."""
+
+    def solve(self, *args, **kwargs):
+        if isinstance(outcome, BaseException):
+            raise outcome
+        self._status = outcome
+
+    return solve
+
+
+UNPACK = ValueError("Cannot unpack invalid solution: Solution(status=UNKNOWN, opt_val=None, "
+                    "primal_vars={}, dual_vars={}, attr={})")
+
+
+@pytest.mark.parametrize("outcome, status", [
+    (UNPACK, "UNKNOWN"),  # what cvxpy raises on HiGHS's kUnknown
+    (cp.error.SolverError("Solver 'X' failed."), "solver_error"),
+    (cp.OPTIMAL_INACCURATE, "optimal_inaccurate"),
+    (cp.USER_LIMIT, "user_limit"),
+    (cp.UNBOUNDED, "unbounded"),
+    (cp.INFEASIBLE, "infeasible"),
+    ("infeasible_or_unbounded", "infeasible_or_unbounded"),
+])
+def test_every_solver_failure_is_a_max_margin_error_naming_solver_and_status(
+        monkeypatch, outcome, status):
+    D = np.array([[1.0, 0.0], [0.0, 1.0]])
+    monkeypatch.setattr(cp.Problem, "solve", _fake_solve(outcome))
+    for norm, solver in (("linf", "HIGHS"), ("l2", "CLARABEL"), ("l2_qp", "CLARABEL")):
+        if norm == "l2_qp" and status == "infeasible":
+            continue  # the hard-margin QP being infeasible is the not-separable flag
+        with pytest.raises(MaxMarginError, match=rf"solver {solver} .*'{status}'"):
+            solve_max_margin(D, norm=norm)
+    if status != "infeasible":  # infeasible is the QP's not-separable flag
+        with pytest.raises(MaxMarginError, match=rf"solver CLARABEL .*'{status}'"):
+            solve_box_qp(D, bound=1.0)
+    # with a soft fallback, a failed hard QP is the 'inaccurate' flag, but the soft QP failing
+    # the same way (it is always feasible) is an error
+    with pytest.raises(MaxMarginError, match=rf"solver CLARABEL .*'{status}'"):
+        solve_box_qp(D, bound=1.0, soft=1e3)
+
+
+@pytest.mark.parametrize("time_dependent", [False, True])
+def test_a_box_far_above_the_qp_solution_changes_nothing(time_dependent):
+    """Boxes of 1e12 and 1e15 made Clarabel fail ('solver_error', 'infeasible') on a QP whose
+    solution has |w| ~ 300; a box that does not bind is now left out."""
+    traj, pairs = _puddle_pairs()
+    D = build_design(traj, pairs, 0.5, time_dependent=time_dependent).D
+    D = D[:, np.flatnonzero(abs(D).sum(axis=0) > 0)]
+    w0, info0 = solve_box_qp(D, soft=1e3)
+    assert info0["status"] == ("optimal" if time_dependent else "not_separable")
+    for bound in (1e3, 1e6, 1e12, 1e15, 1e100, 1e300):
+        w, info = solve_box_qp(D, bound=bound, soft=1e3)
+        assert info["status"] == info0["status"]
+        np.testing.assert_allclose(w, w0, rtol=1e-9, atol=1e-12)
+    if time_dependent:  # a box that binds: the QP is solved within it
+        small = 0.99 * float(np.abs(w0).max())
+        w, info = solve_box_qp(D, bound=small)
+        assert info["status"] == "optimal" and np.abs(w).max() <= small
+        assert (D @ w).min() >= 1 - 1e-6 and np.linalg.norm(w) > np.linalg.norm(w0)
+        assert solve_box_qp(D, bound=small / 10)[1]["status"] == "box_too_small"

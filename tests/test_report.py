@@ -654,3 +654,23 @@ def test_a_cell_that_pools_precisions_is_named_and_the_report_warns(tmp_path, ca
                  "--bootstrap", "200"]) == 0
     assert f"warning: {line}" in capsys.readouterr().out
     assert report.mixed_precision([r for r in records if r.seed != 2]) == []
+
+
+def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, capsys):
+    """A second sweep into the same --out with other fixed options (here lr) used to replace
+    study.json: the report then showed only the second study's runs."""
+    from rt.deep import study
+    from rt.deep.commands import sweep as sweep_cmd
+
+    out = tmp_path / "o"
+    for gamma, lr, best in ((0.9, 3e-4, 5.0), (0.8, 1e-3, 9.0)):
+        cfg = sweep_cmd.Config(grid=(f"gamma={gamma}", "method=td3"), seeds=("0",),
+                               out=str(out), train_args=f"--env Hopper-v5 --lr {lr}")
+        s, out_ = sweep_cmd.load(cfg)
+        planned = study.plan(s, out_)
+        make_run(planned[0].run_dir, gamma=gamma, seed=0, lr=lr, best=best)
+        study.write_study(s, planned, out_, sweep_cmd.command_line(cfg))
+    records = report.collect([out])
+    assert sorted((r.method, r.gamma, r.status) for r in records) == [
+        ("td3 lr=0.0003", 0.9, "finished"), ("td3 lr=0.001", 0.8, "finished")]
+    assert "holds 2 studies (fixed options differ in lr)" in capsys.readouterr().err

@@ -329,13 +329,99 @@ def test_study_json_keeps_the_parts_of_a_study_run_part_by_part(tmp_path):
     assert sorted(r["name"] for r in data["runs"]) == sorted(
         f"{m}-g{g}-s{k}" for m in ("td3", "rt") for g in (0.9, 0.5) for k in (0, 1))
     assert "gamma=0.5" in data["command"] and data["seeds"] == [0, 1]
-    # another study (other fixed options) in the folder replaces the file
+    # another study (other fixed options) in the folder is added beside it (version 2)
     cfg = config(out, grid=("gamma=0.7", "method=td3"), seeds=("0",),
                  train_args=BASE.replace("600", "300"))
     s, out_ = sweep.load(cfg)
     study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
     data = json.loads((out / study.STUDY_FILE).read_text())
-    assert [r["name"] for r in data["runs"]] == ["td3-g0.7-s0"]
+    assert data["version"] == 2 and len(data["studies"]) == 2
+    first, second = study.read_study_json(out / study.STUDY_FILE)
+    assert len(first["runs"]) == 8 and first["fixed"]["total_steps"] == 600
+    assert [r["name"] for r in second["runs"]] == ["td3-g0.7-s0"]
+    assert second["fixed"]["total_steps"] == 300
+    # the first study again, part by part: merged into its own entry, the second kept
+    cfg = config(out, grid=("gamma=0.3", "method=td3"), seeds=("0",))
+    s, out_ = sweep.load(cfg)
+    study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    first, second = study.read_study_json(out / study.STUDY_FILE)
+    assert len(first["runs"]) == 9 and [r["name"] for r in second["runs"]] == ["td3-g0.7-s0"]
+
+
+@pytest.mark.parametrize("payload, match", [
+    ([], "expected a JSON object.*got list"),
+    (None, "expected a JSON object.*got NoneType"),
+    ({"version": 1, "runs": "x"}, "'runs' is 'x', expected a list"),
+    ({"version": 1}, "no 'runs' list"),
+    ({"version": 1, "runs": [3]}, r"runs\[0\] is 3, expected an object"),
+    ({"version": 1, "runs": [{"name": "a", "run_dir": "a", "method": "td3", "gamma": "0.9",
+                              "seed": 0}]}, "'gamma' is '0.9', expected a number"),
+    ({"version": 1, "runs": [{"name": "a", "run_dir": "a", "method": "td3", "gamma": 0.9,
+                              "seed": True}]}, "'seed' is True, expected an integer"),
+    ({"version": 1, "runs": [{"name": "a", "run_dir": "../a", "method": "td3", "gamma": 0.9,
+                              "seed": 0}]}, "inside the study folder"),
+    ({"version": 1, "runs": [], "fixed": []}, "'fixed' is \\[\\], expected an object"),
+    ({"version": 2, "studies": []}, "'studies' is \\[\\], expected a non-empty list"),
+    ({"version": 2, "studies": [{"runs": []}, 5]}, r"studies\[1\]: expected an object"),
+    ({"version": 7, "runs": []}, "version 7"),
+])
+def test_a_damaged_study_json_is_named_by_the_sweep_and_the_report(tmp_path, payload, match):
+    from rt.deep import report
+
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / study.STUDY_FILE).write_text(json.dumps(payload))
+    with pytest.raises(ValueError, match=match):
+        sweep.plan(config(out))
+    with pytest.raises(ValueError, match=match):
+        report.collect([out])
+
+
+def test_plan_refuses_a_run_with_only_the_previous_checkpoint(tmp_path):
+    """checkpoint.pt deleted (after a 'damaged' error, say), checkpoint.prev.pt still there:
+    planning it as new would add --overwrite and delete the way back."""
+    out = tmp_path / "o"
+    [first, _] = sweep.plan(config(out))
+    first.run_dir.mkdir(parents=True)
+    runs.write_config(first.run_dir, first.config)
+    (first.run_dir / runs.PREVIOUS).write_bytes(b"a checkpoint")
+    with pytest.raises(ValueError, match=r"checkpoint.prev.pt but no checkpoint.pt.*`mv "):
+        sweep.plan(config(out))
+    assert (first.run_dir / runs.PREVIOUS).read_bytes() == b"a checkpoint"
+
+
+def test_seeds_are_parsed_in_linear_time_and_their_number_is_capped():
+    t0 = time.perf_counter()
+    assert len(study.parse_seeds(f"0-{study.MAX_SEEDS - 1}")) == study.MAX_SEEDS
+    assert time.perf_counter() - t0 < 5  # was quadratic: 0-100000 took 122 s
+    with pytest.raises(ValueError, match=f"more than {study.MAX_SEEDS} seeds"):
+        study.parse_seeds(["0-5000", "6000-12000"])  # the total over ranges
+    with pytest.raises(ValueError, match="more than"):
+        study.parse_seeds("0-99999999999999999999")  # refused before it is expanded
+    with pytest.raises(ValueError, match="seeds=1.5: expected seeds"):
+        study.parse_seeds(1.5)
+
+
+def test_the_grid_size_is_checked_before_any_run_is_built(tmp_path, monkeypatch):
+    built = []
+    monkeypatch.setattr(study, "_train_config", lambda argv: built.append(argv))
+    big = ",".join(str(1e-4 * (i + 1)) for i in range(1000))
+    with pytest.raises(ValueError, match=r"10000000 runs \(1000 lr x 1000 tau x 10 seeds\)"):
+        sweep.plan(config(tmp_path / "o", grid=(f"lr={big}", f"tau={big}"), seeds=("0-9",)))
+    assert built == []
+
+
+@pytest.mark.parametrize("text, match", [
+    ("seeds = 1.5\n[grid]\ngamma = [0.9]\n", "seeds=1.5: expected seeds"),
+    ("[grid]\ngamma = [0.9]\nlr = {a = 1, b = 2}\n", "grid axis 'lr' is a table"),
+    ('[grid]\ngamma = [0.9]\nreward_from = ["runs/a\\u0000b"]\n', "control character"),
+    ('[grid]\ngamma = [0.9]\n[train]\nreward_from = "a\\u0007"\n', "control character"),
+])
+def test_more_bad_study_files_are_named_before_anything_is_written(tmp_path, text, match):
+    out = tmp_path / "o"
+    with pytest.raises(ValueError, match=match):
+        sweep.run(sweep.Config(study=write(tmp_path, text), out=str(out)))
+    assert not out.exists()
 
 
 def test_a_restart_with_another_fixed_option_names_the_folder(tmp_path):
@@ -403,3 +489,22 @@ def test_a_cancelled_ray_task_stops_its_training_even_with_sigint_ignored(tmp_pa
         timer.cancel()
         signal.signal(signal.SIGINT, previous)
     assert started[0].returncode == 7  # SIGTERM-ed (it checkpoints), waited for
+
+
+def test_a_failed_ray_init_writes_nothing(tmp_path, monkeypatch):
+    import importlib.util
+    import sys
+    import types
+
+    fake = types.ModuleType("ray")
+    fake.__spec__ = importlib.util.find_spec("ray")
+
+    def init(**kw):
+        raise RuntimeError("no Ray here")
+
+    fake.is_initialized, fake.init = (lambda: False), init
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    out = tmp_path / "o"
+    with pytest.raises(ValueError, match="ray.init failed.*no Ray here"):
+        sweep.run(config(out, engine="ray"))
+    assert not out.exists()  # neither study.json nor logs/

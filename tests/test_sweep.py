@@ -133,9 +133,11 @@ def test_the_sweep_skips_a_run_whose_trainer_holds_its_lock(tmp_path, capsys):
     cfg = config(out, grid=("gamma=0.9", "method=td3"))
     run_dir = sweep.plan(cfg)[0].run_dir
     with runs.RunLock(run_dir):
-        assert sweep.run(cfg) == 0
-    text = capsys.readouterr().out
+        assert sweep.run(cfg) == 3  # not 0: the run is not finished
+    captured = capsys.readouterr()
+    text = captured.out
     assert "skip   td3-g0.9-s3: another process is training it" in text
+    assert "1 run(s) skipped" in captured.err
     assert "FAILED" not in text
     assert not (run_dir / runs.CONFIG).exists()
 

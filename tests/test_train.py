@@ -277,7 +277,9 @@ def test_the_critic_gets_r_tilde_after_the_warmup_and_r_before(tmp_path, monkeyp
 def test_best_actor_file_holds_the_tweaker_of_its_time(tmp_path):
     run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
     best = runs.load(run_dir / runs.BEST)
-    assert set(best) == {"actor", "tweaker", "step", "return_mean", "reward_affine"}
+    assert set(best) == {"actor", "tweaker", "step", "return_mean", "reward_affine", "env"}
+    assert best["env"] == {"id": TINY["env"], "mode": "finite", "obs_shape": [3],
+                           "action_shape": [2]}  # checked against config.json by load_run
     assert best["reward_affine"] is None  # no standardization in the paper's r~
     assert best["tweaker"] is not None and best["tweaker"].keys() == \
         runs.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
@@ -335,3 +337,79 @@ def test_reward_from_refuses_what_cannot_work(tmp_path, change, match):
     with pytest.raises(ValueError, match="has no r~"):
         train(TrainConfig.flat(**{**TINY, "tweak": False}, reward_from=str(untweaked),
                                run_dir=str(tmp_path / "r2")))
+
+
+@pytest.mark.parametrize("change", ["edit", "move"])
+def test_reward_from_resume_needs_nothing_of_the_source(tmp_path, change):
+    """A resumed ``--reward-from`` run takes its r~ and how it is used (combine, beta,
+    standardize, bound) from its own checkpoint: editing the source's config.json, or moving
+    the source away, between the stop and the resume changes nothing."""
+    import json
+    import shutil
+
+    source = train(TrainConfig.flat(**{**TINY, "total_steps": 400}, seed=1,
+                                    run_dir=str(tmp_path / "src")))
+    cfg = TrainConfig.flat(**{**TINY, "tweak": False, "total_steps": 400}, seed=2,
+                           reward_from=str(source), run_dir=str(tmp_path / "full"))
+    full = train(cfg)
+    cut = cfg.replace(run_dir=str(tmp_path / "cut"))
+    train(cut, stop_at=350)  # checkpoint at 300
+    if change == "edit":  # the source now says r~ is added to r, scaled by 5, standardized
+        saved = json.loads((source / runs.CONFIG).read_text())
+        saved["config"]["tweaker"].update(combine="add", beta=5.0, standardize=True)
+        (source / runs.CONFIG).write_text(json.dumps(saved))
+    else:
+        shutil.move(str(source), str(tmp_path / "elsewhere"))
+    train(cut.replace(resume=True))
+    assert (tmp_path / "cut" / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+
+
+def test_evaluation_reset_seeds_never_collide_across_runs_or_purposes():
+    """Scheme 1 (``seed * 1_000_003 + 10_000_000 / 20_000_000 + i``) gave seed 10's
+    training evaluations the reset seeds of seed 0's final one; scheme 2 is injective."""
+    from rt.deep.train import eval_seeds
+
+    old = set(eval_seeds(10, 100, scheme=1)) & set(eval_seeds(0, 100, final=True, scheme=1))
+    assert old  # the collision the issue found
+    seen: list[int] = []
+    for seed in range(40):
+        for final in (False, True):
+            seen += eval_seeds(seed, 200, final=final)
+    assert len(set(seen)) == len(seen)
+    assert eval_seeds(2**32 - 1, 3, final=True)[-1] < 2**63  # the largest run seed
+
+
+def test_a_run_keeps_its_evaluation_seeding_when_resumed(tmp_path, monkeypatch):
+    """A run started under scheme 1 (no ``eval_seeding`` in config.json, e.g. a pilot run
+    checkpointed before the change) resumes and finishes under scheme 1: the stop + resume
+    equals the uninterrupted run under scheme 1."""
+    import json
+
+    from rt.deep import train as train_mod
+
+    schemes: list[int] = []
+    real = train_mod.eval_seeds
+
+    def recorded(seed, n, final=False, scheme=2):
+        schemes.append(scheme)
+        return real(seed, n, final, scheme)
+
+    monkeypatch.setattr(train_mod, "eval_seeds", recorded)
+    opts = {**TINY, "tweak": False, "total_steps": 400}
+    monkeypatch.setattr(runs, "EVAL_SEEDING", 1)
+    full = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "full")))
+    cut = TrainConfig.flat(**opts, run_dir=str(tmp_path / "cut"))
+    train(cut, stop_at=350)
+    payload = json.loads((tmp_path / "cut" / runs.CONFIG).read_text())
+    payload.pop("eval_seeding")  # as the configs written before the key existed
+    (tmp_path / "cut" / runs.CONFIG).write_text(json.dumps(payload))
+    monkeypatch.setattr(runs, "EVAL_SEEDING", 2)
+    schemes.clear()
+    train(cut.replace(resume=True))
+    assert schemes and set(schemes) == {1}  # the evaluations after the resume, the final one
+    assert (tmp_path / "cut" / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
+    assert (tmp_path / "cut" / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
+    assert runs.read_eval_seeding(full) == 1
+    schemes.clear()
+    fresh = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "fresh")))
+    assert runs.read_eval_seeding(fresh) == 2 and set(schemes) == {2}

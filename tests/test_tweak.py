@@ -7,6 +7,8 @@ Every success claim is checked against exact backward induction of the true MDP
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -279,3 +281,89 @@ def test_help_says_the_early_stop_is_for_demos(capsys):
         main(["tabular", "tweak", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "DEMOS ONLY" in out and "does not know v*" in out
+
+
+# ------------------------------------------------------------------ box scale, solver failures
+def test_a_tiny_or_huge_lp_box_gives_the_answer_of_the_unit_box():
+    """``rt tabular tweak --loss lp --bound 1e-6`` said not_separable and -11 where B = 1
+    gives -6.5: the LP and the planner now work in units of the box."""
+    mdp = puddle_world()
+    ref = reward_tweaking(mdp, 0.5, TweakConfig(loss="lp", bound=1.0))
+    assert ref.final_total == ref.optimal_total == -6.5
+    for bound in (1e-6, 1e-12, 1e12):
+        res = reward_tweaking(mdp, 0.5, TweakConfig(loss="lp", bound=bound))
+        assert res.final_total == -6.5
+        assert [r.fit_status for r in res.log] == [r.fit_status for r in ref.log]
+        np.testing.assert_array_equal(res.policy, ref.policy)
+        np.testing.assert_allclose(res.w / bound, ref.w, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose([r.margin / bound for r in res.log],
+                                   [r.margin for r in ref.log], rtol=1e-9, atol=1e-15)
+        assert [r.accuracy for r in res.log] == pytest.approx([r.accuracy for r in ref.log])
+
+
+def test_absurd_boxes_are_refused_up_front_and_the_largest_allowed_one_works(capsys):
+    """``--bound 1e300`` failed deep in the LP ('unbounded'); now it gives the answer of
+    ``--bound 1``, and a box above MAX_BOUND (measured) is refused up front, naming the
+    option and the value."""
+    from rt.tabular.tweak import MAX_BOUND, PARAMS
+
+    assert MAX_BOUND == 1e300
+
+    def rows(bound):
+        assert main(["tabular", "tweak", "--gamma", "0.5", "--bound", bound]) == 0
+        out = capsys.readouterr().out
+        return [line.split()[:7] for line in out.splitlines() if line.startswith("   0.5")]
+
+    huge = rows("1e300")
+    assert huge == rows("1") and [r[2:5] for r in huge] == [["-11", "-6.5", "yes"]]
+    for bad in (1e301, float(np.nextafter(MAX_BOUND, np.inf))):
+        with pytest.raises(ValueError, match=rf"^{re.escape(f'bound={bad!r}: ')}.*1e\+300"):
+            TweakConfig(bound=bad)
+    with pytest.raises(ValueError, match=r"^bound=1e\+301: "):
+        main(["tabular", "tweak", "--bound", "1e301"])
+    for loss, mdp in (("lp", puddle_world()), ("qp", four_state_mdp()),
+                      ("logistic", four_state_mdp())):
+        for param in PARAMS:
+            res = reward_tweaking(mdp, 0.5, TweakConfig(loss=loss, param=param, bound=MAX_BOUND,
+                                                        seed=3, **SMALL))
+            assert res.learned, (loss, param)
+            assert np.all(np.isfinite(res.w)) and np.abs(res.w).max() <= MAX_BOUND
+            assert all(np.isfinite([r.margin for r in res.log if r.fit_status != "no_pairs"]))
+            assert np.isfinite(res.log[-1].accuracy)
+    with pytest.raises(ValueError, match=r"^bound=1e\+300: theorem2's r~ = u / gamma\^t"):
+        reward_tweaking(puddle_world(), 0.1, TweakConfig(param="theorem2", bound=MAX_BOUND))
+
+
+def test_an_unknown_solver_status_is_a_max_margin_error():
+    """This run hits HiGHS's UNKNOWN status (cvxpy: a plain ValueError 'Cannot unpack invalid
+    solution'); tweak promises MaxMarginError naming the solver and the status."""
+    from rt.tabular.maxmargin import MaxMarginError
+
+    argv = ["tabular", "tweak", "--gamma", "0.1", "--epsilon", "0.3", "--seed", "9",
+            "--n-iterations", "15", "--max-cuts", "3", "--max-pairs", "5000", "--n-holdout", "50"]
+    try:
+        main(argv)  # another HiGHS may solve it: then there is nothing to convert
+    except MaxMarginError as exc:
+        assert "solver HIGHS" in str(exc) and "'UNKNOWN'" in str(exc)
+
+
+def test_a_solver_failure_is_one_line_from_the_rt_program(monkeypatch, capsys):
+    """``MaxMarginError`` (a RuntimeError) printed a traceback from ``rt``; now one line."""
+    import rt.cli
+    from rt.tabular.maxmargin import MaxMarginError
+
+    def fail(argv=None):
+        raise MaxMarginError("solver HIGHS returned status 'UNKNOWN'\nfor the problem")
+
+    monkeypatch.setattr(rt.cli, "main", fail)
+    assert rt.cli.console_main(["tabular", "tweak"]) == 1
+    err = capsys.readouterr().err
+    assert err == ("rt: error: MaxMarginError: solver HIGHS returned status 'UNKNOWN' for "
+                   "the problem\n")
+
+    def bug(argv=None):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(rt.cli, "main", bug)
+    with pytest.raises(RuntimeError, match="a bug"):  # not ours: the traceback stays
+        rt.cli.console_main([])

@@ -299,3 +299,65 @@ def test_constant_and_equal_length_accuracies_of_the_ranking_stats():
     better[1, 0] = 10.0  # r~ that sees the 5
     _, st2 = ranking_loss(better, reward, mask, 0.9, 3, None, pairs=pairs)
     assert st2.equal_length_accuracy == 1.0 and st2.accuracy == 1.0
+
+
+# ------------------------------------------------------------- per-segment state subsample
+def test_subsample_keeps_min_m_l_states_of_each_segment_with_weight_l_over_m():
+    from rt.deep.tweaker import subsample_states
+
+    seg = random_segments(3, N=20, L=12)
+    g = torch.Generator().manual_seed(0)
+    keep, w = subsample_states(seg.mask, 5, g)
+    assert not bool((keep & ~seg.mask).any())  # only real states
+    assert keep.sum(1).tolist() == seg.length.clamp(max=5).tolist()
+    assert torch.allclose(w, seg.length.double().float() / seg.length.clamp(max=5).float())
+    full, w1 = subsample_states(seg.mask, 12, g)  # m >= every length: all states, weight 1
+    assert torch.equal(full, seg.mask) and bool((w1 == 1).all())
+
+
+def test_subsampled_suffix_sums_are_unbiased_with_the_stated_variance():
+    """E[U^] = U for every offset, and Var(U^) = L^2 (1 - m/L) S^2 / m (Horvitz-Thompson,
+    sampling without replacement), over 20k draws. Weights 1 instead of L/m fail it."""
+    from rt.deep.tweaker import subsample_states
+
+    L, m, gamma, draws = 10, 3, 0.9, 20_000
+    mask = torch.ones(draws, L, dtype=torch.bool)  # one segment, drawn `draws` times
+    r = torch.linspace(-1.0, 2.0, L, dtype=torch.float64).expand(draws, L)  # r~ of the states
+    U = discounted_suffix_sums(r[:1], mask[:1], gamma)[0]  # (L,) exact
+    keep, w = subsample_states(mask, m, torch.Generator().manual_seed(1))
+    est = discounted_suffix_sums(r * keep * w[:, None].double(), mask, gamma)
+    for n in range(L - m):  # offsets with more than m states after them
+        y = torch.zeros(L, dtype=torch.float64)
+        y[n:] = gamma ** torch.arange(L - n, dtype=torch.float64) * r[0, n:]
+        var = L**2 * (1 - m / L) * float(y.var(unbiased=True)) / m
+        se = math.sqrt(var / draws)
+        assert abs(float(est[:, n].mean()) - float(U[n])) < 5 * se, n
+        assert abs(float(est[:, n].var()) / var - 1) < 0.05, n
+
+
+def test_tweaker_update_with_a_subsample_evaluates_fewer_states():
+    from rt.deep.tweaker import flops_per_row
+
+    seg = random_segments(4, N=16, L=20, integer_rewards=False)
+    seg = Segments(seg.obs.float(), seg.reward.float(), seg.length, seg.mask)
+    net = RewardTweaker(seg.obs.shape[-1], (8,))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    g = torch.Generator().manual_seed(0)
+    full = tweaker_update(net, opt, seg, 0.9, 64, g)
+    sub = tweaker_update(net, opt, seg, 0.9, 64, g, subsample=4)
+    assert full.rows == int(seg.mask.sum())
+    assert sub.rows == int(seg.length.clamp(max=4).sum()) < full.rows
+    assert sub.n_pairs > 0 and math.isfinite(sub.loss)
+    assert flops_per_row(3, (8,)) == 6 * (3 * 8 + 8 * 1)
+
+
+@pytest.mark.parametrize("opts, match", [
+    ({"subsample": 101}, "tweak_subsample=101 is larger than the segments .tweak_max_len=100"),
+    ({"subsample": -1}, "tweak_subsample"),
+    ({"every": 0}, "tweak_every"), ({"segments": 0}, "tweak_segments"),
+])
+def test_a_bad_budget_is_refused_naming_the_option(opts, match):
+    from rt.deep.tweaker import TweakerConfig
+
+    with pytest.raises(ValueError, match=match):
+        TweakerConfig(**opts)

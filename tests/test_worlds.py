@@ -24,6 +24,7 @@ from rt.tabular.worlds import (
     authors_puddle_grid,
     chain_mdp,
     four_state_mdp,
+    get_world,
     grid_world,
     paper_puddle_grid,
     puddle_world,
@@ -458,3 +459,53 @@ def test_cli_world_params_override_defaults(capsys):
     assert "world chain: MDP(S=5, A=2, T=6, P=dense)" in capsys.readouterr().out
     with pytest.raises(ValueError, match="T = '3': world 'four-state' has no parameter 'T'"):
         main(["tabular", "critical", "--world", "four-state", "--world-param", "T=3"])
+
+
+# ---------------------------------------------------------------------------------- --world-param
+@pytest.mark.parametrize("world, items", [
+    ("puddle", ["T=1e20"]),
+    ("puddle", ["T=100000000000000000000"]),  # numpy: "Maximum allowed dimension exceeded"
+    ("puddle", ["T=4611686018427387904"]),  # numpy: "iterator is too large"
+    ("puddle-authors", ["T=-5"]),
+    ("puddle", ["r_step=1e400"]),
+    ("puddle", ["slip=2"]),
+    ("chain", ["N=100000000000000000000"]),
+    ("chain", ["T=100000000000000000000"]),
+    ("chain", ["step_reward=1e308"]),  # "values overflow float64: |r| * T = ..."
+    ("chain", ["N=12", "step_reward=1e308"]),
+    ("chain", ["N=10000000"]),  # a MemoryError: a 1.6 PB kernel
+    ("four-state", ["r_c=1e308"]),
+])
+def test_every_world_param_error_names_the_parameter_and_its_value(world, items, capsys):
+    from rt.cli import console_main
+    from rt.tabular.commands import WorldOptions
+
+    key, _, text = items[-1].partition("=")
+    try:
+        value = repr(get_world(world).parse_params([items[-1]])[key])
+    except ValueError:
+        value = text
+    with pytest.raises((ValueError, MemoryError)) as info:
+        WorldOptions(world, tuple(items)).build()
+    msg = str(info.value)
+    assert f"{key} = " in msg or f"{key}=" in msg, msg
+    assert text in msg or value in msg, msg
+    assert console_main(["tabular", "solve", "--world", world, "--world-param", *items]) in (1, 2)
+    err = capsys.readouterr().err
+    assert err.startswith("rt: error: ") and err.count("\n") == 1
+    assert (f"{key} = " in err or f"{key}=" in err) and (text in err or value in err), err
+
+
+def test_a_repeated_world_param_is_refused_naming_the_key(capsys):
+    from rt.cli import console_main
+
+    chain = get_world("chain")
+    with pytest.raises(ValueError, match=r"^N=14: world parameter 'N' is given twice "
+                                         r"\(N=12, then N=14\)"):
+        chain.parse_params(["N=12", "T=30", "N=14"])
+    with pytest.raises(ValueError, match=r"'slip' is given twice"):
+        get_world("puddle").parse_params(["slip=0.1", " slip = 0.1"])  # even the same value
+    assert chain.parse_params(["N=12", "T=14"]) == {"N": 12, "T": 14}
+    argv = ["tabular", "solve", "--world", "chain", "--world-param", "N=12", "N=14"]
+    assert console_main(argv) == 2
+    assert "world parameter 'N' is given twice" in capsys.readouterr().err

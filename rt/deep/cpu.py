@@ -27,6 +27,7 @@ __all__ = [
     "has_amx_bf16",
     "resolve_precision",
     "tune_allocator",
+    "release_free_memory",
     "setup_cpu",
 ]
 
@@ -126,6 +127,23 @@ def tune_allocator(
     ok_mmap = lib.mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold)) == 1
     ok_trim = lib.mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)) == 1
     return ok_mmap and ok_trim
+
+
+def release_free_memory() -> bool:
+    """Give the heap's free pages back to the OS now (glibc ``malloc_trim(0)``).
+
+    With :func:`tune_allocator`'s trim threshold glibc never does so by itself, so RSS keeps
+    the high-water mark of every one-off peak: a checkpoint copies the stored transitions
+    about five times (state dict, ``torch.save`` bytes, the checksummed file image), and
+    each checkpoint's peak stayed resident, ~250 B per stored transition on the testbed.
+    Call this after such a peak; the hot path's blocks fault in again once. Returns True
+    if it ran, False on a non-glibc libc (nothing tuned there, nothing to do).
+    """
+    lib = _libc()
+    if lib is None or not hasattr(lib, "malloc_trim"):
+        return False
+    lib.malloc_trim(0)
+    return True
 
 
 def setup_cpu(threads: int = 1, *, allocator: bool = True) -> dict[str, object]:

@@ -119,6 +119,7 @@ def fast_tweaker_update(
     bucket: int | None = None,
     compile: bool = False,
     pairing: str = "paper",
+    subsample: int = 0,
 ) -> RankingStats:
     """One ranking step, as :func:`rt.deep.tweaker.tweaker_update` (same pairs, same loss).
 
@@ -130,6 +131,8 @@ def fast_tweaker_update(
     bucket : row bucket of the bf16 path (None: :func:`auto_bucket`).
     compile : ``torch.compile`` the bf16 MLP (forward and backward); no effect in fp32.
     pairing : which pairs are drawn, as the reference (:func:`rt.deep.tweaker.pair_key`).
+    subsample : states per segment r~ is evaluated on (0: all), as the reference
+        (:func:`rt.deep.tweaker.subsample_states`).
 
     Returns
     -------
@@ -138,4 +141,4 @@ def fast_tweaker_update(
     evaluate = functools.partial(evaluate_packed, precision=precision, bucket=bucket,
                                  compile=compile)
     return tweaker_update(tweaker, optimizer, segments, gamma, n_pairs, generator,
-                          evaluate=evaluate, pairing=pairing)
+                          evaluate=evaluate, pairing=pairing, subsample=subsample)

@@ -225,6 +225,20 @@ def _load_into(module: torch.nn.Module, state: dict, path: Path, what: str) -> N
                              f"({first[:200]})") from None
 
 
+def saved_config(run_dir: Path):
+    """The :class:`rt.deep.train.TrainConfig` of ``run_dir/config.json``;
+    :class:`RunFolderError` naming the file for one that cannot be read."""
+    from rt.deep.train import TrainConfig
+
+    try:
+        return TrainConfig.from_saved(runs.read_config(run_dir))
+    except (TypeError, ValueError) as e:
+        if isinstance(e, RunFolderError):
+            raise
+        raise RunFolderError(f"{run_dir / runs.CONFIG}: saved config cannot be read ({e})") \
+            from None
+
+
 def load_run(path: str | Path, which: str = "best") -> Run:
     """Load a run folder written by ``rt deep train``.
 
@@ -237,11 +251,14 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     Raises
     ------
     RunFolderError
-        Naming the missing or damaged file, or the missing key.
+        Naming the missing or damaged file, or the missing key; or naming the file and both
+        values where the file was written for another env, mode or shapes than the run's
+        ``config.json`` gives (:func:`rt.deep.runs.check_env_record`; files written before
+        they recorded their env are not checked).
     """
     from rt.deep.envs import make_env, time_limit
     from rt.deep.nets import Actor
-    from rt.deep.train import ActionScale, TrainConfig, check_env
+    from rt.deep.train import ActionScale, check_env
     from rt.deep.tweaker import RewardTweaker
 
     if which not in WHICH:
@@ -249,13 +266,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     run_dir = Path(path)
     if not run_dir.is_dir():
         raise RunFolderError(f"{run_dir} is not a folder: not a run folder")
-    try:
-        cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-    except (TypeError, ValueError) as e:
-        if isinstance(e, RunFolderError):
-            raise
-        raise RunFolderError(f"{run_dir / runs.CONFIG}: saved config cannot be read ({e})") \
-            from None
+    cfg = saved_config(run_dir)
     if which == "best":
         file = run_dir / runs.BEST
     else:  # a finished run's last_actor.pt, else the training checkpoint (a stopped run)
@@ -314,8 +325,10 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         act_dim = int(np.prod(env.action_space.shape))
         T = time_limit(env) if cfg.mode == "finite" else None
         scale = ActionScale(env.action_space)
+        expected = runs.env_record(cfg.env, cfg.mode, env)
     finally:
         env.close()
+    runs.check_env_record(state, file, expected, run_dir / runs.CONFIG)
     actor = Actor(obs_dim, act_dim, cfg.td3.hidden)
     _load_into(actor, actor_sd, file, "actor")
     actor.requires_grad_(False).eval()
@@ -329,7 +342,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
                                  beta=tw.beta, standardize=tw.standardize,
                                  affine=None if affine is None else tuple(affine))
     evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
-    final = runs.read_json(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
+    final = runs.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
 
@@ -354,8 +367,11 @@ def _source_options(source: str):
 def write_last_actor(path: str | Path) -> Path:
     """Write ``last_actor.pt`` of a run that finished before runs wrote it, from its
     ``checkpoint.pt`` (the last policy, the r~ of then, the step, the last evaluation's
-    return and ``reward_affine``: the layout of ``best_actor.pt``), so that the run can be
-    kept and reused without its checkpoint. Returns the file.
+    return, ``reward_affine`` and the env record: the layout of ``best_actor.pt``), so that
+    the run can be kept and reused without its checkpoint. Returns the file.
+
+    The env record (:func:`rt.deep.runs.env_record`) is the checkpoint's; a checkpoint
+    written before checkpoints recorded it gets that of the run's ``config.json``.
 
     Raises
     ------
@@ -378,5 +394,22 @@ def write_last_actor(path: str | Path) -> Path:
     payload = policy_file(_key(_key(state, "td3", ckpt), "actor", ckpt), state.get("tweaker"),
                           _key(state, "step", ckpt),
                           evals[-1]["return_mean"] if evals else float("nan"),
-                          state.get("reward_affine"))
+                          state.get("reward_affine"), env=_env_of(run_dir, state, ckpt))
     return runs.save_atomic(payload, target)
+
+
+def _env_of(run_dir: Path, state: dict, ckpt: Path) -> dict:
+    """The env record of ``state`` (``checkpoint.pt`` of ``run_dir``), checked against the
+    run's ``config.json``; for a checkpoint without one, the record of the config."""
+    from rt.deep.envs import make_env
+    from rt.deep.train import check_env
+
+    cfg = saved_config(run_dir)
+    check_env(cfg.env)
+    env = make_env(cfg.env, cfg.mode)
+    try:
+        expected = runs.env_record(cfg.env, cfg.mode, env)
+    finally:
+        env.close()
+    runs.check_env_record(state, ckpt, expected, run_dir / runs.CONFIG)
+    return dict(state.get(runs.ENV) or expected)

@@ -108,7 +108,7 @@ def preset_argv(name: str) -> list[str]:
 #: Options a preset may set that say how much work, not which method: a run that changes them
 #: (the testbed's smaller ``tweak_pairs``, say) is still the method whose other options hold.
 SCALE_OPTIONS = frozenset({"tweak_pairs", "tweak_segments", "tweak_warmup", "tweak_max_len",
-                           "tweak_every", "tweak_hidden"})
+                           "tweak_every", "tweak_hidden", "tweak_subsample"})
 
 
 def method_of(flat: dict[str, Any]) -> str:

@@ -46,8 +46,10 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import re
+import sys
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -281,28 +283,40 @@ def read_scores(path: str | Path) -> list[RunRecord]:
 
 
 def _from_study(study_dir: Path) -> list[RunRecord]:
+    """The runs of every study recorded in ``study_dir/study.json``
+    (:func:`rt.deep.study.read_study_json`). Where the folder holds several studies whose
+    fixed options differ, the options that differ become part of each run's method label
+    (``td3 lr=0.001``), so that runs of different studies are never pooled; a line on
+    stderr says which studies the report shows."""
+    from rt.deep.study import read_study_json
+
     path = study_dir / STUDY
-    study = runs.read_json(path)
-    if not isinstance(study, dict) or not isinstance(study.get("runs"), list):
-        raise ValueError(f"{path}: expected an object with a 'runs' list")
-    if study.get("version", 1) != 1:
-        raise ValueError(f"{path}: version {study.get('version')!r}, this rt reads version 1")
+    studies = read_study_json(path)
+    differ: set[str] = set()
+    if len(studies) > 1:
+        keys = {k for st in studies for k in st.get("fixed", {})}
+        differ = {k for k in keys
+                  if len({json.dumps(st.get("fixed", {}).get(k), sort_keys=True)
+                          for st in studies}) > 1}
+        print(f"[rt] {path} holds {len(studies)} studies (fixed options differ in "
+              f"{', '.join(sorted(differ))}); the report shows the runs of all of them: "
+              + "; ".join(f"{len(st['runs'])} runs of {st.get('command', '?')!r}"
+                          for st in studies), file=sys.stderr)
     out = []
-    env = study.get("env", "")
-    for i, entry in enumerate(study["runs"]):
-        try:
+    for st in studies:
+        env = st.get("env", "")
+        extra = {k: st.get("fixed", {}).get(k, "default") for k in sorted(differ)}
+        for entry in st["runs"]:
             run_dir = study_dir / entry["run_dir"]
-            meta = {"method": method_label(str(entry["method"]), entry.get("values", {})),
+            meta = {"method": method_label(entry["method"], {**entry.get("values", {}),
+                                                            **extra}),
                     "gamma": float(entry["gamma"]), "seed": int(entry["seed"]),
                     "env": str(entry.get("env", env if isinstance(env, str) else ""))}
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise ValueError(f"{path}: runs[{i}] lacks or mangles {e} (needs run_dir, method, "
-                             "gamma, seed)") from None
-        if not (run_dir / runs.CONFIG).exists():
-            out.append(RunRecord(run_dir, meta["env"], meta["method"], meta["gamma"],
-                                 meta["seed"], "not started", study=str(study_dir)))
-        else:
-            out.append(_from_run(run_dir, meta, study=str(study_dir)))
+            if not (run_dir / runs.CONFIG).exists():
+                out.append(RunRecord(run_dir, meta["env"], meta["method"], meta["gamma"],
+                                     meta["seed"], "not started", study=str(study_dir)))
+            else:
+                out.append(_from_run(run_dir, meta, study=str(study_dir)))
     return out
 
 
@@ -342,10 +356,9 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
         method = meta["method"]
     final = None
     if (run_dir / runs.FINAL).exists():
-        final = runs.read_json(run_dir / runs.FINAL)
-        best = final.get("best") if isinstance(final, dict) else None
-        if not isinstance(best, dict) or not isinstance(best.get("mean"), (int, float)):
-            raise ValueError(f"{run_dir / runs.FINAL} has no best.mean: damaged")
+        # strict: no booleans, no integers past a float, NaN only without episodes (the
+        # record of final_episodes=0); RunFolderError naming the file and the key
+        final = runs.read_final(run_dir / runs.FINAL)
     steps, rets = np.zeros(0), np.zeros(0)
     if (run_dir / runs.EVALS).exists():
         rows = runs.read_evals(run_dir)

@@ -28,7 +28,12 @@ Safety rules (tested in ``tests/test_run_folder_safety.py``):
   (:func:`save_atomic`, :func:`write_text_atomic`): a kill leaves the old or the new file;
 * ``.pt`` files carry a sha256 of their content (:data:`MAGIC`, digest, torch payload),
   checked by :func:`load`: a damaged file raises :class:`CheckpointError` naming the file and
-  the way out, never loads silently.
+  the way out, never loads silently;
+* ``.pt`` payloads record the env they were written for (:data:`ENV`, :func:`env_record`:
+  id, mode, observation and action shapes), checked by :func:`check_env_record` against the
+  run's config when loaded (files written before the record are not checked);
+* ``final.json`` is read strictly (:func:`read_final`): numbers are numbers (not booleans,
+  not integers too large for a float), a NaN mean only where no episode was re-evaluated.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ import hashlib
 import importlib.metadata
 import io
 import json
+import math
 import os
 import platform
 import shutil
@@ -69,6 +75,10 @@ RUN_FILES = (CONFIG, EVALS, FINAL, CHECKPOINT, PREVIOUS, BEST, LAST, CURVE, TB)
 #: First bytes of a checksummed ``.pt`` file; a sha256 digest (32 bytes) follows, then the
 #: ``torch.save`` payload.
 MAGIC = b"RTCKPT1\n"
+#: Key of a ``.pt`` payload (checkpoint, best / last actor) holding :func:`env_record`.
+ENV = "env"
+#: The keys of :func:`env_record`.
+ENV_KEYS = ("id", "mode", "obs_shape", "action_shape")
 
 
 class RunFolderError(ValueError):
@@ -220,10 +230,19 @@ def remove_stale_temporaries(run_dir: Path) -> None:
             stale.unlink()
 
 
+#: How the evaluation reset seeds of a run are made (``rt.deep.train.eval_seeds``), recorded
+#: in ``config.json`` as ``eval_seeding``: 1 (runs without the key) is ``seed * 1_000_003 +
+#: 10_000_000 + i`` for training-time evaluations and ``+ 20_000_000`` for the final one,
+#: which collide across runs 10 seeds apart; 2 is injective in (seed, purpose, episode).
+EVAL_SEEDING = 2
+
+
 def write_config(run_dir: Path, cfg: Any) -> Path:
-    """Write ``config.json``: the dataclass ``cfg``, :func:`versions` and :func:`machine`."""
+    """Write ``config.json``: the dataclass ``cfg``, :func:`versions`, :func:`machine` and
+    the evaluation seeding scheme :data:`EVAL_SEEDING`."""
     path = run_dir / CONFIG
-    payload = {"config": dataclasses.asdict(cfg), "versions": versions(), "machine": machine()}
+    payload = {"config": dataclasses.asdict(cfg), "versions": versions(), "machine": machine(),
+               "eval_seeding": EVAL_SEEDING}
     write_text_atomic(path, json.dumps(payload, indent=2, default=str) + "\n")
     return path
 
@@ -249,6 +268,18 @@ def record_resume(run_dir: Path, step: int, cfg: Any) -> str:
                 f"{step} and resolves to {here['auto_precision']} here: the rest of the run "
                 f"computes in {here['auto_precision']} (recorded in {path.name}, 'resumed')")
     return ""
+
+
+def read_eval_seeding(run_dir: Path) -> int:
+    """The evaluation seeding scheme of the run in ``run_dir`` (see :data:`EVAL_SEEDING`;
+    1 for a run written before the key existed). ``RunFolderError`` naming the file for an
+    unknown scheme."""
+    path = Path(run_dir) / CONFIG
+    payload = json.loads(path.read_text())
+    scheme = payload.get("eval_seeding", 1) if isinstance(payload, dict) else 1
+    if scheme not in (1, 2) or isinstance(scheme, bool):
+        raise RunFolderError(f"{path}: eval_seeding={scheme!r}, this rt knows 1 and 2")
+    return int(scheme)
 
 
 def read_machines(run_dir: Path) -> list[dict]:
@@ -336,19 +367,48 @@ def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
     return path
 
 
+#: Columns of ``evals.csv`` every row has, always a finite number (:func:`read_evals`).
+EVALS_REQUIRED = ("step", "return_mean")
+
+
 def read_evals(run_dir: Path) -> list[dict[str, float]]:
     """Rows of ``evals.csv`` as floats (an empty field reads as NaN); a damaged file raises
-    :class:`RunFolderError` naming it, the row and the column."""
+    :class:`RunFolderError` naming it, the row and the column.
+
+    Damaged: not UTF-8, no header or no rows (:func:`write_evals` never writes either), no
+    column of :data:`EVALS_REQUIRED`, a field that is not a number, or a step / return that
+    is not finite (NaN, inf, ``1e400``) or empty: a reader would otherwise drop the row or
+    plot it as NaN without a word.
+    """
     path = Path(run_dir) / EVALS
     rows = []
-    with path.open() as f:
-        for i, row in enumerate(csv.DictReader(f), start=2):
-            try:
-                rows.append({k: float(v) if v != "" else float("nan") for k, v in row.items()})
-            except (TypeError, ValueError):
-                bad = next(k for k, v in row.items() if not _is_number(v))
-                raise RunFolderError(f"{path} is damaged: line {i}, column {bad!r} holds "
-                                     f"{row[bad]!r}, not a number") from None
+    try:
+        with path.open(encoding="utf-8", newline="") as f:
+            reader = csv.DictReader(f)
+            for i, row in enumerate(reader, start=2):
+                try:
+                    rows.append({k: float(v) if v != "" else float("nan")
+                                 for k, v in row.items()})
+                except (TypeError, ValueError):
+                    bad = next(k for k, v in row.items() if not _is_number(v))
+                    raise RunFolderError(f"{path} is damaged: line {i}, column {bad!r} holds "
+                                         f"{row[bad]!r}, not a number") from None
+                for k in EVALS_REQUIRED:
+                    if k in row and not math.isfinite(rows[-1][k]):
+                        what = "is empty" if row[k] == "" else f"holds {row[k]!r}"
+                        raise RunFolderError(f"{path} is damaged: line {i}, column {k!r} "
+                                             f"{what}, not a finite number")
+            header = reader.fieldnames
+    except UnicodeDecodeError as e:
+        raise RunFolderError(f"{path} is damaged: not UTF-8 ({e})") from None
+    if not header:
+        raise RunFolderError(f"{path} is damaged: no header line (empty file)")
+    missing = [k for k in EVALS_REQUIRED if k not in header]
+    if missing:
+        raise RunFolderError(f"{path} is damaged: no column {missing[0]!r} (header: "
+                             f"{','.join(map(str, header))[:200]})")
+    if not rows:
+        raise RunFolderError(f"{path} is damaged: a header but no rows")
     return rows
 
 
@@ -370,7 +430,15 @@ def _fmt(v: Any) -> str:
 
 
 def plot_learning_curve(run_dir: Path, rows: list[dict[str, float]], title: str) -> Path:
-    """Save the evaluation return (mean +- std over episodes) against env steps."""
+    """Save the evaluation return (mean +- std over episodes) against env steps.
+
+    The figure is freed before returning: a matplotlib figure is a reference cycle (about
+    1 MiB with its Agg canvas) that ``plt.close`` leaves to the cyclic GC, whose full
+    collections CPython runs only every few dozen evaluations in a training process, so
+    RSS grew with every evaluation until one came (``tests/test_memory.py``).
+    """
+    import gc
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -391,6 +459,8 @@ def plot_learning_curve(run_dir: Path, rows: list[dict[str, float]], title: str)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
+    del fig, ax
+    gc.collect()  # the figure's cycle, now unreachable
     write_bytes_atomic(path, buf.getvalue())
     return path
 
@@ -517,11 +587,154 @@ def write_json(path: Path, payload: dict) -> Path:
 
 
 def read_json(path: Path) -> dict:
-    """A JSON file of a run folder; :class:`RunFolderError` naming it if damaged."""
+    """A JSON file of a run folder; :class:`RunFolderError` naming it if damaged (not JSON,
+    not UTF-8, or an integer past Python's limit of digits for parsing)."""
     path = Path(path)
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise RunFolderError(f"{path} does not exist") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError
         raise RunFolderError(f"{path} is damaged ({type(e).__name__}: {e})") from None
+
+
+#: Numbers of ``final.json``'s ``best`` / ``last`` (:func:`rt.deep.train.final_evaluation`):
+#: real-valued keys, and counts (integers >= 0). ``distance`` may be null (no position).
+FINAL_REALS = ("mean", "std", "min", "max", "length", "distance", "train_eval_mean")
+FINAL_COUNTS = ("episodes", "step")
+
+
+def _json_spelling(v: Any) -> str:
+    """``v`` as JSON spells it where that is clearer than Python (true, null)."""
+    if isinstance(v, bool) or v is None:
+        return json.dumps(v)
+    return repr(v)
+
+
+def _final_number(path: Path, key: str, v: Any, *, count: bool) -> float | int:
+    """One number of ``final.json`` (``key``: dotted, ``best.mean``), checked."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        want = "an integer >= 0" if count else "a number"
+        raise RunFolderError(f"{path}: {key!r} is {_json_spelling(v)}, expected {want}")
+    if count:
+        if not isinstance(v, int) or v < 0:
+            raise RunFolderError(f"{path}: {key!r} is {v!r}, expected an integer >= 0")
+        return v
+    if isinstance(v, int):
+        try:
+            return float(v)
+        except OverflowError:
+            from decimal import Decimal
+
+            raise RunFolderError(
+                f"{path}: {key!r} is {Decimal(v):.6e} (an integer of {len(str(abs(v)))} "
+                "digits), too large for a float") from None
+    if math.isinf(v):
+        raise RunFolderError(f"{path}: {key!r} is {v!r}, expected a finite number")
+    return v
+
+
+def read_final(path: Path) -> dict:
+    """``final.json``, read strictly; :class:`RunFolderError` naming the file and the key.
+
+    It must be an object with objects ``best`` and ``last``, each with a ``mean``. Their
+    numbers (:data:`FINAL_REALS`, :data:`FINAL_COUNTS`) must be JSON numbers: ``true`` /
+    ``false`` / strings are refused (``float(True)`` would read as a score of 1), an integer
+    too large for a float (``1e400`` written as digits) is named with its value, infinities
+    are refused; ``distance`` may be null (an env without a position).
+
+    NaN: a run trained with ``final_episodes=0`` records ``{"best": {"mean": NaN}, "last":
+    {"mean": NaN}}`` (no ``episodes``): a finished run without a final score, kept as NaN
+    (:class:`rt.deep.report.RunRecord` says ``"no final score"``). Where ``episodes`` >= 1 a
+    NaN is a NaN return of the re-evaluation (the env or the policy produced NaN): refused,
+    since no statistic of a study can use it and it is neither "no score" nor unfinished.
+
+    Returns
+    -------
+    dict
+        The file, with its numbers as ``float`` (reals) and ``int`` (counts); other keys
+        as they are.
+    """
+    path = Path(path)
+    final = read_json(path)
+    if not isinstance(final, dict):
+        raise RunFolderError(f"{path}: {_json_spelling(final)[:60]}, expected an object with "
+                             "'best' and 'last'")
+    out = dict(final)
+    for which in ("best", "last"):
+        part = final.get(which)
+        if not isinstance(part, dict):
+            what = "missing" if which not in final else f"{_json_spelling(part)[:60]}"
+            raise RunFolderError(f"{path}: {which!r} is {what}, expected an object with a "
+                                 "'mean'")
+        if "mean" not in part:
+            raise RunFolderError(f"{path}: no {which + '.mean'!r} (damaged)")
+        checked = dict(part)
+        for key in FINAL_COUNTS:
+            if key in part:
+                checked[key] = _final_number(path, f"{which}.{key}", part[key], count=True)
+        for key in FINAL_REALS:
+            if key in part and not (key == "distance" and part[key] is None):
+                checked[key] = _final_number(path, f"{which}.{key}", part[key], count=False)
+        episodes = checked.get("episodes", 0)
+        for key in FINAL_REALS:
+            v = checked.get(key)
+            if isinstance(v, float) and math.isnan(v) and episodes:
+                raise RunFolderError(
+                    f"{path}: {which + '.' + key!r} is NaN over {episodes} episodes, expected "
+                    "a number (a NaN return of the re-evaluation: re-evaluate the run with rt "
+                    "deep eval; NaN means only a run with final_episodes=0, no episodes)")
+        out[which] = checked
+    return out
+
+
+def env_record(env_id: str, mode: str, env: Any) -> dict[str, Any]:
+    """What a ``.pt`` payload records of the env it was written for (key :data:`ENV`):
+    ``{"id", "mode", "obs_shape", "action_shape"}``; the shapes are those of ``env``'s
+    spaces as the networks see them (:func:`rt.deep.envs.make_env` of ``env_id`` and
+    ``mode``: the remaining-time feature included in mode ``"finite"``), as lists."""
+    return {"id": str(env_id), "mode": str(mode),
+            "obs_shape": [int(n) for n in env.observation_space.shape],
+            "action_shape": [int(n) for n in env.action_space.shape]}
+
+
+def _env_text(rec: dict[str, Any]) -> str:
+    return (f"env={rec['id']!r}, mode={rec['mode']!r}, observations "
+            f"{tuple(rec['obs_shape'])}, actions {tuple(rec['action_shape'])}")
+
+
+def check_env_record(payload: Any, path: Path, expected: dict[str, Any], source: Path) -> None:
+    """Refuse a ``.pt`` payload written for another env than ``expected`` (the
+    :func:`env_record` of the run's config, read from ``source``).
+
+    A payload without the record (written before it existed) is not checked.
+
+    Raises
+    ------
+    RunFolderError
+        naming the file, both records and ``source``, where id, mode or a shape differs;
+        or naming the key where the record is not one.
+    """
+    if not isinstance(payload, dict) or ENV not in payload:
+        return
+    rec = payload[ENV]
+    ok = (isinstance(rec, dict) and set(ENV_KEYS) <= set(rec)
+          and isinstance(rec["id"], str) and isinstance(rec["mode"], str)
+          and all(isinstance(rec[k], (list, tuple))
+                  and all(isinstance(n, int) and not isinstance(n, bool) for n in rec[k])
+                  for k in ("obs_shape", "action_shape")))
+    if not ok:
+        shown = repr(rec)
+        shown = shown if len(shown) <= 120 else shown[:117] + "..."
+        raise CheckpointError(f"{path}: {ENV!r} is {shown}, expected an object with "
+                              f"{', '.join(ENV_KEYS)} (str, str, list of int, list of int)")
+    got = {"id": rec["id"], "mode": rec["mode"], "obs_shape": list(rec["obs_shape"]),
+           "action_shape": list(rec["action_shape"])}
+    want = {k: list(v) if isinstance(v, (list, tuple)) else v
+            for k, v in expected.items() if k in ENV_KEYS}
+    differ = [k for k in ENV_KEYS if got[k] != want[k]]
+    if differ:
+        raise RunFolderError(
+            f"{path} was written for {_env_text(got)}, but {source} says {_env_text(want)} "
+            f"({', '.join(differ)} differ): the config was edited, or the file belongs to "
+            "another run; restore the config or use the run the file came from")

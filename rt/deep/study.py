@@ -39,6 +39,7 @@ import difflib
 import functools
 import hashlib
 import json
+import math
 import re
 import shlex
 import signal
@@ -57,7 +58,8 @@ from rt.deep.train import RUN_ONLY, TrainConfig
 
 __all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "make_study",
            "option_argv", "parse_grid", "parse_seeds", "parse_train_args", "parse_value", "plan",
-           "run_local", "run_name", "run_ray", "start_flags", "study_json", "write_study"]
+           "ray_connect", "read_study_json", "run_local", "run_name", "run_ray", "start_flags",
+           "study_json", "write_study"]
 
 #: The axis of method presets (:func:`rt.deep.presets.get_preset`).
 METHOD = "method"
@@ -65,12 +67,19 @@ METHOD = "method"
 STUDY_FILE = "study.json"
 #: The sweep's own lock in a run folder (held while the sweep trains the run).
 SWEEP_LOCK = ".sweep.lock"
+#: The lock of ``<out>/study.json``'s update (held while a sweep reads, merges and writes it).
+STUDY_LOCK = ".study.lock"
 #: Options the sweep sets per run itself: never an axis nor a fixed option.
 SWEEP_SET = ("seed", *RUN_ONLY)
 #: Keys of a TOML study file.
 FILE_KEYS = ("description", "out", "seeds", "grid", "train")
 #: The longest run-folder name (filesystems allow 255 bytes).
 MAX_NAME = 200
+#: The most runs a study may plan (checked from the axis lengths, before any run is built:
+#: the paper's Hopper grid is 80 runs, the testbed study 450).
+MAX_RUNS = 10_000
+#: The most seeds of a study (checked before a range is expanded).
+MAX_SEEDS = 10_000
 
 
 @dataclass(frozen=True)
@@ -114,6 +123,8 @@ class Run:
     #: options of the method preset that an axis or a fixed option replaced:
     #: option -> (the preset's value, the run's value)
     overrides: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+    #: the fixed options of its study (:attr:`Study.fixed`): which study it belongs to
+    fixed: dict[str, Any] = field(default_factory=dict)
 
     @property
     def gamma(self) -> float:
@@ -179,7 +190,10 @@ def _scalar(leaf: Leaf, raw: Any, where: str) -> Any:
         if isinstance(raw, bool):
             raise ValueError(f"{where}={raw!r}: expected a number")
         if isinstance(raw, (int, float)):
-            return float(raw)
+            try:
+                return float(raw)
+            except OverflowError:  # an integer past a float (10**400 in a TOML file)
+                raise ValueError(f"{where}={raw!r}: too large for a number") from None
         if isinstance(raw, str):
             try:
                 return float(raw.strip())
@@ -188,6 +202,10 @@ def _scalar(leaf: Leaf, raw: Any, where: str) -> Any:
         raise ValueError(f"{where}={raw!r}: expected a number")
     if not isinstance(raw, str):
         raise ValueError(f"{where}={raw!r}: expected a string")
+    bad = [c for c in raw if ord(c) < 32 or ord(c) == 127]
+    if bad:
+        raise ValueError(f"{where}={raw!r}: holds the control character {bad[0]!r} (a path, "
+                         "an env id or a name cannot)")
     value = raw.strip()
     choices = leaf.field.metadata.get("choices")
     if choices and value not in choices:
@@ -212,6 +230,9 @@ def parse_value(name: str, raw: Any, *, what: str = "grid") -> Any:
 
 
 def _axis_values(axis: str, raws: Iterable[Any]) -> tuple[Any, ...]:
+    if isinstance(raws, dict):
+        raise ValueError(f"grid axis {axis!r} is a table ({raws!r}): give a list of values, "
+                         f"e.g. {axis} = [A, B]")
     raws = list(raws)
     if not raws:
         raise ValueError(f"grid axis {axis!r} has no values (e.g. --grid {axis}=A,B)")
@@ -259,18 +280,26 @@ def parse_grid(specs: Sequence[str]) -> dict[str, tuple[Any, ...]]:
 def parse_seeds(spec: str | int | Sequence[str | int]) -> tuple[int, ...]:
     """``"0-4"``, ``"0,1,2"``, ``"0-2,7"``, ``["0", "1"]`` or ``[0, 1]`` -> a tuple of seeds.
 
-    ``ValueError`` naming ``seeds`` for an empty list, a malformed or negative seed, a
-    reversed range or a seed given twice.
+    ``ValueError`` naming ``seeds`` for an empty list, a value that is not a seed (a float,
+    a bool, a table), a malformed or negative seed, a reversed range, a seed given twice, or
+    more than :data:`MAX_SEEDS` seeds in all (checked before any range is expanded). Linear
+    in the number of seeds.
     """
-    items = [spec] if isinstance(spec, (str, int)) else list(spec)
-    out: list[int] = []
+    if isinstance(spec, (str, int)) and not isinstance(spec, bool):
+        items: list[Any] = [spec]
+    elif isinstance(spec, (list, tuple)):
+        items = list(spec)
+    else:
+        raise ValueError(f"seeds={spec!r}: expected seeds such as \"0-4\", \"0,1,2\" or "
+                         "[0, 1, 2]")
+    ranges: list[tuple[int, int]] = []
+    total = 0
     for item in items:
-        if isinstance(item, bool):
-            raise ValueError(f"seeds={spec!r}: {item!r} is not a seed")
-        if isinstance(item, int):
-            parts: list[str] = [str(item)]
-        else:
-            parts = [p.strip() for p in str(item).split(",") if p.strip()]
+        if isinstance(item, bool) or not isinstance(item, (int, str)):
+            raise ValueError(f"seeds={spec!r}: {item!r} is not a seed (an integer >= 0 or a "
+                             "range A-B)")
+        parts = [str(item)] if isinstance(item, int) else \
+            [p.strip() for p in item.split(",") if p.strip()]
         for part in parts:
             m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
             if not m:
@@ -280,14 +309,18 @@ def parse_seeds(spec: str | int | Sequence[str | int]) -> tuple[int, ...]:
             hi = int(m.group(2)) if m.group(2) is not None else lo
             if hi < lo:
                 raise ValueError(f"seeds={spec!r}: range {part!r} is reversed")
-            if hi - lo > 100_000:
-                raise ValueError(f"seeds={spec!r}: range {part!r} is too long")
-            out += range(lo, hi + 1)
+            total += hi - lo + 1
+            if total > MAX_SEEDS:
+                raise ValueError(f"seeds={spec!r}: more than {MAX_SEEDS} seeds")
+            ranges.append((lo, hi))
+    out = [s for lo, hi in ranges for s in range(lo, hi + 1)]
     if not out:
         raise ValueError(f"seeds={spec!r} is empty: give e.g. 0-4 or 0,1,2")
-    dup = [s for i, s in enumerate(out) if s in out[:i]]
-    if dup:
-        raise ValueError(f"seeds={spec!r} holds seed {dup[0]} twice")
+    seen: set[int] = set()
+    for s in out:
+        if s in seen:
+            raise ValueError(f"seeds={spec!r} holds seed {s} twice")
+        seen.add(s)
     return tuple(out)
 
 
@@ -371,6 +404,9 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"study={str(path)!r} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"study={str(path)!r} is not valid TOML: {e}") from None
+    except (ValueError, RecursionError) as e:  # valid TOML past the reader's limits
+        why = "nested too deeply" if isinstance(e, RecursionError) else str(e)
+        raise ValueError(f"study={str(path)!r} cannot be read: {why}") from None
     unknown = [k for k in data if k not in FILE_KEYS]
     if unknown:
         raise ValueError(f"study={str(path)!r}: unknown key {unknown[0]!r} (keys: "
@@ -381,6 +417,9 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
     for key in ("description", "out"):
         if not isinstance(data.get(key, ""), str):
             raise ValueError(f"study={str(path)!r}: {key} must be a string")
+    if any(ord(c) < 32 and c not in "\t\n" or ord(c) == 127 for c in data.get("out", "")):
+        raise ValueError(f"study={str(path)!r}: out={data['out']!r} holds a control "
+                         "character")
     return data
 
 
@@ -553,6 +592,12 @@ def _status(run_dir: Path, cfg: TrainConfig) -> str:
         return "done"
     if (run_dir / runs.CHECKPOINT).exists():
         return "resume"
+    if (run_dir / runs.PREVIOUS).exists():  # --overwrite would delete the way back
+        raise ValueError(f"{run_dir} holds {runs.PREVIOUS} but no {runs.CHECKPOINT} (deleted "
+                         f"after a 'damaged' error?): `mv {run_dir / runs.PREVIOUS} "
+                         f"{run_dir / runs.CHECKPOINT}` to resume from it (one checkpoint "
+                         "interval older), or delete it to train the run again from the "
+                         "start")
     if (run_dir / runs.CARRIED).exists():  # starting it anew would throw the carried steps away
         raise ValueError(f"{run_dir} holds a checkpoint carried in parts ({runs.CARRIED}, "
                          "carry.checkpoint.part-*) and no checkpoint.pt: join it with `bash "
@@ -611,6 +656,11 @@ def plan(study: Study, out: str | Path) -> list[Run]:
     fixed_argv: list[str] = []
     for k, v in study.train.items():
         fixed_argv += option_argv(k, v)
+    n_runs = math.prod(len(study.axes[a]) for a in axes) * len(study.seeds)
+    if n_runs > MAX_RUNS:
+        sizes = " x ".join(f"{len(study.axes[a])} {a}" for a in axes)
+        raise ValueError(f"the grid has {n_runs} runs ({sizes} x {len(study.seeds)} seeds): "
+                         f"more than {MAX_RUNS}; split it into several studies")
     cells = []
     for combo in itertools.product(*(study.axes[a] for a in axes)):
         values = dict(zip(axes, combo, strict=True))
@@ -627,8 +677,6 @@ def plan(study: Study, out: str | Path) -> list[Run]:
             argv += ["--seed", str(seed), *fixed_argv, "--no-progress"]
             overrides = {k: (preset[k], want[k]) for k in preset if want[k] != preset[k]}
             cells.append((values, seed, want, argv, overrides))
-    if len(cells) > 100_000:
-        raise ValueError(f"the grid has {len(cells)} runs: more than 100000")
     # names: from the parsed configs (gamma and method also when they are not axes)
     parsed = []
     for values, seed, want, argv, overrides in cells:
@@ -668,7 +716,7 @@ def plan(study: Study, out: str | Path) -> list[Run]:
         if status != "done":
             argv += start_flags(run_dir)
         result.append(Run(name, run_dir, tc, status, tuple(argv), method=method, seed=seed,
-                          values=dict(values), overrides=overrides))
+                          values=dict(values), overrides=overrides, fixed=dict(fixed)))
     return result
 
 
@@ -676,27 +724,97 @@ def _jsonable(v: Any) -> Any:
     return list(v) if isinstance(v, tuple) else v
 
 
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_finite_num(v: Any) -> bool:
+    """A JSON number that is a finite float (not an integer past a float's range)."""
+    try:
+        return _is_num(v) and math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _check_study_entry(entry: Any, where: str) -> dict[str, Any]:
+    """One study of a ``study.json``, its types checked (``ValueError`` naming the key)."""
+    if not isinstance(entry, dict):
+        raise ValueError(f"{where}: expected an object, got {type(entry).__name__}")
+    for key, tp, what in (("runs", list, "a list"), ("fixed", dict, "an object"),
+                          ("axes", dict, "an object"), ("seeds", list, "a list"),
+                          ("description", str, "a string"), ("command", str, "a string")):
+        if key in entry and not isinstance(entry[key], tp):
+            raise ValueError(f"{where}: {key!r} is {entry[key]!r}, expected {what}")
+    if "runs" not in entry:
+        raise ValueError(f"{where}: no 'runs' list")
+    for i, r in enumerate(entry["runs"]):
+        at = f"{where}: runs[{i}]"
+        if not isinstance(r, dict):
+            raise ValueError(f"{at} is {r!r}, expected an object")
+        for key in ("name", "run_dir", "method"):
+            if not isinstance(r.get(key), str) or not r[key]:
+                raise ValueError(f"{at}: {key!r} is {r.get(key)!r}, expected a string")
+        if Path(r["run_dir"]).is_absolute() or ".." in Path(r["run_dir"]).parts:
+            raise ValueError(f"{at}: run_dir={r['run_dir']!r} must be a folder inside the "
+                             "study folder")
+        if not _is_finite_num(r.get("gamma")):
+            raise ValueError(f"{at}: 'gamma' is {r.get('gamma')!r}, expected a number")
+        if not isinstance(r.get("seed"), int) or isinstance(r["seed"], bool) or r["seed"] < 0:
+            raise ValueError(f"{at}: 'seed' is {r.get('seed')!r}, expected an integer >= 0")
+        for key in ("values", "overrides"):
+            if not isinstance(r.get(key, {}), dict):
+                raise ValueError(f"{at}: {key!r} is {r[key]!r}, expected an object")
+        if not isinstance(r.get("env", ""), str):
+            raise ValueError(f"{at}: 'env' is {r['env']!r}, expected a string")
+    return entry
+
+
+def read_study_json(path: str | Path) -> list[dict[str, Any]]:
+    """The studies recorded in a ``study.json`` (see :func:`study_json`), types checked.
+
+    Version 1 holds one study (the payload itself); version 2 holds several
+    (``{"version": 2, "studies": [payload, ...]}``), one per set of fixed options that
+    was swept into the same folder. ``ValueError`` naming the file and the bad key for
+    anything else (``[]``, ``null``, a run without a name, a gamma that is not a number...).
+    """
+    path = Path(path)
+    data = runs.read_json(path)  # RunFolderError (a ValueError) for a file that is not JSON
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object (a study), got "
+                         f"{type(data).__name__} {str(data)[:60]}")
+    version = data.get("version", 1)
+    if version == 1:
+        return [_check_study_entry(data, str(path))]
+    if version != 2:
+        raise ValueError(f"{path}: version {version!r}, this rt reads versions 1 and 2")
+    if not isinstance(data.get("studies"), list) or not data["studies"]:
+        raise ValueError(f"{path}: 'studies' is {data.get('studies')!r}, expected a "
+                         "non-empty list")
+    return [_check_study_entry(e, f"{path}: studies[{i}]")
+            for i, e in enumerate(data["studies"])]
+
+
 def _stored_runs(out: Path) -> dict[str, Any]:
+    """Run name -> ``(its entry, the fixed options of its study)`` of ``out/study.json``."""
     path = out / STUDY_FILE
     if not path.exists():
         return {}
-    data = runs.read_json(path)
-    return {"fixed": data.get("fixed", {}),
-            "runs": {r.get("name"): r for r in data.get("runs", []) if isinstance(r, dict)}}
+    return {r["name"]: (r, entry.get("fixed", {}))
+            for entry in read_study_json(path) for r in entry["runs"]}
 
 
 def _check_stored(stored: dict[str, Any], name: str, run_dir: Path, method: str,
                   values: dict[str, Any], seed: int, fixed: dict[str, Any]) -> None:
     """A run folder that exists and that the stored ``study.json`` lists must have the same
     grid values and fixed options now (else the sweep would mix two studies in one folder)."""
-    if not stored or name not in stored["runs"] or not runs.existing_run_files(run_dir):
+    if name not in stored or not runs.existing_run_files(run_dir):
         return
-    old = stored["runs"][name]
+    old, old_fixed = stored[name]
     now = {"method": method, "seed": seed, **{f"grid {k}": _jsonable(v)
                                               for k, v in values.items()}}
     before = {"method": old.get("method"), "seed": old.get("seed"),
               **{f"grid {k}": v for k, v in old.get("values", {}).items()}}
-    old_fixed, new_fixed = stored["fixed"], {k: _jsonable(v) for k, v in fixed.items()}
+    new_fixed = {k: _jsonable(v) for k, v in fixed.items()}
     default = {k: _jsonable(v) for k, v in flatten(TrainConfig()).items()}
     for k in sorted(set(old_fixed) | set(new_fixed)):  # an option not set is its default
         before[f"fixed {k}"] = old_fixed.get(k, default.get(k, "(not set)"))
@@ -741,43 +859,136 @@ def study_json(study: Study, planned: list[Run], out: str | Path, command: str) 
 
 
 def write_study(study: Study, planned: list[Run], out: str | Path, command: str) -> Path:
-    """Write ``<out>/study.json`` atomically (see :func:`study_json`).
+    """Write ``<out>/study.json`` atomically (see :func:`study_json`); every study swept
+    into ``out`` stays recorded.
 
-    A study run part by part (``--grid gamma=0.5``, then ``--grid gamma=0.3``) keeps every
-    part: when the stored file has the same fixed options, its runs that this plan does not
-    list stay listed (after this plan's) and the axes and seeds are the union of both,
-    so that ``rt deep report <out>`` sees the whole study. With other fixed options the
-    file is replaced, as the study is another one.
+    A study run part by part (``--grid gamma=0.5``, then ``--grid gamma=0.3``) with the same
+    fixed options is one study: the stored one's runs that this plan does not list stay
+    listed (after this plan's), and the axes and seeds are the union of both. A study with
+    other fixed options is another study: it is added beside the stored ones (version 2,
+    ``{"version": 2, "studies": [...]}``), so that ``rt deep report <out>`` shows the runs of
+    all of them. A run this plan lists is dropped from the other studies' lists (the folder
+    is this study's now; :func:`plan` has refused the folder if it held another study's run)
+    unless another sweep holds the folder (it is training that study's run there, which has
+    written nothing yet): then the run stays the other study's and this one's list leaves it
+    out (its sweep skips it, see :func:`_claim`).
+
+    Two sweeps of one folder update it in turn (a lock on ``<out>/.study.lock``), so that
+    neither loses the other's study.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with _study_lock(out):
+        return _write_study(study, planned, out, command)
+
+
+@contextlib.contextmanager
+def _study_lock(out: Path):
+    """Hold ``out/.study.lock`` (blocking: the other sweep's update takes milliseconds)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with (out / STUDY_LOCK).open("a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        yield  # closing the file releases the lock
+
+
+def _held_by_a_sweep(run_dir: Path) -> bool:
+    """Whether a sweep holds ``run_dir``'s :data:`SWEEP_LOCK` (it is training the run)."""
+    if not (run_dir / SWEEP_LOCK).exists():
+        return False
+    try:
+        runs.RunLock(run_dir, SWEEP_LOCK).acquire().release()
+    except runs.RunFolderError:
+        return True
+    return False
+
+
+def _write_study(study: Study, planned: list[Run], out: Path, command: str) -> Path:
     payload = study_json(study, planned, out, command)
     path = out / STUDY_FILE
-    if path.exists():
-        old = runs.read_json(path)
-        if old.get("version") == 1 and old.get("fixed") == payload["fixed"]:
-            names = {r["name"] for r in payload["runs"]}
-            kept = [r for r in old.get("runs", []) if r.get("name") not in names]
-            payload["runs"] += kept
+    studies = read_study_json(path) if path.exists() else []
+    names = {r["name"] for r in payload["runs"]}
+    merged = False
+    kept_studies: list[dict[str, Any]] = []
+    for old in studies:
+        old = {k: v for k, v in old.items() if k != "version"}
+        if not merged and old.get("fixed", {}) == payload["fixed"]:
+            merged = True
+            payload["runs"] += [r for r in old["runs"] if r["name"] not in names]
             for axis, values in old.get("axes", {}).items():
                 now = payload["axes"].setdefault(axis, [])
                 now += [v for v in values if v not in now]
             payload["seeds"] = sorted({*payload["seeds"], *old.get("seeds", [])})
-            envs = list(dict.fromkeys(r["env"] for r in payload["runs"]))
+            envs = list(dict.fromkeys(r.get("env", "") for r in payload["runs"]))
             payload["env"] = envs[0] if len(envs) == 1 else envs
-    return runs.write_json(path, payload)
+            kept_studies.append(payload)
+            continue
+        held = {r["name"] for r in old["runs"]
+                if r["name"] in names and _held_by_a_sweep(out / r["run_dir"])}
+        old["runs"] = [r for r in old["runs"] if r["name"] not in names or r["name"] in held]
+        payload["runs"][:] = [r for r in payload["runs"] if r["name"] not in held]
+        if old["runs"]:
+            kept_studies.append(old)
+    if not merged and payload["runs"]:
+        kept_studies.append(payload)
+    if len(kept_studies) == 1:
+        return runs.write_json(path, kept_studies[0])  # version 1: one study
+    for entry in kept_studies:
+        entry.pop("version", None)
+    return runs.write_json(path, {"version": 2, "studies": kept_studies})
 
 
 # ---------------------------------------------------------------------------- engines
-def _claim(r: Run, bar) -> runs.RunLock | None:
-    """The lock of run ``r`` for this sweep, or None (said, and counted on ``bar``) when
-    another process is training it."""
+def _claim(r: Run, bar, skipped: list[str]) -> runs.RunLock | None:
+    """The lock of run ``r`` for this sweep, or None (said, counted on ``bar`` and added to
+    ``skipped``) when another process is training it, or when, since the plan, another
+    sweep took it over (:func:`_taken`); None too (said and counted, not skipped) when
+    another sweep of this study finished it meanwhile."""
     lock = _lock(r.run_dir)
-    if lock is None:
-        print(f"skip   {r.name}: another process is training it (its lock is held); run the "
-              "sweep again when it has stopped")
+    why = "another process is training it (its lock is held)" if lock is None else _taken(r)
+    if lock is not None and not why and (r.run_dir / runs.FINAL).exists():
+        lock.release()
+        print(f"done   {r.name}: finished by another sweep meanwhile", flush=True)
         bar.update(1)
+        return None
+    if why:
+        if lock is not None:
+            lock.release()
+        again = "; run the sweep again when it has stopped" if lock is None else ""
+        print(f"skip   {r.name}: {why}{again}")
+        bar.update(1)
+        skipped.append(r.name)
+        return None
     return lock
+
+
+def _taken(r: Run) -> str:
+    """Why this sweep must not train ``r`` although it holds its lock now ("" if it may):
+    since the plan, the folder got a run of another config, or ``study.json`` lists the
+    run under another study (with other fixed options: a sweep of that study took the
+    folder over)."""
+    out = r.run_dir.parent
+    try:
+        _status(r.run_dir, r.config)
+        entry = _stored_runs(out).get(r.name)
+    except ValueError as e:
+        return str(e)
+    if entry is None:
+        return ""
+    default = {k: _jsonable(v) for k, v in flatten(TrainConfig()).items()}
+    mine = {k: _jsonable(v) for k, v in r.fixed.items()}
+    theirs = entry[1]
+    differ = sorted(k for k in {*theirs, *mine}
+                    if theirs.get(k, default.get(k)) != mine.get(k, default.get(k)))
+    if not differ:
+        return ""
+    detail = ", ".join(f"{k}: {theirs.get(k, default.get(k))!r} there vs "
+                       f"{mine.get(k, default.get(k))!r} here" for k in differ)
+    return (f"{out / STUDY_FILE} lists it under another study (fixed {detail}), whose sweep "
+            "took the folder over")
 
 
 def _lock(run_dir: Path) -> runs.RunLock | None:
@@ -857,7 +1068,8 @@ def _report(name: str, rc: int, wall: float, run_dir: Path, log: Path,
         print(f"FAILED {name} (exit {rc}): see {log}", flush=True)
 
 
-def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool]:
+def run_local(planned: list[Run], out: Path, jobs: int
+              ) -> tuple[list[str], bool, list[str]]:
     """Train the runs that are not done, ``jobs`` child processes at a time.
 
     Parameters
@@ -868,11 +1080,13 @@ def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool
 
     Returns
     -------
-    (failed, interrupted) : names of the runs that failed; whether Ctrl-C / SIGTERM stopped
-        the sweep (it passed SIGTERM on to the running trainings, which checkpoint and exit).
+    (failed, interrupted, skipped) : names of the runs that failed; whether Ctrl-C /
+        SIGTERM stopped the sweep (it passed SIGTERM on to the running trainings, which
+        checkpoint and exit); names of the runs skipped because another process held them.
     """
     todo = [r for r in planned if r.status != "done"]
     failed: list[str] = []
+    skipped: list[str] = []
     running: dict[str, tuple[subprocess.Popen, runs.RunLock, float, Run]] = {}
     queue = list(todo)
     bar = _progress(len(planned), len(planned) - len(todo))
@@ -881,7 +1095,7 @@ def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool
             while queue or running:
                 while queue and len(running) < jobs:
                     r = queue.pop(0)
-                    lock = _claim(r, bar)
+                    lock = _claim(r, bar, skipped)
                     if lock is None:
                         continue
                     argv = [*r.base_argv, *start_flags(r.run_dir)]
@@ -903,10 +1117,10 @@ def run_local(planned: list[Run], out: Path, jobs: int) -> tuple[list[str], bool
             for proc, lock, *_ in running.values():
                 proc.wait()
                 lock.release()
-            return failed, True
+            return failed, True, skipped
         finally:
             bar.close()
-    return failed, False
+    return failed, False, skipped
 
 
 # ------------------------------------------------------------------------------- ray
@@ -975,8 +1189,28 @@ def _ray_task(base_argv: list[str], run_dir: str, log: str, lock_wait: float = 1
         raise
 
 
+def ray_connect(address: str = "", num_cpus: int | None = None) -> bool:
+    """Connect to Ray (``address``: a cluster's head; ``""``: start a local instance of
+    ``num_cpus`` CPUs) unless this process is connected already; returns whether it
+    connected now. ``ValueError`` naming the address when ``ray.init`` fails (``rt deep
+    sweep`` calls it before it writes anything)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    try:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise ValueError(f"ray_address={address!r}: ray.init failed ({e})") from None
+    return True
+
+
 def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: int = 3,
-            num_cpus: int | None = None, num_gpus: float = 0.0) -> tuple[list[str], bool]:
+            num_cpus: int | None = None, num_gpus: float = 0.0
+            ) -> tuple[list[str], bool, list[str]]:
     """Train the runs that are not done as Ray tasks (see :func:`_ray_task`).
 
     Parameters
@@ -991,22 +1225,14 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
 
     Returns
     -------
-    (failed, interrupted) : as :func:`run_local` (Ctrl-C / SIGTERM cancel the tasks, whose
-        trainings checkpoint and exit).
+    (failed, interrupted, skipped) : as :func:`run_local` (Ctrl-C / SIGTERM cancel the
+        tasks, whose trainings checkpoint and exit).
     """
     import ray
 
     todo = [r for r in planned if r.status != "done"]
-    started = False
-    if not ray.is_initialized():
-        try:
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
-        except (ConnectionError, RuntimeError) as e:
-            raise ValueError(f"ray_address={address!r}: ray.init failed ({e})") from None
-        started = True
+    started = ray_connect(address, num_cpus)
+    skipped: list[str] = []
     task = ray.remote(num_cpus=1, num_gpus=num_gpus, max_retries=max_retries)(_ray_task)
     failed: list[str] = []
     bar = _progress(len(planned), len(planned) - len(todo))
@@ -1015,7 +1241,7 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
         with _sigterm_as_interrupt():
             try:
                 for r in todo:
-                    lock = _claim(r, bar)
+                    lock = _claim(r, bar, skipped)
                     if lock is None:
                         continue
                     ref = task.remote(list(r.base_argv), str(r.run_dir),
@@ -1038,6 +1264,7 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
                         if status == "busy":
                             print(f"skip   {r.name}: another process is training it (its lock "
                                   "is held); run the sweep again when it has stopped")
+                            skipped.append(r.name)
                             continue
                         _report(r.name, rc, time.perf_counter() - t0, r.run_dir,
                                 out / "logs" / f"{r.name}.log", failed)
@@ -1048,9 +1275,9 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
                     ray.wait(list(pending), num_returns=len(pending), timeout=120)
                 for _r, lock, _t0 in pending.values():
                     lock.release()
-                return failed, True
+                return failed, True, skipped
     finally:
         bar.close()
         if started:
             ray.shutdown()
-    return failed, False
+    return failed, False, skipped

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import math
 import signal
 import sys
@@ -53,7 +54,7 @@ from rt.config import (
 )
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
-from rt.deep.cpu import setup_cpu
+from rt.deep.cpu import release_free_memory, setup_cpu
 from rt.deep.device import DEVICES, resolve_device
 from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
 from rt.deep.fast_tweaker import fast_tweaker_update
@@ -103,6 +104,10 @@ class RunConfig:
 #: Options that say where and how a run is shown, not what it computes: they may differ
 #: between a run and its resume, and they do not enter the default folder name.
 RUN_ONLY = ("run_dir", "resume", "overwrite", "progress", "device")
+
+
+#: The nested sections of :class:`TrainConfig` (objects of ``config.json``'s ``config``).
+_SECTIONS = ("td3", "tweaker", "run")
 
 
 @dataclass(frozen=True)
@@ -202,8 +207,22 @@ class TrainConfig:
         """The config of a ``config.json``: nested (this version) or flat (runs before the
         nested configs; ``compile`` then meant both ``td3_compile`` and ``tweak_compile``,
         and ``td3_impl`` chose between two equal TD3 updates, now one). Options missing from
-        the file count as their default; an unknown one raises ``ValueError`` naming it."""
-        if isinstance(saved.get("td3"), dict):  # nested
+        the file count as their default; an unknown one raises ``ValueError`` naming it, and
+        so does a nested config missing one of its sections ``td3``, ``tweaker``, ``run``
+        (every nested config was written with all three) or holding one that is not an
+        object."""
+        if not isinstance(saved, dict):
+            raise ValueError(f"saved config is {type(saved).__name__} {str(saved)[:60]!r}, "
+                             "expected an object of options")
+        sections = _SECTIONS
+        if any(name in saved for name in sections):  # nested: every section is written
+            for name in sections:
+                if name not in saved:
+                    raise ValueError(f"saved config has no {name!r} section (a nested config "
+                                     f"has the sections {', '.join(map(repr, sections))})")
+                if not isinstance(saved[name], dict):
+                    raise ValueError(f"saved config's {name!r} section is {saved[name]!r}, "
+                                     "expected an object of options")
             flat, used = {}, set()
             for leaf in leaves(cls):
                 d = saved
@@ -345,10 +364,34 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
     return out
 
 
-def eval_seeds(seed: int, n: int, final: bool = False) -> list[int]:
+#: Episodes per evaluation purpose that seeding scheme 2 of :func:`eval_seeds` can number
+#: (2**20 > rt.config.MAX_EPISODES).
+EVAL_SLOTS = 2**20
+
+
+def eval_seeds(seed: int, n: int, final: bool = False,
+               scheme: int = runs.EVAL_SEEDING) -> list[int]:
     """Reset seeds of the evaluation episodes: fixed per run; the final re-evaluation uses
-    fresh ones (the best checkpoint was chosen on the training-time ones)."""
-    base = seed * 1_000_003 + (20_000_000 if final else 10_000_000)
+    fresh ones (the best checkpoint was chosen on the training-time ones).
+
+    ``scheme`` 2 (runs from 2026-12-22 on): episode ``i`` of run seed ``seed`` resets with
+    ``(2 * seed + final) * 2**20 + i``, injective in (seed, purpose, episode) for
+    ``i < 2**20``, so no two runs or purposes ever share an episode (gymnasium passes the
+    integer through numpy's ``SeedSequence``, which decorrelates neighbouring integers).
+    ``scheme`` 1, that of the runs written before (``config.json`` without
+    ``eval_seeding``), is ``seed * 1_000_003 + (20_000_000 if final else 10_000_000) + i``:
+    the training evaluations of seed ``s + 10`` reuse reset seeds of seed ``s``'s final
+    one; it is kept so that old runs resume and re-evaluate as they ran.
+    """
+    if scheme == 1:
+        base = seed * 1_000_003 + (20_000_000 if final else 10_000_000)
+        return [base + i for i in range(n)]
+    if scheme != 2:
+        raise ValueError(f"eval_seeding={scheme!r}, expected 1 or 2")
+    if seed < 0 or not 0 <= n <= EVAL_SLOTS:
+        raise ValueError(f"eval_seeds: seed={seed}, n={n}: expected seed >= 0 and "
+                         f"0 <= n <= {EVAL_SLOTS}")
+    base = (2 * int(seed) + int(bool(final))) * EVAL_SLOTS
     return [base + i for i in range(n)]
 
 
@@ -392,8 +435,13 @@ class Trainer:
         #: options, or with --reward-from those of the run the frozen r~ comes from
         self.use = tw
         self.frozen = bool(cfg.reward_from)  # r~ of another run, never updated here
+        #: the checkpoint a resume of a frozen-r~ run read first (its r~ and its options
+        #: come from there, not from the source run, which may have changed or moved)
+        self.resume_state: dict | None = None
+        #: the run's evaluation seeding scheme (:func:`eval_seeds`; a resume reads the run's)
+        self.eval_seeding = runs.EVAL_SEEDING
         if self.frozen:
-            self.tweaker, self.use = _frozen_tweaker(cfg, self.obs_dim)
+            self.tweaker, self.use = self._frozen_reward(cfg, run_dir)
             self.tweaker = self.tweaker.to(self.device)
         self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr,
                                            weight_decay=tw.weight_decay)
@@ -406,6 +454,9 @@ class Trainer:
             device=str(self.device))
         self.step = 0
         self.n_updates = 0
+        #: states the tweaker's updates evaluated so far (forward + backward each;
+        #: rt.deep.tweaker.flops_per_row turns it into FLOPs)
+        self.tweak_rows = 0
         self.episodes = 0
         self.evals: list[dict[str, float]] = []
         self.best = -math.inf
@@ -414,6 +465,23 @@ class Trainer:
         self.last_rank: dict[str, float] = {}
         self._last_batch = None
         self._begin_episode()
+
+    def _frozen_reward(self, cfg: TrainConfig, run_dir: Path
+                       ) -> tuple[RewardTweaker, TweakerConfig]:
+        """The frozen r~ and the options it is used with: on a resume, those the run started
+        with, from its own checkpoint (``frozen_use`` and ``tweaker``); else, or for a
+        checkpoint written before they were stored, from ``cfg.reward_from``."""
+        ckpt = Path(run_dir) / runs.CHECKPOINT
+        if cfg.run.resume and ckpt.exists():
+            self.resume_state = runs.load(ckpt)
+            use = self.resume_state.get("frozen_use")
+            if use is not None:
+                tw = TweakerConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                      for k, v in use.items()})
+                net = RewardTweaker(self.obs_dim, tw.hidden, bound=tw.bound)
+                net.load_state_dict(self.resume_state["tweaker"])
+                return net.requires_grad_(False), tw
+        return _frozen_tweaker(cfg, self.obs_dim)
 
     # ------------------------------------------------------------------ episodes
     def _begin_episode(self) -> None:
@@ -478,8 +546,10 @@ class Trainer:
                 relabel_time=tw.time_labels == "relabel")
             st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
                                      self.tweak_gen, precision=tw.precision,
-                                     compile=tw.compile, pairing=tw.pairing)
+                                     compile=tw.compile, pairing=tw.pairing,
+                                     subsample=tw.subsample)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
+            self.tweak_rows += st.rows
 
     @torch.no_grad()
     def critic_reward(self, batch) -> torch.Tensor:
@@ -498,7 +568,8 @@ class Trainer:
     def evaluate_now(self) -> dict[str, float]:
         cfg = self.cfg
         ep = evaluate_episodes(self.agent.actor, self.eval_env, self.scale,
-                               eval_seeds(cfg.seed, cfg.run.eval_episodes))
+                               eval_seeds(cfg.seed, cfg.run.eval_episodes,
+                                          scheme=self.eval_seeding))
         returns = ep.returns
         row = {"step": float(self.step), "return_mean": float(returns.mean()),
                "return_std": float(returns.std()), "return_min": float(returns.min()),
@@ -531,7 +602,12 @@ class Trainer:
             {k: _cpu_copy(v) for k, v in self.agent.actor.state_dict().items()},
             None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
-            self.step, return_mean, self.reward_affine)
+            self.step, return_mean, self.reward_affine, env=self.env_record())
+
+    def env_record(self) -> dict:
+        """:func:`rt.deep.runs.env_record` of this run (env id, mode, the shapes of the
+        observations and actions its networks see): recorded in every ``.pt`` file."""
+        return runs.env_record(self.cfg.env, self.cfg.mode, self.env)
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
@@ -595,6 +671,7 @@ class Trainer:
     def state_dict(self) -> dict:
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
+            "tweak_rows": self.tweak_rows,
             "td3": self.agent.get_state(),
             "tweaker": None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
@@ -609,10 +686,14 @@ class Trainer:
                 -1, self.act_dim)),
             "evals": self.evals, "best": self.best, "best_state": self.best_state,
             "last_td3": self.last_td3, "last_rank": self.last_rank,
+            # how the frozen r~ of --reward-from is used: a resume needs no source run
+            "frozen_use": dataclasses.asdict(self.use) if self.frozen else None,
+            runs.ENV: self.env_record(),
         }
 
     def load_state_dict(self, d: dict) -> None:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
+        self.tweak_rows = int(d.get("tweak_rows", 0))  # (0 in checkpoints before it)
         if "td3" in d:
             self.agent.set_state(d["td3"])
         else:  # a checkpoint of the two-critic TD3 before rt.deep.td3 was one module
@@ -639,16 +720,21 @@ class Trainer:
         self._replay_episode()
 
     def save_checkpoint(self) -> Path:
-        return runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
+        path = runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
                                 keep_previous=True)
+        release_free_memory()  # the copies of the state, ~5x the buffer: not kept in RSS
+        return path
 
 
 def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float,
-                reward_affine: tuple[float, float] | None) -> dict:
+                reward_affine: tuple[float, float] | None, *, env: dict) -> dict:
     """The payload of ``best_actor.pt`` / ``last_actor.pt`` (read by :func:`rt.deep.load.
-    load_run`): actor and r~ state dicts, step, evaluation return, ``reward_affine``."""
+    load_run`): actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
+    ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
+    against the run's config when loaded)."""
     return {"actor": actor, "tweaker": tweaker, "step": int(step),
-            "return_mean": float(return_mean), "reward_affine": reward_affine}
+            "return_mean": float(return_mean), "reward_affine": reward_affine,
+            runs.ENV: dict(env)}
 
 
 def _cpu_copy(v: torch.Tensor) -> torch.Tensor:
@@ -688,11 +774,19 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
             if (run_dir / runs.FINAL).exists():
                 print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
                 return run_dir
+            if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
+                prev = run_dir / runs.PREVIOUS
+                raise runs.CheckpointError(
+                    f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
+                    f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
+                    "--resume again; --overwrite would delete it and start afresh")
             if not (run_dir / runs.CHECKPOINT).exists():
                 raise runs.CheckpointError(
                     f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
                     "first checkpoint, or it was deleted): start it afresh with --overwrite")
-            trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
+            trainer.eval_seeding = runs.read_eval_seeding(run_dir)
+            state, trainer.resume_state = trainer.resume_state, None
+            trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
             runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
             warning = runs.record_resume(run_dir, trainer.step, cfg)
             if warning:
@@ -735,6 +829,8 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
         # kept, e.g. in git) without checkpoint.pt
         runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
                          run_dir / runs.LAST)
+        if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
+            final["tweak_rows"] = trainer.tweak_rows
         runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
         writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
         writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
@@ -838,7 +934,8 @@ def final_evaluation(trainer: Trainer, stop: list[int] | None = None) -> dict:
     """
     cfg = trainer.cfg
     out: dict = {}
-    seeds = eval_seeds(cfg.seed, cfg.run.final_episodes, final=True)
+    seeds = eval_seeds(cfg.seed, cfg.run.final_episodes, final=True,
+                       scheme=trainer.eval_seeding)
     if cfg.run.final_episodes == 0:
         return {"best": {"mean": math.nan}, "last": {"mean": math.nan}}
     best_state = runs.load(trainer.run_dir / runs.BEST)

@@ -31,6 +31,7 @@ the paper's relabelled remaining time or the stored one; ``standardize``, ``comb
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -52,6 +53,8 @@ __all__ = [
     "naive_ranking_loss",
     "tweaker_update",
     "ranking_diagnostics",
+    "subsample_states",
+    "flops_per_row",
     "evaluate_on_segments",
     "pair_key",
     "standardization",
@@ -115,6 +118,11 @@ class TweakerConfig:
         "critic reward: replace (r~ replaces r, paper) or add (r + beta r~)", choices=COMBINES))
     beta: float = field(default=1.0, metadata=_h(
         "weight of r~ in r + beta r~ (tweak_combine add); must stay 1 with replace (paper)"))
+    subsample: int = field(default=0, metadata=_h(
+        "m > 0: r~ is evaluated on m states drawn uniformly (without replacement) from each "
+        "segment, each weighted L/m, an unbiased estimate of every suffix sum "
+        "(rt.deep.tweaker.subsample_states); 0: every state (paper). Cuts the tweaker's "
+        "FLOPs by about L/m"))
     time_labels: str = field(default="relabel", metadata=_h(
         "remaining-time feature of the segments r~ is trained on: relabel (as if the time "
         "limit fell after the segment's last state, paper appendix) or true (the stored "
@@ -155,6 +163,11 @@ class TweakerConfig:
                              "critic's reward (r + 0 r~ = r); drop --tweak or choose beta > 0"
                              + (f" (tweak_bound={self.bound!r} is then unused too)"
                                 if self.bound else ""))
+        check_int("tweak_subsample", self.subsample, 0, MAX_BATCH)
+        if self.subsample > self.max_len:
+            raise ValueError(f"tweak_subsample={self.subsample} is larger than the segments "
+                             f"(tweak_max_len={self.max_len}): choose m <= {self.max_len}, "
+                             "or 0 for every state")
         if self.pairing == "equal-length" and self.max_len == 1:
             raise ValueError("tweak_pairing='equal-length' with tweak_max_len=1: every "
                              "suffix has length 1, so the pairing restricts nothing; use "
@@ -281,6 +294,8 @@ class RankingStats:
     constant_accuracy: float = math.nan
     equal_length_accuracy: float = math.nan
     equal_length_fraction: float = math.nan
+    #: states r~ was evaluated on (forward and backward) for this step
+    rows: int = 0
 
 
 def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator, *,
@@ -508,6 +523,59 @@ def naive_ranking_loss(
     return total / max(count, 1)
 
 
+def flops_per_row(obs_dim: int, hidden: tuple[int, ...]) -> int:
+    """FLOPs of one state in a tweaker update, forward and backward: ``6 sum in * out`` over
+    the MLP's layers (``obs_dim -> hidden... -> 1``; 2 per multiply-add forward, 4 backward
+    for the input and weight gradients); biases and activations left out."""
+    widths = [int(obs_dim), *map(int, hidden), 1]
+    return 6 * sum(a * b for a, b in zip(widths, widths[1:], strict=False))
+
+
+def subsample_states(mask: Tensor, m: int, generator: torch.Generator
+                     ) -> tuple[Tensor, Tensor]:
+    """A uniform subsample of ``m`` states of each segment, and its Horvitz-Thompson weights.
+
+    Segment ``i`` (``L_i = mask[i].sum()`` real states) keeps ``min(m, L_i)`` of them, drawn
+    uniformly without replacement, each with weight ``w_i = L_i / min(m, L_i)``. With
+    ``y_t = gamma^(t - n) r~(s_t)`` for ``t >= n`` (0 before), the suffix sum
+    ``U(tau_i^n) = sum_t y_t`` of eq. (loss) is estimated by ``U^ = w_i sum_{t in S_i} y_t``:
+    every state is kept with probability ``m / L_i``, so ``E[U^] = U`` for every offset ``n``
+    at once (the segment sum of the issue, ``(L/m)`` times the kept states' sum, is the
+    case ``n = 0``, ``gamma = 1``).
+
+    Variance: ``Var(U^) = L_i^2 (1 - m / L_i) S^2 / m``, with ``S^2`` the (n - 1) variance of
+    the ``y_t`` over the segment's ``L_i`` states: zero for ``m = L_i``, about ``L_i / m``
+    times ``L_i S^2`` for ``m << L_i``. The gradient of the ranking loss is
+    ``sigmoid(-(U_win - U_lose)) (dU_win - dU_lose)``: the ``dU^`` are unbiased too, but the
+    sigmoid is taken at the noisy ``U^``, so the step is the exact gradient of
+    ``E_S[softplus(-(U^_win - U^_lose))]``, a smoothed version of the loss, not an unbiased
+    gradient of eq. (loss) itself; its noise grows like ``L / m - 1`` on top of that of the
+    pair draw. The true returns ``R`` stay exact (rewards are stored).
+
+    Parameters
+    ----------
+    mask : (N, L) bool, True on real steps (a prefix of each row).
+    m : states per segment, >= 1.
+    generator : CPU ``torch.Generator`` (the draw is made on the CPU).
+
+    Returns
+    -------
+    keep : (N, L) bool, the kept states (a subset of ``mask``).
+    weight : (N,) float32, ``L_i / min(m, L_i)``.
+    """
+    if m < 1:
+        raise ValueError(f"m={m}, expected >= 1")
+    cpu_mask = mask.detach().cpu()
+    keys = torch.rand(cpu_mask.shape, generator=generator)
+    keys[~cpu_mask] = 2.0  # padding last
+    k = min(m, cpu_mask.shape[1])
+    idx = keys.topk(k, dim=1, largest=False).indices
+    keep = torch.zeros_like(cpu_mask).scatter_(1, idx, True) & cpu_mask
+    lengths = cpu_mask.sum(dim=1)
+    weight = lengths.float() / lengths.clamp(max=m).clamp(min=1).float()
+    return keep.to(mask.device), weight.to(mask.device)
+
+
 def evaluate_on_segments(tweaker: RewardTweaker, segments: Segments) -> Tensor:
     """``r~`` on the real states of ``segments``: one forward pass over the packed states.
 
@@ -529,6 +597,7 @@ def tweaker_update(
     *,
     evaluate: Callable[[RewardTweaker, Segments], Tensor] | None = None,
     pairing: str = "paper",
+    subsample: int = 0,
 ) -> RankingStats:
     """One gradient step of the ranking loss (Algorithm 1, "Minimize sum L(r~; ...)").
 
@@ -537,15 +606,26 @@ def tweaker_update(
     (default :func:`evaluate_on_segments`) computes r~ (N, Lmax) on the segments; the fast
     path (:mod:`rt.deep.fast_tweaker`) passes its bf16 evaluation here.  ``pairing``: which
     pairs (:func:`pair_key`; ``"same-time"`` reads the last observation component).
+    ``subsample`` m > 0: r~ on m states of each segment only, weighted so that every suffix
+    sum stays unbiased (:func:`subsample_states`, drawn from ``generator`` before the pairs);
+    0: every state (the paper; the same draws as before the option existed).
     """
-    r_tilde = (evaluate or evaluate_on_segments)(tweaker, segments)
+    evaluate = evaluate or evaluate_on_segments
+    if subsample:
+        keep, weight = subsample_states(segments.mask, subsample, generator)
+        kept = Segments(segments.obs, segments.reward, segments.length, keep)
+        r_tilde = evaluate(tweaker, kept) * weight[:, None]
+        rows = int(keep.sum())
+    else:
+        r_tilde = evaluate(tweaker, segments)
+        rows = int(segments.mask.sum())
     loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
                                pairing=pairing, time=_time_of(segments, pairing))
     if stats.n_pairs > 0:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-    return stats
+    return dataclasses.replace(stats, rows=rows)
 
 
 @torch.no_grad()

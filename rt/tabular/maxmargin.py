@@ -25,15 +25,22 @@ conditioned even at gamma = 0.1, where the box ``|r~| <= 1`` gives margins of or
 Ties ``R_i = R_j`` (pairs flagged ``tie``): skipped by default (``ties="skip"``), or
 constrained to equal utility ``D_p w = 0`` (``ties="equal"``; ``r~ = 0`` stays feasible).
 
+The bound ``B`` is a scale, not a tolerance: every problem is solved in units of ``B``
+(``w = B x`` with ``|x| <= 1``, the fixed entries divided by ``B``), so the solver sees the same
+problem at every ``B`` and the result at ``B`` is ``B`` times the result at 1 (the solvers'
+tolerances are absolute: HiGHS's 1e-7 used to swallow the margins of a box of 1e-6, and a box
+of 1e15 came back 'unbounded').  ``margin_tol`` is in units of ``B`` too.
+
 Statuses
 --------
-``optimal`` -> a result.  A margin ``<= margin_tol`` (the pairs are not strictly separable,
+``optimal`` -> a result.  A margin ``<= margin_tol * B`` (the pairs are not strictly separable,
 e.g. the gamma = 0 Proposition) is a **result flag**: ``separable = False``, with the pairs in
 the support of the LP dual in ``conflicting_pairs`` (a certificate: a convex combination of
 their rows is ~0).  The hard-margin QP being infeasible is the same flag.  Every other status
 (infeasible or unbounded LP/SOCP, which cannot happen for a correct model, ``user_limit``,
-``solver_error``, and ``optimal_inaccurate`` unless ``allow_inaccurate=True``) raises
-:class:`MaxMarginError` naming the solver and the status.
+``solver_error``, a status cvxpy cannot unpack such as HiGHS's ``UNKNOWN``, and
+``optimal_inaccurate`` unless ``allow_inaccurate=True``) raises :class:`MaxMarginError`
+naming the solver and the status.
 
 The logistic ranking loss (:func:`fit_logistic`)
 ------------------------------------------------
@@ -46,6 +53,7 @@ loss has no minimizer; the direction ``w / ||w||`` tends to the L2 max-margin di
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -66,7 +74,7 @@ Parametrization = Literal["auto", "r", "u"]
 #: Default cvxpy solver per problem form.
 DEFAULT_SOLVER: dict[str, str] = {"linf": "HIGHS", "l2": "CLARABEL", "l2_qp": "CLARABEL"}
 
-#: A margin at or below this counts as "not strictly separable".
+#: A margin at or below this (in units of the bound) counts as "not strictly separable".
 MARGIN_TOL = 1e-9
 
 
@@ -193,7 +201,7 @@ class MarginResult:
     margin : the optimal margin in that parametrization (``max t``; for ``l2_qp``
         ``B / ||w_qp||``); 0 when not separable.
     min_gap : ``min_p D_p w`` recomputed from the returned ``w`` (the achieved margin).
-    separable : ``min_gap > margin_tol``.
+    separable : ``min_gap > margin_tol * bound``.
     conflicting_pairs : when not separable, the pair indices (into the ``Pairs`` given) in the
         support of the dual: a certificate that they cannot all be ranked; else empty.
     status, solver, norm : cvxpy's status string, the solver used, the norm.
@@ -235,15 +243,44 @@ class MarginResult:
         return r_to_u(self.w, self.gamma)
 
 
-def _check_status(prob: cp.Problem, solver: str, allow_inaccurate: bool) -> str:
+def _check_status(prob: cp.Problem, solver: str, allow_inaccurate: bool,
+                  what: str = "max-margin problem") -> str:
     status = str(prob.status)
     if status == cp.OPTIMAL or (allow_inaccurate and status == cp.OPTIMAL_INACCURATE):
         return status
     raise MaxMarginError(
-        f"solver {solver} returned status {status!r} for the max-margin problem "
+        f"solver {solver} returned status {status!r} for the {what} "
         + ("(pass allow_inaccurate=True to accept it)" if status == cp.OPTIMAL_INACCURATE
            else "(no optimal solution)")
     )
+
+
+def _solve(prob: cp.Problem, solver: str, what: str, options: dict | None = None) -> None:
+    """``prob.solve(solver=solver, **options)`` with the solver's failures as
+    :class:`MaxMarginError` naming ``solver`` and the status.
+
+    cvxpy raises ``SolverError`` for its ``solver_error`` status, and a plain ``ValueError``
+    ("Cannot unpack invalid solution: Solution(status=UNKNOWN, ...)") for a status it has no
+    mapping for, such as HiGHS's ``kUnknown``; both become ``MaxMarginError``.  The statuses
+    cvxpy does return are checked by the caller (:func:`_check_status`).
+    """
+    try:
+        prob.solve(solver=solver, **(options or {}))
+    except cp.error.SolverError as exc:
+        raise MaxMarginError(
+            f"solver {solver} returned status {cp.SOLVER_ERROR!r} for the {what}: "
+            f"{' '.join(str(exc).split())}"
+        ) from exc
+    except ValueError as exc:
+        text = str(exc)
+        if "Cannot unpack invalid solution" not in text:
+            raise
+        found = re.search(r"status=([\w-]+)", text)
+        status = found.group(1) if found else "unknown"
+        raise MaxMarginError(
+            f"solver {solver} returned status {status!r} for the {what} (no solution to "
+            "unpack)"
+        ) from exc
 
 
 def solve_max_margin(
@@ -292,12 +329,17 @@ def solve_max_margin(
     if norm == "l2_qp" and mask.any():
         raise ValueError("norm = 'l2_qp' does not support fixed entries (use 'l2')")
     free = np.flatnonzero(~mask)
-    c_D = D[:, np.flatnonzero(mask)] @ vals[mask] if mask.any() else np.zeros(P)
-    c_E = E[:, np.flatnonzero(mask)] @ vals[mask] if mask.any() else np.zeros(E.shape[0])
+    unit = vals / bound  # w / B, the fixed entries now, the free ones after the solve
+    c_D = D[:, np.flatnonzero(mask)] @ unit[mask] if mask.any() else np.zeros(P)
+    c_E = E[:, np.flatnonzero(mask)] @ unit[mask] if mask.any() else np.zeros(E.shape[0])
     Df, Ef = D[:, free], E[:, free]
+    # In units of the bound: x = w[free] / B with |x| <= 1, margin t / B, c = D_fixed w / B.
+    # The solvers' tolerances are absolute (HiGHS: 1e-7), so a box of 1e-6 drowned the margin
+    # in them and one of 1e15 came back 'unbounded'; this way they see the same problem at
+    # every B.
     x = cp.Variable(len(free))
     cons = []
-    if norm == "l2_qp":
+    if norm == "l2_qp":  # homogeneous: the normalization D x >= 1 sets the scale, not B
         rank = Df @ x >= 1.0
         cons = [rank]
         if Ef.shape[0]:
@@ -307,43 +349,41 @@ def solve_max_margin(
         t = cp.Variable()
         rank = Df @ x + c_D >= t
         if norm == "linf":
-            cons = [rank, x <= bound, x >= -bound]
+            cons = [rank, x <= 1.0, x >= -1.0]
         else:
-            cons = [rank, cp.norm(x, 2) <= bound]
+            cons = [rank, cp.norm(x, 2) <= 1.0]
         if Ef.shape[0]:
             cons.append(Ef @ x + c_E == 0)
         prob = cp.Problem(cp.Maximize(t), cons)
     if solver == "HIGHS":
         quiet_highs()
     t0 = time.perf_counter()
-    try:
-        prob.solve(solver=solver, **(solver_options or {}))
-    except cp.error.SolverError as exc:
-        raise MaxMarginError(f"solver {solver} failed on the max-margin problem: {exc}") from exc
+    _solve(prob, solver, "max-margin problem", solver_options)
     wall = time.perf_counter() - t0
     stats = prob.solver_stats
     solver_time = (
         float(stats.solve_time) if stats is not None and stats.solve_time else float("nan")
     )
-    w = vals.copy()
     conflicting = np.empty(0, dtype=np.int64)
     if norm == "l2_qp" and str(prob.status) in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         status = str(prob.status)
-        w[free] = 0.0
+        unit[free] = 0.0
         margin = 0.0
     else:
         status = _check_status(prob, solver, allow_inaccurate)
         xv = np.asarray(x.value, dtype=float)
         if norm == "l2_qp":
             nrm = float(np.linalg.norm(xv))
-            xv = xv * (bound / nrm)
+            unit[free] = xv * (1.0 / nrm)
             margin = bound / nrm
         else:
-            margin = float(t.value)
-        w[free] = xv
-    gaps = D @ w
-    min_gap = float(gaps.min())
-    separable = min_gap > margin_tol
+            unit[free] = xv
+            margin = bound * float(t.value)
+    w = bound * unit
+    w[mask] = vals[mask]  # exactly as given
+    unit_gap = float((D @ unit).min())
+    min_gap = bound * unit_gap
+    separable = unit_gap > margin_tol  # margin_tol is in units of the bound
     if not separable:
         margin = max(margin, 0.0) if norm != "l2_qp" else 0.0
         dual = rank.dual_value
@@ -399,7 +439,7 @@ def max_margin(
     fixed_mask, fixed_values : shaped like r~: entries of ``w`` held fixed (e.g. unvisited
         ``(t, s)`` set pessimistically to ``-bound``), in the solved parametrization.
     solver : cvxpy solver name; default HiGHS for ``linf``, Clarabel for ``l2`` / ``l2_qp``.
-    margin_tol : margins at or below count as not separable.
+    margin_tol : margins at or below ``margin_tol * bound`` count as not separable.
     allow_inaccurate : accept ``optimal_inaccurate`` (e.g. SCS) instead of raising.
     solver_options : passed to ``problem.solve``.
 
@@ -596,6 +636,11 @@ def solve_box_qp(
     instead and returned, with the flag kept in ``info["status"]`` (an r~ that does *not*
     rank every pair).  Any other solver status (or a solver failure) raises
     :class:`MaxMarginError` naming the solver and the status.
+
+    The box reaches the solver only where it can bind: the QP is solved without it first and
+    again within it when ``max |w| > bound``, and the soft QP (whose optimum has
+    ``||w||^2 <= C``) gets it only when ``bound < sqrt(C)``.  A box far above the solution
+    changes nothing, but Clarabel failed on it (``bound = 1e12`` against ``|w| ~ 300``).
     """
     D = _real_sparse("D", D)
     P, d = D.shape
@@ -620,34 +665,37 @@ def solve_box_qp(
         if hinge:
             obj = obj + hinge * cp.sum(cp.pos(1.0 - D @ x)) / P
         prob = cp.Problem(cp.Minimize(obj), cons)
+        what = "soft-margin ranking QP" if hinge else "ranking QP"
         try:
-            prob.solve(solver=solver)
-        except cp.error.SolverError as exc:
+            _solve(prob, solver, what)
+        except MaxMarginError:
             if soft and not hinge:
                 return "inaccurate", None  # the hard QP failed: flag, soft fallback below
-            raise MaxMarginError(f"solver {solver} failed on the ranking QP: {exc}") from exc
+            raise
         status = str(prob.status)
-        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            return "infeasible", None
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE) and not hinge:
+            return "infeasible", None  # the soft QP is always feasible: an error below
         if status == cp.OPTIMAL_INACCURATE and not allow_inaccurate and soft and not hinge:
             return "inaccurate", None  # near-infeasible hard QP: flag, soft fallback below
-        _check_status(prob, solver, allow_inaccurate)
+        _check_status(prob, solver, allow_inaccurate, what)
         xv = np.asarray(x.value, dtype=float)
         # interior-point solutions sit within ~1e-6 of the box: project so |w| <= box exactly
         return status, xv if box is None else np.clip(xv, -box, box)
 
+    box = None if bound is None else float(bound)
     t0 = time.perf_counter()
-    status, w = attempt(None if bound is None else float(bound))
-    if status == "inaccurate":
-        status = "inaccurate"
-        w = attempt(None if bound is None else float(bound), float(soft))[1]
-    elif w is None:
-        if bound is None:
-            status = "not_separable"
-        else:
-            status = "box_too_small" if attempt(None)[1] is not None else "not_separable"
-        if soft is not None and soft > 0:
-            w = attempt(None if bound is None else float(bound), float(soft))[1]
+    # The box goes to the solver only where it binds: one far above the solution (1e12
+    # against |w| ~ 300) made Clarabel fail, though it changes nothing.
+    status, w = attempt(None)
+    if status == "infeasible":
+        status = "not_separable"
+    elif w is not None and box is not None and np.abs(w).max() > box:
+        status, w = attempt(box)
+        if status == "infeasible":
+            status = "box_too_small"
+    if w is None and soft is not None and soft > 0:
+        # the soft QP's optimum has ||w||^2 <= C (w = 0 costs C): a box >= sqrt(C) cannot bind
+        w = attempt(box if box is not None and box < np.sqrt(soft) else None, float(soft))[1]
     info = dict(status=status, solver=solver, solve_time=time.perf_counter() - t0,
                 n_pairs=int(P), bound=None if bound is None else float(bound))
     if w is not None and status == "optimal":

@@ -41,6 +41,9 @@ Losses (``loss``)
 clipping.  ``bound = 0`` (the default) means no box for ``qp`` and ``logistic``; the LP is
 homogeneous in w and needs a normalization, so for it ``bound = 0`` means ``B = 1`` (a box that
 changes nothing but the scale).  With a box, ``max |r~| <= B`` (times ``gamma^-T`` for theorem2).
+The LP, the planner and the ranking accuracy work in units of the box (positive scaling
+changes no policy), so any ``B`` in ``(0, MAX_BOUND]`` gives the LP's answer at ``B = 1``, the
+reported r~ and margin times ``B``; a larger ``bound`` is refused (:data:`MAX_BOUND`).
 
 Unvisited entries (states, or ``(t, s)``, that no trajectory in B occupies) appear in no pair:
 the greedy planner sees them **pessimistically** (``-B``, or below every learned value when
@@ -97,6 +100,13 @@ PARAMS = ("stationary", "time", "theorem2")
 LOSSES = ("lp", "qp", "logistic")
 OFFSETS = ("same-start", "all-offset")
 PAIRINGS = ("best", "all")
+#: The largest box ``bound`` accepted.  The fit, the planner and the accuracy work in units of
+#: the box, so only the reported absolute numbers can overflow, first the margin
+#: ``B * m`` with ``m <= max_p ||D_p||_1 <= 2 (T + 1)``.  Measured on the puddle world (lp,
+#: stationary and time, gamma 0.9 and 0.99): the policy of ``B = 1`` up to B = 4.6e307 to
+#: 9.9e307, an infinite margin above.  1e300 keeps ``2 (T + 1) B`` finite for every horizon
+#: that backward induction accepts (``T <= 1.7e7`` under ``MAX_SOLVE_BYTES``).
+MAX_BOUND = 1e300
 #: Weight C of the soft-margin fallback of the QP (``min ||w||^2 + C mean hinge``), used only
 #: when the hard-margin QP is flagged (not separable / box too small); the flag is kept.
 QP_SOFT_C = 1e3
@@ -116,7 +126,7 @@ class TweakConfig:
     pairs : ``"same-start"`` or ``"all-offset"`` (eq. (diff objective)).
     pairing : ``"best"`` (best-versus-rest per group) or ``"all"``.
     bound : box ``|r~| <= B`` on every entry (on u for theorem2); 0 = none (qp, logistic),
-        ``B = 1`` for the (homogeneous) LP.
+        ``B = 1`` for the (homogeneous) LP; at most :data:`MAX_BOUND`.
     n_iterations : iterations of Algorithm 1 (at most).
     trajectories_per_iteration : episodes played per iteration with the behaviour policy.
     epsilon : probability of a uniformly random action of the behaviour policy.
@@ -155,8 +165,9 @@ class TweakConfig:
     )
     bound: float = field(
         default=0.0,
-        metadata={"help": "box |r~| <= B on every entry (on u for theorem2); 0 = no box for "
-                          "qp and logistic, B = 1 (a normalization) for the homogeneous lp"},
+        metadata={"help": "box |r~| <= B on every entry (on u for theorem2), at most 1e300; "
+                          "0 = no box for qp and logistic, B = 1 (a normalization) for the "
+                          "homogeneous lp, whose policy is the same at every B"},
     )
     n_iterations: int = field(default=30, metadata={"help": "iterations of Algorithm 1"})
     trajectories_per_iteration: int = field(
@@ -215,6 +226,12 @@ class TweakConfig:
             np.isfinite(b) and b >= 0
         ):
             raise ValueError(f"bound = {b!r}, expected a finite number >= 0 (0 = no box)")
+        if b > MAX_BOUND:
+            raise ValueError(
+                f"bound={b!r}: above MAX_BOUND = {MAX_BOUND:g}, the largest box whose margins "
+                "stay finite in float64 (the lp's answer does not depend on the box: any "
+                "bound in (0, 1e300] gives the same policy)"
+            )
 
     @property
     def box(self) -> float | None:
@@ -410,8 +427,9 @@ def fit_reward(
         x0 = None if w0 is None else np.nan_to_num(w0.ravel()[cols], nan=0.0)
         x, info = solve_logistic(D, w0=x0, maxiter=cfg.logistic_maxiter, bound=B)
         status = "logistic"
-    gaps = D @ x
-    nrm = float(np.linalg.norm(x))
+    unit = 1.0 if B is None else B  # the gaps in units of the box: finite at any box
+    gaps = D @ (x / unit)
+    nrm = float(np.linalg.norm(x / unit))
     w = np.empty(visited.size)
     w[cols] = x
     if B is not None:
@@ -422,7 +440,7 @@ def fit_reward(
     w[~visited.ravel()] = low
     raw = np.full(visited.size, np.nan)
     raw[cols] = x
-    return Fit(w.reshape(visited.shape), float(gaps.min()),
+    return Fit(w.reshape(visited.shape), unit * float(gaps.min()),
                float(gaps.min() / nrm) if nrm > 0 else float("nan"), status,
                raw.reshape(visited.shape))
 
@@ -500,9 +518,21 @@ def reward_tweaking(
     g = check_gamma(gamma)
     if cfg.param == "theorem2" and g == 0.0:
         raise ValueError("gamma = 0.0 with param = 'theorem2': r~ = u / gamma^t is undefined")
+    T, S, A = mdp.T, mdp.S, mdp.A
+    if cfg.param == "theorem2" and cfg.box is not None and (
+        np.log10(cfg.box) + T * np.log10(1.0 / g) >= np.log10(np.finfo(float).max)
+    ):
+        raise ValueError(
+            f"bound={cfg.box!r}: theorem2's r~ = u / gamma^t reaches bound * gamma^-T = "
+            f"10^{np.log10(cfg.box) + T * np.log10(1.0 / g):.0f} at gamma = {g!r}, T = {T}, "
+            "beyond float64; use a smaller bound or another param"
+        )
+    # The planner, its optimistic variant and the accuracy see r~ in units of the box: the
+    # tie tolerances of backward induction are absolute below 1, and a box of 1e-6 turned
+    # the learned r~ into ties (positive scaling changes no policy).
+    unit = 1.0 if cfg.box is None else cfg.box
     rng = np.random.default_rng(cfg.seed)
     hold_rng = np.random.default_rng([cfg.seed, 1])
-    T, S, A = mdp.T, mdp.S, mdp.A
     v_star = (backward_induction(mdp, 1.0).value(mdp) if optimal_total is None
               else float(optimal_total))
     r_max = float(max(np.abs(mdp.R).max(), np.abs(mdp.R_T).max(), 1e-300))
@@ -538,7 +568,7 @@ def reward_tweaking(
                 break  # flagged: nothing learned at this refit, keep the previous policy
             w = fit.w
             r_plan = planner_reward(w, cfg.param, g, T)
-            greedy = gamma_optimal_policy(mdp, r_plan, g)
+            greedy = gamma_optimal_policy(mdp, r_plan / unit, g)
             if not cfg.cutting_planes or n_cuts >= cfg.max_cuts:
                 break
             found = sample_trajectories(mdp, greedy, 1, rng)
@@ -553,14 +583,14 @@ def reward_tweaking(
             n_cuts += 1
         if w is not None and cfg.explore == "optimistic":
             vis = visited_mask(buffer, cfg.param)
-            w_opt = _optimistic(w, vis, cfg.box, rng)
+            w_opt = _optimistic(w / unit, vis, None if cfg.box is None else 1.0, rng)
             behaviour = gamma_optimal_policy(mdp, planner_reward(w_opt, cfg.param, g, T), g)
         else:
             behaviour = greedy
         last_raw = fit.raw
         total = policy_value(mdp, greedy, 1.0)
         acc = (
-            ranking_accuracy(holdout, hold_pairs, r_plan, g)
+            ranking_accuracy(holdout, hold_pairs, r_plan / unit, g)
             if r_plan is not None and len(hold_pairs) and (~hold_pairs.tie).any()
             else float("nan")
         )

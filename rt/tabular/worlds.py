@@ -477,14 +477,31 @@ class World:
         ------
         ValueError
             For a parameter the factory does not take (naming it, its value and the world's
-            parameters), and for any bad value (raised by the factory).
+            parameters), for any bad value (raised by the factory), and for rewards whose total
+            overflows float64 (:meth:`~rt.tabular.mdp.MDP.check_value_range` at gamma = 1).
+            Every message names a parameter and its value: one that does not begin with a
+            parameter given (numpy's "Maximum allowed dimension exceeded" for
+            ``T=100000000000000000000``, say) is prefixed with the parameters given.
+        MemoryError
+            When the world is too large to allocate, prefixed in the same way.
         """
         self._check_names(params)
         grid = None
+        given = params
         if self.grid is not None:
             grid = params.get("grid") or self.grid()
             params = {**params, "grid": grid}
-        return self.make(**params), grid
+        try:
+            mdp = self.make(**params)
+            mdp.check_value_range(1.0)
+        except (ValueError, OverflowError, MemoryError) as exc:
+            msg = " ".join(str(exc).split()) or type(exc).__name__
+            if not given or any(msg.startswith((f"{k} =", f"{k}=")) for k in given):
+                raise
+            named = ", ".join(f"{k}={v!r}" for k, v in given.items())
+            kind = MemoryError if isinstance(exc, MemoryError) else ValueError
+            raise kind(f"{named}: world {self.name!r}: {msg}") from exc
+        return mdp, grid
 
     def _check_names(self, params: dict[str, Any]) -> None:
         unknown = sorted(set(params) - set(self.defaults))
@@ -510,19 +527,27 @@ class World:
         Raises
         ------
         ValueError
-            For an item without ``=``, an unknown parameter, a value of the wrong type, or a
-            parameter that is not a number or a word (a :class:`GridSpec`).
+            For an item without ``=``, an unknown parameter, a parameter given twice, a value
+            of the wrong type, or a parameter that is not a number or a word (a
+            :class:`GridSpec`).
         """
         hints = typing.get_type_hints(self.make)
         out: dict[str, Any] = {}
+        texts: dict[str, str] = {}
         for item in items:
             key, sep, text = item.partition("=")
-            key = key.strip()
+            key, text = key.strip(), text.strip()
             if not sep:
                 raise ValueError(f"world_param = {item!r}, expected KEY=VALUE")
+            if key in texts:  # the last one would silently win
+                raise ValueError(
+                    f"{key}={text}: world parameter {key!r} is given twice ({key}={texts[key]}, "
+                    f"then {key}={text}); give each parameter once"
+                )
+            texts[key] = text
             self._check_names({key: text})
             hint = hints.get(key, type(self.defaults[key]))  # unannotated: the default's type
-            out[key] = _parse_value(key, text.strip(), hint)
+            out[key] = _parse_value(key, text, hint)
         return out
 
 

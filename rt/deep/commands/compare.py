@@ -42,7 +42,7 @@ def summarize(run_dir: Path, tail: int) -> dict:
         raise ValueError(f"{run_dir}: evals.csv has no rows")
     ret = np.array([r["return_mean"] for r in rows])
     final_path = run_dir / runs.FINAL
-    final = runs.read_json(final_path) if final_path.exists() else None
+    final = runs.read_final(final_path) if final_path.exists() else None
     return {
         "steps": np.array([r["step"] for r in rows]),
         "returns": ret,

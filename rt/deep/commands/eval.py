@@ -1,10 +1,11 @@
 """``rt deep eval``: roll out a run's best or last policy and print its returns.
 
 Deterministic episodes (the actor without noise), the true reward of the env. Episode ``i``
-resets with seed ``rt.deep.train.eval_seeds(S, N, final=True)[i]``: with ``S`` the run's
-own seed (the default) and ``N`` its ``final_episodes`` these are the episodes of
-``final.json``. ``--video FOLDER`` records every episode with gymnasium's ``RecordVideo``
-(needs ``moviepy`` and an offscreen renderer, e.g. ``MUJOCO_GL=egl`` or ``osmesa``).
+resets with seed ``rt.deep.train.eval_seeds(S, N, final=True, scheme)[i]``: with ``S`` the
+run's own seed (the default), ``N`` its ``final_episodes`` and the run's own seeding scheme
+(``config.json``'s ``eval_seeding``) these are the episodes of ``final.json``.
+``--video FOLDER`` records every episode with gymnasium's ``RecordVideo`` (needs
+``moviepy`` and an offscreen renderer, e.g. ``MUJOCO_GL=egl`` or ``osmesa``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from rt.config import MAX_EPISODES, MAX_SEED, check_int
+from rt.deep import runs
 from rt.deep.load import WHICH, Run, load_run
 
 __all__ = ["Config", "evaluate_run", "run"]
@@ -23,9 +26,11 @@ class Config:
     which: str = field(default="best", metadata={
         "help": "best (best_actor.pt) or last (last_actor.pt, else checkpoint.pt) policy",
         "choices": WHICH})
-    episodes: int = field(default=10, metadata={"help": "episodes to roll out"})
+    episodes: int = field(default=10, metadata={
+        "help": f"episodes to roll out (1 to {MAX_EPISODES:,})"})
     seed: int = field(default=-1, metadata={
-        "help": "seed S of the reset seeds eval_seeds(S, N, final=True) (-1: the run's seed)"})
+        "help": "seed S of the reset seeds eval_seeds(S, N, final=True) (-1: the run's seed; "
+                f"else 0 to {MAX_SEED}, the seeds a run can have)"})
     video: str = field(default="", metadata={
         "help": "folder to write one video per episode to ('' = none)"})
 
@@ -99,24 +104,37 @@ def evaluate_run(run: Run, seeds: list[int], video: str = "") -> dict:
             "length": float(ep.lengths.mean()), "distance": float(ep.distances.mean())}
 
 
+def check(cfg: Config) -> None:
+    """``ValueError`` naming the option and its value, before the run folder is read.
+
+    ``episodes`` is at most :data:`rt.config.MAX_EPISODES` (10**6, the bound of ``rt deep
+    train``'s ``eval_episodes`` / ``final_episodes``): its reset seeds and per-episode
+    numbers take a few tens of MB, the roll-outs already days on a MuJoCo env, and up to
+    10**6 < 2**20 (the slots per seed and purpose of :func:`rt.deep.train.eval_seeds`) the
+    episodes of two different seeds S never share a reset seed; ``2**62`` episodes asked
+    for a list of 2**62 reset seeds (out of memory). ``seed`` is -1 or a run seed (0 to
+    :data:`rt.config.MAX_SEED`, the bound of ``rt deep train --seed``).
+    """
+    if not cfg.run:
+        raise ValueError("run is empty: pass a run folder, e.g. --run runs/<name>")
+    check_int("episodes", cfg.episodes, 1, MAX_EPISODES)
+    check_int("seed", cfg.seed, -1, MAX_SEED)
+
+
 def run(cfg: Config) -> int:
     """Load the run, roll out ``--episodes`` episodes, print the numbers."""
     from rt.deep.train import eval_seeds
 
-    if not cfg.run:
-        raise ValueError("run is empty: pass a run folder, e.g. --run runs/<name>")
-    if cfg.episodes < 1:
-        raise ValueError(f"episodes={cfg.episodes}, expected >= 1")
-    if cfg.seed < -1:
-        raise ValueError(f"seed={cfg.seed}, expected >= 0 (or -1: the run's seed)")
+    check(cfg)
     loaded = load_run(cfg.run, cfg.which)
     seed = loaded.config.seed if cfg.seed == -1 else cfg.seed
-    seeds = eval_seeds(seed, cfg.episodes, final=True)
+    scheme = runs.read_eval_seeding(loaded.path)  # the run's own (1 for older runs)
+    seeds = eval_seeds(seed, cfg.episodes, final=True, scheme=scheme)
     out = evaluate_run(loaded, seeds, cfg.video)
     dist = "" if math.isnan(out["distance"]) else f"{out['distance']:.4f}"
     print(f"run: {loaded.path} ({cfg.which} policy, step {loaded.step}; {loaded.config.env})")
     print(f"episodes: {cfg.episodes} (reset seeds eval_seeds({seed}, {cfg.episodes}, "
-          "final=True))")
+          f"final=True, scheme={scheme}))")
     print(f"{'mean':>8} {'std':>10} {'min':>10} {'max':>10} {'length':>8} {'distance':>9}")
     print(f"{out['mean']:>8.4f} {out['std']:>10.4f} {out['min']:>10.4f} {out['max']:>10.4f} "
           f"{out['length']:>8.1f} {dist:>9}")

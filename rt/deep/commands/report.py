@@ -217,8 +217,10 @@ def run(cfg: Config) -> int:
         print(f"\n{len(from_scores)} run(s) from scores files: final numbers only, no learning "
               "curves" + ("" if with_curves else f" ({curves_name} not written)"))
     if unfinished:
-        print(f"\n{len(unfinished)} unfinished run(s) excluded from the final scores: "
-              + ", ".join(r.path.name for r in unfinished))
+        # each with its status: a run trained with final_episodes=0 ("no final score") is
+        # finished, not unfinished
+        print(f"\n{len(unfinished)} run(s) without a final score excluded from the final "
+              "scores: " + ", ".join(f"{r.path.name} ({r.status})" for r in unfinished))
     for line in report.mixed_precision(records):
         print(f"\nwarning: {line}")
     print()

@@ -184,7 +184,9 @@ def plan(cfg: Config) -> list[Run]:
 def run(cfg: Config) -> int:
     """Plan the grid, write ``study.json``, train what is not done, then compare.
 
-    Returns 0, 1 if any run failed, 130 if interrupted (the runs checkpointed).
+    Returns 0, 1 if any run failed, 3 if runs were skipped because another process was
+    training them (they are not finished), 130 if interrupted (the runs checkpointed). The
+    closing table and figure show the finished runs only.
     """
     s, out = load(cfg)
     planned = study.plan(s, out)
@@ -202,30 +204,42 @@ def run(cfg: Config) -> int:
         for r in planned:
             print(f"{r.status:>6}  {r.run_dir}  rt deep train {shlex.join(r.argv)}")
         return 0
+    started = False
     if cfg.engine == "ray":  # before anything is written
         import importlib.util
 
         study.check_ray_address(cfg.ray_address)
         if importlib.util.find_spec("ray") is None:
             raise ValueError('engine=\'ray\' needs Ray: pip install "reward-tweaking[cluster]"')
-    (out / "logs").mkdir(parents=True, exist_ok=True)
-    study.write_study(s, planned, out, command_line(cfg))
-    if cfg.engine == "ray":
-        failed, interrupted = study.run_ray(planned, out, address=cfg.ray_address,
-                                            max_retries=cfg.max_retries, num_cpus=cfg.jobs,
-                                            num_gpus=cfg.ray_gpus)
-    else:
-        failed, interrupted = study.run_local(planned, out, cfg.jobs)
+        started = study.ray_connect(cfg.ray_address, cfg.jobs)
+    try:
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        study.write_study(s, planned, out, command_line(cfg))
+        if cfg.engine == "ray":
+            failed, interrupted, skipped = study.run_ray(
+                planned, out, address=cfg.ray_address, max_retries=cfg.max_retries,
+                num_cpus=cfg.jobs, num_gpus=cfg.ray_gpus)
+        else:
+            failed, interrupted, skipped = study.run_local(planned, out, cfg.jobs)
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
     if interrupted:
         print("interrupted: the running trainings wrote checkpoints; run the same command "
               "again to continue", file=sys.stderr)
         return 130
-    finished = [str(r.run_dir) for r in planned if (r.run_dir / runs.EVALS).exists()]
+    finished = [str(r.run_dir) for r in planned if (r.run_dir / runs.FINAL).exists()]
+    unfinished = len(planned) - len(finished)
     if finished:
         from rt.deep.commands import compare
 
         figure = cfg.figure or str(out / "learning_curves.png")
         steps = ", ".join(dict.fromkeys(str(r.config.total_steps) for r in planned))
+        print(f"finished runs: {len(finished)} of {len(planned)}"
+              + (f" ({unfinished} not finished are left out of the table)" if unfinished
+                 else ""))
         compare.run(compare.Config(runs=tuple(finished), out=figure,
                                    title=f"{envs}, {steps} steps"))
         print(f"the study's table and figures: rt deep report {shlex.quote(str(out))} "
@@ -233,4 +247,8 @@ def run(cfg: Config) -> int:
     if failed:
         print(f"{len(failed)} run(s) failed: {', '.join(failed)}", file=sys.stderr)
         return 1
+    if skipped:
+        print(f"{len(skipped)} run(s) skipped, another process is training them: "
+              f"{', '.join(skipped)}; run the sweep again when it has stopped", file=sys.stderr)
+        return 3
     return 0

@@ -160,7 +160,7 @@ def run(cfg: Config) -> int:
                 if not finished(run_dir):  # stopped by a signal: checkpointed, say so
                     return 0
             wall = time.perf_counter() - t0
-            final = runs.read_json(run_dir / runs.FINAL)
+            final = runs.read_final(run_dir / runs.FINAL)
             for kind in ("best", "last"):
                 returns[label][kind].append(float(final[kind]["mean"]))
             print(f"{seed:>4} {label:<16} {final['last']['mean']:>8.2f} "

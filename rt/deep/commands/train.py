@@ -48,7 +48,7 @@ def run(cfg: Config) -> int:
     if not finished(run_dir):
         print("stopped before the end (checkpoint written); see the resume command above")
         return 0
-    final = runs.read_json(run_dir / runs.FINAL)
+    final = runs.read_final(run_dir / runs.FINAL)
     for name in ("best", "last"):
         f = final[name]
         print(f"{name:>4} policy: {f['mean']:.2f} +- {f.get('std', float('nan')):.2f} "
