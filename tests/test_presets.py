@@ -61,7 +61,10 @@ def test_describe_names_an_ablation_by_its_nearest_preset():
     assert method_of({"tweak": True, "tweak_combine": "add"}) == "custom"  # not the paper's rt
     bounded = {**PRESETS["rt-calibrated"], "tweak_bound": 2.0, "tweak_beta": 0.5}
     assert describe(bounded) == "rt-calibrated tweak_beta=0.5 tweak_bound=2.0"
-    # two options from rt-calibrated and two from rt: the earlier preset, rt
+    # two options away from rt-calibrated and from rt, one from rt-calibrated-paper
     two = {**PRESETS["rt-calibrated"], "tweak_pairing": "paper", "tweak_weight_decay": 0.0}
-    assert describe(two) == "rt tweak_standardize=True tweak_time_labels=true"
+    assert describe(two) == "rt-calibrated-paper tweak_weight_decay=0.0"
+    # two options from rt-calibrated and two from rt-calibrated-paper: the earlier preset
+    tie = {**PRESETS["rt-calibrated"], "tweak_pairing": "equal-length", "tweak_weight_decay": 0.0}
+    assert describe(tie) == "rt-calibrated tweak_pairing=equal-length tweak_weight_decay=0.0"
     assert describe({"tweak": False, "alive_bonus": -1.0}) == "td3 alive_bonus=-1.0"  # a tie

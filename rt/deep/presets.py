@@ -83,6 +83,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "constant-cost": {"tweak": False, "reward_scale": 0.0, "alive_bonus": -1.0},
     "rt-calibrated": {"tweak": True, "tweak_pairing": "same-time", "tweak_time_labels": "true",
                       "tweak_standardize": True, "tweak_weight_decay": 1e-3},
+    # the testbed's best-defended calibration (docs/results.md, "Ablations"): rt-calibrated
+    # with the paper's all-offset pairs, i.e. ``--preset rt-calibrated --tweak-pairing paper``
+    "rt-calibrated-paper": {"tweak": True, "tweak_time_labels": "true",
+                            "tweak_standardize": True, "tweak_weight_decay": 1e-3},
 }
 
 
