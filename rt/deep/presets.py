@@ -55,15 +55,12 @@ presets an axis of a grid.
   ``tweak_bound=0`` (standardization already fixes the scale; a bound would only clip its
   tails) and ``replace`` (the paper's use of r~); ``tweak_weight_decay=1e-3`` (the
   authors' value) against that drift. Mode ``finite`` only (same-time needs the time
-  feature). What the testbed ablations (``docs/results.md``, "Ablations"; 10 seeds) show of
-  these parts: the true remaining time and standardization matter (relabelled, the last
-  policy reaches the goal on 5/10 base and 1/10 trap seeds at gamma = 0.5, against 10/10
-  and 9/10; unstandardized, 5/10 trap seeds end in the trap); weight decay makes no measurable
-  difference there; and the same-time pairs are not needed: with the paper's all-offset
-  pairs and the other three parts kept (``--preset rt-calibrated --tweak-pairing paper``)
-  the last policy reaches the goal on 88 of the study's 90 seeds (3 variants x 3 gammas x
-  10) against 82, most clearly on the trap at 0.7 (10/10 against 7/10). The preset is kept
-  as it was so that the studies' rows stay what they were run as.
+  feature). The preset is kept as it was run, so that the studies' rows stay what they
+  were; what the testbed ablations show of its parts is in ``docs/results.md``
+  ("Ablations"), not here.
+* ``rt-calibrated-paper``: ``rt-calibrated`` with the paper's all-offset pairs
+  (``--preset rt-calibrated --tweak-pairing paper``), the testbed's best-defended
+  calibration (``docs/results.md``, "Ablations", says on which cells it was chosen).
 """
 
 from __future__ import annotations
