@@ -1,4 +1,4 @@
-"""Fault injection for ``rt deep train``: nothing lost and nothing silently wrong.
+"""Fault injection into rt deep train, sweep and report: nothing lost, nothing silently wrong.
 
 Every fault is injected into a real ``rt deep train`` process (``python -m rt.cli deep
 train``, a tiny continuous-puddle run of 600 steps, checkpoint every 50 steps) or into a real
@@ -57,6 +57,47 @@ Sections (counts are options; ``--seed`` fixes every draw):
     Bit flips in the plain-text files (``config.json``, ``evals.csv``, ``final.json``),
     which carry no checksum: what a reader of the folder then sees.
 
+The study part (``--parts study``; ``--parts run,study`` for both) does the same to ``rt
+deep sweep`` and ``rt deep report`` on tiny sweeps of the puddle (:data:`STUDIES`: study A
+is td3 and rt at gamma 0.9, 2 runs trained 2 at a time; B and C are other studies of one
+run each), all started as ``python -m rt.cli deep sweep ...`` child processes (the ``rt``
+program). ``--trials`` sets the number of kill trials of each kind; the other counts follow
+from it unless given:
+
+``study-kills`` (``--trials`` each)
+    ``kill -9`` of the sweep after a random delay (up to the whole uninterrupted sweep,
+    its closing table included), or of one of its ``rt deep train`` children after a
+    random delay within a run; 1 or 2 kills per trial (the second hits the first rerun).
+    Then the same command again until it exits 0 (an exit 3, "skipped: another process is
+    training it", is answered by waiting for those trainings and running it again). Every
+    run's ``evals.csv`` and ``final.json`` must equal those of the uninterrupted sweep
+    (bytes), no training may outlive its killed sweep by 90 s, no temporary file stay.
+``study-concurrent`` (``--concurrent-trials`` of each pair)
+    Two sweeps started at once (0-1.5 s apart, in random order) on one ``--out``: the same
+    study twice; two studies with other fixed options and other folders (A and B); two
+    studies with one folder name in common (A and C). No run may be trained by both at
+    once (from their ``start`` / ``done`` lines), each must exit 0, or 3 with ``skip``
+    lines, or 2 with one line; then each study's command again until it exits 0 (C after
+    A: refused naming the folder). Every finished run equals its study's reference,
+    ``study.json`` lists each run under the study whose fixed options its ``config.json``
+    holds, and ``rt deep report <out>`` counts every finished run.
+``study-files`` (``--file-trials``)
+    ``study.json``, a run's ``final.json`` or ``evals.csv`` (by turns) of a copy of study
+    A's finished folder truncated, emptied, bit-flipped, replaced by random bytes, a value
+    set to a wrong JSON type ([], {}, null, a string, a bool), a huge number (``1e400``, a
+    401-digit integer), NaN / Infinity, or a key (column) removed; then ``rt deep sweep
+    --dry-run``, ``rt deep report`` and ``rt deep sweep`` on it (in one worker process
+    running ``rt.cli.console_main``). Each must exit 2 with one ``rt: error:`` line naming
+    the file, or give exactly what it gives on the undamaged copy; a dry run writes
+    nothing. A damage that leaves a valid file (a digit flipped, a row or an optional key
+    gone) is undetectable without a checksum: counted apart, informational.
+``study-toml`` (``--toml-trials``)
+    Random study files that are valid TOML (a small valid study with 0-3 mutations: any
+    key, any TOML type, unicode, control characters, huge and non-finite numbers, nested
+    tables, arrays nested up to 3000 deep, integers of 5001 digits) given to ``rt deep
+    sweep --study F --dry-run --out O``: a plan or one ``rt: error:`` line with exit 2,
+    no traceback, nothing written under ``O`` or the working folder.
+
 Recovery after a kill (what ``docs/reliability.md`` tells the user): run the same command
 with ``--resume``; if it answers ``no checkpoint.pt`` (killed before the first
 checkpoint: nothing worth keeping) run it with ``--overwrite``; if the folder is not a run
@@ -68,6 +109,7 @@ Usage::
     python benchmarks/faults.py --kills 20 --sigterms 6 --flips 200 --truncations 50 \\
         --disk 6 --fuzz 200 --mdps 2000 --text-flips 30 --seed 0 --out /tmp/rt-faults
     python benchmarks/faults.py --report /tmp/rt-faults/summary.json   # its tables again
+    python benchmarks/faults.py --parts study --trials 3 --seed 0      # the study part
 
 Prints a summary table (also ``summary.md`` and, with every trial and its commands,
 ``summary.json`` in ``--out``) and exits 1 if any fault was not handled.
@@ -81,6 +123,8 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import itertools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
@@ -91,7 +135,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Callable, Iterator  # noqa: E402
+from collections.abc import Callable, Iterator, Sequence  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -1220,6 +1264,1252 @@ def _describe(v: Any) -> str:
     return repr(v)
 
 
+# ------------------------------------------------------------------------------ studies
+#: ``rt deep train`` options of every run of the study part (``tests/test_sweep.py``'s
+#: ``TRAIN_ARGS`` with a checkpoint every 100 steps): 400 steps, evaluations at 200 and 400.
+STUDY_TRAIN_ARGS = (
+    "--env rt/ContinuousPuddle-v0 --total-steps 400 --start-steps 100 --hidden 16 16 "
+    "--batch-size 32 --eval-every 200 --eval-episodes 2 --final-episodes 2 --tweak-every 4 "
+    "--tweak-segments 8 --tweak-max-len 10 --tweak-pairs 64 --tweak-hidden 16 "
+    "--tweak-warmup 200 --checkpoint-every 100")
+#: The studies of the study part. ``A``: td3 and rt at gamma 0.9, seed 0 (2 runs, trained
+#: 2 at a time); ``B``: another study (other fixed batch size) at gamma 0.8 (1 run, its own
+#: folder name); ``C``: another study (other fixed batch size) whose one run has the folder
+#: name of A's td3 run.
+STUDIES: dict[str, dict[str, Any]] = {
+    "A": {"grid": ("method=td3,rt", "gamma=0.9"), "train_args": STUDY_TRAIN_ARGS},
+    "B": {"grid": ("method=td3", "gamma=0.8"),
+          "train_args": STUDY_TRAIN_ARGS.replace("--batch-size 32", "--batch-size 16")},
+    "C": {"grid": ("method=td3", "gamma=0.9"),
+          "train_args": STUDY_TRAIN_ARGS.replace("--batch-size 32", "--batch-size 16")},
+}
+#: The study sections (``--parts study``), in the order they run.
+STUDY_SECTIONS = ("study-kills", "study-concurrent", "study-files", "study-toml")
+#: ``rt deep report`` options of the study part (few resamples: the numbers are compared,
+#: not read).
+REPORT_ARGS = ("--bootstrap", "100", "--curve-bootstrap", "100")
+
+#: Run as ``python -c STUDY_WORKER``: reads one JSON job per stdin line (``argv``, ``cwd``,
+#: ``timeout``), runs ``rt.cli.console_main`` on it in ``cwd`` (stdout and stderr captured,
+#: SystemExit caught, an alarm after ``timeout`` s) and writes one JSON line: exit code,
+#: stdout, stderr (a traceback when anything but SystemExit escaped ``console_main``).
+STUDY_WORKER = r'''
+import contextlib, io, json, os, resource, signal, sys, traceback
+resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))
+import torch
+torch.set_num_threads(1)
+import matplotlib
+matplotlib.use("Agg")
+from rt.cli import console_main
+class Timeout(BaseException):
+    pass
+def alarm(*a):
+    raise Timeout()
+signal.signal(signal.SIGALRM, alarm)
+out = sys.stdout
+print(json.dumps({"ready": True}), file=out, flush=True)
+for line in sys.stdin:
+    job = json.loads(line)
+    os.chdir(job["cwd"])
+    so, se = io.StringIO(), io.StringIO()
+    signal.alarm(int(job.get("timeout", 120)))
+    try:
+        with contextlib.redirect_stderr(se), contextlib.redirect_stdout(so):
+            try:
+                rc = console_main(job["argv"])
+            except SystemExit as e:
+                rc = e.code if isinstance(e.code, int) else 1
+            except Timeout:
+                rc = "timeout"
+            except BaseException as e:
+                traceback.print_exc()
+                rc = "exception " + type(e).__name__
+    finally:
+        signal.alarm(0)
+    print(json.dumps({"rc": rc, "stdout": so.getvalue()[-30000:],
+                      "stderr": se.getvalue()[-6000:]}), file=out, flush=True)
+'''
+
+
+class StudyWorker:
+    """One process running ``console_main`` on jobs of :data:`STUDY_WORKER` (restarted if
+    it dies)."""
+
+    def __init__(self) -> None:
+        self.proc: subprocess.Popen | None = None
+
+    def run(self, argv: list[str], cwd: Path, timeout: int = 120) -> dict:
+        """``rt ARGV`` in ``cwd``: ``{"rc", "stdout", "stderr"}``."""
+        if self.proc is None or self.proc.poll() is not None:
+            self.proc = subprocess.Popen([sys.executable, "-c", STUDY_WORKER], cwd=ROOT,
+                                         env=child_env(), stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, text=True)
+            json.loads(self.proc.stdout.readline())
+        self.proc.stdin.write(json.dumps({"argv": argv, "cwd": str(cwd),
+                                          "timeout": timeout}) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            rc = self.proc.wait()
+            self.proc = None
+            return {"rc": f"worker died ({rc})", "stdout": "", "stderr": ""}
+        return json.loads(line)
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=60)
+            self.proc = None
+
+
+def sweep_argv(name: str, out: Path, *extra: str) -> list[str]:
+    """``deep sweep`` arguments of study ``name`` (:data:`STUDIES`) in ``out``."""
+    s = STUDIES[name]
+    return ["deep", "sweep", "--grid", *s["grid"], "--seeds", "0", "--jobs", "2",
+            f"--train-args={s['train_args']}", f"--out={out}", *extra]
+
+
+class SweepProcess:
+    """A ``rt deep sweep`` child process; its output lines are read as they come, each
+    stdout line with the time it came (seconds since ``t0``)."""
+
+    def __init__(self, argv: list[str], t0: float | None = None) -> None:
+        import threading
+
+        self.cmd = rt_command(argv)
+        self.t0 = time.monotonic() if t0 is None else t0
+        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, env=child_env(),
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.out: list[tuple[float, str]] = []
+        self.err: list[str] = []
+        self._threads = [threading.Thread(target=self._read, args=(s, k), daemon=True)
+                         for s, k in ((self.proc.stdout, True), (self.proc.stderr, False))]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, stream, stamped: bool) -> None:
+        for line in stream:
+            if stamped:
+                self.out.append((time.monotonic() - self.t0, line.rstrip("\n")))
+            else:
+                self.err.append(line.rstrip("\n"))
+
+    def wait(self, timeout: float = 600.0) -> int:
+        """Wait for the end (killed after ``timeout`` s); the exit code."""
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rc = self.proc.wait()
+        for t in self._threads:
+            t.join(timeout=10)
+        return rc
+
+    @property
+    def stdout(self) -> str:
+        return "\n".join(line for _, line in self.out)
+
+    @property
+    def stderr(self) -> str:
+        return "\n".join(self.err)
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def _ppid(pid: int) -> int:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return -1
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+def trainers(out: Path, parent: int | None = None) -> list[int]:
+    """Live processes training a run under ``out`` (``rt deep train ... --run-dir <out>/...``;
+    only children of ``parent`` if given)."""
+    prefix = str(out) + "/"
+    found = []
+    for p in Path("/proc").iterdir():
+        if not p.name.isdigit():
+            continue
+        cmd = _cmdline(int(p.name))
+        if "train" in cmd and "--run-dir" in cmd and any(a.startswith(prefix) for a in cmd):
+            if parent is None or _ppid(int(p.name)) == parent:
+                found.append(int(p.name))
+    return sorted(found)
+
+
+def wait_trainers_gone(out: Path, timeout: float = 90.0) -> list[int]:
+    """Wait until no process trains a run under ``out``; the pids still there after
+    ``timeout`` s (orphans: then SIGKILLed, so that the trial can go on)."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        left = trainers(out)
+        if not left:
+            return []
+        time.sleep(0.2)
+    left = trainers(out)
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return left
+
+
+def _run_dir_of(pid: int) -> str:
+    cmd = _cmdline(pid)
+    return Path(cmd[cmd.index("--run-dir") + 1]).name if "--run-dir" in cmd else "?"
+
+
+def run_states(out: Path) -> dict[str, str]:
+    """Each run folder under ``out``: ``final`` / ``checkpoint`` / ``started`` / ``empty``."""
+    from rt.deep import runs
+
+    states = {}
+    for d in sorted(p for p in Path(out).iterdir() if p.is_dir() and p.name not in
+                    ("logs", "report")) if Path(out).exists() else []:
+        states[d.name] = ("final" if (d / runs.FINAL).exists() else "checkpoint"
+                          if (d / runs.CHECKPOINT).exists() else "started"
+                          if (d / runs.CONFIG).exists() else "empty")
+    return states
+
+
+@dataclass
+class StudyReference:
+    """The uninterrupted sweeps of :data:`STUDIES` (each in its own folder)."""
+
+    out: Path
+    files: dict[tuple[str, str], tuple[bytes, bytes]]  # (study, run) -> evals.csv, final.json
+    runs: dict[str, list[str]]  # study -> its run names
+    wall: float  # seconds of study A's sweep
+    run_wall: float  # seconds of its longest run
+    commands: list[str]
+
+
+def make_study_reference(out: Path) -> StudyReference:
+    """Sweep study A (2 runs, 2 at a time), then B and C at the same time, each
+    uninterrupted in ``out/ref-<name>``."""
+    from rt.deep import runs
+
+    files, names, commands = {}, {}, []
+    t0 = time.monotonic()
+    a = SweepProcess(sweep_argv("A", out / "ref-A"))
+    if a.wait() != 0:
+        raise RuntimeError(f"the reference sweep failed:\n{a.stdout}\n{a.stderr}")
+    wall = time.monotonic() - t0
+    run_wall = max([float(m.group(1)) for m in
+                    re.finditer(r"^done +\S+ in (\d+) s", a.stdout, re.M)] or [wall])
+    procs = {n: SweepProcess(sweep_argv(n, out / f"ref-{n}")) for n in ("B", "C")}
+    for n, p in procs.items():
+        if p.wait() != 0:
+            raise RuntimeError(f"the reference sweep {n} failed:\n{p.stdout}\n{p.stderr}")
+    for n, p in (("A", a), *procs.items()):
+        commands.append(shown(p.cmd))
+        d = out / f"ref-{n}"
+        names[n] = sorted(k for k, v in run_states(d).items() if v == "final")
+        for name in names[n]:
+            files[(n, name)] = ((d / name / runs.EVALS).read_bytes(),
+                                (d / name / runs.FINAL).read_bytes())
+    return StudyReference(out, files, names, wall, run_wall, commands)
+
+
+def compare_study(d: Path, ref: StudyReference, study_name: str,
+                  only: Sequence[str] | None = None) -> list[str]:
+    """What differs between the runs of ``study_name`` in ``d`` and the reference (bytes of
+    ``evals.csv`` and ``final.json``), and temporary files left in ``d`` or its runs."""
+    from rt.deep import runs
+
+    problems = []
+    for name in ref.runs[study_name] if only is None else only:
+        evals, final = ref.files[(study_name, name)]
+        run_dir = d / name
+        if not (run_dir / runs.FINAL).exists():
+            problems.append(f"{name}: not finished")
+        elif (run_dir / runs.EVALS).read_bytes() != evals:
+            problems.append(f"{name}: evals.csv differs from the reference")
+        elif (run_dir / runs.FINAL).read_bytes() != final:
+            problems.append(f"{name}: final.json differs from the reference")
+        left = tmp_files(run_dir)
+        if left:
+            problems.append(f"{name}: temporary files left: {left}")
+    left = tmp_files(d)
+    if left:
+        problems.append(f"temporary files left in the study folder: {left}")
+    return problems
+
+
+def _plan_line(stdout: str) -> tuple[int, int, int] | None:
+    """(done, to resume, new) of a sweep's first line."""
+    m = re.search(r"\((\d+) done, (\d+) to resume, (\d+) new\)", stdout)
+    return tuple(int(x) for x in m.groups()) if m else None  # type: ignore[return-value]
+
+
+def _tracebacks(*texts: str) -> int:
+    return sum(t.count("Traceback (most recent call last)") for t in texts)
+
+
+def rerun_until_done(d: Path, argv: list[str], attempts: int = 4
+                     ) -> tuple[int, list[dict[str, Any]]]:
+    """The documented recovery of a sweep: the same command again until it exits 0 (after an
+    exit 3, "skipped: another process is training it", once the trainings under ``d`` have
+    stopped; after an exit 1, a run failed, at once), at most ``attempts`` times; an exit 2
+    (refused) ends it. Returns the last exit code and each attempt's record."""
+    records = []
+    rc = -1
+    for _ in range(attempts):
+        wait_trainers_gone(d)
+        before = run_states(d)
+        p = SweepProcess(argv)
+        rc = p.wait()
+        records.append({"command": shown(p.cmd), "rc": rc, "plan": _plan_line(p.stdout),
+                        "finished_before": sum(v == "final" for v in before.values()),
+                        "stdout": p.stdout[-3000:], "stderr": p.stderr[-3000:],
+                        "tracebacks": _tracebacks(p.stdout, p.stderr)})
+        if rc not in (1, 3):
+            break
+    return rc, records
+
+
+def sweep_kill_trial(i: int, rng: np.random.Generator, ref: StudyReference, out: Path,
+                     target: str) -> Trial:
+    """Sweep study A and SIGKILL it (``target="sweep"``: the sweep process; ``"worker"``:
+    one of its ``rt deep train`` children) at a random point, 1 or 2 times (the second
+    kill hits the first rerun), then rerun the same command until it exits 0 and compare
+    every run with the reference.
+
+    Detected: after a kill of the sweep its trainings stop by themselves (SIGTERM from the
+    dying parent: they checkpoint), and the rerun's plan counts as done exactly the runs
+    that had finished; after a kill of a training the sweep exits 1 naming the run
+    (``FAILED <run> (exit -9)``). Recovered: the reruns end with exit 0, every run finished.
+    """
+    kind = "kill -9 of the sweep" if target == "sweep" else "kill -9 of a training worker"
+    d = out / f"kill-{target}" / f"t{i:03d}"
+    shutil.rmtree(d, ignore_errors=True)
+    argv = sweep_argv("A", d)
+    n = int(rng.integers(1, 3))
+    events: list[dict[str, Any]] = []
+    problems: list[str] = []
+    detected: list[bool] = []
+    commands: list[str] = []
+    tracebacks = 0
+    for _ in range(n):
+        if run_states(d) and all(v == "final" for v in run_states(d).values()):
+            break
+        wait_trainers_gone(d)
+        p = SweepProcess(argv)
+        commands.append(shown(p.cmd))
+        ev: dict[str, Any] = {"landed": False}
+        if target == "sweep":
+            delay = float(rng.uniform(0.05, 1.05)) * ref.wall
+            try:
+                p.proc.wait(timeout=delay)
+            except subprocess.TimeoutExpired:
+                ev.update(landed=True, where=f"after {delay:.1f} s", states=run_states(d),
+                          trainers=[_run_dir_of(k) for k in trainers(d, p.proc.pid)])
+                p.proc.kill()
+            ev["rc"] = p.wait()
+            if ev["landed"]:
+                orphans = wait_trainers_gone(d)
+                if orphans:
+                    problems.append(f"trainings {orphans} outlived the killed sweep by 90 s")
+                ev["states_after"] = run_states(d)
+        else:
+            t_start = time.monotonic()
+            kids: list[int] = []
+            while time.monotonic() - t_start < 120 and p.proc.poll() is None:
+                kids = trainers(d, p.proc.pid)
+                if kids:
+                    break
+                time.sleep(0.05)
+            if kids:
+                time.sleep(0.5)  # the sweep starts its --jobs trainings one after the other
+                kids = trainers(d, p.proc.pid) or kids
+                victim = kids[int(rng.integers(len(kids)))]
+                delay = float(rng.uniform(0.0, 0.75)) * ref.run_wall
+                time.sleep(delay)
+                if victim in trainers(d, p.proc.pid):
+                    name = _run_dir_of(victim)
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(victim, signal.SIGKILL)
+                    ev.update(landed=True, where=f"{name}, {delay:.1f} s after it started",
+                              run=name)
+            ev["rc"] = p.wait()
+            if ev["landed"]:
+                failed = f"FAILED {ev['run']} (exit -9)" in p.stdout
+                detected.append(ev["rc"] == 1 and failed)
+                if not failed:
+                    problems.append(f"the sweep did not name the killed run {ev['run']}: exit "
+                                    f"{ev['rc']}, {p.stdout[-300:]!r}")
+        ev.update(stdout=p.stdout[-2000:], stderr=p.stderr[-2000:])
+        tracebacks += _tracebacks(p.stdout, p.stderr)
+        events.append(ev)
+    rc, records = rerun_until_done(d, argv)
+    commands += [r["command"] for r in records]
+    tracebacks += sum(r["tracebacks"] for r in records)
+    if target == "sweep" and any(e["landed"] for e in events):
+        plan = records[0]["plan"]
+        detected.append(plan is not None and plan[0] == records[0]["finished_before"])
+        if not detected[-1]:
+            problems.append(f"the rerun planned {plan} (done, resume, new) with "
+                            f"{records[0]['finished_before']} runs finished")
+    recovered = rc == 0
+    if not recovered:
+        problems.append(f"the reruns ended with exit {rc}: {records[-1]['stderr'][-300:]!r}")
+    diff = compare_study(d, ref, "A")
+    problems += diff
+    if tracebacks:
+        problems.append(f"{tracebacks} traceback(s)")
+    landed = [e for e in events if e["landed"]]
+    ok = not problems
+    if ok:
+        shutil.rmtree(d, ignore_errors=True)
+    where = "; ".join(e["where"] for e in landed) or "the sweep ended before the kill"
+    return Trial("study-kills", kind, ok, "; ".join(problems) or where, commands,
+                 landed=bool(landed),
+                 extra={"events": events, "reruns": records, "detected": all(detected)
+                        and bool(detected), "recovered": recovered,
+                        "identical": recovered and not diff, "tracebacks": tracebacks,
+                        "kills": len(landed)})
+
+
+def _intervals(procs: dict[str, SweepProcess]) -> dict[str, list[tuple[float, float, str]]]:
+    """Per run: (start, end, sweep) of every training a sweep started (from its ``start`` /
+    ``done`` / ``FAILED`` lines)."""
+    out: dict[str, list[tuple[float, float, str]]] = {}
+    for label, p in procs.items():
+        started: dict[str, float] = {}
+        for t, line in p.out:
+            m = re.match(r"^(start|done|FAILED) +(\S+)", line)
+            if not m:
+                continue
+            if m.group(1) == "start":
+                started[m.group(2)] = t
+            elif m.group(2) in started:
+                out.setdefault(m.group(2), []).append((started.pop(m.group(2)), t, label))
+        for name, t in started.items():
+            out.setdefault(name, []).append((t, math.inf, label))
+    return out
+
+
+def _labels_match_configs(d: Path) -> list[str]:
+    """Every run that ``d/study.json`` lists and that has a ``config.json``: its config
+    must hold its study's fixed options (else the record is silently wrong)."""
+    from rt.config import flatten
+    from rt.deep import runs
+    from rt.deep.study import read_study_json
+    from rt.deep.train import TrainConfig
+
+    problems = []
+    for st in read_study_json(d / "study.json"):
+        for r in st["runs"]:
+            run_dir = d / r["run_dir"]
+            if not (run_dir / runs.CONFIG).exists():
+                continue
+            got = flatten(TrainConfig.from_saved(runs.read_config(run_dir)))
+            for k, v in st.get("fixed", {}).items():
+                have = list(got[k]) if isinstance(got.get(k), tuple) else got.get(k)
+                if have != v:
+                    problems.append(f"study.json lists {r['name']} under {k}={v!r}, its "
+                                    f"config.json has {k}={have!r}")
+    return problems
+
+
+def concurrent_trial(i: int, rng: np.random.Generator, ref: StudyReference, out: Path,
+                     kind: str) -> Trial:
+    """Two sweeps started at once on one ``--out``: ``same study`` (A twice), ``two
+    studies`` (A and B: other fixed options, other folders) or ``colliding names`` (A and
+    C: other fixed options, one folder name in common).
+
+    Checked: no run trained by both at once (from their ``start`` / ``done`` lines), exit
+    codes 0 or 3 (3 only with ``skip`` lines), no traceback; then the documented recovery
+    (each sweep again until exit 0; for C after A: refused naming the folder) and every
+    finished run identical to its study's reference; ``study.json`` lists every run under
+    the study whose fixed options its config holds; ``rt deep report`` lists every
+    finished run.
+    """
+
+    other = {"same study": "A", "two studies": "B", "colliding names": "C"}[kind]
+    d = out / f"concurrent-{kind.replace(' ', '-')}" / f"t{i:03d}"
+    shutil.rmtree(d, ignore_errors=True)
+    pair = ["A", other] if rng.random() < 0.5 else [other, "A"]
+    stagger = float(rng.uniform(0.0, 1.5))
+    t0 = time.monotonic()
+    procs: dict[str, SweepProcess] = {}
+    for k, name in enumerate(pair):
+        if k:
+            time.sleep(stagger)
+        procs[f"{name}{k}"] = SweepProcess(sweep_argv(name, d), t0)
+    rcs = {label: p.wait() for label, p in procs.items()}
+    problems: list[str] = []
+    commands = [shown(p.cmd) for p in procs.values()]
+    tracebacks = sum(_tracebacks(p.stdout, p.stderr) for p in procs.values())
+    for name, spans in _intervals(procs).items():
+        for a_, b_ in itertools.combinations(spans, 2):
+            if a_[0] < b_[1] and b_[0] < a_[1]:
+                problems.append(f"{name} was trained by {a_[2]} and {b_[2]} at once")
+            elif a_[2] != b_[2]:
+                problems.append(f"{name} was started again by {b_[2]} after {a_[2]} had "
+                                "trained it")
+    skipped = {label: "skip   " in p.stdout for label, p in procs.items()}
+    clear = True
+    for label, rc in rcs.items():
+        errs = error_lines(procs[label].stderr)
+        if rc == 3 and not skipped[label]:
+            problems.append(f"{label} exited 3 without a skip line")
+        elif rc == 2 and len(errs) == 1:
+            pass  # refused before training (the other study holds the folder)
+        elif rc not in (0, 3):
+            clear = False
+            problems.append(f"{label} exited {rc}: {procs[label].stderr[-300:]!r} "
+                            f"{procs[label].stdout[-300:]!r}")
+    # the documented recovery: each study's sweep again (A first, so that C is refused)
+    records = []
+    recovered = True
+    for name in dict.fromkeys(["A", other]):
+        rc, recs = rerun_until_done(d, sweep_argv(name, d))
+        records += recs
+        commands += [r["command"] for r in recs]
+        tracebacks += sum(r["tracebacks"] for r in recs)
+        refused = rc == 2 and len(error_lines(recs[-1]["stderr"])) == 1 and \
+            "td3-g0.9-s0" in recs[-1]["stderr"]
+        if rc != 0 and not (kind == "colliding names" and refused):
+            recovered = False
+            problems.append(f"the rerun of {name} ended with exit {rc}: "
+                            f"{recs[-1]['stderr'][-300:]!r}")
+    diff: list[str] = []
+    owner = _owners(d, ref)
+    if kind == "colliding names":
+        diff += compare_study(d, ref, "A", only=["rt-g0.9-s0"])
+        diff += compare_study(d, ref, owner.get("td3-g0.9-s0", "A"), only=["td3-g0.9-s0"])
+    else:
+        for name in dict.fromkeys(["A", other]):
+            diff += compare_study(d, ref, name)
+    problems += diff
+    for label, p in procs.items():  # a sweep's closing table shows its own study's runs
+        shown_runs = re.findall(r"^(\S+-s\d+) +\d+ ", p.stdout.split("finished runs:")[-1],
+                                re.M) if "finished runs:" in p.stdout else []
+        alien = [n for n in shown_runs if owner.get(n, label[0]) != label[0]]
+        if alien:
+            problems.append(f"{label}'s closing table shows {alien}, runs of study "
+                            f"{owner[alien[0]]}")
+    try:
+        problems += _labels_match_configs(d)
+    except (OSError, ValueError, KeyError) as e:
+        problems.append(f"study.json cannot be read: {e}")
+    finished = [k for k, v in run_states(d).items() if v == "final"]
+    rep = run_child(["deep", "report", str(d), "--out", str(d / "report"), *REPORT_ARGS])
+    commands.append(shown(rt_command(["deep", "report", str(d), "--out", str(d / "report"),
+                                      *REPORT_ARGS])))
+    tracebacks += _tracebacks(rep.stdout, rep.stderr)
+    listed = _report_count(d / "report" / "report.csv") if rep.returncode == 0 else -1
+    if listed != len(finished):
+        problems.append(f"rt deep report (exit {rep.returncode}) lists {listed} finished "
+                        f"runs, the folder holds {len(finished)}: {rep.stderr[-300:]!r}")
+    if tracebacks:
+        problems.append(f"{tracebacks} traceback(s)")
+    ok = not problems
+    if ok:
+        shutil.rmtree(d, ignore_errors=True)
+    detail = (f"started {' then '.join(pair)} {stagger:.1f} s apart: exits "
+              f"{', '.join(f'{k} {v}' for k, v in rcs.items())}")
+    return Trial("study-concurrent", f"two sweeps at once: {kind}", ok,
+                 "; ".join(problems) + (" / " if problems else "") + detail, commands,
+                 extra={"rcs": rcs, "reruns": records, "detected": clear,
+                        "recovered": recovered, "identical": recovered and not diff,
+                        "tracebacks": tracebacks, "stdout": {k: p.stdout[-3000:]
+                                                             for k, p in procs.items()}})
+
+
+def _owners(d: Path, ref: StudyReference) -> dict[str, str]:
+    """Which study trained each finished run of ``d``: the one whose reference run of that
+    name has the same ``evals.csv`` (bytes; the training losses differ with the batch
+    size)."""
+    from rt.deep import runs
+
+    out = {}
+    for name, state in run_states(d).items():
+        if state != "final":
+            continue
+        evals = (d / name / runs.EVALS).read_bytes()
+        for (st, n), (e, _) in ref.files.items():
+            if n == name and e == evals:
+                out[name] = st
+    return out
+
+
+def _report_count(path: Path) -> int:
+    """The finished runs a ``report.csv`` counts (its ``n`` column summed)."""
+    import csv
+
+    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    return sum(int(row["n"]) for row in csv.DictReader(lines))
+
+
+# ------------------------------------------------------------------------ damaged files
+#: Placeholder replaced by a raw JSON token (``1e400``, ``NaN``, a 401-digit integer).
+_RAW = "__rt_raw_token__"
+_JSON_BAD_TYPES = ([], {}, None, "a string", "-100.0", True, False, "")
+_HUGE_TOKENS = ("1e400", "-1e400", "1" + "0" * 400, "-1" + "0" * 400, "1e308", "9" * 30)
+_NONFINITE_TOKENS = ("NaN", "Infinity", "-Infinity")
+_CSV_BAD = {"wrong type": ("True", "true", "abc", "[]", "null", "0x10", " ", "1,5"),
+            "huge number": ("1e400", "-1e400", "1" + "0" * 400, "9" * 30),
+            "NaN / inf": ("nan", "NaN", "inf", "-inf", "-nan"),
+            "emptied field": ("",)}
+FILE_DAMAGES = ("truncated", "emptied", "bytes flipped", "random bytes", "wrong type",
+                "huge number", "NaN / inf", "bool", "key removed")
+
+
+def _json_nodes(x: Any, path: tuple = ()) -> Iterator[tuple[tuple, Any]]:
+    """Every (path, value) of a parsed JSON document below the root."""
+    items = x.items() if isinstance(x, dict) else enumerate(x) if isinstance(x, list) else ()
+    for k, v in items:
+        yield (*path, k), v
+        yield from _json_nodes(v, (*path, k))
+
+
+def _set_at(doc: Any, path: tuple, value: Any, remove: bool = False) -> None:
+    for k in path[:-1]:
+        doc = doc[k]
+    if remove:
+        del doc[path[-1]]
+    else:
+        doc[path[-1]] = value
+
+
+def damage_bytes(data: bytes, kind: str, rng: np.random.Generator) -> tuple[bytes, str]:
+    """A byte-level damage of ``data``: ``truncated`` / ``emptied`` / ``bytes flipped`` /
+    ``random bytes``; returns the damaged bytes and what was done."""
+    if kind == "emptied" or not data:
+        return b"", "emptied"
+    if kind == "truncated":
+        n = int(rng.integers(1, len(data)))
+        return data[:n], f"cut to {n} of {len(data)} bytes"
+    if kind == "random bytes":
+        return bytes(rng.integers(0, 256, size=len(data), dtype=np.uint8)), \
+            f"{len(data)} random bytes"
+    b = bytearray(data)
+    where = []
+    for _ in range(int(rng.integers(1, 4))):
+        at, bit = int(rng.integers(len(b))), int(rng.integers(8))
+        b[at] ^= 1 << bit
+        where.append(f"bit {bit} of byte {at}")
+    return bytes(b), ", ".join(where)
+
+
+def damage_json(data: bytes, kind: str, rng: np.random.Generator) -> tuple[bytes, str]:
+    """``data`` (a JSON file) damaged: a byte-level damage, or a node (a random one; a
+    number for ``huge number`` / ``NaN / inf`` / ``bool``) set to a wrong type, a huge or
+    non-finite number or a bool, or a key removed."""
+    if kind in ("truncated", "emptied", "bytes flipped", "random bytes"):
+        return damage_bytes(data, kind, rng)
+    doc = json.loads(data)
+    nodes = list(_json_nodes(doc))
+    numeric = [(p, v) for p, v in nodes if isinstance(v, (int, float))
+               and not isinstance(v, bool)]
+    keyed = [(p, v) for p, v in nodes if isinstance(p[-1], str)]
+    pool = numeric if kind in ("huge number", "NaN / inf", "bool") else \
+        keyed if kind == "key removed" else nodes
+    path, old = pool[int(rng.integers(len(pool)))]
+    where = "/".join(map(str, path))
+    if kind == "key removed":
+        _set_at(doc, path, None, remove=True)
+        return json.dumps(doc, indent=2).encode(), f"{where} removed"
+    if kind == "wrong type":
+        new = _JSON_BAD_TYPES[int(rng.integers(len(_JSON_BAD_TYPES)))]
+        if new == old and type(new) is type(old):
+            new = "a string"
+        _set_at(doc, path, new)
+        return json.dumps(doc, indent=2).encode(), f"{where}: {_short(old)} -> {json.dumps(new)}"
+    if kind == "bool":
+        token = "true" if rng.random() < 0.5 else "false"
+    else:
+        pool_t = _HUGE_TOKENS if kind == "huge number" else _NONFINITE_TOKENS
+        token = pool_t[int(rng.integers(len(pool_t)))]
+    _set_at(doc, path, _RAW)
+    text = json.dumps(doc, indent=2).replace(json.dumps(_RAW), token)
+    return text.encode(), f"{where}: {old!r} -> {token[:12]}{'...' if len(token) > 12 else ''}"
+
+
+def damage_csv(data: bytes, kind: str, rng: np.random.Generator) -> tuple[bytes, str]:
+    """``data`` (``evals.csv``) damaged: a byte-level damage, one field of a data row set
+    to a wrong type / huge number / NaN or inf / nothing, or a column removed."""
+    if kind in ("truncated", "emptied", "bytes flipped", "random bytes"):
+        return damage_bytes(data, kind, rng)
+    lines = data.decode().split("\r\n")
+    rows = [line.split(",") for line in lines if line]
+    header = rows[0]
+    if kind == "key removed":
+        col = int(rng.integers(len(header)))
+        out = [",".join(c for k, c in enumerate(r) if k != col) for r in rows]
+        return ("\r\n".join(out) + "\r\n").encode(), f"column {header[col]!r} removed"
+    pool = _CSV_BAD["wrong type" if kind == "bool" else kind] if kind in _CSV_BAD or \
+        kind == "bool" else _CSV_BAD["wrong type"]
+    if kind == "bool":
+        pool = ("True", "False", "true")
+    for _ in range(50):
+        r, c = int(rng.integers(1, len(rows))), int(rng.integers(len(header)))
+        new = pool[int(rng.integers(len(pool)))]
+        if rows[r][c] != new:
+            break
+    old = rows[r][c]
+    rows[r][c] = new
+    text = "\r\n".join(",".join(x) for x in rows) + "\r\n"
+    return text.encode(), (f"line {r + 1}, column {header[c]!r}: {old!r:.24} -> "
+                           f"{new[:12]!r}{'...' if len(new) > 12 else ''}")
+
+
+#: Keys a reader does without (older layouts): their loss is a valid file.
+OPTIONAL_KEYS = {"final.json": {"std", "min", "max", "episodes", "length", "distance", "step",
+                                "train_eval_mean", "tweak_rows"},
+                 "study.json": {"description", "command", "env", "overrides", "version"}}
+
+
+def _same_shape(a: Any, b: Any, optional: set[str] = frozenset()) -> bool:
+    """Whether two parsed JSON documents have the same keys (bar ``optional`` keys missing
+    from ``b``) and types everywhere (a damage that keeps them only changed a value:
+    undetectable without a checksum)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return b.keys() <= a.keys() and all(k in optional for k in a.keys() - b.keys()) \
+            and all(_same_shape(a[k], b[k], optional) for k in b)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same_shape(x, y, optional)
+                                        for x, y in zip(a, b, strict=True))
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float):
+        return math.isfinite(a) and math.isfinite(b)
+    return not isinstance(a, int) or abs(b) < 2**53
+
+
+def still_valid(name: str, old: bytes, new: bytes) -> bool:
+    """Whether the damaged file still reads as a file of its kind with the same structure: a
+    value changed that no reader can tell (for JSON: the same keys, bar optional ones, and
+    types; for ``evals.csv``: the same columns (or one optional column less, or renamed),
+    whole rows (some at the end may be gone), every field a finite number or blank where it
+    was blank)."""
+    try:
+        if name.endswith(".json"):
+            return _same_shape(json.loads(old), json.loads(new.decode()),
+                               OPTIONAL_KEYS.get(name, set()))
+        a = [line.split(",") for line in old.decode().splitlines() if line]
+        b = [line.split(",") for line in new.decode().splitlines() if line]
+        if len(b) < 2 or len(b) > len(a):
+            return False
+        gone = [k for k, c in enumerate(a[0]) if c not in b[0]]
+        required = ("step", "return_mean")
+        if len(gone) == 1 and len(b[0]) == len(a[0]) - 1 and a[0][gone[0]] not in required:
+            # an optional column less: the layout of an older rt (read with blanks)
+            a = [[c for k, c in enumerate(r) if k != gone[0]] for r in a]
+        if len(a[0]) != len(b[0]) or any(x != y and (x in required or y in required)
+                                         for x, y in zip(a[0], b[0], strict=True)):
+            return False
+        for x, y in zip(a[1:], b[1:], strict=False):
+            if len(x) != len(y):
+                return False
+            for u, v in zip(x, y, strict=True):
+                if (u == "") != (v == ""):
+                    return False
+                if v and (not re.fullmatch(r"-?\d+(\.\d*)?([eE][-+]?\d+)?", v)
+                          or not math.isfinite(float(v))):
+                    return False
+        return True
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return False
+
+
+def _outputs(work: Path, res: dict, what: str) -> dict[str, Any]:
+    """What a command produced, to compare with the undamaged reference: exit code and
+    stdout, and for ``report`` its files, for ``sweep`` its figure and study.json."""
+    got: dict[str, Any] = {"rc": res["rc"], "stdout": res["stdout"]}
+    files = {"report": [work / "report" / n for n in (
+                 "report.csv", "poi.csv", "paper_table.csv", "report.md", "report.tex",
+                 "return_vs_gamma.png", "learning_curves.png")],
+             "sweep": [work / "learning_curves.png", work / "study.json"],
+             "dry-run": []}[what]
+    for p in files:
+        got[p.name] = p.read_bytes() if p.exists() else None
+    return got
+
+
+def _file_commands(work: Path) -> list[tuple[str, list[str]]]:
+    return [("dry-run", sweep_argv("A", work, "--dry-run")),
+            ("report", ["deep", "report", str(work), "--out", str(work / "report"),
+                        *REPORT_ARGS]),
+            ("sweep", sweep_argv("A", work))]
+
+
+def _run_file_commands(worker: StudyWorker, work: Path, cwd: Path) -> dict[str, Any]:
+    outs = {}
+    for what, argv in _file_commands(work):
+        shutil.rmtree(work / "report", ignore_errors=True)
+        before = _tree(work) if what == "dry-run" else None
+        res = worker.run(argv, cwd)
+        got = _outputs(work, res, what)
+        got["stderr"] = res["stderr"]
+        if before is not None:
+            got["wrote"] = sorted(set(_tree(work).items()) ^ set(before.items()))
+        outs[what] = got
+    return outs
+
+
+def _tree(d: Path) -> dict[str, int]:
+    """Every file under ``d`` with its modification time (ns)."""
+    return {str(p.relative_to(d)): p.stat().st_mtime_ns for p in Path(d).rglob("*")
+            if p.is_file()} if Path(d).exists() else {}
+
+
+def file_trials(n: int, rng: np.random.Generator, ref: StudyReference, out: Path
+                ) -> Iterator[Trial]:
+    """``n`` damaged files (``study.json``, a run's ``final.json`` or ``evals.csv``, by turns)
+    in a copy of study A's reference folder, each fed to ``rt deep sweep --dry-run``, ``rt
+    deep report`` and ``rt deep sweep`` (in that order, in one worker process running the
+    ``rt`` program's ``console_main``).
+
+    Each command must give one ``rt: error:`` line naming the damaged file and exit 2, or
+    give what it gives on the undamaged copy (exit code, stdout, the report's files, the
+    sweep's figure and study.json); a dry run must write nothing. A damage that leaves the
+    file valid with the same structure (a digit flipped) is undetectable without a checksum:
+    counted apart ("silent, valid value").
+    """
+    work = out / "files" / "work"
+    cwd = out / "files" / "cwd"
+    cwd.mkdir(parents=True, exist_ok=True)
+    src = ref.out / "ref-A"
+    worker = StudyWorker()
+    try:
+        refs = []
+        for _ in range(2):  # twice: which outputs are deterministic
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(src, work, ignore=shutil.ignore_patterns(".lock", ".sweep.lock"))
+            refs.append(_run_file_commands(worker, work, cwd))
+        for what in refs[0]:
+            if refs[0][what]["rc"] != 0:
+                raise RuntimeError(f"{what} fails on the undamaged study: "
+                                   f"{refs[0][what]['stderr'][-500:]}")
+        stable = {w: {k for k in refs[0][w] if k not in ("stderr", "wrote")
+                      and refs[0][w][k] == refs[1][w][k]} for w in refs[0]}
+        targets = ["study.json", *(f"{r}/final.json" for r in ref.runs["A"]),
+                   *(f"{r}/evals.csv" for r in ref.runs["A"])]
+        for k in range(n):
+            target = ("study.json", "final.json", "evals.csv")[k % 3]
+            rel = target if target == "study.json" else \
+                [t for t in targets if t.endswith(target)][int(rng.integers(len(ref.runs["A"])))]
+            kind = FILE_DAMAGES[int(rng.integers(len(FILE_DAMAGES)))]
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(src, work, ignore=shutil.ignore_patterns(".lock", ".sweep.lock"))
+            path = work / rel
+            old = path.read_bytes()
+            for _ in range(20):
+                fn = damage_csv if target == "evals.csv" else damage_json
+                new, what = fn(old, kind, rng)
+                if new != old:
+                    break
+            path.write_bytes(new)
+            valid = still_valid(target, old, new)
+            outs = _run_file_commands(worker, work, cwd)
+            yield _judge_file_trial(rel, kind, what, valid, outs, refs[0], stable, work)
+    finally:
+        worker.close()
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _judge_file_trial(rel: str, kind: str, what: str, valid: bool, outs: dict,
+                      ref: dict, stable: dict, work: Path) -> Trial:
+    """A damaged-file trial's outcome per command: ``error`` (exit 2, one ``rt: error:``
+    line naming the file), ``same`` (as on the undamaged copy), ``different``, ``traceback``,
+    ``error not naming the file``, ``wrote during a dry run``."""
+    name = Path(rel).name
+    run = Path(rel).parent.name
+    outcome: dict[str, str] = {}
+    for cmd, got in outs.items():
+        errs = error_lines(got["stderr"])
+        if "Traceback" in got["stderr"] or str(got["rc"]).startswith(("exception",
+                                                                        "worker", "timeout")):
+            outcome[cmd] = "traceback"
+        elif got["rc"] == 2 and len(errs) == 1:
+            named = name in errs[0] and (not run or run in errs[0])
+            outcome[cmd] = "error" if named else "error not naming the file"
+        elif cmd == "dry-run" and got.get("wrote"):
+            outcome[cmd] = "wrote during a dry run"
+        elif all(got.get(k) == ref[cmd].get(k) for k in stable[cmd]):
+            outcome[cmd] = "same"
+        else:
+            differ = [k for k in stable[cmd] if got.get(k) != ref[cmd].get(k)]
+            outcome[cmd] = f"different ({', '.join(differ)})"
+    detected = any(v == "error" for v in outcome.values())
+    tracebacks = sum(v == "traceback" for v in outcome.values())
+    silent = [c for c, v in outcome.items() if v.startswith("different") and outs[c]["rc"] == 0]
+    bad = [c for c, v in outcome.items() if v not in ("error", "same")]
+    ok = not bad
+    # a value changed into another valid one: no reader can tell without a checksum
+    informational = bool(bad) and all(outcome[c].startswith("different") for c in bad) \
+        and valid
+    label = "silent, valid value" if silent and valid else None
+    detail = f"{rel}: {what}: " + "; ".join(
+        f"{c}: {v}" + (f" [{error_lines(outs[c]['stderr'])[0][:160]}]"
+                       if v.startswith("error") else
+                       f" [{outs[c]['stderr'].strip().splitlines()[-1][:160]}]"
+                       if v == "traceback" and outs[c]["stderr"].strip() else "")
+        for c, v in outcome.items())
+    return Trial("study-files", f"{name}: {kind}", ok, detail,
+                 [shlex.join(["rt", *a]) for _, a in _file_commands(work)],
+                 extra={"outcome": outcome, "detected": detected, "tracebacks": tracebacks,
+                        "silent": bool(silent), "undetectable": label is not None,
+                        "valid": valid, "informational": informational})
+
+
+# ------------------------------------------------------------------------ fuzzed TOML
+#: Keys a fuzzed study file draws from: options of rt deep train (some spelled with dashes,
+#: some the sweep sets itself), the file's keys, and names that are none of them.
+TOML_OPTION_KEYS = (
+    "gamma", "method", "lr", "tau", "hidden", "tweak", "env", "seed", "batch_size",
+    "total_steps", "tweak_hidden", "mode", "td3_precision", "reward_from", "run_dir",
+    "resume", "threads", "tweak_lr", "tweak-lr", "--gamma", "policy_noise", "final_episodes",
+    "alive_bonus", "reward_scale", "preset", "eval_every", "checkpoint_every", "overwrite",
+    "progress", "GAMMA", "γ", "gamma ", "", "grid", "train", "seeds", "日本語", "a.b",
+    "tweak_pairing", "device", "buffer_size", "start_steps")
+TOML_STRINGS = (
+    "0.9", "td3", "rt", "rt-calibrated", "64 64", "16x16", "rt/ContinuousPuddle-v0",
+    "rt/ContinuousPuddle-v9", "CartPole-v1", "true", "no", "0-3", "0,1,2", "3-1", "-1",
+    "0-99999999999999999999", "γ=0.9", "日本語", "🙂", "\u202eevil", "a\u200bb", "e\u0301",
+    "a\u0000b", "\x07bell", "\x1b[31mred", "del\x7f", "line\nbreak", "tab\tx", "\r\n", " ",
+    "", "x" * 5000, "../../../etc/passwd", "/tmp/elsewhere", "nan", "inf", "1e400",
+    "1" + "0" * 400, "0x10", "1_000", "½", "٣", "fp16", "auto", "finite", "infinite")
+
+
+def _toml_scalar(rng: np.random.Generator) -> Any:
+    import datetime as dt
+
+    u = int(rng.integers(9))
+    if u == 0:
+        return int(rng.choice([0, 1, 2, 3, -1, 7, 100, 400, 10**6]))
+    if u == 1:
+        return [2**63 - 1, -(2**63), 2**64, 10**30, 10**400, -(10**400),
+                _Raw("1" + "0" * 5000)][int(rng.integers(7))]
+    if u == 2:
+        return float(rng.choice([0.9, 0.5, 0.99, 1.0, 0.0, -0.0, 1e-300, 5e-324, 1e308, 1.5,
+                                 -0.9, 3e-4]))
+    if u == 3:
+        return [math.nan, math.inf, -math.inf][int(rng.integers(3))]
+    if u == 4:
+        return bool(rng.random() < 0.5)
+    if u == 5:
+        return [dt.datetime(1979, 5, 27, 7, 32, tzinfo=dt.timezone.utc),
+                dt.datetime(2026, 12, 22, 1, 2, 3), dt.date(2026, 1, 1),
+                dt.time(7, 32)][int(rng.integers(4))]
+    return TOML_STRINGS[int(rng.integers(len(TOML_STRINGS)))]
+
+
+def _toml_value(rng: np.random.Generator, depth: int = 0) -> Any:
+    u = rng.random()
+    if depth < 3 and u < 0.3:
+        return [_toml_value(rng, depth + 1) for _ in range(int(rng.integers(0, 4)))]
+    if depth < 3 and u < 0.38:
+        return {_toml_key(rng): _toml_value(rng, depth + 1)
+                for _ in range(int(rng.integers(0, 3)))}
+    return _toml_scalar(rng)
+
+
+def _toml_key(rng: np.random.Generator) -> str:
+    return TOML_OPTION_KEYS[int(rng.integers(len(TOML_OPTION_KEYS)))]
+
+
+def fuzz_study(rng: np.random.Generator) -> tuple[dict[str, Any], str]:
+    """A random study file's contents: a small valid study (2 methods x 1 gamma on the
+    puddle) with 1 to 4 mutations (a key of the file, an axis, a fixed option or the seeds
+    set to a random value: any TOML type, unicode, control characters, huge numbers, nested
+    tables), or rarely a deeply nested array; returns (contents, what was mutated)."""
+    data: dict[str, Any] = {"description": "fuzzed", "seeds": "0",
+                            "grid": {"method": ["td3", "rt"], "gamma": [0.9]},
+                            "train": {"env": "rt/ContinuousPuddle-v0", "total_steps": 400}}
+    done = []
+    valid_only = rng.random() < 0.35
+    for _ in range(int(rng.integers(0, 4))):
+        u = 7 if valid_only else int(rng.integers(10))
+        if u in (7, 8):  # a valid change: the plan must hold it
+            key, value = [("gamma", [0.5, 0.99]), ("method", ["td3"]), ("tweak_lr", [1e-4]),
+                          ("hidden", ["8 8", [16]]), ("batch_size", [16, 64])][
+                int(rng.integers(5))]
+            where = "grid" if rng.random() < 0.5 or key == "method" else "train"
+            if isinstance(data.get(where), dict):
+                if where == "train":
+                    value = value[0]
+                    data["grid"].pop(key, None) if isinstance(data.get("grid"), dict) \
+                        and len(data["grid"]) > 1 else None
+                elif isinstance(data.get("train"), dict):
+                    data["train"].pop(key, None)
+                data[where][key] = value
+                done.append(f"{where}.{key}={_short(value)} (valid)")
+        elif u == 0:
+            key = ("description", "out", "seeds", "grid", "train", "extra", "")[
+                int(rng.integers(7))]
+            data[key] = _toml_value(rng)
+            done.append(f"{key}={_short(data[key])}")
+        elif u in (1, 2):
+            key = _toml_key(rng)
+            value = _toml_value(rng)
+            vals = value if isinstance(value, list) else [value]
+            if isinstance(data.get("grid"), dict):
+                data["grid"][key] = vals
+                done.append(f"grid.{key}={_short(vals)}")
+        elif u in (3, 4):
+            key = _toml_key(rng)
+            if isinstance(data.get("train"), dict):
+                data["train"][key] = _toml_value(rng)
+                done.append(f"train.{key}={_short(data['train'][key])}")
+        elif u == 5:
+            data["seeds"] = _toml_value(rng)
+            done.append(f"seeds={_short(data['seeds'])}")
+        elif u == 6 and isinstance(data.get("grid"), dict):
+            data["grid"]["gamma"] = [_toml_scalar(rng) for _ in range(int(rng.integers(1, 4)))]
+            done.append(f"grid.gamma={_short(data['grid']['gamma'])}")
+        elif rng.random() < 0.4:
+            depth = int(rng.choice([50, 200, 1000, 3000]))
+            data.setdefault("train", {})
+            if isinstance(data["train"], dict):
+                data["train"]["hidden"] = _Raw("[" * depth + "1" + "]" * depth)
+                done.append(f"train.hidden=array nested {depth} deep")
+    return data, "; ".join(done)
+
+
+@dataclass(frozen=True)
+class _Raw:
+    """A TOML value written as it is (an integer of 5001 digits, an array nested 3000
+    deep: valid TOML that no Python int or recursion limit lets ``repr`` or ``tomllib``
+    handle)."""
+
+    text: str
+
+    def __repr__(self) -> str:
+        return f"<{len(self.text)} characters: {self.text[:8]}...>"
+
+
+def _short(v: Any) -> str:
+    """``repr(v)``, at most 40 characters."""
+    try:
+        return repr(v)[:40]
+    except ValueError:  # an int past Python's limit of digits
+        return "<huge>"
+
+
+def _toml_str(s: str) -> str:
+    out = []
+    for c in s:
+        if c in '"\\':
+            out.append("\\" + c)
+        elif ord(c) < 32 or ord(c) == 127:
+            out.append(f"\\u{ord(c):04x}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_k(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_str(k)
+
+
+def _toml_inline(v: Any) -> str:
+    import datetime as dt
+
+    if isinstance(v, _Raw):
+        return v.text
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) \
+            else repr(v)
+    if isinstance(v, (dt.datetime, dt.date, dt.time)):
+        return v.isoformat()
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_inline(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_k(k)} = {_toml_inline(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def toml_text(data: dict[str, Any]) -> str:
+    """``data`` as TOML: scalars and arrays first, then each table as ``[name]`` (nested
+    tables inline)."""
+    lines = [f"{_toml_k(k)} = {_toml_inline(v)}" for k, v in data.items()
+             if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{_toml_k(k)}]"]
+            lines += [f"{_toml_k(kk)} = {_toml_inline(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def toml_trials(n: int, rng: np.random.Generator, out: Path) -> Iterator[Trial]:
+    """``n`` fuzzed study files (:func:`fuzz_study`, checked to be TOML that ``tomllib``
+    reads, but for its own limits: integers of more than 4300 digits, nesting past its
+    recursion limit) fed to ``rt deep sweep --study F --dry-run --out O``: a plan (exit
+    0) or one ``rt: error:`` line (exit 2), no traceback, nothing under ``O`` (nor in the
+    working folder)."""
+    import tomllib
+
+    base = out / "toml"
+    worker = StudyWorker()
+    try:
+        for k in range(n):
+            for _ in range(50):
+                data, what = fuzz_study(rng)
+                text = toml_text(data)
+                try:
+                    tomllib.loads(text)
+                    break
+                except tomllib.TOMLDecodeError:
+                    continue  # the generator's own mistake: draw again
+                except (ValueError, RecursionError):
+                    break  # valid TOML past tomllib's limits: keep it
+            f = base / f"s{k:04d}.toml"
+            f.parent.mkdir(parents=True, exist_ok=True)
+            f.write_text(text, encoding="utf-8")
+            cwd, o = base / f"cwd{k:04d}", base / f"out{k:04d}"
+            cwd.mkdir()
+            argv = ["deep", "sweep", "--study", str(f), "--dry-run", "--out", str(o)]
+            res = worker.run(argv, cwd, timeout=120)
+            errs = error_lines(res["stderr"])
+            lines = [x for x in res["stderr"].splitlines() if x.strip()]
+            wrote = o.exists() or any(cwd.iterdir())
+            if "Traceback" in res["stderr"] or not isinstance(res["rc"], int):
+                kind = "traceback"
+            elif res["rc"] == 0 and _plan_ok(res["stdout"]):
+                kind = "plan"
+            elif res["rc"] == 2 and len(errs) == 1 and len(lines) == 1:
+                kind = "one-line error" + ("" if str(f) in errs[0] else " (file not named)")
+            else:
+                kind = f"exit {res['rc']}"
+            if wrote:
+                kind += ", wrote files"
+            ok = kind in ("plan", "one-line error", "one-line error (file not named)")
+            first = (errs[0] if errs else lines[-1] if lines else
+                     res["stdout"].splitlines()[0] if res["stdout"] else "")
+            shutil.rmtree(cwd, ignore_errors=True)
+            shutil.rmtree(o, ignore_errors=True)
+            if ok:
+                f.unlink()
+            yield Trial("study-toml", kind, ok, f"{what}: {first[:200]}",
+                        [shlex.join(["rt", *argv])],
+                        extra={"detected": kind.startswith("one-line error"),
+                               "tracebacks": int(kind.startswith("traceback"))})
+    finally:
+        worker.close()
+
+
+def _plan_ok(stdout: str) -> bool:
+    """A dry run's plan: ``sweep ...: N runs in ...`` then N lines ``<status>  <folder>  rt
+    deep train ...`` (no control character in them)."""
+    m = re.search(r"^sweep .*: (\d+) runs in", stdout, re.M)
+    lines = re.findall(r"^ *(?:new|resume|done)  \S.*  rt deep train .*$", stdout, re.M)
+    return bool(m) and int(m.group(1)) == len(lines) and not any(
+        ord(c) < 32 and c != "\t" for line in lines for c in line)
+
+
+def study_trials(args: argparse.Namespace, rng: dict[str, np.random.Generator], out: Path,
+                 add: Callable[[Trial], None], bar) -> StudyReference:
+    """Every section of the study part (``--parts study``), each trial given to ``add``."""
+    out = out / "study"
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    bar.set_description("study reference")
+    ref = make_study_reference(out)
+    bar.update(1)
+    bar.set_description("study kills")
+    for i in range(args.trials):
+        add(sweep_kill_trial(i, rng["study-kills"], ref, out, "sweep"))
+        add(sweep_kill_trial(i, rng["study-kills"], ref, out, "worker"))
+    bar.set_description("study concurrent")
+    for i in range(args.concurrent_trials):
+        for kind in ("same study", "two studies", "colliding names"):
+            add(concurrent_trial(i, rng["study-concurrent"], ref, out, kind))
+    bar.set_description("study files")
+    for t in file_trials(args.file_trials, rng["study-files"], ref, out):
+        add(t)
+    bar.set_description("study toml")
+    for t in toml_trials(args.toml_trials, rng["study-toml"], out):
+        add(t)
+    return ref
+
+
+def study_rows(trials: list[Trial]) -> list[dict[str, Any]]:
+    """One row per study fault kind: trials, landed, detected (a clear error or, after a
+    kill, a rerun that knew the state), recovered, identical after recovery, same output
+    (no error needed), silently different (and of those undetectable: a valid value
+    changed), tracebacks, handled."""
+    rows: dict[str, dict[str, Any]] = {}
+    for t in trials:
+        if t.section not in STUDY_SECTIONS:
+            continue
+        key = t.kind
+        if t.section == "study-files":
+            key = t.kind
+        if t.section == "study-toml":
+            key = "fuzzed TOML study file"
+        r = rows.setdefault(key, {"section": t.section, "fault": key, "trials": 0, "landed": 0,
+                                  "detected": 0, "recovered": 0, "identical": 0, "same": 0,
+                                  "silent": 0, "undetectable": 0, "tracebacks": 0,
+                                  "handled": 0, "plans": 0, "kills": 0, "example": ""})
+        x = t.extra
+        r["trials"] += 1
+        r["landed"] += t.landed
+        r["detected"] += bool(x.get("detected"))
+        r["recovered"] += bool(x.get("recovered"))
+        r["identical"] += bool(x.get("identical"))
+        r["tracebacks"] += int(x.get("tracebacks", 0))
+        r["handled"] += t.handled
+        r["kills"] += int(x.get("kills", 0))
+        if t.section == "study-files":
+            r["same"] += all(v == "same" for v in x["outcome"].values())
+            r["silent"] += bool(x.get("silent"))
+            r["undetectable"] += bool(x.get("undetectable"))
+        if t.section == "study-toml":
+            r["plans"] += t.kind == "plan"
+            r["same"] = r["plans"]
+        if not t.handled and not r["example"].startswith(("NOT HANDLED", "UNDETECTABLE")):
+            r["example"] = ("UNDETECTABLE (a valid file): " if x.get("informational") else
+                            "NOT HANDLED: ") + t.detail
+        elif not r["example"] or (t.section == "study-toml" and t.kind != "plan"
+                                  and "rt: error" not in r["example"]):
+            r["example"] = t.detail
+    order = {s: i for i, s in enumerate(STUDY_SECTIONS)}
+    return sorted(rows.values(), key=lambda r: (order[r["section"]], r["fault"]))
+
+
+def _silent(r: dict[str, Any]) -> str:
+    """``silently different`` of a row: ``N`` or ``N (K valid)``, K of them damages that
+    left a valid file (undetectable without a checksum)."""
+    return f"{r['silent']} ({r['undetectable']} valid)" if r["silent"] else "0"
+
+
+def study_table(rows: list[dict[str, Any]]) -> str:
+    """:func:`study_rows` as a Markdown table (``-``: not applicable)."""
+    lines = ["| fault | trials | detected (clear error) | recovered | identical after "
+             "recovery | same output | silently different | tracebacks | "
+             "handled | example |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        proc = r["section"] in ("study-kills", "study-concurrent")
+        na = "-"
+        kills = f" ({r['kills']} kills)" if r["section"] == "study-kills" else ""
+        lines.append(
+            f"| {r['fault']} | {r['trials']}{kills} | {r['detected']} | "
+            f"{r['recovered'] if proc else na} | {r['identical'] if proc else na} | "
+            f"{na if proc else r['same']} | "
+            f"{na if proc else _silent(r)} | "
+            f"{r['tracebacks']} | {r['handled']} | "
+            f"{r['example'][:170].replace('|', chr(92) + '|')} |")
+    return "\n".join(lines)
+
+
 # ------------------------------------------------------------------------------ summary
 SECTIONS = ("kills", "sigterms", "flips", "truncations", "disk", "fuzz", "mdps", "text")
 
@@ -1347,27 +2637,67 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="print the tables of an earlier run's summary.json, run nothing")
     p.add_argument("--write-first", action="store_true",
                    help="the first kill of the first trial lands inside a checkpoint.pt write")
-    return p.parse_args(argv)
+    p.add_argument("--parts", default="run", type=_parts,
+                   help="comma-separated parts: run (the sections above, one rt deep train "
+                        "at a time), study (rt deep sweep / report: kills, concurrent sweeps, "
+                        "damaged files, fuzzed study files); default: run")
+    p.add_argument("--trials", type=int, default=3,
+                   help="study part: trials of each kill (of the sweep, of a training)")
+    p.add_argument("--concurrent-trials", type=int, default=None,
+                   help="study part: trials of each pair of sweeps at once (default: "
+                        "ceil(trials / 3))")
+    p.add_argument("--file-trials", type=int, default=None,
+                   help="study part: damaged study.json / final.json / evals.csv, by turns "
+                        "(default: 15 x trials)")
+    p.add_argument("--toml-trials", type=int, default=None,
+                   help="study part: fuzzed TOML study files (default: 40 x trials)")
+    args = p.parse_args(argv)
+    if args.concurrent_trials is None:
+        args.concurrent_trials = -(-args.trials // 3)
+    if args.file_trials is None:
+        args.file_trials = 15 * args.trials
+    if args.toml_trials is None:
+        args.toml_trials = 40 * args.trials
+    return args
+
+
+def _parts(text: str) -> tuple[str, ...]:
+    parts = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+    bad = [x for x in parts if x not in ("run", "study")]
+    if bad or not parts:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected run, study or run,study")
+    return parts
 
 
 def run(args: argparse.Namespace, argv: list[str] | None = None,
         ) -> tuple[list[Trial], dict[str, Any]]:
-    """Run every section; returns the trials and the summary (also written to ``--out``).
+    """Run every section of the ``--parts`` asked for; returns the trials and the summary
+    (also written to ``--out``).
 
     ``argv``: the script's arguments, recorded as the command in the summary.
     """
     import torch
     from tqdm import tqdm
 
+    from rt.deep.runs import cpu_model
+
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="rt-faults-"))
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("reference", *SECTIONS):
-        if (out / name).exists():
-            shutil.rmtree(out / name)
-    rng = {s: np.random.default_rng([args.seed, i]) for i, s in enumerate(SECTIONS)}
-    total = (1 + args.kills + args.sigterms + args.flips + (not args.no_end_to_end)
-             + args.truncations + args.disk + args.fuzz + args.mdps + args.text_flips)
+    parts = getattr(args, "parts", ("run",))
+    if "run" in parts:
+        for name in ("reference", *SECTIONS):
+            if (out / name).exists():
+                shutil.rmtree(out / name)
+    rng = {s: np.random.default_rng([args.seed, i])
+           for i, s in enumerate((*SECTIONS, *STUDY_SECTIONS))}
+    total = 0
+    if "run" in parts:
+        total += (1 + args.kills + args.sigterms + args.flips + (not args.no_end_to_end)
+                  + args.truncations + args.disk + args.fuzz + args.mdps + args.text_flips)
+    if "study" in parts:
+        total += (1 + 2 * args.trials + 3 * args.concurrent_trials + args.file_trials
+                  + args.toml_trials)
     bar = tqdm(total=total, disable=args.no_progress, unit="fault", dynamic_ncols=True)
     trials: list[Trial] = []
 
@@ -1378,71 +2708,98 @@ def run(args: argparse.Namespace, argv: list[str] | None = None,
         bar.update(1)
 
     t0 = time.perf_counter()
-    bar.set_description("reference")
-    ref = make_reference(out)
-    bar.update(1)
-    bar.set_description("kills")
-    for i in range(args.kills):
-        add(kill_trial(i, rng["kills"], ref, out, signal.SIGKILL,
-                       force_write=args.write_first and i == 0, max_kills=args.max_kills))
-    bar.set_description("sigterms")
-    for i in range(args.sigterms):
-        add(kill_trial(i, rng["sigterms"], ref, out, signal.SIGTERM, max_kills=args.max_kills))
-    bar.set_description("flips")
-    for t in flip_trials(args.flips, rng["flips"], ref, out):
-        add(t)
-    if not args.no_end_to_end:
-        add(flip_end_to_end(rng["flips"], ref, out))
-    bar.set_description("truncations")
-    for t in truncation_trials(args.truncations, rng["truncations"], ref, out):
-        add(t)
-    bar.set_description("disk")
-    for i in range(args.disk):
-        add(disk_trial(i, rng["disk"], ref, out))
-    bar.set_description("fuzz")
-    for t in fuzz_trials(args.fuzz, rng["fuzz"], out):
-        add(t)
-    bar.set_description("mdps")
-    for t in mdp_trials(args.mdps, rng["mdps"]):
-        add(t)
-    bar.set_description("text")
-    for t in text_trials(args.text_flips, rng["text"], ref, out):
-        add(t)
+    ref = None
+    if "run" in parts:
+        bar.set_description("reference")
+        ref = make_reference(out)
+        bar.update(1)
+        bar.set_description("kills")
+        for i in range(args.kills):
+            add(kill_trial(i, rng["kills"], ref, out, signal.SIGKILL,
+                           force_write=args.write_first and i == 0, max_kills=args.max_kills))
+        bar.set_description("sigterms")
+        for i in range(args.sigterms):
+            add(kill_trial(i, rng["sigterms"], ref, out, signal.SIGTERM,
+                           max_kills=args.max_kills))
+        bar.set_description("flips")
+        for t in flip_trials(args.flips, rng["flips"], ref, out):
+            add(t)
+        if not args.no_end_to_end:
+            add(flip_end_to_end(rng["flips"], ref, out))
+        bar.set_description("truncations")
+        for t in truncation_trials(args.truncations, rng["truncations"], ref, out):
+            add(t)
+        bar.set_description("disk")
+        for i in range(args.disk):
+            add(disk_trial(i, rng["disk"], ref, out))
+        bar.set_description("fuzz")
+        for t in fuzz_trials(args.fuzz, rng["fuzz"], out):
+            add(t)
+        bar.set_description("mdps")
+        for t in mdp_trials(args.mdps, rng["mdps"]):
+            add(t)
+        bar.set_description("text")
+        for t in text_trials(args.text_flips, rng["text"], ref, out):
+            add(t)
+    study_ref = None
+    sources = source_digest()
+    if "study" in parts:
+        study_ref = study_trials(args, rng, out, add, bar)
     bar.close()
 
-    rows = summarize(trials)
+    rows = summarize([t for t in trials if t.section not in STUDY_SECTIONS])
     tot = totals(trials)
-    unhandled = [t for t in trials if t.landed and not t.handled and t.section != "text"]
+    unhandled = [t for t in trials if t.landed and not t.handled and t.section != "text"
+                 and not t.extra.get("informational")]
     words = sys.argv[1:] if argv is None else argv
     summary = {"command": shlex.join(["python", "benchmarks/faults.py", *words]),
-               "seed": args.seed, "out": str(out),
-               "seconds": round(time.perf_counter() - t0, 1), "reference": ref.command,
-               "reference_seconds": round(ref.wall, 2), "totals": tot, "rows": rows,
-               "sources_changed": changed_sources(ref.sources),
+               "seed": args.seed, "out": str(out), "parts": list(parts),
+               "machine": cpu_model(), "date": time.strftime("%Y-%m-%d"),
+               "seconds": round(time.perf_counter() - t0, 1),
+               "reference": ref.command if ref else "",
+               "reference_seconds": round(ref.wall, 2) if ref else None,
+               "study_reference": study_ref.commands if study_ref else [],
+               "study_reference_seconds": round(study_ref.wall, 1) if study_ref else None,
+               "totals": tot, "rows": rows, "study_rows": study_rows(trials),
+               "sources_changed": changed_sources(ref.sources if ref else sources),
                "unhandled": [t.__dict__ for t in unhandled],
                "trials": [t.__dict__ for t in trials]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
-    (out / "summary.md").write_text(table(rows) + "\n\n"
-                                    + landing_table(landing_rows(summary["trials"])) + "\n")
+    md = []
+    if rows:
+        md += [table(rows), "", landing_table(landing_rows(summary["trials"])), ""]
+    if summary["study_rows"]:
+        md += [study_table(summary["study_rows"]), ""]
+    (out / "summary.md").write_text("\n".join(md))
     return trials, summary
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run, print the summary table; 0 if every fault was handled, else 1.
+    """Run, print the summary tables; 0 if every fault was handled, else 1.
 
     With ``--report SUMMARY_JSON`` print the tables of an earlier run instead.
     """
     args = parse_args(argv)
     if args.report:
         summary = json.loads(Path(args.report).read_text())
+        summary["study_rows"] = study_rows([Trial(**t) for t in summary["trials"]
+                                            if t["section"] in STUDY_SECTIONS])
     else:
         _, summary = run(args, argv)
     print(f"command: {summary['command']}")
-    print(f"reference: {summary['reference']} ({summary['reference_seconds']} s)")
-    print(table(summary["rows"]))
-    print()
-    print(landing_table(landing_rows(summary["trials"])))
-    print()
+    print(f"machine: {summary.get('machine', '?')}, {summary.get('date', '?')}")
+    if summary.get("reference"):
+        print(f"reference: {summary['reference']} ({summary['reference_seconds']} s)")
+        print(table(summary["rows"]))
+        print()
+        print(landing_table(landing_rows(summary["trials"])))
+        print()
+    if summary.get("study_rows"):
+        print(f"study reference ({summary['study_reference_seconds']} s for study A):")
+        for c in summary["study_reference"]:
+            print(f"    {c}")
+        print(study_table(summary["study_rows"]))
+        print()
     for name, d in summary["totals"].items():
         extra = "".join(f", {k} {v}" for k, v in d.items()
                         if k not in ("tried", "landed", "handled", "not_handled"))

@@ -132,3 +132,16 @@ def test_huge_integer_options_are_refused_naming_the_option(tmp_path):
             assert res["rc"] == 2 and f"{name}=" in res["stderr"], (name, res)
     finally:
         worker.close()
+
+
+def test_fuzzed_study_files_give_a_plan_or_one_line(tmp_path):
+    """The study part's fuzzed TOML study files (``--parts study``; the rest of that part
+    trains sweeps and is recorded in docs/reliability.md): each gives a plan or one
+    ``rt: error:`` line, no traceback, nothing written."""
+    import numpy as np
+
+    trials = list(faults.toml_trials(30, np.random.default_rng([3, 11]), tmp_path))
+    assert len(trials) == 30 and all(t.handled for t in trials), [
+        t.detail for t in trials if not t.handled]
+    kinds = {t.kind for t in trials}
+    assert "plan" in kinds and "one-line error" in kinds

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 
@@ -110,6 +111,8 @@ GOOD = ("step,return_mean,episode_length,forward_distance\r\n"
     (GOOD.replace("-99.0", "nan").encode(), r"column 'return_mean' holds 'nan'"),
     (GOOD.replace("400.0,-99.0", "400.0,").encode(), r"column 'return_mean' is empty"),
     (GOOD.replace("200.0", "NaN").encode(), r"line 2, column 'step' holds 'NaN'"),
+    (GOOD[:-3].encode(), "truncated"),  # ends in "100.0": read as a whole row
+    (GOOD[:-2].encode(), "truncated"),  # ends in "100.0,": a blank distance
 ])
 def test_a_damaged_evals_csv_is_named_not_read_as_nan(tmp_path, data, match):
     """Each used to read (NaN / inf / no rows: the report then dropped the run's points
@@ -248,3 +251,70 @@ def test_a_run_another_sweep_finished_meanwhile_is_not_started_again(tmp_path, m
     failed, interrupted, skipped = study.run_local([r], out, 1)
     assert (failed, interrupted, skipped) == ([], False, [])
     assert "finished by another sweep" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("key, value, match", [
+    (("seeds", 0), True, r"seeds\[0\] is True, expected an integer >= 0"),
+    (("axes", "gamma", 0), True, r"axes\['gamma'\]\[0\] is true, expected a number"),
+    (("axes", "method", 0), False, r"axes\['method'\]\[0\] is false, expected a string"),
+    (("runs", 0, "values", "gamma"), "0.9", r"runs\[0\]: values\['gamma'\] is \"0.9\""),
+    (("fixed", "total_steps"), [600], r"fixed\['total_steps'\] is \[600\], expected an integer"),
+])
+def test_wrong_types_in_study_json_records_are_named(tmp_path, key, value, match):
+    """A damaged seed, axis value, run value or fixed option used to be read and carried
+    on into the next sweep's study.json (axes, seeds) or the report's labels (values)."""
+    out = tmp_path / "o"
+    cfg = config(out)
+    s, out_ = sweep.load(cfg)
+    path = study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    data = json.loads(path.read_text())
+    node = data
+    for k in key[:-1]:
+        node = node[k]
+    node[key[-1]] = value
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=match):
+        sweep.plan(cfg)
+    with pytest.raises(ValueError, match=match):
+        report.collect([out])
+
+
+def test_negative_numbers_in_exponent_form_are_values_not_options(tmp_path):
+    """``--alive-bonus -1e-05`` is read by argparse as an option (its negative-number
+    pattern has no exponent): a valid axis or fixed value was refused as "train_args: rt
+    deep train rejects it: argument --alive-bonus: expected one argument"."""
+    out = tmp_path / "o"
+    planned = sweep.plan(config(out, grid=("gamma=0.9", "alive_bonus=-1e-05,-2.5e-07")))
+    assert [r.config.alive_bonus for r in planned] == [-1e-05, -2.5e-07]
+    path = tmp_path / "s.toml"
+    path.write_text("[grid]\ngamma = [0.9]\n[train]\nalive_bonus = -inf\n")
+    with pytest.raises(ValueError, match="alive_bonus=-inf") as e:
+        sweep.plan(sweep.Config(study=str(path), out=str(out)))
+    assert "train_args" not in str(e.value)
+
+
+def test_the_closing_table_leaves_out_a_run_another_study_trained(tmp_path, monkeypatch,
+                                                                   capsys):
+    """Sweep A skipped td3-g0.9-s3 (sweep C, other fixed options, had taken the folder over
+    and trained it); A's closing table still showed C's run as one of A's."""
+    from rt.deep.commands import compare
+
+    out = tmp_path / "o"
+    a, c = _colliding(out)
+    c_run = sweep.plan(c)[0]
+
+    def c_trains_it(planned, out_, jobs):  # meanwhile C takes the folder over and trains it
+        study.write_study(sweep.load(c)[0], [c_run], out_, sweep.command_line(c))
+        c_run.run_dir.mkdir(parents=True, exist_ok=True)
+        runs.write_config(c_run.run_dir, c_run.config)
+        runs.write_evals(c_run.run_dir, [{"step": 600.0, "return_mean": -5.0}])
+        (c_run.run_dir / runs.FINAL).write_text('{"best": {"mean": -5.0}, "last": '
+                                                '{"mean": -5.0}}')
+        return [], False, [c_run.name]
+
+    shown: list = []
+    monkeypatch.setattr(study, "run_local", c_trains_it)
+    monkeypatch.setattr(compare, "run", lambda cfg: shown.append(cfg.runs) or 0)
+    assert sweep.run(a) == 3
+    assert shown == []  # nothing of A's finished: no table
+    assert "finished runs" not in capsys.readouterr().out

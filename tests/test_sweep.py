@@ -182,3 +182,22 @@ def test_training_children_die_with_the_sweep(tmp_path):
                        train_args=args + " --total-steps 10000000")
     [r] = sweep.plan(cfg)
     assert r.status == "resume" and r.argv[-1] == "--resume"
+
+
+def test_a_child_whose_sweep_died_before_its_prctl_does_not_train():
+    """A sweep killed between fork and the child's prctl(PR_SET_PDEATHSIG) sent no signal;
+    the child sees another parent than the sweep and exits before exec."""
+    import functools
+    import os
+    import subprocess
+    import sys
+
+    from rt.deep import study
+
+    code = [sys.executable, "-c", "print('trained')"]
+    ok = subprocess.run(code, capture_output=True, text=True,
+                        preexec_fn=functools.partial(study._die_with_parent, os.getpid()))
+    assert (ok.returncode, ok.stdout) == (0, "trained\n")
+    orphan = subprocess.run(code, capture_output=True, text=True,
+                            preexec_fn=functools.partial(study._die_with_parent, 2**22 + 7))
+    assert (orphan.returncode, orphan.stdout) == (1, "")

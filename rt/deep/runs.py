@@ -375,32 +375,35 @@ def read_evals(run_dir: Path) -> list[dict[str, float]]:
     """Rows of ``evals.csv`` as floats (an empty field reads as NaN); a damaged file raises
     :class:`RunFolderError` naming it, the row and the column.
 
-    Damaged: not UTF-8, no header or no rows (:func:`write_evals` never writes either), no
-    column of :data:`EVALS_REQUIRED`, a field that is not a number, or a step / return that
-    is not finite (NaN, inf, ``1e400``) or empty: a reader would otherwise drop the row or
-    plot it as NaN without a word.
+    Damaged: not UTF-8, no header or no rows (:func:`write_evals` never writes either), cut
+    short (the last line has no end of line; every line it writes has one), no column of
+    :data:`EVALS_REQUIRED`, a field that is not a number, or a step / return that is not
+    finite (NaN, inf, ``1e400``) or empty: a reader would otherwise drop the row or plot it
+    as NaN without a word.
     """
     path = Path(run_dir) / EVALS
-    rows = []
     try:
-        with path.open(encoding="utf-8", newline="") as f:
-            reader = csv.DictReader(f)
-            for i, row in enumerate(reader, start=2):
-                try:
-                    rows.append({k: float(v) if v != "" else float("nan")
-                                 for k, v in row.items()})
-                except (TypeError, ValueError):
-                    bad = next(k for k, v in row.items() if not _is_number(v))
-                    raise RunFolderError(f"{path} is damaged: line {i}, column {bad!r} holds "
-                                         f"{row[bad]!r}, not a number") from None
-                for k in EVALS_REQUIRED:
-                    if k in row and not math.isfinite(rows[-1][k]):
-                        what = "is empty" if row[k] == "" else f"holds {row[k]!r}"
-                        raise RunFolderError(f"{path} is damaged: line {i}, column {k!r} "
-                                             f"{what}, not a finite number")
-            header = reader.fieldnames
+        text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
         raise RunFolderError(f"{path} is damaged: not UTF-8 ({e})") from None
+    if text and not text.endswith("\n"):
+        raise RunFolderError(f"{path} is damaged: truncated (its last line, "
+                             f"{text.splitlines()[-1][-40:]!r}, has no end of line)")
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    rows = []
+    for i, row in enumerate(reader, start=2):
+        try:
+            rows.append({k: float(v) if v != "" else float("nan") for k, v in row.items()})
+        except (TypeError, ValueError):
+            bad = next(k for k, v in row.items() if not _is_number(v))
+            raise RunFolderError(f"{path} is damaged: line {i}, column {bad!r} holds "
+                                 f"{row[bad]!r}, not a number") from None
+        for k in EVALS_REQUIRED:
+            if k in row and not math.isfinite(rows[-1][k]):
+                what = "is empty" if row[k] == "" else f"holds {row[k]!r}"
+                raise RunFolderError(f"{path} is damaged: line {i}, column {k!r} {what}, "
+                                     "not a finite number")
+    header = reader.fieldnames
     if not header:
         raise RunFolderError(f"{path} is damaged: no header line (empty file)")
     missing = [k for k in EVALS_REQUIRED if k not in header]

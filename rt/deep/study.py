@@ -40,6 +40,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import re
 import shlex
 import signal
@@ -376,7 +377,9 @@ def option_argv(name: str, value: Any) -> list[str]:
     if isinstance(value, (tuple, list)):
         return [flag, *map(_arg, value)]
     text = _arg(value)
-    return [f"{flag}={text}"] if text.startswith("-") and isinstance(value, str) else [flag, text]
+    # glued: argparse reads "-1e-05" or "-inf" (not its pattern of a negative number) and a
+    # string that starts with a dash as an option
+    return [f"{flag}={text}"] if text.startswith("-") else [flag, text]
 
 
 def _arg(v: Any) -> str:
@@ -766,7 +769,51 @@ def _check_study_entry(entry: Any, where: str) -> dict[str, Any]:
                 raise ValueError(f"{at}: {key!r} is {r[key]!r}, expected an object")
         if not isinstance(r.get("env", ""), str):
             raise ValueError(f"{at}: 'env' is {r['env']!r}, expected a string")
+        _check_option_types(r.get("values", {}), f"{at}: values")
+    for i, seed in enumerate(entry.get("seeds", [])):
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"{where}: seeds[{i}] is {seed!r}, expected an integer >= 0")
+    for axis, values in entry.get("axes", {}).items():
+        if not isinstance(values, list):
+            raise ValueError(f"{where}: axes[{axis!r}] is {values!r}, expected a list")
+        for i, v in enumerate(values):
+            _check_option_types({axis: v}, f"{where}: axes", index=i)
+    _check_option_types(entry.get("fixed", {}), f"{where}: fixed")
     return entry
+
+
+def _check_option_types(values: dict[str, Any], where: str, index: int | None = None
+                        ) -> None:
+    """Each value of ``values`` (option or axis name -> value, from a ``study.json``) must
+    have the JSON type of its option (``method``: a string; names this rt does not know are
+    not checked): ``ValueError`` naming it (a damaged record would otherwise be carried on
+    by the next sweep, or label the report's runs)."""
+    def ok(tp: type, v: Any) -> bool:
+        if tp is bool:
+            return isinstance(v, bool)
+        if tp is int:
+            return isinstance(v, int) and not isinstance(v, bool)
+        if tp is float:
+            return _is_finite_num(v)
+        return isinstance(v, str)
+
+    for name, v in values.items():
+        leaf = _leaves().get(name)
+        if name == METHOD:
+            good = isinstance(v, str)
+        elif leaf is None:
+            continue
+        elif leaf.is_seq:
+            good = isinstance(v, list) and all(ok(leaf.type, x) for x in v)
+        else:
+            good = ok(leaf.type, v)
+        if not good:
+            at = f"[{name!r}][{index}]" if index is not None else f"[{name!r}]"
+            words = {bool: "true or false", int: "an integer", float: "a number"}
+            want = "a string" if name == METHOD else words.get(leaf.type, "a string")
+            if leaf is not None and leaf.is_seq:
+                want = f"a list, each {want}"
+            raise ValueError(f"{where}{at} is {json.dumps(v)[:80]}, expected {want}")
 
 
 def read_study_json(path: str | Path) -> list[dict[str, Any]]:
@@ -1002,10 +1049,12 @@ def _lock(run_dir: Path) -> runs.RunLock | None:
         return None
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent: int | None = None) -> None:
     """``preexec_fn`` of a training child: SIGTERM it when its parent dies (Linux
     ``PR_SET_PDEATHSIG``; a SIGTERM-ed run checkpoints and exits), so that a ``kill -9`` of
-    the sweep (or of a Ray worker) leaves no orphans training on. Elsewhere: nothing."""
+    the sweep (or of a Ray worker) leaves no orphans training on. A parent that died between
+    the ``fork`` and the ``prctl`` sends no signal: the child then sees another parent pid
+    than ``parent`` and exits before it starts training. Elsewhere: nothing."""
     import ctypes
     import ctypes.util
 
@@ -1013,7 +1062,9 @@ def _die_with_parent() -> None:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
-        pass
+        return
+    if parent is not None and os.getppid() != parent:
+        os._exit(1)
 
 
 def _start(argv: Sequence[str], log_path: Path) -> subprocess.Popen:
@@ -1025,7 +1076,7 @@ def _start(argv: Sequence[str], log_path: Path) -> subprocess.Popen:
         log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
         log.flush()
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                preexec_fn=_die_with_parent)
+                                preexec_fn=functools.partial(_die_with_parent, os.getpid()))
 
 
 def final_line(run_dir: Path) -> str:

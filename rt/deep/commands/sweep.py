@@ -29,6 +29,9 @@ Re-running the same command is safe and is how a sweep is continued:
   a stored ``study.json`` whose run of that folder had other grid values or fixed options);
 * an interrupted run (``checkpoint.pt`` without ``final.json``) continues with ``--resume``;
 * a run that another sweep (or an orphaned trainer) is training (its lock is held) is skipped;
+  so is a run that ``study.json`` lists under another study (other fixed options: a sweep of
+  that study, started meanwhile, took the folder name over first), which the closing table
+  then leaves out; a run another sweep finished meanwhile is not started again;
 * Ctrl-C (or SIGTERM) passes SIGTERM on to the running trainings, which write a checkpoint
   before they exit (see ``rt deep train``); a ``kill -9`` of the sweep SIGTERMs them too.
 
@@ -230,7 +233,9 @@ def run(cfg: Config) -> int:
         print("interrupted: the running trainings wrote checkpoints; run the same command "
               "again to continue", file=sys.stderr)
         return 130
-    finished = [str(r.run_dir) for r in planned if (r.run_dir / runs.FINAL).exists()]
+    # a skipped run that another study's sweep took over and finished is not this study's
+    finished = [str(r.run_dir) for r in planned if (r.run_dir / runs.FINAL).exists()
+                and not (r.name in skipped and study._taken(r))]
     unfinished = len(planned) - len(finished)
     if finished:
         from rt.deep.commands import compare
