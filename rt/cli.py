@@ -51,6 +51,7 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rt", description=__doc__.splitlines()[0],
                                      allow_abbrev=False)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     top = parser.add_subparsers(dest="group", required=True, metavar="COMMAND")
     for group, cmds in COMMANDS.items():
         if group == "":
@@ -59,9 +60,20 @@ def build_parser() -> argparse.ArgumentParser:
             gp = top.add_parser(group, help=f"{group} sub-commands", allow_abbrev=False)
             sub = gp.add_subparsers(dest="command", required=True, metavar="COMMAND")
         for name, (module, help_) in cmds.items():
-            p = sub.add_parser(name, help=help_, description=help_, allow_abbrev=False)
+            text = help_.replace("%", "%%")  # argparse %-formats help and descriptions
+            p = sub.add_parser(name, help=text, description=text, allow_abbrev=False)
             p.set_defaults(_module=module)
     return parser
+
+
+def _version() -> str:
+    """The installed distribution's version (``reward-tweaking``), or ``unknown``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("reward-tweaking")
+    except PackageNotFoundError:  # pragma: no cover - run from a checkout without install
+        return "unknown (not installed)"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -106,18 +106,25 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
                 groups[name] = parser.add_argument_group(
                     f"{name} ({hints[name].__name__})", doc[0] if doc else None)
             target = groups[name]
-        help_ = leaf.field.metadata.get("help", "")
+        help_ = leaf.field.metadata.get("help", "").replace("%", "%%")  # argparse formats it
         if leaf.type is bool:
             target.add_argument(leaf.flag, dest=leaf.flat, action=argparse.BooleanOptionalAction,
-                                default=leaf.default, help=help_)
+                                default=leaf.default,
+                                help=f"{help_} (default: {'on' if leaf.default else 'off'})")
         elif leaf.is_seq:
             target.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, nargs="+",
                                 default=leaf.default,
-                                help=f"{help_} (default: {' '.join(map(str, leaf.default))})")
+                                help=f"{help_} (default: {_help_text(leaf.default)})")
         else:
             target.add_argument(leaf.flag, dest=leaf.flat, type=leaf.type, default=leaf.default,
                                 choices=leaf.field.metadata.get("choices"),
-                                help=f"{help_} (default: {leaf.default})")
+                                help=f"{help_} (default: {_help_text(leaf.default)})")
+
+
+def _help_text(default: Any) -> str:
+    """A default as --help shows it (a sequence space-separated; ``%`` escaped)."""
+    text = " ".join(map(str, default)) if isinstance(default, (tuple, list)) else str(default)
+    return text.replace("%", "%%")
 
 
 def from_flat(cls: type[C], values: dict[str, Any] | None = None, **kw: Any) -> C:

@@ -37,3 +37,33 @@ def test_tabular_core_never_imports_torch():
     code = ";".join(f"import {m}" for m in mods)
     code += ";import sys;assert 'torch' not in sys.modules, 'torch was imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+
+@pytest.mark.parametrize("argv", [[], *([g] for g in COMMANDS if g)],
+                         ids=lambda a: " ".join(a) or "rt")
+def test_every_group_help_page_prints(argv, capsys):
+    """``rt deep --help`` crashed (`unsupported format character 'C'`: a bare % in "95%
+    CIs"); the top page and every group's page must print and exit 0."""
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: rt")
+    if argv == ["deep"]:
+        assert "95% CIs" in out
+
+
+def test_on_off_flags_show_their_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["deep", "train", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "learn r~ and use it in the critic target (default: off)" in out
+    assert "show a tqdm progress bar (default: on)" in out
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.startswith("rt 0.")

@@ -413,3 +413,16 @@ def test_a_run_keeps_its_evaluation_seeding_when_resumed(tmp_path, monkeypatch):
     schemes.clear()
     fresh = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "fresh")))
     assert runs.read_eval_seeding(fresh) == 2 and set(schemes) == {2}
+
+
+def test_a_run_too_short_for_its_budget_says_so(tmp_path, capsys):
+    """``rt deep train --tweak --total-steps 4000`` with the paper's defaults (25k random
+    steps, r~ from 50k) learned nothing, silently."""
+    from rt.deep.train import budget_warnings
+
+    short = TrainConfig.flat(tweak=True, total_steps=4000)
+    assert [w.split(":")[0] for w in budget_warnings(short)] == [
+        "start_steps=25000 >= total_steps=4000", "tweak_warmup=50000 >= total_steps=4000"]
+    assert budget_warnings(TrainConfig.flat(**TINY)) == []
+    train(TrainConfig.flat(**{**TINY, "total_steps": 100}, run_dir=str(tmp_path / "r")))
+    assert "warning: start_steps=150 >= total_steps=100" in capsys.readouterr().err

@@ -747,6 +747,24 @@ def _hparam_table(cfg: TrainConfig) -> str:
     return "|param|value|\n|-|-|\n" + rows
 
 
+def budget_warnings(cfg: TrainConfig) -> list[str]:
+    """What a run's step budget leaves out, in words (``[]`` if nothing): a run that ends
+    before TD3 learns (``start_steps >= total_steps``: random actions throughout) or before
+    r~ enters the critic (``tweak_warmup >= total_steps`` with ``--tweak``). The defaults
+    are the paper's 1M-step settings (25k random steps, r~ from 50k), so a short run with
+    them learns nothing and scores like a random policy."""
+    out = []
+    hint = ("; shorten it for a short run (the testbed's settings: studies/testbed.toml, "
+            "e.g. --start-steps 2000 --tweak-warmup 4000)")
+    if cfg.start_steps >= cfg.total_steps:
+        out.append(f"start_steps={cfg.start_steps} >= total_steps={cfg.total_steps}: every "
+                   f"step is a random action and TD3 never learns{hint}")
+    if cfg.tweak and cfg.tweaker.warmup >= cfg.total_steps:
+        out.append(f"tweak_warmup={cfg.tweaker.warmup} >= total_steps={cfg.total_steps}: r~ is "
+                   f"learned but never replaces r in the critic{hint}")
+    return out
+
+
 def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     """Run (or resume) training; returns the run folder.
 
@@ -764,6 +782,8 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
 
     setup_cpu(cfg.run.threads)  # the set-up the benchmarks measure with (rt.deep.cpu)
     check_env(cfg.env)
+    for warning in budget_warnings(cfg):
+        print(f"[rt] warning: {warning}", file=sys.stderr)
     run_dir = Path(cfg.run.run_dir) if cfg.run.run_dir else cfg.default_run_dir()
     trainer = Trainer(cfg, run_dir)  # env, spaces and networks built: nothing on disk yet
     run_dir.mkdir(parents=True, exist_ok=True)
