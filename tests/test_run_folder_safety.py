@@ -401,3 +401,17 @@ def test_resume_without_a_checkpoint_names_the_way_out(tmp_path):
     with pytest.raises(runs.CheckpointError, match="start it afresh with --overwrite"):
         train(small(tmp_path, resume=True))
     assert not (run_dir / runs.CHECKPOINT).exists()
+
+
+def test_evals_csv_writes_counts_as_integers(tmp_path):
+    """``evals.csv`` stored env steps as floats (``10000.0``); counts are integers now, and
+    a file written before reads back the same."""
+    rows = [{"step": 10000.0, "return_mean": 2.5, "episodes": 7.0, "q1": 1.0},
+            {"step": 20000, "return_mean": 3.0, "episodes": 9, "q1": float("nan")}]
+    runs.write_evals(tmp_path, rows)
+    text = (tmp_path / runs.EVALS).read_text()
+    assert text == "step,return_mean,episodes,q1\n10000,2.5,7,1.0\n20000,3.0,9,\n"
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / runs.EVALS).write_text("step,return_mean,episodes\r\n10000.0,2.5,7.0\r\n")
+    assert runs.read_evals(old)[0]["step"] == runs.read_evals(tmp_path)[0]["step"] == 10000.0

@@ -362,9 +362,23 @@ def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
     w.writeheader()
     for row in rows:
-        w.writerow({k: _fmt(row[k]) for k in fields})
+        w.writerow({k: _fmt_count(row[k]) if k in EVALS_COUNTS else _fmt(row[k])
+                    for k in fields})
     write_text_atomic(path, buf.getvalue())
     return path
+
+
+#: Columns of ``evals.csv`` that count (env steps, episodes): written as integers
+#: (``10000``, not ``10000.0``; files written before read the same).
+EVALS_COUNTS = ("step", "episodes")
+
+
+def _fmt_count(v: Any) -> str:
+    """A count as an integer where it is one (else as :func:`_fmt`)."""
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
+            and math.isfinite(float(v)) and float(v) == int(v):
+        return str(int(v))
+    return _fmt(v)
 
 
 #: Columns of ``evals.csv`` every row has, always a finite number (:func:`read_evals`).
