@@ -415,3 +415,18 @@ def test_evals_csv_writes_counts_as_integers(tmp_path):
     old.mkdir()
     (old / runs.EVALS).write_text("step,return_mean,episodes\r\n10000.0,2.5,7.0\r\n")
     assert runs.read_evals(old)[0]["step"] == runs.read_evals(tmp_path)[0]["step"] == 10000.0
+
+
+def test_a_released_lock_leaves_no_file_and_still_excludes_while_held(tmp_path):
+    """The ``.lock`` file stayed in every run folder after the run; a lock released now
+    deletes it, and a lock taken on a file that a releasing holder unlinked meanwhile is
+    taken again on the new file (so two holders never hold two different files)."""
+    lock = runs.RunLock(tmp_path).acquire()
+    assert (tmp_path / runs.LOCK).exists()
+    with pytest.raises(runs.RunFolderError, match="in use by another process"):
+        runs.RunLock(tmp_path).acquire()
+    lock.release()
+    assert not (tmp_path / runs.LOCK).exists()
+    with runs.RunLock(tmp_path):
+        assert (tmp_path / runs.LOCK).read_text().strip() == str(os.getpid())
+    assert not (tmp_path / runs.LOCK).exists()

@@ -154,16 +154,25 @@ class RunLock:
         except ImportError:  # pragma: no cover - not POSIX
             return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        f = self.path.open("a+")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.seek(0)
-            holder = f.read().strip() or "unknown"
+        while True:
+            f = self.path.open("a+")
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "unknown"
+                f.close()
+                raise RunFolderError(
+                    f"run_dir={str(self.path.parent)!r} is in use by another process (pid "
+                    f"{holder}): wait for it to finish or stop it (SIGTERM checkpoints it)"
+                ) from None
+            # a holder that released meanwhile unlinked the file we opened: lock the new one
+            try:
+                if os.fstat(f.fileno()).st_ino == os.stat(self.path).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
             f.close()
-            raise RunFolderError(
-                f"run_dir={str(self.path.parent)!r} is in use by another process (pid "
-                f"{holder}): wait for it to finish or stop it (SIGTERM checkpoints it)") from None
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
@@ -172,7 +181,12 @@ class RunLock:
         return self
 
     def release(self) -> None:
+        """Delete the lock file (while still holding it, so no one else holds that file;
+        :meth:`acquire` re-checks the path after locking) and release the lock: a finished
+        run leaves no ``.lock`` behind."""
         if self._file is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
             self._file.close()  # closing releases the flock
             self._file = None
 
