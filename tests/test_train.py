@@ -426,3 +426,19 @@ def test_a_run_too_short_for_its_budget_says_so(tmp_path, capsys):
     assert budget_warnings(TrainConfig.flat(**TINY)) == []
     train(TrainConfig.flat(**{**TINY, "total_steps": 100}, run_dir=str(tmp_path / "r")))
     assert "warning: start_steps=150 >= total_steps=100" in capsys.readouterr().err
+
+
+def test_tensorboard_separates_training_diagnostics_and_logs_training_returns(tmp_path):
+    """Training losses were logged under ``eval/`` and no training episode return was logged
+    (SB3's ``rollout/ep_rew_mean``)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
+    acc = EventAccumulator(str(run_dir / runs.TB))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"train/critic_loss", "train/q1", "eval/return_mean", "rollout/ep_rew_mean",
+            "rollout/ep_len_mean"} <= tags
+    assert not {"eval/critic_loss", "eval/q1"} & tags
+    lens = [e.value for e in acc.Scalars("rollout/ep_len_mean")]
+    assert all(1 <= v <= 100 for v in lens)  # the puddle's T = 100

@@ -457,6 +457,9 @@ class Trainer:
         #: states the tweaker's updates evaluated so far (forward + backward each;
         #: rt.deep.tweaker.flops_per_row turns it into FLOPs)
         self.tweak_rows = 0
+        #: (return, length) of the last :data:`RECENT` training episodes (with exploration
+        #: noise; TensorBoard's rollout/ep_rew_mean, as Stable-Baselines3 logs it)
+        self.recent_episodes: list[tuple[float, int]] = []
         self.episodes = 0
         self.evals: list[dict[str, float]] = []
         self.best = -math.inf
@@ -520,6 +523,8 @@ class Trainer:
         self.ep_len += 1
         if terminated or truncated:
             self.episodes += 1
+            self.recent_episodes = [*self.recent_episodes[-(RECENT - 1):],
+                                    (self.ep_return, self.ep_len)]
             self._begin_episode()
 
     def learn(self) -> None:
@@ -671,7 +676,7 @@ class Trainer:
     def state_dict(self) -> dict:
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
-            "tweak_rows": self.tweak_rows,
+            "tweak_rows": self.tweak_rows, "recent_episodes": list(self.recent_episodes),
             "td3": self.agent.get_state(),
             "tweaker": None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
@@ -694,6 +699,7 @@ class Trainer:
     def load_state_dict(self, d: dict) -> None:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
         self.tweak_rows = int(d.get("tweak_rows", 0))  # (0 in checkpoints before it)
+        self.recent_episodes = [(float(r), int(n)) for r, n in d.get("recent_episodes", [])]
         if "td3" in d:
             self.agent.set_state(d["td3"])
         else:  # a checkpoint of the two-critic TD3 before rt.deep.td3 was one module
@@ -906,6 +912,13 @@ def _check_spaces(env_id: str, env) -> None:
                          "rt deep train needs a Box observation space")
 
 
+#: Training episodes averaged in TensorBoard's rollout/ep_rew_mean (SB3's window).
+RECENT = 100
+#: Columns of an evaluation row that are training diagnostics (the last TD3 / tweaker
+#: update), logged under TensorBoard's ``train/``; the others under ``eval/``.
+TRAIN_SCALARS = frozenset({"critic_loss", "q1", "tweak_loss", "episodes"})
+
+
 def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, title: str,
                 t0: float, s0: int) -> None:
     """One environment step of the loop: act, learn, and evaluate / checkpoint when due."""
@@ -920,7 +933,12 @@ def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, 
         sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
         for k, v in row.items():
             if k != "step" and not math.isnan(v):
-                writer.add_scalar(f"eval/{k}", v, trainer.step)
+                writer.add_scalar(f"{'train' if k in TRAIN_SCALARS else 'eval'}/{k}", v,
+                                  trainer.step)
+        if trainer.recent_episodes:
+            rets, lens = zip(*trainer.recent_episodes, strict=True)
+            writer.add_scalar("rollout/ep_rew_mean", float(np.mean(rets)), trainer.step)
+            writer.add_scalar("rollout/ep_len_mean", float(np.mean(lens)), trainer.step)
         writer.add_scalar("charts/steps_per_second", sps, trainer.step)
         bar.set_postfix(ret=f"{row['return_mean']:.1f}", best=f"{trainer.best:.1f}")
     if trainer.step % cfg.run.checkpoint_every == 0:
