@@ -24,7 +24,16 @@ Parts (``--parts``, default all but ``profile``):
   compiled fp32 TD3 + compiled bf16 tweaker, compiled bf16 TD3 + compiled bf16 tweaker.
 * ``compile``: first-call seconds of the compiled paths in fresh processes, cold (empty
   inductor cache) and warm (same cache directory again).
-* ``profile``: torch.profiler tables of the updates (source of ``docs/profile.md``).
+* ``budget``: steps/s of TD3 alone, RT at the paper's tweaker budget (an update every 4
+  steps over 256 segments of up to 100 states) and RT at cheaper budgets (``--budgets``:
+  ``every/subsample`` points, e.g. ``12/10`` = an update every 12 steps over 10 states
+  drawn from each segment), fp32 throughout, on Hopper-v5 with 'full' segments (as late
+  in a 1M-step run, where episodes are long), interleaved; the tweaker's FLOPs per
+  environment step of each and the plain fp32 matmul GFLOP/s of this CPU beside them.
+* ``seeds``: K seeds in one process (:mod:`rt.deep.multiseed`, stacked TD3) against K
+  single runs on the same core (whose summed throughput is one run's steps/s): the
+  testbed's 64-64 networks (batch 128) and Hopper's 256-256 (batch 256), TD3 without
+  the tweaker, ``--ks`` values of K; env steps/s summed over the seeds, and the ratio.
 
 Timings are best-of / medians within this run; the machine may be shared, so compare the
 ratios printed by one run, not absolute numbers across runs.
@@ -35,6 +44,7 @@ Usage::
     python benchmarks/deep.py --parts tweaker       # the tweaker micro-benchmark only
     python benchmarks/deep.py --steps 3000 --tweak-steps 600 --no-compile
     python benchmarks/deep.py --parts profile       # where the time goes (tuned malloc)
+    python benchmarks/deep.py --parts budget seeds  # tweaker budgets; K seeds per process
 """
 
 from __future__ import annotations
@@ -54,6 +64,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from sb3_td3_hopper import MISSING  # noqa: E402  (benchmarks/, this script's folder)
 
+from rt.deep import runs  # noqa: E402
 from rt.deep.buffer import Segments  # noqa: E402
 from rt.deep.cpu import has_amx_bf16, resolve_precision, tune_allocator  # noqa: E402
 from rt.deep.fast_tweaker import fast_tweaker_update  # noqa: E402
@@ -364,6 +375,116 @@ def bench_tweak(steps: int, learning_starts: int, seed: int, seg_counts: list[in
             print(f"{n:>9}{kind:>9}{np.mean(lengths):>9.1f}{cells}", flush=True)
 
 
+def matmul_gflops(repeat: int = 21) -> float:
+    """This CPU's plain fp32 matmul GFLOP/s, (25600 x 256) x (256 x 256), one thread (the
+    shape of the tweaker's hidden layers at the paper's budget)."""
+    a, w = torch.randn(25_600, HIDDEN), torch.randn(HIDDEN, HIDDEN)
+    _best, med = _timeit(lambda: a @ w, repeat)
+    return 2 * 25_600 * HIDDEN * HIDDEN / med / 1e9
+
+
+def _budget_point(text: str) -> tuple[int, int]:
+    every, _, sub = text.partition("/")
+    return int(every), int(sub or 0)
+
+
+def bench_budget(steps: int, learning_starts: int, seed: int, points: list[str],
+                 prefill: int, rounds: int) -> None:
+    """TD3 alone, RT at the paper's budget and at ``points``, fp32, interleaved."""
+    from rt.deep.tweaker import flops_per_row
+
+    print(f"\n== tweaker budget on Hopper-v5, fp32: env steps/s over {steps} steps after "
+          f"{learning_starts} random + {WARM} untimed learning steps ({rounds} interleaved "
+          f"rounds), 'full' segments ({prefill} synthetic transitions in {EP_LEN}-step "
+          "episodes stored first), 256 segments of up to 100 states, 4096 pairs, MLP "
+          "12-256-256-256-1; tweaker FLOPs per env step = states evaluated per update x "
+          "6 sum(in x out) / every ==")
+    gf = matmul_gflops()
+    print(f"cpu: {runs.cpu_model()}; plain fp32 matmul {gf:.0f} GFLOP/s (one thread)")
+    runners: dict[str, object] = {"TD3 alone": _TrainerRunner(_make_trainer(
+        steps, learning_starts, seed, tweak=False))}
+    for text in ["4/0", *points]:
+        every, sub = _budget_point(text)
+        name = ("RT, paper budget (every 4, all states)" if (every, sub) == (4, 0)
+                else f"RT, every {every}, subsample {sub or 'all'}")
+        runners[name] = _TrainerRunner(_make_trainer(
+            steps, learning_starts, seed, tweak=True, prefill=prefill, tweak_every=every,
+            tweak_subsample=sub, tweak_precision="fp32"))
+    res = _interleaved(runners, steps, rounds)
+    td3 = res["TD3 alone"][0]
+    print(f"{'variant':<42}{'steps/s':>9}{'/ TD3':>7}{'tweak GFLOP/step':>18}"
+          f"{'1M steps, h':>13}")
+    for name, (sps, _first) in res.items():
+        tr = runners[name].tr  # type: ignore[attr-defined]
+        per_step = 0.0  # the states its updates evaluated over the steps since learning began
+        if tr.tweaker is not None:
+            per_step = tr.tweak_rows * flops_per_row(tr.obs_dim, tr.cfg.tweaker.hidden) / max(
+                1, tr.step - learning_starts)
+        print(f"{name:<42}{sps:>9.1f}{sps / td3:>7.2f}{per_step / 1e9:>18.3f}"
+              f"{1e6 / sps / 3600:>13.1f}", flush=True)
+
+
+class _StackRunner:
+    """K trainers of one config but their seed, advanced together by
+    :func:`rt.deep.multiseed.stacked_step` (the K-seed mode of ``rt deep train --seeds``)."""
+
+    def __init__(self, trainers: list[Trainer]) -> None:
+        self.trs = trainers
+        self.td3 = None
+
+    def _steps(self, k: int) -> float:
+        from rt.deep.multiseed import StackedTD3, stacked_step
+
+        if self.td3 is None:
+            self.td3 = StackedTD3([t.agent for t in self.trs])
+        t0 = time.perf_counter()
+        for _ in range(k):
+            stacked_step(self.trs, self.td3)
+        return time.perf_counter() - t0
+
+    def prepare(self) -> float:
+        self._steps(self.trs[0].cfg.start_steps - self.trs[0].step)
+        return self._steps(WARM)
+
+    def run(self, k: int) -> float:
+        return self._steps(k)
+
+
+def _seed_trainer(env: str, hidden: tuple[int, ...], batch: int, steps: int,
+                  learning_starts: int, seed: int) -> Trainer:
+    cfg = TrainConfig.flat(env=env, mode="finite", total_steps=learning_starts + steps + WARM
+                           + 10, start_steps=learning_starts, seed=seed, hidden=hidden,
+                           batch_size=batch, eval_every=10**9, checkpoint_every=10**9,
+                           progress=False)
+    return Trainer(cfg, run_dir=None)  # type: ignore[arg-type]  # run_dir unused here
+
+
+def bench_seeds(steps: int, learning_starts: int, seed: int, ks: list[int],
+                rounds: int) -> None:
+    """K seeds per process against K single runs on the same core (TD3, no tweaker)."""
+    from rt.deep.envs import PUDDLE_ID
+
+    print(f"\n== K seeds in one process (rt deep train --seeds; stacked TD3) against single "
+          f"runs, one core: env steps/s summed over the seeds, {steps} steps each after "
+          f"{learning_starts} random + {WARM} untimed learning steps ({rounds} interleaved "
+          "rounds); K single runs on one core share it, so their summed steps/s is one "
+          "run's ==")
+    print(f"cpu: {runs.cpu_model()}")
+    print(f"{'networks':<34}{'K':>4}{'single steps/s':>16}{'K-seed steps/s':>16}"
+          f"{'ratio':>8}")
+    for env, hidden, batch in ((PUDDLE_ID, (64, 64), 128), ("Hopper-v5", (256, 256), 256)):
+        for k in ks:
+            runners = {"single": _TrainerRunner(_seed_trainer(env, hidden, batch, steps,
+                                                              learning_starts, seed)),
+                       "stack": _StackRunner([_seed_trainer(env, hidden, batch, steps,
+                                                            learning_starts, seed + i)
+                                              for i in range(k)])}
+            res = _interleaved(runners, steps, rounds)
+            one, many = res["single"][0], res["stack"][0] * k
+            label = f"{env.split('/')[-1]} {'-'.join(map(str, hidden))}, batch {batch}"
+            print(f"{label:<34}{k:>4}{one:>16.1f}{many:>16.1f}{many / one:>8.2f}", flush=True)
+
+
 def profile_updates(n_seg: int) -> None:
     """torch.profiler tables (self CPU time) of the updates, 3 tweaker / 50 TD3 calls each."""
     from torch.profiler import profile
@@ -407,8 +528,10 @@ def profile_updates(n_seg: int) -> None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--parts", nargs="+", default=["tweaker", "td3", "tweak", "compile"],
-                   choices=["tweaker", "td3", "tweak", "compile", "profile"])
+    p.add_argument("--parts", nargs="+",
+                   default=["tweaker", "td3", "tweak", "compile", "budget", "seeds"],
+                   choices=["tweaker", "td3", "tweak", "compile", "profile", "budget",
+                            "seeds"])
     p.add_argument("--steps", type=int, default=3000, help="timed env steps per TD3 variant")
     p.add_argument("--tweak-steps", type=int, default=400,
                    help="timed env steps per TD3 + tweaker variant")
@@ -422,6 +545,10 @@ def main() -> int:
     p.add_argument("--cold-cache", action="store_true",
                    help="fresh TORCHINDUCTOR_CACHE_DIR: the first compile times are cold")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--budgets", nargs="+", default=["12/10", "4/10", "4/25"],
+                   help="cheaper tweaker budgets of --parts budget, every/subsample")
+    p.add_argument("--ks", nargs="+", type=int, default=[4, 10],
+                   help="seeds per process of --parts seeds")
     p.add_argument("--rounds", type=int, default=5,
                    help="interleaved timing rounds of the end-to-end variants")
     args = p.parse_args()
@@ -439,7 +566,7 @@ def main() -> int:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)}, expected >= 1")
     torch.set_num_threads(1)
     print(f"torch {torch.__version__}, python {platform.python_version()}, "
-          f"{platform.processor() or platform.machine()}, threads {torch.get_num_threads()}, "
+          f"{runs.cpu_model()}, threads {torch.get_num_threads()}, "
           f"AMX bf16: {has_amx_bf16()}, load average {os.getloadavg()}")
     if "tweaker" in args.parts:
         bench_tweaker(args.segments, 100, 12, args.repeat)
@@ -451,6 +578,11 @@ def main() -> int:
                     args.compile, args.prefill, args.rounds)
     if "compile" in args.parts:
         bench_compile()
+    if "budget" in args.parts:
+        bench_budget(args.tweak_steps, args.learning_starts, args.seed, args.budgets,
+                     args.prefill, args.rounds)
+    if "seeds" in args.parts:
+        bench_seeds(args.steps, args.learning_starts, args.seed, args.ks, args.rounds)
     if "profile" in args.parts:
         profile_updates(args.segments)
     print(f"\nload average at the end {os.getloadavg()}")

@@ -450,6 +450,11 @@ def rerun_and_compare(run_dir: Path, ref: Reference, argv: list[str], what: str,
     else:
         problems += [d for d in [compare(run_dir, ref)] if d]
 
+def _timeless(state: dict) -> dict:
+    """A checkpoint without its wall-clock seconds (``train_seconds``: how long, not what)."""
+    return {k: v for k, v in state.items() if k != "train_seconds"}
+
+
 def _compare(run_dir: Path, ref: Reference) -> str | None:
     from rt.deep import runs
 
@@ -460,7 +465,8 @@ def _compare(run_dir: Path, ref: Reference) -> str | None:
         return "evals.csv differs from the reference"
     if (run_dir / runs.FINAL).read_bytes() != ref.final:
         return "final.json differs from the reference"
-    d = same(runs.load(run_dir / runs.CHECKPOINT), ref.state, "checkpoint")
+    d = same(_timeless(runs.load(run_dir / runs.CHECKPOINT)), _timeless(ref.state),
+             "checkpoint")
     d = d or same(runs.load(run_dir / runs.BEST), ref.best, "best_actor")
     if d:
         return f"final state differs: {d}"

@@ -31,6 +31,8 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
         "existence": ("rt.tabular.commands.existence", "exact LP: does a stationary r~ exist?"),
         "tweak-study": ("rt.tabular.commands.tweak_study",
                         "Algorithm 1 over gammas x parametrizations x losses x seeds"),
+        "tweak-random": ("rt.tabular.commands.tweak_random",
+                         "Algorithm 1 on seeded random MDPs below their gamma_crit"),
     },
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),

@@ -15,6 +15,7 @@ n=0
 for f in studies/results/*/*/final.json; do
   d=$(dirname "$f")
   git add -- "$d/config.json" "$d/evals.csv" "$d/final.json"
+  if [ -e "$d/timing.json" ]; then git add -- "$d/timing.json"; fi
   if grep -q -e '"tweak": true' -e '"reward_from": "[^"]' "$d/config.json"; then
     git add -f -- "$d"/*_actor.pt  # (*.pt is ignored in studies/results)
   fi

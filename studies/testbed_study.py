@@ -71,26 +71,32 @@ def steps_to_goal(rows: list[dict[str, float]]) -> float:
     return rows[-1]["step"] if rows else math.nan
 
 
+def run_record(run_dir: Path) -> tuple[TrainConfig, dict]:
+    """A finished run's config and record: seed, last, best, length, steps to the goal, goal /
+    trap flags, the precision it computed in and (tweaking runs) the last evaluation's
+    diagnostics (``"diag"``). ``studies/tweak_budget.py`` reads its runs with it too."""
+    cfg = TrainConfig.from_saved(runs.read_config(run_dir))
+    final, rows = runs.read_final(run_dir / runs.FINAL), runs.read_evals(run_dir)
+    last = final["last"]
+    rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
+           "best": final["best"]["mean"], "steps": steps_to_goal(rows),
+           "goal": last["mean"] > GOAL_ABOVE,
+           "trap": cfg.env == PUDDLE_TRAP_ID and last["length"] < T
+           and last["mean"] <= TRAP_AT_MOST,
+           "precision": runs.resolved_precision(cfg, runs.read_machines(run_dir))}
+    if cfg.tweak:
+        rec["diag"] = last_diagnostics(run_dir, cfg)
+    return cfg, rec
+
+
 def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
-    """(env, gamma, method) -> one record per finished run: seed, last, best, length, steps to
-    the goal, goal / trap flags, the precision it computed in and (tweaking runs) the last
-    evaluation's diagnostics."""
+    """(env, gamma, method) -> one record per finished run (:func:`run_record`)."""
     cells: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
     for folder in folders:
         for run_dir in sorted(Path(folder).iterdir()):
             if not (run_dir / runs.FINAL).exists():
                 continue
-            cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-            final, rows = runs.read_final(run_dir / runs.FINAL), runs.read_evals(run_dir)
-            last = final["last"]
-            rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
-                   "best": final["best"]["mean"], "steps": steps_to_goal(rows),
-                   "goal": last["mean"] > GOAL_ABOVE,
-                   "trap": cfg.env == PUDDLE_TRAP_ID and last["length"] < T
-                   and last["mean"] <= TRAP_AT_MOST,
-                   "precision": runs.resolved_precision(cfg, runs.read_machines(run_dir))}
-            if cfg.tweak:
-                rec["diag"] = last_diagnostics(run_dir, cfg)
+            cfg, rec = run_record(run_dir)
             method = method_of(flatten(cfg))
             if method == "custom" and not cfg.tweak and cfg.alive_bonus and \
                     cfg.reward_scale == 1.0:

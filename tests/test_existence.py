@@ -243,7 +243,8 @@ def test_solver_failure_and_inconsistent_answer_raise(monkeypatch):
 
     with monkeypatch.context() as m:
         m.setattr(cp.Problem, "solve", fail)
-        with pytest.raises(ExistenceError, match="HIGHS failed.*boom"):
+        with pytest.raises(ExistenceError,
+                           match="solver HIGHS returned status 'solver_error'.*boom"):
             stationary_reward_exists(mdp, 0.5)
     with monkeypatch.context() as m:
         m.setattr(ex, "exact_margin", lambda *a, **k: (-1.0, None))

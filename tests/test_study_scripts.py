@@ -1,10 +1,12 @@
-"""The study scripts behind docs/results.md: studies/testbed_study.py (outcomes, tables) and
-studies/frozen_runs.py (fresh agents on a study's frozen r~)."""
+"""The study scripts behind docs/results.md: studies/testbed_study.py (outcomes, tables),
+studies/frozen_runs.py (fresh agents on a study's frozen r~) and studies/tweak_budget.py (the
+tweaker-budget study: FLOPs per step, the selection rule, its tables)."""
 
 from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,7 @@ STUDIES = Path(__file__).resolve().parents[1] / "studies"
 def script(name: str):
     spec = importlib.util.spec_from_file_location(name, STUDIES / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # (dataclasses of a module look it up there)
     spec.loader.exec_module(module)
     return module
 
@@ -252,3 +255,164 @@ def test_carry_unfinished_keeps_and_restores_a_checkpoint_byte_for_byte(tmp_path
     bad = carry("restore")
     assert bad.returncode == 1 and "does not match" in bad.stderr
     assert not (run / runs.CHECKPOINT).exists()
+
+
+# ---------------------------------------------------------------- studies/tweak_budget.py
+def test_tweak_budget_flops_per_step_by_hand_and_the_study_grid():
+    """FLOPs per env step against a hand computation; the tweaker's input width is the one
+    rt/deep/train.py builds (the puddle's x, y and remaining time); the script's grid is that
+    of studies/tweak-budget.toml and studies/tweak_budget.sh, and its nominal ratios the
+    script's comment (1/30, 1/10, 1/4, 1)."""
+    import re
+
+    from rt.deep.study import load_study_file
+    from rt.deep.train import Trainer
+
+    tb = script("tweak_budget")
+    # MLP 3-256-256-256-1: 6 (3*256 + 256*256 + 256*256 + 256*1) = 6 * 132096 = 792576
+    assert tb.flops_per_step(2_424_114, 3, (256, 256, 256), 20_000) == \
+        pytest.approx(2_424_114 * 792_576 / 20_000)
+    assert tb.flops_per_step(1000, 5, (4,), 10) == pytest.approx(1000 * 6 * (5 * 4 + 4) / 10)
+    assert math.isnan(tb.flops_per_step(math.nan, 3, (256,), 10))
+    for env in (PUDDLE_ID, PUDDLE_TRAP_ID):
+        cfg = TrainConfig.flat(**{**TINY, "env": env})
+        trainer = Trainer(cfg, Path("unused"))
+        assert tb.tweaker_inputs(env, "finite") == 3 == trainer.tweaker.net[0].in_features
+    assert tb.PAPER == tb.Budget(4, 0, 256, 100, (256, 256, 256))
+    study = load_study_file(STUDIES / "tweak-budget.toml")
+    assert tuple(study["grid"]["env"]) == tb.ENVS
+    assert tuple(study["grid"]["method"]) == tb.METHODS
+    assert study["seeds"] == f"0-{tb.SEEDS - 1}"
+    loop = re.search(r"for point in ((?:\"\d+ \d+\" ?)+)",
+                     (STUDIES / "tweak_budget.sh").read_text()).group(1)
+    points = [tuple(map(int, p.split())) for p in re.findall(r"\"([^\"]+)\"", loop)]
+    assert [(b.every, b.subsample) for b in tb.POINTS] == points
+    assert [tb.nominal_ratio(b) for b in tb.POINTS] == pytest.approx([1 / 30, 1 / 10, 1 / 4, 1])
+    assert tb.nominal_ratio(tb.PAPER._replace(segments=128, hidden=(256,))) == \
+        pytest.approx(0.5 * (6 * (3 * 256 + 256)) / 792_576)
+
+
+def _cell(tb, n=10, iqm=-5.0, lo=-6.0, hi=-4.0, accuracy=0.95):
+    return tb.Cell(n=n, flops=1.0, steps_per_second=math.nan, timed=0, accuracy=accuracy,
+                   accuracy_min=accuracy, accuracy_max=accuracy, accuracy_constant=0.9,
+                   x_correlation=0.5, goal=n, trap=0, iqm=iqm, lo=lo, hi=hi)
+
+
+def test_tweak_budget_selection_rule_on_synthetic_cells():
+    """The cheapest point equal to the paper's everywhere is chosen: one 2 points less
+    accurate in one cell is not, nor one whose IQM leaves the paper's CI (or the paper's
+    IQM its CI); a cell short of seeds leaves it undecided ("none yet") and is named."""
+    tb = script("tweak_budget")
+    p12, p4, p25 = tb.POINTS[:3]
+    cells = {(env, m, b): _cell(tb) for env in tb.ENVS for m in tb.METHODS
+             for b in (tb.PAPER, p12, p4, p25)}
+    trap = (PUDDLE_TRAP_ID, "rt-calibrated-paper")
+    cells[(*trap, p12)] = _cell(tb, accuracy=0.93)   # 2 points lower: not the same r~
+    cells[(*trap, p4)] = _cell(tb, accuracy=0.941)   # 0.9 points lower: within 1 point
+    sel = tb.choose(cells)
+    assert sel.chosen == p4 and sel.missing == ()
+    assert [(b, v) for b, v, _ in sel.verdicts] == [(p12, "fails"), (p4, "chosen")]
+    (why,) = sel.verdicts[0][2]
+    assert why.startswith("ContinuousPuddleTrap-v0 rt-calibrated-paper: median held-out "
+                          "accuracy 0.930, -2.0 points")
+    cells[(*trap, p4)] = _cell(tb, iqm=-3.5, lo=-3.9, hi=-3.0)  # IQM outside [-6, -4]
+    assert tb.choose(cells).chosen == p25
+    assert tb.differences(_cell(tb, iqm=-4.5, lo=-4.6, hi=-4.4), _cell(tb)) == \
+        ["the paper's IQM -5.0 outside its CI [-4.6, -4.4]"]
+    assert tb.differences(_cell(tb, iqm=-4.0, accuracy=0.96), _cell(tb)) == []  # closed
+    assert len(tb.differences(_cell(tb, accuracy=0.97), _cell(tb))) == 1  # 2 points more
+    cells[(*trap, p4)] = _cell(tb, accuracy=0.941)
+    cells[(PUDDLE_ID, "rt", p4)] = _cell(tb, n=9)   # a seed short: undecided
+    sel = tb.choose(cells)
+    assert sel.chosen is None
+    assert [(b, v) for b, v, _ in sel.verdicts] == [(p12, "fails"), (p4, "undecided")]
+    assert sel.missing == ((p4, PUDDLE_ID, "rt", 9),)
+    del cells[(PUDDLE_ID, "rt", tb.PAPER)]           # the paper point missing: 0 seeds
+    assert tb.choose(cells).missing[-1] == (tb.PAPER, PUDDLE_ID, "rt", 0)
+    text = tb.selection_text(tb.choose(cells))
+    assert "Chosen: **none yet**." in text and "ContinuousPuddle-v0 rt 9/10" in text
+    assert tb.choose({}).chosen is None and len(tb.choose({}).missing) == 4 * 3 * 2
+
+
+def _budget_run(folder: Path, env: str, method: str, every: int, subsample: int, seed: int,
+                last: float, length: float, accuracy: float, rows: int,
+                steps_per_second: float | None, x_sign: float) -> Path:
+    """A finished tweaking run: config, evals.csv with the ranking diagnostics, final.json
+    with tweak_rows, timing.json (unless None) and a last_actor.pt whose r~ is x_sign * x."""
+    from rt.deep.envs import make_env
+    from rt.deep.nets import Actor
+    from rt.deep.presets import get_preset
+    from rt.deep.train import policy_file
+    from rt.deep.tweaker import RewardTweaker
+
+    d = folder / f"{method}-e{every}-m{subsample}-s{seed}"
+    d.mkdir(parents=True)
+    cfg = TrainConfig.flat(**get_preset(method), env=env, gamma=0.5, seed=seed,
+                           total_steps=20_000, hidden=(16, 16), tweak_every=every,
+                           tweak_subsample=subsample)
+    runs.write_config(d, cfg)
+    runs.write_evals(d, [{"step": 20_000.0, "return_mean": last, "rank_accuracy": accuracy,
+                          "rank_accuracy_constant": 0.8}])
+    runs.write_json(d / runs.FINAL, {"best": {"mean": last}, "tweak_rows": rows,
+                                     "last": {"mean": last, "length": length}})
+    if steps_per_second is not None:
+        runs.write_json(d / runs.TIMING, {"train_seconds": 20_000 / steps_per_second,
+                                          "steps": 20_000,
+                                          "steps_per_second": steps_per_second})
+    net = RewardTweaker(3)  # r~(s) = x_sign * relu(relu(relu(x))) = x_sign * x for x > 0
+    with torch.no_grad():
+        for layer in net.net[::2]:
+            layer.weight.zero_()
+            layer.bias.zero_()
+            layer.weight[0, 0] = 1.0
+        net.net[-1].weight[0, 0] = x_sign
+    e = make_env(env, "finite")
+    payload = policy_file(Actor(3, 2, (16, 16)).state_dict(), net.state_dict(), 20_000, last,
+                          None, env=runs.env_record(env, "finite", e))
+    e.close()
+    runs.save_atomic(payload, d / runs.LAST)
+    return d
+
+
+def test_tweak_budget_script_on_a_fake_study(tmp_path, capsys):
+    """The script's Markdown on a fake study (trap env, rt, the paper's point and 4 x 10, 3
+    seeds each) holds the numbers computed here by hand; it writes the .md and .png."""
+    tb = script("tweak_budget")
+    study = tmp_path / "study"
+    paper = [(-5.0, 8, 0.90, 2_000_000, 100.0), (-5.0, 8, 0.95, 2_200_000, 120.0),
+             (-60.0, 2, 0.97, 2_400_000, None)]                  # seed 2 in the trap
+    cheap = [(-5.0, 8, 0.93, 200_000, 300.0), (-50.0, 100, 0.94, 220_000, 310.0),
+             (-5.0, 8, 0.96, 240_000, 320.0)]                    # seed 1 in the puddle
+    for seed, (last, length, acc, rows, sps) in enumerate(paper):
+        _budget_run(study, PUDDLE_TRAP_ID, "rt", 4, 0, seed, last, length, acc, rows, sps, 1.0)
+    for seed, (last, length, acc, rows, sps) in enumerate(cheap):
+        _budget_run(study, PUDDLE_TRAP_ID, "rt", 4, 10, seed, last, length, acc, rows, sps,
+                    -1.0)
+    out = tmp_path / "fig"
+    assert tb.main([str(study), "--out", str(out), "--reps", "200"]) == 0
+    md = capsys.readouterr().out
+    assert md == (out / "tweak_budget.md").read_text() + "\n"  # print adds one newline
+    assert (out / "tweak_budget.png").stat().st_size > 0
+    assert md.startswith(f"<!-- regenerate with: python studies/tweak_budget.py {study} "
+                         f"--out {out} --reps 200 -->")
+    rows = {line.split(" | ")[2]: line for line in md.splitlines()
+            if line.startswith("| rt | 4 |")}
+    assert set(rows) == {"all", "10"}
+    # FLOPs per step: mean tweak_rows (2.2e6, 2.2e5) * 792576 / 20000 = 87.2 M, 8.72 M
+    i_p = iqm_ci([-5.0, -5.0, -60.0], reps=200, seed=0)
+    i_c = iqm_ci([-5.0, -50.0, -5.0], reps=200, seed=0)
+    assert rows["all"] == ("| rt | 4 | all | 3 | 87.2 M | 1 | 110 (2/3) | "
+                           "0.950 [0.900, 0.970] | 0.800 | +0.0 | 1.00 | 2/3 | 1/3 | "
+                           f"{i_p[0]:.1f} [{i_p[1]:.1f}, {i_p[2]:.1f}] |")
+    assert rows["10"] == ("| rt | 4 | 10 | 3 | 8.72 M | 0.1 (1/10) | 310 | "
+                          "0.940 [0.930, 0.960] | 0.800 | -1.0 | -1.00 | 2/3 | 0/3 | "
+                          f"{i_c[0]:.1f} [{i_c[1]:.1f}, {i_c[2]:.1f}] |")
+    assert md.index("| rt | 4 | all |") < md.index("| rt | 4 | 10 |")  # the paper's first
+    assert "Chosen: **none yet**." in md
+    assert "- every 4, subsample 10: ContinuousPuddle-v0 rt 0/10" in md
+    assert "ContinuousPuddleTrap-v0 rt 3/10" in md
+    cells = tb.collect([str(study)])
+    assert {r["seed"] for r in cells[(PUDDLE_TRAP_ID, "rt", tb.PAPER)]} == {0, 1, 2}
+    _budget_run(tmp_path / "again", PUDDLE_TRAP_ID, "rt", 4, 0, 1, -5.0, 8, 0.9, 1, None, 1.0)
+    with pytest.raises(ValueError, match="a seed twice"):
+        tb.collect([str(study), str(tmp_path / "again")])

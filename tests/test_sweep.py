@@ -201,3 +201,26 @@ def test_a_child_whose_sweep_died_before_its_prctl_does_not_train():
     orphan = subprocess.run(code, capture_output=True, text=True,
                             preexec_fn=functools.partial(study._die_with_parent, 2**22 + 7))
     assert (orphan.returncode, orphan.stdout) == (1, "")
+
+
+def test_stack_seeds_trains_each_cell_in_one_process_into_single_run_folders(tmp_path,
+                                                                           capsys):
+    """``--stack-seeds``: one ``rt deep train --seeds`` process per cell, each seed in the
+    folder, with the config, a single run of the sweep would have; a second sweep finds
+    them done."""
+    out = tmp_path / "stacked"
+    assert sweep.run(config(out, seeds=("3-4",), stack_seeds=True)) == 0
+    log = capsys.readouterr().out
+    assert "start  rt-g0.9-s3,4 (new; 2 seeds in one process)" in log
+    assert "start  td3-g0.9-s3,4 (new; 2 seeds in one process)" in log
+    assert sorted(p.name for p in (out / "logs").iterdir()) == ["rt-g0.9-s3,4.log",
+                                                               "td3-g0.9-s3,4.log"]
+    plan = sweep.plan(config(out, seeds=("3-4",)))
+    assert [r.status for r in plan] == ["done"] * 4
+    for r in plan:
+        saved = TrainConfig.from_saved(runs.read_config(r.run_dir))
+        assert saved == r.config.replace(run_dir=str(r.run_dir))  # a single run's config
+        assert not (r.run_dir / runs.LOCK).exists()
+        assert not (r.run_dir / ".sweep.lock").exists()
+    with pytest.raises(ValueError, match="stack_seeds=True needs --engine local"):
+        config(out, stack_seeds=True, engine="ray")

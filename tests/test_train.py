@@ -442,3 +442,26 @@ def test_tensorboard_separates_training_diagnostics_and_logs_training_returns(tm
     assert not {"eval/critic_loss", "eval/q1"} & tags
     lens = [e.value for e in acc.Scalars("rollout/ep_len_mean")]
     assert all(1 <= v <= 100 for v in lens)  # the puddle's T = 100
+
+
+def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
+    """final.json's ``tweak_rows`` (the states the tweaker's updates evaluated; a subsample
+    evaluates fewer) and timing.json's seconds, summed over a kill and a resume, beside a
+    final.json that stays the uninterrupted run's."""
+    full = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "full")))
+    rows = runs.read_final(full / runs.FINAL)["tweak_rows"]
+    sub = train(TrainConfig.flat(**TINY, tweak_subsample=2, run_dir=str(tmp_path / "sub")))
+    assert 0 < runs.read_final(sub / runs.FINAL)["tweak_rows"] < rows
+    plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))
+    assert "tweak_rows" not in runs.read_final(plain / runs.FINAL)
+    timing = json.loads((full / runs.TIMING).read_text())
+    assert timing["steps"] == TINY["total_steps"] and timing["train_seconds"] > 0
+    assert timing["steps_per_second"] == pytest.approx(
+        timing["steps"] / timing["train_seconds"])
+    cfg = TrainConfig.flat(**TINY, run_dir=str(tmp_path / "killed"))
+    train(cfg, stop_at=450)
+    before = runs.load(tmp_path / "killed" / runs.CHECKPOINT)["train_seconds"]
+    assert before > 0 and not (tmp_path / "killed" / runs.TIMING).exists()
+    resumed = train(cfg.replace(resume=True))
+    assert json.loads((resumed / runs.TIMING).read_text())["train_seconds"] > before
+    assert runs.read_final(resumed / runs.FINAL)["tweak_rows"] == rows

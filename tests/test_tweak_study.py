@@ -77,7 +77,7 @@ def test_grid_is_cached_resumable_and_summarized(tmp_path):
     assert "| theorem2 / lp | n/a |" in table
     rows = [ln for ln in table.splitlines() if ln.startswith("| stationary") or
             ln.startswith("| theorem2")]
-    assert len(rows) == 10 and all(ln.endswith("| 2 |") for ln in rows)  # 5 tables x 2 rows
+    assert len(rows) == 14 and all(ln.endswith("| 2 |") for ln in rows)  # 7 tables x 2 rows
 
 
 def test_solver_failure_is_recorded_not_presented_as_learned(monkeypatch):
@@ -132,3 +132,39 @@ def test_summarize_only_reads_the_cache_and_runs_nothing(tmp_path, capsys, monke
                        dataclasses.replace(TINY, epsilon=0.3))
     with pytest.raises(ValueError, match="holds no study runs"):
         ts.load_cached(tmp_path / "empty", ["chain"], [0.5], ["stationary"], ["lp"], TINY)
+
+
+# ------------------------------------------------- issue 30: plan losses, random MDPs
+PLAN = dataclasses.replace(TINY, loss="plan-margin", explore="frontier", patience=0)
+
+
+def test_records_carry_the_existence_answer_and_why_a_seed_failed():
+    rec = ts.run_record("chain", "stationary", "plan-margin", 0.5, 0, PLAN)
+    assert rec["exists"] is False and rec["exists_margin"] == 0.0  # no stationary r~ on it
+    assert rec["reached"] is False and "optimum_in_data" in rec
+    rec = ts.run_record("chain", "time", "plan-margin", 0.5, 0, PLAN)
+    assert rec["exists"] is True and rec["exists_margin"] > 0
+    assert ts.run_record("puddle", "theorem2", "plan-margin", 0.5, 0, PLAN)["status"] == \
+        "undefined"
+
+
+def test_grid_gamma_crit_brackets_the_exact_one():
+    """Puddle world: exact gamma_crit = 0.7113; the grid estimate is the next grid value."""
+    crit, failing = ts.grid_gamma_crit(ts.study_world("puddle"))
+    assert crit == 0.72 and max(failing) == 0.71 and 0.5 in failing
+
+
+def test_random_study_is_cached_and_tabled(tmp_path):
+    base = dataclasses.replace(PLAN, n_iterations=2)
+    recs, skipped = ts.random_study(tmp_path, 1, base, n_gammas=2, progress=False)
+    assert len(recs) == 2 and {r["mdp"] for r in recs} == {recs[0]["mdp"]}
+    assert all(r["gamma"] < r["gamma_crit"] for r in recs)
+    for r in recs:
+        assert r["plain_total"] < r["optimal_total"]  # below gamma_crit: the plain agent fails
+        assert r["reached"] == (r["final_total"] >= r["optimal_total"] - 1e-9)
+    again, _ = ts.random_study(tmp_path, 1, base, n_gammas=2, progress=False)
+    assert again == recs
+    assert "existence LP says yes in" in ts.random_table(recs)
+    with pytest.raises(ValueError, match="holds runs made with other settings"):
+        ts.random_study(tmp_path, 1, dataclasses.replace(base, n_iterations=3), n_gammas=2,
+                        progress=False)

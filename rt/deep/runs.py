@@ -61,6 +61,10 @@ CONFIG = "config.json"
 EVALS = "evals.csv"
 CURVE = "learning_curve.png"
 FINAL = "final.json"
+#: wall seconds a finished run trained for, over all its processes, and its steps/s (not
+#: part of final.json, which same seed makes the same; with other work on the cores, the
+#: cost there, not the speed of the code: benchmarks/deep.py times that)
+TIMING = "timing.json"
 CHECKPOINT = "checkpoint.pt"
 #: A checkpoint carried to another machine in parts (studies/carry_unfinished.sh keep): the
 #: parts' sha256; ``restore`` joins them back into checkpoint.pt.
@@ -71,7 +75,7 @@ LAST = "last_actor.pt"
 TB = "tb"
 LOCK = ".lock"
 #: The files (and folder) that make a folder a run folder.
-RUN_FILES = (CONFIG, EVALS, FINAL, CHECKPOINT, PREVIOUS, BEST, LAST, CURVE, TB)
+RUN_FILES = (CONFIG, EVALS, FINAL, TIMING, CHECKPOINT, PREVIOUS, BEST, LAST, CURVE, TB)
 #: First bytes of a checksummed ``.pt`` file; a sha256 digest (32 bytes) follows, then the
 #: ``torch.save`` payload.
 MAGIC = b"RTCKPT1\n"

@@ -1119,7 +1119,59 @@ def _report(name: str, rc: int, wall: float, run_dir: Path, log: Path,
         print(f"FAILED {name} (exit {rc}): see {log}", flush=True)
 
 
-def run_local(planned: list[Run], out: Path, jobs: int
+def _without(argv: Sequence[str], *flags: str) -> tuple[str, ...]:
+    """``argv`` without the given options and their values (``--seed 3``)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a in flags:
+            skip = True
+            continue
+        out.append(a)
+    return tuple(out)
+
+
+def seed_groups(todo: Sequence[Run], stack: bool) -> list[list[Run]]:
+    """The runs to train, in groups of one process each: one run per group, or with
+    ``stack`` the runs that differ only in their seed (same options, same start flags,
+    folders ``<name>-s<seed>`` side by side), in plan order, for ``rt deep train --seeds``
+    (:mod:`rt.deep.multiseed`)."""
+    if not stack:
+        return [[r] for r in todo]
+    groups: dict[Any, list[Run]] = {}
+    for r in todo:
+        suffix = f"-s{r.seed}"
+        if not r.name.endswith(suffix):  # a name made unique otherwise: alone
+            groups[("alone", r.name)] = [r]
+            continue
+        key = (_without(r.base_argv, "--seed", "--run-dir"), tuple(start_flags(r.run_dir)),
+               r.run_dir.parent, r.name[:-len(suffix)])
+        groups.setdefault(key, []).append(r)
+    return list(groups.values())
+
+
+def _group_argv(group: Sequence[Run]) -> list[str]:
+    """``rt deep train``'s arguments for a group of :func:`seed_groups`."""
+    r = group[0]
+    if len(group) == 1:
+        return [*r.base_argv, *start_flags(r.run_dir)]
+    stem = r.name[:-len(f"-s{r.seed}")]
+    pattern = str(r.run_dir.parent / f"{stem}-s{{seed}}")
+    return [*_without(r.base_argv, "--seed", "--run-dir"), "--seeds",
+            ",".join(str(g.seed) for g in group), "--run-dir", pattern,
+            *start_flags(r.run_dir)]
+
+
+def _group_name(group: Sequence[Run]) -> str:
+    r = group[0]
+    if len(group) == 1:
+        return r.name
+    return f"{r.name[:-len(f'-s{r.seed}')]}-s{','.join(str(g.seed) for g in group)}"
+
+
+def run_local(planned: list[Run], out: Path, jobs: int, *, stack_seeds: bool = False
               ) -> tuple[list[str], bool, list[str]]:
     """Train the runs that are not done, ``jobs`` child processes at a time.
 
@@ -1127,7 +1179,9 @@ def run_local(planned: list[Run], out: Path, jobs: int
     ----------
     planned : the runs of :func:`plan`.
     out : the study folder (logs in ``out/logs``).
-    jobs : trainings at a time.
+    jobs : trainings (processes) at a time.
+    stack_seeds : train the seeds of each cell in one process, their networks stacked
+        (``rt deep train --seeds``, :mod:`rt.deep.multiseed`; :func:`seed_groups`).
 
     Returns
     -------
@@ -1138,36 +1192,43 @@ def run_local(planned: list[Run], out: Path, jobs: int
     todo = [r for r in planned if r.status != "done"]
     failed: list[str] = []
     skipped: list[str] = []
-    running: dict[str, tuple[subprocess.Popen, runs.RunLock, float, Run]] = {}
-    queue = list(todo)
+    running: dict[str, tuple[subprocess.Popen, list[runs.RunLock], float, list[Run]]] = {}
+    queue = seed_groups(todo, stack_seeds)
     bar = _progress(len(planned), len(planned) - len(todo))
     with _sigterm_as_interrupt():
         try:
             while queue or running:
                 while queue and len(running) < jobs:
-                    r = queue.pop(0)
-                    lock = _claim(r, bar, skipped)
-                    if lock is None:
+                    group = queue.pop(0)
+                    claimed = [(r, _claim(r, bar, skipped)) for r in group]
+                    group = [r for r, lock in claimed if lock is not None]
+                    locks = [lock for _, lock in claimed if lock is not None]
+                    if not group:
                         continue
-                    argv = [*r.base_argv, *start_flags(r.run_dir)]
-                    proc = _start(argv, out / "logs" / f"{r.name}.log")
-                    running[r.name] = (proc, lock, time.perf_counter(), r)
-                    print(f"start  {r.name} ({r.status})", flush=True)
+                    name = _group_name(group)
+                    proc = _start(_group_argv(group), out / "logs" / f"{name}.log")
+                    running[name] = (proc, locks, time.perf_counter(), group)
+                    print(f"start  {name} ({', '.join(dict.fromkeys(r.status for r in group))}"
+                          f"{f'; {len(group)} seeds in one process' if len(group) > 1 else ''})",
+                          flush=True)
                 time.sleep(0.2)
-                for name, (proc, lock, t0, r) in list(running.items()):
+                for name, (proc, locks, t0, group) in list(running.items()):
                     if proc.poll() is None:
                         continue
-                    lock.release()
+                    for lock in locks:
+                        lock.release()
                     del running[name]
-                    bar.update(1)
-                    _report(name, proc.returncode, time.perf_counter() - t0, r.run_dir,
-                            out / "logs" / f"{name}.log", failed)
+                    bar.update(len(group))
+                    for r in group:
+                        _report(r.name, proc.returncode, time.perf_counter() - t0, r.run_dir,
+                                out / "logs" / f"{name}.log", failed)
         except KeyboardInterrupt:
             for proc, *_ in running.values():
                 proc.send_signal(signal.SIGTERM)  # each run checkpoints, then exits
-            for proc, lock, *_ in running.values():
+            for proc, locks, *_ in running.values():
                 proc.wait()
-                lock.release()
+                for lock in locks:
+                    lock.release()
             return failed, True, skipped
         finally:
             bar.close()

@@ -457,6 +457,11 @@ class Trainer:
         #: states the tweaker's updates evaluated so far (forward + backward each;
         #: rt.deep.tweaker.flops_per_row turns it into FLOPs)
         self.tweak_rows = 0
+        #: wall seconds this run has trained for, summed over its processes (resumes); with
+        #: other work on the cores it measures the run's cost there, not the code's speed
+        #: (benchmarks/deep.py times that)
+        self.train_seconds = 0.0
+        self._clock = time.perf_counter()
         #: (return, length) of the last :data:`RECENT` training episodes (with exploration
         #: noise; TensorBoard's rollout/ep_rew_mean, as Stable-Baselines3 logs it)
         self.recent_episodes: list[tuple[float, int]] = []
@@ -506,13 +511,20 @@ class Trainer:
                                  "deterministic given its reset seed")
 
     # ------------------------------------------------------------------ one env step
-    def env_step(self) -> None:
+    def env_step(self, pi: np.ndarray | None = None) -> None:
+        """One environment step: a uniform random action before ``start_steps``, then
+        ``clip(pi(s) + noise, -1, 1)``. ``pi``: the deterministic action ``pi(s)`` of the
+        current observation if the caller computed it (:mod:`rt.deep.multiseed`, for all
+        seeds at once); the same draws from ``rng`` either way."""
         cfg = self.cfg
         if self.step < cfg.start_steps:
             a = self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
-        else:
+        elif pi is None:
             a = self.agent.act(self.obs,
                                cfg.td3.expl_noise * self.rng.standard_normal(self.act_dim))
+        else:
+            noise = cfg.td3.expl_noise * self.rng.standard_normal(self.act_dim)
+            a = np.clip(pi + noise, -1.0, 1.0).astype(np.float32)
         next_obs, r, terminated, truncated, _ = self.env.step(self.scale(a))
         self.ep_actions.append(a)
         no_bootstrap = bootstrap_mask(terminated, truncated, cfg.mode) == 0.0
@@ -530,9 +542,21 @@ class Trainer:
     def learn(self) -> None:
         """TD3 update (r; the controls k r + c; or r~ as used) and, every ``tweak_every`` steps,
         one tweaker update (from the tweaker's own streams ``tweak_rng`` / ``tweak_gen``)."""
+        prepared = self.td3_inputs()
+        if prepared is None:
+            return
+        batch, reward, actor_step = prepared
+        self.last_td3 = self.agent.update(batch, self.cfg.gamma, reward,
+                                          update_actor=actor_step, generator=self.gen)
+        self.tweak_step()
+
+    def td3_inputs(self):
+        """What this step's TD3 update takes, ``(batch, reward, update_actor)`` (the batch
+        drawn from ``rng``; ``reward`` None for the env's r), or None before
+        ``start_steps``; counts the update."""
         cfg, tw = self.cfg, self.cfg.tweaker
         if self.step < cfg.start_steps:
-            return
+            return None
         batch = self.buffer.sample(cfg.batch_size, self.rng)
         self._last_batch = batch  # for reward_diagnostics at the next evaluation
         reward = None
@@ -541,9 +565,11 @@ class Trainer:
         elif cfg.reward_scale != 1.0 or cfg.alive_bonus:  # the controls: TD3 on k r + c
             reward = cfg.reward_scale * batch.reward + cfg.alive_bonus  # (plain TD3: None, r)
         self.n_updates += 1
-        actor_step = self.n_updates % cfg.td3.policy_delay == 0
-        self.last_td3 = self.agent.update(batch, cfg.gamma, reward, update_actor=actor_step,
-                                          generator=self.gen)
+        return batch, reward, self.n_updates % cfg.td3.policy_delay == 0
+
+    def tweak_step(self) -> None:
+        """Every ``tweak_every`` steps (with ``--tweak``), one tweaker update."""
+        cfg, tw = self.cfg, self.cfg.tweaker
         if self.tweak_opt is not None and self.step % tw.every == 0:
             segs = self.buffer.sample_segments(
                 tw.segments, tw.max_len, self.tweak_rng,
@@ -673,10 +699,18 @@ class Trainer:
                 "tweak_loss": self.last_rank.get("rank_loss", math.nan)}
 
     # ------------------------------------------------------------------ checkpoints
+    def elapsed(self) -> float:
+        """:attr:`train_seconds`, brought up to now."""
+        now = time.perf_counter()
+        self.train_seconds += now - self._clock
+        self._clock = now
+        return self.train_seconds
+
     def state_dict(self) -> dict:
         return {
             "step": self.step, "n_updates": self.n_updates, "episodes": self.episodes,
-            "tweak_rows": self.tweak_rows, "recent_episodes": list(self.recent_episodes),
+            "tweak_rows": self.tweak_rows, "train_seconds": self.elapsed(),
+            "recent_episodes": list(self.recent_episodes),
             "td3": self.agent.get_state(),
             "tweaker": None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
@@ -699,6 +733,8 @@ class Trainer:
     def load_state_dict(self, d: dict) -> None:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
         self.tweak_rows = int(d.get("tweak_rows", 0))  # (0 in checkpoints before it)
+        self.train_seconds = float(d.get("train_seconds", math.nan))  # (nan: not recorded)
+        self._clock = time.perf_counter()
         self.recent_episodes = [(float(r), int(n)) for r, n in d.get("recent_episodes", [])]
         if "td3" in d:
             self.agent.set_state(d["td3"])
@@ -783,7 +819,6 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     ``stop_at`` (tests only) returns after that many env steps without the final
     evaluation, as if the process had been killed there.
     """
-    from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
     setup_cpu(cfg.run.threads)  # the set-up the benchmarks measure with (rt.deep.cpu)
@@ -794,38 +829,9 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
     trainer = Trainer(cfg, run_dir)  # env, spaces and networks built: nothing on disk yet
     run_dir.mkdir(parents=True, exist_ok=True)
     with runs.RunLock(run_dir):
-        runs.remove_stale_temporaries(run_dir)
-        if cfg.run.resume:
-            runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
-            if (run_dir / runs.FINAL).exists():
-                print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
-                return run_dir
-            if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
-                prev = run_dir / runs.PREVIOUS
-                raise runs.CheckpointError(
-                    f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
-                    f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
-                    "--resume again; --overwrite would delete it and start afresh")
-            if not (run_dir / runs.CHECKPOINT).exists():
-                raise runs.CheckpointError(
-                    f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
-                    "first checkpoint, or it was deleted): start it afresh with --overwrite")
-            trainer.eval_seeding = runs.read_eval_seeding(run_dir)
-            state, trainer.resume_state = trainer.resume_state, None
-            trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
-            runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
-            warning = runs.record_resume(run_dir, trainer.step, cfg)
-            if warning:
-                print(f"[rt] warning: {warning}", file=sys.stderr)
-        else:
-            runs.prepare_fresh(run_dir, cfg.run.overwrite)
-            runs.write_config(run_dir, cfg)
-        writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
-        if not cfg.run.resume:
-            writer.add_text("hyperparameters", _hparam_table(cfg))
-        tag = " +RT" if cfg.tweak else (" +frozen r~" if cfg.reward_from else "")
-        title = f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{tag}"
-
+        if open_run(trainer, cfg, run_dir):
+            return run_dir
+        writer, title = open_writer(trainer, cfg, run_dir)
         bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.run.progress,
                    unit="step", dynamic_ncols=True, smoothing=0.05)
         t0, s0 = time.perf_counter(), trainer.step
@@ -850,18 +856,76 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                       f"{path}; continue with:\n  {cfg.command(run_dir, resume=True)}",
                       file=sys.stderr)
                 return run_dir
-        trainer.save_checkpoint()
-        # the last policy and r~ without the replay buffer: a finished run can be used (and
-        # kept, e.g. in git) without checkpoint.pt
-        runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
-                         run_dir / runs.LAST)
-        if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
-            final["tweak_rows"] = trainer.tweak_rows
-        runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
-        writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
-        writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
-        writer.close()
+        finish_run(trainer, writer, final)
     return run_dir
+
+
+def open_run(trainer: Trainer, cfg: TrainConfig, run_dir: Path) -> bool:
+    """The run folder's start, under its lock: a resume checks the folder and loads the
+    checkpoint (rows of ``evals.csv`` written after it are dropped); a fresh run prepares the
+    folder and writes ``config.json``. Returns True if the run had already finished (nothing
+    to do)."""
+    runs.remove_stale_temporaries(run_dir)
+    if not cfg.run.resume:
+        runs.prepare_fresh(run_dir, cfg.run.overwrite)
+        runs.write_config(run_dir, cfg)
+        return False
+    runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+    if (run_dir / runs.FINAL).exists():
+        print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
+        return True
+    if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
+        prev = run_dir / runs.PREVIOUS
+        raise runs.CheckpointError(
+            f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
+            f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
+            "--resume again; --overwrite would delete it and start afresh")
+    if not (run_dir / runs.CHECKPOINT).exists():
+        raise runs.CheckpointError(
+            f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
+            "first checkpoint, or it was deleted): start it afresh with --overwrite")
+    trainer.eval_seeding = runs.read_eval_seeding(run_dir)
+    state, trainer.resume_state = trainer.resume_state, None
+    trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
+    runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
+    warning = runs.record_resume(run_dir, trainer.step, cfg)
+    if warning:
+        print(f"[rt] warning: {warning}", file=sys.stderr)
+    return False
+
+
+def open_writer(trainer: Trainer, cfg: TrainConfig, run_dir: Path):
+    """The run's TensorBoard writer (events after the resumed step purged) and the title of
+    its learning-curve plot."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
+    if not cfg.run.resume:
+        writer.add_text("hyperparameters", _hparam_table(cfg))
+    tag = " +RT" if cfg.tweak else (" +frozen r~" if cfg.reward_from else "")
+    return writer, f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{tag}"
+
+
+def finish_run(trainer: Trainer, writer, final: dict) -> None:
+    """The end of a finished run: the last checkpoint, ``last_actor.pt``, ``final.json``
+    (written last: its presence means "finished") and ``timing.json``."""
+    run_dir = trainer.run_dir
+    trainer.save_checkpoint()
+    # the last policy and r~ without the replay buffer: a finished run can be used (and
+    # kept, e.g. in git) without checkpoint.pt
+    runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
+                     run_dir / runs.LAST)
+    if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
+        final["tweak_rows"] = trainer.tweak_rows
+    runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
+    seconds = trainer.elapsed()  # nan for a run resumed from a checkpoint before the field
+    if math.isfinite(seconds):  # apart from final.json, which stays a function of the seed
+        runs.write_json(run_dir / runs.TIMING, {
+            "train_seconds": seconds, "steps": trainer.step,
+            "steps_per_second": trainer.step / max(seconds, 1e-9)})
+    writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
+    writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
+    writer.close()
 
 
 def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, TweakerConfig]:
@@ -926,6 +990,12 @@ def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, 
     trainer.learn()
     trainer.step += 1
     bar.update(1)
+    after_step(trainer, writer, bar, title, t0, s0)
+
+
+def after_step(trainer: Trainer, writer, bar, title: str, t0: float, s0: int) -> None:
+    """What follows an environment step of the loop: evaluate / checkpoint when due."""
+    cfg, run_dir = trainer.cfg, trainer.run_dir
     if trainer.step % cfg.run.eval_every == 0 or trainer.step == cfg.total_steps:
         row = trainer.evaluate_now()
         runs.write_evals(run_dir, trainer.evals)

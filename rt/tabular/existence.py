@@ -12,7 +12,10 @@ Conditions (all linear in r~)
 -----------------------------
 With the conventions of :mod:`rt.tabular.mdp`, the surrogate MDP has ``R[t, s, a] = r~(s)``
 and ``R_T = r~`` (``form="state"``, the paper's Remark), or ``R[t, s, a] = r~(s, a)`` and
-``R_T = 0`` (``form="state_action"``, a variant).  ``pi*`` is gamma-optimal under r~ *with
+``R_T = 0`` (``form="state_action"``, a variant), or a time-dependent ``R[t, s, a] = r~(t, s)``
+and ``R_T = r~(T, .)`` (``form="time"``, the ``time`` parametrization of
+:mod:`rt.tabular.tweak`; Theorems 1-2 say one exists at every gamma in (0, 1), this LP gives its
+largest margin in the box).  ``pi*`` is gamma-optimal under r~ *with
 margin m* at ``(t, s)`` when ``Q~*[t, s, pi*(t, s)] - Q~*[t, s, a] >= m`` for every action
 ``a != pi*(t, s)``, where ``Q~*`` is the optimal gamma-discounted action value of the
 surrogate.  Actions *identical* to ``pi*(t, s)`` (same row ``P[s, a]`` and same true reward
@@ -63,9 +66,10 @@ Statuses and errors
 Bad input raises ``ValueError`` naming the field (``gamma`` outside [0, 1), ``policy`` of a
 wrong shape or not total-reward optimal, ``states``, ``form``, ``bound``, ``margin_tol``).
 The LP is always feasible (``r~ = 0, W = 0, m = 0``) and bounded when it has margin rows, so
-an infeasible or unbounded status, a solver failure or an inaccurate solution raises
-:class:`ExistenceError` naming the solver and the status.  A box ``bound`` too small is a
-result flag (:attr:`ExistenceResult.within_bound`), as is non-existence
+every other outcome (infeasible or unbounded status, a solver failure, a status cvxpy cannot
+unpack such as HiGHS's ``UNKNOWN``, ``user_limit``, an inaccurate solution) raises
+:class:`ExistenceError` naming the solver and the status (:func:`solve_margin_lp`).  A box
+``bound`` too small is a result flag (:attr:`ExistenceResult.within_bound`), as is non-existence
 (``exists = False``).  Without any margin row (one action, or only identical ones) every r~
 works: ``status = "trivial"``, ``margin = inf``, ``B_min = 0``.
 """
@@ -81,6 +85,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from rt.tabular.highs import quiet_highs
+from rt.tabular.maxmargin import _check_status, _solve
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import (
     TIE_RTOL,
@@ -93,7 +98,7 @@ from rt.tabular.solve import (
 )
 
 States = Literal["reachable", "all"]
-Form = Literal["state", "state_action"]
+Form = Literal["state", "state_action", "time"]
 Separate = Literal["all", "suboptimal"]
 
 #: Default threshold: a margin ``m* <= MARGIN_TOL`` (with ``|r~|_inf <= 1``) means "none".
@@ -208,11 +213,13 @@ def reachable_mask(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     return out
 
 
-def _separate_mask(mdp: MDP, policy: np.ndarray, where: np.ndarray) -> np.ndarray:
+def _separate_mask(mdp: MDP, policy: np.ndarray, where: np.ndarray,
+                   use_reward: bool = True) -> np.ndarray:
     """(T, S, A) bool: the actions to separate from ``policy`` at the ``where`` (t, s).
 
-    Every ``a != policy[t, s]`` except those identical to it (same ``P[s, a]``, same true
-    ``R[t, s, a]``).
+    Every ``a != policy[t, s]`` except those identical to it (same ``P[s, a]`` and, with
+    ``use_reward``, same true ``R[t, s, a]``; a learner that does not know ``R`` passes
+    False: with a state or time r~ two actions with the same ``P[s, a]`` always tie).
     """
     P = mdp.dense_P()
     T, S, A = mdp.T, mdp.S, mdp.A
@@ -221,7 +228,9 @@ def _separate_mask(mdp: MDP, policy: np.ndarray, where: np.ndarray) -> np.ndarra
     s_idx = np.arange(S)
     for t in range(T):
         pi = policy[t]
-        identical = same_P[s_idx, pi, :] & (mdp.R[t] == mdp.R[t, s_idx, pi][:, None])
+        identical = same_P[s_idx, pi, :]
+        if use_reward:
+            identical = identical & (mdp.R[t] == mdp.R[t, s_idx, pi][:, None])
         sep[t] = ~identical & where[t][:, None]
     return sep
 
@@ -229,18 +238,23 @@ def _separate_mask(mdp: MDP, policy: np.ndarray, where: np.ndarray) -> np.ndarra
 def _build_lp(
     mdp: MDP, gamma: float, policy: np.ndarray, equal_at: np.ndarray, sep: np.ndarray, form: str
 ) -> tuple[sp.csr_array, sp.csr_array, int]:
-    """Sparse rows ``A_ub x <= 0`` and ``A_eq x = 0`` over ``x = [r~, W (T + 1, S), m]``."""
+    """Sparse rows ``A_ub x <= 0`` and ``A_eq x = 0`` over ``x = [r~, W (T + 1, S), m]``.
+
+    ``r~`` is (S,) for ``form="state"``, (S, A) for ``"state_action"`` and (T + 1, S) for
+    ``"time"`` (row T terminal), flattened row-major.  ``equal_at`` (T, S): the ``(t, s)``
+    whose value row holds with equality for ``policy``; ``sep`` (T, S, A): the margin rows.
+    """
     T, S, A = mdp.T, mdp.S, mdp.A
-    n_r = S if form == "state" else S * A
+    n_r = {"state": S, "state_action": S * A, "time": (T + 1) * S}[form]
     n = n_r + (T + 1) * S + 1
     m_col = n - 1
     P2 = sp.csr_array(mdp.dense_P().reshape(S * A, S))
     s_of = np.repeat(np.arange(S), A)  # row k = s * A + a
     a_of = np.tile(np.arange(A), S)
-    r_col = s_of if form == "state" else s_of * A + a_of
     ub_blocks, eq_blocks = [], []
     for t in range(T):
-        # row (s, a): r~(s[, a]) + gamma P[s, a] W_{t+1} - W_t(s)
+        # row (s, a): r~(s[, a] | [t, s]) + gamma P[s, a] W_{t+1} - W_t(s)
+        r_col = {"state": s_of, "state_action": s_of * A + a_of, "time": t * S + s_of}[form]
         rows = np.arange(S * A)
         block = sp.csr_array(
             (np.ones(S * A), (rows, r_col)), shape=(S * A, n)
@@ -261,17 +275,18 @@ def _build_lp(
                 shape=(sep_rows.size, n),
             )
             ub_blocks.append(block[sep_rows] + mcol)
-    # terminal: W_T = r~_T (state form) or 0 (state-action form)
+    # terminal: W_T = r~ (state form), r~(T, .) (time form) or 0 (state-action form)
     cols_W = n_r + T * S + np.arange(S)
     term = sp.csr_array((np.ones(S), (np.arange(S), cols_W)), shape=(S, n))
-    if form == "state":
-        term = term - sp.csr_array((np.ones(S), (np.arange(S), np.arange(S))), shape=(S, n))
+    if form in ("state", "time"):
+        cols_r = np.arange(S) if form == "state" else T * S + np.arange(S)
+        term = term - sp.csr_array((np.ones(S), (np.arange(S), cols_r)), shape=(S, n))
     eq_blocks.append(sp.csr_array(term))
     return sp.csr_array(sp.vstack(ub_blocks)), sp.csr_array(sp.vstack(eq_blocks)), n_r
 
 
 def _surrogate(mdp: MDP, r: np.ndarray, form: str) -> MDP:
-    kind = "state" if form == "state" else "state_action"
+    kind = {"state": "state", "state_action": "state_action", "time": "time_state"}[form]
     return mdp.with_reward(r, reward_kind=kind)
 
 
@@ -287,6 +302,62 @@ def exact_margin(
     q_pi = np.take_along_axis(Q, policy[:, :, None], axis=2)
     gaps = np.where(sep, q_pi - Q, np.inf)
     return float(gaps.min()) if sep.any() else float("inf"), sur
+
+
+def solve_margin_lp(
+    mdp: MDP,
+    gamma: float,
+    policy: np.ndarray,
+    equal_at: np.ndarray,
+    sep: np.ndarray,
+    form: str,
+    *,
+    solver_options: dict | None = None,
+    what: str = "existence LP",
+    error: type[Exception] = ExistenceError,
+) -> tuple[np.ndarray, float, str]:
+    """``max m`` over the rows of the module docstring with ``|r~|_inf <= 1`` (HiGHS).
+
+    Parameters
+    ----------
+    mdp, gamma : the model ``P`` the planner uses and its discount (the true reward enters
+        only through ``sep``'s exemption of identical actions).
+    policy : (T, S) actions; read only where ``equal_at`` or ``sep`` holds.
+    equal_at : (T, S) bool, the ``(t, s)`` whose value ``W_t(s)`` is that of ``policy``.
+    sep : (T, S, A) bool, the margin rows ``W_t(s) >= Q_W(t, s, a) + m``.  For the margin to
+        be the gamma-optimality margin of ``policy``, ``equal_at`` must be closed under
+        ``policy``'s transitions (the reachable set of a policy, or a trajectory of a
+        deterministic MDP).
+    form : ``"state"`` (S,), ``"state_action"`` (S, A) or ``"time"`` (T + 1, S).
+    solver_options : HiGHS options (default :data:`HIGHS_OPTIONS`, tight absolute
+        tolerances; the LP is in units of the box, so they do not depend on any bound).
+    what, error : the problem's name and the exception class for a failure.
+
+    Returns
+    -------
+    ``(r~ shaped by form, m*, status)``; ``m*`` is the margin at ``|r~|_inf <= 1``.
+
+    Raises
+    ------
+    error
+        For every solver outcome but ``optimal``: cvxpy's ``SolverError``, a status cvxpy cannot
+        unpack (HiGHS's ``UNKNOWN``: a plain ``ValueError`` "Cannot unpack invalid solution"),
+        ``infeasible`` / ``unbounded`` (impossible for a correct model: ``r~ = 0`` is
+        feasible, the box bounds ``m``), ``user_limit``, ``optimal_inaccurate``, ...
+    """
+    T, S, A = mdp.T, mdp.S, mdp.A
+    r_shape = {"state": (S,), "state_action": (S, A), "time": (T + 1, S)}[form]
+    A_ub, A_eq, n_r = _build_lp(mdp, gamma, policy, equal_at, sep, form)
+    x = cp.Variable(A_ub.shape[1])
+    cons = [A_ub @ x <= 0, A_eq @ x == 0, x[:n_r] <= 1, x[:n_r] >= -1]
+    prob = cp.Problem(cp.Maximize(x[-1]), cons)
+    quiet_highs()
+    opts = HIGHS_OPTIONS if solver_options is None else solver_options
+    what = f"{what} at gamma = {gamma!r}"
+    _solve(prob, "HIGHS", what, opts, error=error)
+    status = _check_status(prob, "HIGHS", False, what, error=error)
+    r = np.asarray(x.value[:n_r], dtype=float).reshape(r_shape)
+    return r, float(x.value[-1]), status
 
 
 def stationary_reward_exists(
@@ -343,8 +414,8 @@ def stationary_reward_exists(
         raise ValueError(f"gamma = {gamma!r}, expected a value in [0, 1) (gamma = 1 needs no r~)")
     if states not in ("reachable", "all"):
         raise ValueError(f"states = {states!r}, expected 'reachable' or 'all'")
-    if form not in ("state", "state_action"):
-        raise ValueError(f"form = {form!r}, expected 'state' or 'state_action'")
+    if form not in ("state", "state_action", "time"):
+        raise ValueError(f"form = {form!r}, expected 'state', 'state_action' or 'time'")
     if separate not in ("all", "suboptimal"):
         raise ValueError(f"separate = {separate!r}, expected 'all' or 'suboptimal'")
     if separate == "suboptimal" and states != "all":
@@ -370,7 +441,7 @@ def stationary_reward_exists(
     if separate == "suboptimal":
         sep &= ~backward_induction(mdp, 1.0).optimal_actions()
     n_cons = int(sep.sum())
-    r_shape = (S,) if form == "state" else (S, A)
+    r_shape = {"state": (S,), "state_action": (S, A), "time": (T + 1, S)}[form]
 
     def result(**kw) -> ExistenceResult:
         B_min = kw["B_min"]
@@ -386,30 +457,12 @@ def stationary_reward_exists(
                       achieved_margin=float("inf"), total_reward=total,
                       verified=bool(abs(total - v_star) <= TIE_RTOL * max(1.0, abs(v_star))))
 
-    A_ub, A_eq, n_r = _build_lp(mdp, g, pi, where, sep, form)
-    x = cp.Variable(A_ub.shape[1])
-    cons = [A_ub @ x <= 0, A_eq @ x == 0, x[:n_r] <= 1, x[:n_r] >= -1]
-    prob = cp.Problem(cp.Maximize(x[-1]), cons)
-    quiet_highs()
-    try:
-        prob.solve(solver=cp.HIGHS, **(HIGHS_OPTIONS if solver_options is None
-                                        else solver_options))
-    except cp.error.SolverError as exc:
-        raise ExistenceError(f"solver HIGHS failed on the existence LP: {exc}") from exc
-    status = str(prob.status)
-    if status != cp.OPTIMAL:
-        why = {cp.INFEASIBLE: "infeasible, impossible for a correct model (r~ = 0 is feasible)",
-               cp.UNBOUNDED: "unbounded, impossible with margin rows and |r~| <= 1"}
-        raise ExistenceError(
-            f"solver HIGHS returned status {status!r} for the existence LP at gamma = {g!r} "
-            f"({why.get(status, 'no optimal solution')})"
-        )
-    m_star = float(x.value[-1])
+    r_lp, m_star, status = solve_margin_lp(mdp, g, pi, where, sep, form,
+                                           solver_options=solver_options)
     if not m_star > margin_tol:
         return result(exists=False, margin=m_star if m_star > 0 else 0.0, B_min=float("inf"),
                       r_tilde=None, status=status, achieved_margin=float("nan"),
                       total_reward=float("nan"), verified=False)
-    r_lp = np.asarray(x.value[:n_r], dtype=float).reshape(r_shape)
     scale = float(np.abs(r_lp).max())
     r_unit = r_lp / scale  # |r~|_inf = 1 exactly (scale ~ 1 at the optimum)
     # the exact check, independent of the LP

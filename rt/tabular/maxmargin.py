@@ -244,30 +244,34 @@ class MarginResult:
 
 
 def _check_status(prob: cp.Problem, solver: str, allow_inaccurate: bool,
-                  what: str = "max-margin problem") -> str:
+                  what: str = "max-margin problem",
+                  error: type[Exception] = MaxMarginError) -> str:
+    """cvxpy's status of a solved ``prob``; every status but ``optimal`` (and, when allowed,
+    ``optimal_inaccurate``) raises ``error`` naming ``solver`` and the status."""
     status = str(prob.status)
     if status == cp.OPTIMAL or (allow_inaccurate and status == cp.OPTIMAL_INACCURATE):
         return status
-    raise MaxMarginError(
+    raise error(
         f"solver {solver} returned status {status!r} for the {what} "
         + ("(pass allow_inaccurate=True to accept it)" if status == cp.OPTIMAL_INACCURATE
            else "(no optimal solution)")
     )
 
 
-def _solve(prob: cp.Problem, solver: str, what: str, options: dict | None = None) -> None:
+def _solve(prob: cp.Problem, solver: str, what: str, options: dict | None = None,
+           error: type[Exception] = MaxMarginError) -> None:
     """``prob.solve(solver=solver, **options)`` with the solver's failures as
     :class:`MaxMarginError` naming ``solver`` and the status.
 
     cvxpy raises ``SolverError`` for its ``solver_error`` status, and a plain ``ValueError``
     ("Cannot unpack invalid solution: Solution(status=UNKNOWN, ...)") for a status it has no
-    mapping for, such as HiGHS's ``kUnknown``; both become ``MaxMarginError``.  The statuses
-    cvxpy does return are checked by the caller (:func:`_check_status`).
+    mapping for, such as HiGHS's ``kUnknown``; both become ``error`` (``MaxMarginError``).
+    The statuses cvxpy does return are checked by the caller (:func:`_check_status`).
     """
     try:
         prob.solve(solver=solver, **(options or {}))
     except cp.error.SolverError as exc:
-        raise MaxMarginError(
+        raise error(
             f"solver {solver} returned status {cp.SOLVER_ERROR!r} for the {what}: "
             f"{' '.join(str(exc).split())}"
         ) from exc
@@ -277,7 +281,7 @@ def _solve(prob: cp.Problem, solver: str, what: str, options: dict | None = None
             raise
         found = re.search(r"status=([\w-]+)", text)
         status = found.group(1) if found else "unknown"
-        raise MaxMarginError(
+        raise error(
             f"solver {solver} returned status {status!r} for the {what} (no solution to "
             "unpack)"
         ) from exc

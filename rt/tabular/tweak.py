@@ -84,6 +84,12 @@ from rt.tabular.maxmargin import (
     solve_max_margin,
 )
 from rt.tabular.mdp import MDP, check_gamma
+from rt.tabular.planmargin import (
+    check_deterministic,
+    data_plan,
+    fit_plan_logistic,
+    fit_plan_margin,
+)
 from rt.tabular.solve import backward_induction, policy_value
 from rt.tabular.surrogate import gamma_optimal_policy
 from rt.tabular.trajectories import (
@@ -97,7 +103,14 @@ from rt.tabular.trajectories import (
 RETURN_ATOL = 1e-9
 #: Names of the parametrizations, losses, pair offsets and pairings.
 PARAMS = ("stationary", "time", "theorem2")
-LOSSES = ("lp", "qp", "logistic")
+#: The paper's ranking losses (eq. (loss) is ``logistic``; ``lp`` and ``qp`` its max-margin
+#: variants), and the plan losses of :mod:`rt.tabular.planmargin` (issue 30), not the paper's.
+PAPER_LOSSES = ("lp", "qp", "logistic")
+PLAN_LOSSES = ("plan-margin", "plan-logistic")
+LOSSES = PAPER_LOSSES + PLAN_LOSSES
+#: Behaviour policies (``explore``) and schedules of the random-action rate (``epsilon``).
+EXPLORES = ("optimistic", "pessimistic", "count", "frontier")
+SCHEDULES = ("constant", "linear", "exponential")
 OFFSETS = ("same-start", "all-offset")
 PAIRINGS = ("best", "all")
 #: The largest box ``bound`` accepted.  The fit, the planner and the accuracy work in units of
@@ -121,8 +134,11 @@ class TweakConfig:
     ----------
     param : ``"stationary"`` r~(s) (default, the paper's Remark), ``"time"`` r~(s, t), or
         ``"theorem2"`` (u / gamma^t; the comparison).  See the module docstring.
-    loss : ``"lp"`` (max-margin, HiGHS), ``"qp"`` (hard-margin QP, Clarabel) or
-        ``"logistic"`` (eq. (loss), L-BFGS).
+    loss : the paper's ranking losses ``"lp"`` (max-margin, HiGHS), ``"qp"`` (hard-margin
+        QP, Clarabel) or ``"logistic"`` (eq. (loss), L-BFGS; the paper's own), or the plan
+        losses ``"plan-margin"`` (LP, HiGHS) / ``"plan-logistic"`` (its soft, eq. (loss)-family
+        version): the best trajectory in the data gamma-optimal with a margin under the
+        planner's model (:mod:`rt.tabular.planmargin`; stationary or time, deterministic P).
     pairs : ``"same-start"`` or ``"all-offset"`` (eq. (diff objective)).
     pairing : ``"best"`` (best-versus-rest per group) or ``"all"``.
     bound : box ``|r~| <= B`` on every entry (on u for theorem2); 0 = none (qp, logistic),
@@ -130,11 +146,21 @@ class TweakConfig:
     n_iterations : iterations of Algorithm 1 (at most).
     trajectories_per_iteration : episodes played per iteration with the behaviour policy.
     epsilon : probability of a uniformly random action of the behaviour policy.
-    explore : ``"optimistic"`` (behaviour plans with unvisited entries high) or
-        ``"pessimistic"`` (epsilon-greedy around the greedy policy: the plain reading).
+    epsilon_schedule, epsilon_final : ``"constant"`` (``epsilon`` at every iteration),
+        ``"linear"`` or ``"exponential"`` from ``epsilon`` at the first iteration to
+        ``epsilon_final`` at the last (:func:`epsilon_at`).
+    explore : ``"optimistic"`` (behaviour plans with unvisited entries high),
+        ``"pessimistic"`` (epsilon-greedy around the greedy policy: the plain reading) or
+        ``"count"`` (directed: the behaviour plans with ``r~ + bonus / sqrt(1 + N(t, s))``,
+        ``N`` the visits of ``(t, s)`` in the buffer; optimism that decays with visits) or
+        ``"frontier"`` (directed: each episode plans to a least-visited ``(t, s)`` that the
+        model can reach, ties at random, then follows the greedy policy; :func:`frontier_policy`).
+    bonus : the count bonus at ``N = 0``, in units of the box (``explore="count"``).
     max_pairs : subsample at most this many pairs per refit (cut pairs always kept).
     cutting_planes : add the (best, found) pair when the greedy roll-out is worse.
     max_cuts : cutting-plane rounds per iteration.
+    plan_candidates : plan losses: how many best distinct trajectories to try, in decreasing
+        return, until one can be made gamma-optimal (:func:`_plan_fit`).
     logistic_maxiter : L-BFGS iterations per logistic refit.
     patience : stop when nothing changed for this many iterations (0: never).
     n_holdout : held-out trajectories (uniform random policy) for the ranking accuracy.
@@ -151,8 +177,11 @@ class TweakConfig:
     )
     loss: str = field(
         default="lp",
-        metadata={"help": "fit: max-margin lp (HiGHS), hard-margin qp (Clarabel), or the "
-                          "logistic eq. (loss) (L-BFGS)", "choices": LOSSES},
+        metadata={"help": "fit: the paper's ranking losses, max-margin lp (HiGHS), hard-margin "
+                          "qp (Clarabel) or the paper's logistic eq. (loss) (L-BFGS); or "
+                          "plan-margin (LP) / plan-logistic (soft): the best trajectory in the "
+                          "data gamma-optimal with a margin under the planner's model P",
+                  "choices": LOSSES},
     )
     pairs: str = field(
         default="same-start",
@@ -167,25 +196,48 @@ class TweakConfig:
         default=0.0,
         metadata={"help": "box |r~| <= B on every entry (on u for theorem2), at most 1e300; "
                           "0 = no box for qp and logistic, B = 1 (a normalization) for the "
-                          "homogeneous lp, whose policy is the same at every B"},
+                          "homogeneous lp and the plan losses, whose policy is the same at "
+                          "every B"},
     )
     n_iterations: int = field(default=30, metadata={"help": "iterations of Algorithm 1"})
     trajectories_per_iteration: int = field(
         default=10, metadata={"help": "episodes played per iteration by the behaviour policy"}
     )
     epsilon: float = field(
-        default=0.1, metadata={"help": "probability of a random action of the behaviour policy"}
+        default=0.1, metadata={"help": "probability of a random action of the behaviour policy "
+                                       "(at the first iteration, with a schedule)"}
+    )
+    epsilon_schedule: str = field(
+        default="constant",
+        metadata={"help": "random-action rate over the iterations: constant, or linear / "
+                          "exponential from --epsilon to --epsilon-final", "choices": SCHEDULES},
+    )
+    epsilon_final: float = field(
+        default=0.0, metadata={"help": "random-action rate at the last iteration (linear, "
+                                       "exponential: > 0)"}
     )
     explore: str = field(
         default="optimistic",
-        metadata={"help": "behaviour: optimistic (unvisited entries high) or pessimistic",
-                  "choices": ("optimistic", "pessimistic")},
+        metadata={"help": "behaviour: optimistic (unvisited entries high), pessimistic, "
+                          "count (plans with r~ + bonus / sqrt(1 + visits of (t, s))), or "
+                          "frontier (each episode plans to a least-visited reachable (t, s), "
+                          "then greedy)",
+                  "choices": EXPLORES},
+    )
+    bonus: float = field(
+        default=1.0, metadata={"help": "count bonus at zero visits, in units of the box "
+                                       "(--explore count)"}
     )
     max_pairs: int = field(default=20_000, metadata={"help": "pairs per refit, at most"})
     cutting_planes: bool = field(
         default=True, metadata={"help": "add (best, found) when the greedy roll-out is worse"}
     )
     max_cuts: int = field(default=10, metadata={"help": "cutting-plane rounds per iteration"})
+    plan_candidates: int = field(
+        default=5,
+        metadata={"help": "plan losses: when no r~ makes the best trajectory gamma-optimal, "
+                          "try the next best distinct ones, this many in all"},
+    )
     logistic_maxiter: int = field(
         default=50, metadata={"help": "L-BFGS iterations per logistic refit (warm-started)"}
     )
@@ -205,7 +257,8 @@ class TweakConfig:
     )
 
     def __post_init__(self) -> None:
-        for name in ("n_iterations", "trajectories_per_iteration", "max_pairs", "n_holdout"):
+        for name in ("n_iterations", "trajectories_per_iteration", "max_pairs", "n_holdout",
+                     "plan_candidates"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} = {v!r}, expected an integer >= 1")
@@ -213,12 +266,29 @@ class TweakConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"{name} = {v!r}, expected an integer >= 0")
-        if not (0.0 <= self.epsilon <= 1.0):
-            raise ValueError(f"epsilon = {self.epsilon!r}, expected a probability in [0, 1]")
-        if self.explore not in ("optimistic", "pessimistic"):
-            raise ValueError(f"explore = {self.explore!r}, expected 'optimistic' or 'pessimistic'")
+        for name in ("epsilon", "epsilon_final"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
+                0.0 <= v <= 1.0
+            ):
+                raise ValueError(f"{name} = {v!r}, expected a probability in [0, 1]")
+        if self.epsilon_schedule == "exponential" and not (self.epsilon > 0
+                                                           and self.epsilon_final > 0):
+            raise ValueError(
+                f"epsilon_final = {self.epsilon_final!r} with epsilon = {self.epsilon!r}: the "
+                "exponential schedule needs both > 0"
+            )
+        b = self.bonus
+        if isinstance(b, bool) or not isinstance(b, (int, float, np.floating)) or not (
+            np.isfinite(b) and b >= 0
+        ):
+            raise ValueError(f"bonus = {b!r}, expected a finite number >= 0")
+        if self.loss in PLAN_LOSSES and self.param not in ("stationary", "time"):
+            raise ValueError(f"param = {self.param!r} with loss = {self.loss!r}: the plan "
+                             "losses take param 'stationary' or 'time'")
         for name, allowed in (("param", PARAMS), ("loss", LOSSES), ("pairs", OFFSETS),
-                              ("pairing", PAIRINGS)):
+                              ("pairing", PAIRINGS), ("explore", EXPLORES),
+                              ("epsilon_schedule", SCHEDULES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} = {getattr(self, name)!r}, expected one of {allowed}")
         b = self.bound
@@ -235,10 +305,11 @@ class TweakConfig:
 
     @property
     def box(self) -> float | None:
-        """The box ``B``: ``bound``, or with ``bound == 0`` None (qp, logistic) or 1 (lp)."""
+        """The box ``B``: ``bound``, or with ``bound == 0`` None (qp, logistic) or 1 (lp and
+        the plan losses)."""
         if self.bound > 0:
             return float(self.bound)
-        return 1.0 if self.loss == "lp" else None
+        return None if self.loss in ("qp", "logistic") else 1.0
 
 
 @dataclass(frozen=True)
@@ -346,6 +417,55 @@ class TweakResult:
         return None
 
 
+def epsilon_at(cfg: TweakConfig, iteration: int) -> float:
+    """The random-action rate of ``iteration`` (0-based) under ``cfg.epsilon_schedule``:
+    ``epsilon``, or linear / geometric from ``epsilon`` (first) to ``epsilon_final`` (last)."""
+    if cfg.epsilon_schedule == "constant" or cfg.n_iterations == 1:
+        return float(cfg.epsilon)
+    f = iteration / (cfg.n_iterations - 1)
+    if cfg.epsilon_schedule == "linear":
+        return float(cfg.epsilon + f * (cfg.epsilon_final - cfg.epsilon))
+    return float(cfg.epsilon * (cfg.epsilon_final / cfg.epsilon) ** f)
+
+
+def visit_counts(buffer: Trajectories) -> np.ndarray:
+    """(T + 1, S) how often each ``(t, s)`` occurs in ``buffer`` (the count bonus's N)."""
+    counts = np.zeros((buffer.T + 1, buffer.S))
+    t_idx = np.broadcast_to(np.arange(buffer.T + 1), buffer.states.shape)
+    ok = buffer.states >= 0
+    np.add.at(counts, (t_idx[ok], buffer.states[ok]), 1.0)
+    return counts
+
+
+def reachable_times(mdp: MDP) -> np.ndarray:
+    """(T + 1, S) bool: ``(t, s)`` reachable from ``mu`` under some actions (support of P)."""
+    P = mdp.dense_P() > 0
+    out = np.zeros((mdp.T + 1, mdp.S), dtype=bool)
+    out[0] = mdp.mu > 0
+    for t in range(mdp.T):
+        out[t + 1] = P[out[t]].any(axis=(0, 1))
+    return out
+
+
+def frontier_policy(mdp: MDP, target: tuple[int, int], after: np.ndarray,
+                    rng: np.random.Generator) -> np.ndarray:
+    """(T, S) a policy that maximizes the probability of being in ``target = (t*, s*)`` at
+    time ``t*`` (backward induction of that indicator, gamma = 1; ties between actions broken
+    at random, so that repeated visits take different paths), and follows ``after`` (T, S)
+    from ``t*`` on."""
+    t_star, s_star = target
+    P = mdp.dense_P()
+    pol = np.array(after, dtype=np.int64, copy=True)
+    v = np.zeros(mdp.S)
+    v[s_star] = 1.0
+    for t in range(t_star - 1, -1, -1):
+        q = P @ v  # (S, A)
+        best = q >= q.max(axis=1, keepdims=True) - 1e-12
+        pol[t] = np.argmax(best * rng.random(best.shape), axis=1)
+        v = q.max(axis=1)
+    return pol
+
+
 def epsilon_greedy(policy: np.ndarray, A: int, epsilon: float) -> np.ndarray:
     """(T, S, A) probabilities: ``1 - epsilon`` on ``policy`` (T, S) plus ``epsilon / A`` each."""
     probs = np.full(policy.shape + (A,), epsilon / A)
@@ -398,6 +518,7 @@ class Fit:
     direction_margin: float
     status: str
     raw: np.ndarray | None = None  # w with NaN at unvisited entries (warm start)
+    n_rows: int = 0  # margin rows or pairs of a plan fit
 
 
 def fit_reward(
@@ -482,6 +603,80 @@ def _pairs_with_cuts(
     )
 
 
+def _plan_fit(mdp: MDP, gamma: float, buffer: Trajectories, cfg: TweakConfig,
+              cache: tuple[bytes, bytes, Fit] | None, w0: np.ndarray | None
+              ) -> tuple[Fit, int, tuple[bytes, bytes, Fit]]:
+    """A plan loss's fit (:mod:`rt.tabular.planmargin`): the best trajectory of ``buffer``
+    made gamma-optimal, or, when no r~ in the box can (``not_separable``), the next best
+    distinct one, up to ``cfg.plan_candidates`` of them (the first candidate's flagged fit is
+    kept when none works).  Reused while the best trajectory is unchanged and, after a flagged
+    fit, while the candidates are (the same data, the same LPs): returns ``(fit, rows,
+    cache)``; ``w`` in the box ``B``, ``margin`` the exact gap (backward induction) times
+    ``B``."""
+    first = data_plan(buffer, mdp.T, mdp.S)
+    if first is None:  # unreachable: the buffer holds at least one trajectory
+        raise RuntimeError("the buffer holds no trajectory")
+    key = first.key()
+    if cache is not None and cache[0] == key and cache[2].status != "optimal":
+        # flagged: refit only when the candidates (the best distinct trajectories) changed
+        key = b"|".join(p.key() for p in (data_plan(buffer, mdp.T, mdp.S, k)
+                                           for k in range(cfg.plan_candidates)) if p is not None)
+        if cache[1] == key:
+            return cache[2], cache[2].n_rows, cache
+    elif cache is not None and cache[0] == key:
+        return cache[2], cache[2].n_rows, cache
+    B = 1.0 if cfg.box is None else cfg.box
+    kept: Fit | None = None
+    for rank in range(cfg.plan_candidates):
+        plan = first if rank == 0 else data_plan(buffer, mdp.T, mdp.S, rank)
+        if plan is None:
+            break
+        if cfg.loss == "plan-margin":
+            pf = fit_plan_margin(mdp, gamma, plan, cfg.param)
+        else:
+            pf = fit_plan_logistic(mdp, gamma, plan, cfg.param, w0=w0,
+                                   maxiter=cfg.logistic_maxiter)
+        nrm = float(np.linalg.norm(pf.r))
+        fit = Fit(B * pf.r, B * pf.margin, pf.margin / nrm if nrm > 0 else float("nan"),
+                  pf.status, pf.r.copy(), pf.n_rows)
+        kept = fit if kept is None else kept
+        if pf.status == "optimal":
+            kept = fit
+            break
+    if kept is None:  # unreachable: rank 0 always has a plan
+        raise RuntimeError("no plan was fitted")
+    if kept.status != "optimal":
+        key = b"|".join(p.key() for p in (data_plan(buffer, mdp.T, mdp.S, k)
+                                           for k in range(cfg.plan_candidates)) if p is not None)
+    return kept, kept.n_rows, (first.key(), key, kept)
+
+
+def _behaviour(mdp: MDP, gamma: float, cfg: TweakConfig, w: np.ndarray | None,
+               greedy: np.ndarray, buffer: Trajectories, counts: np.ndarray, unit: float,
+               rng: np.random.Generator) -> np.ndarray:
+    """(T, S) the behaviour policy of the next iteration (before ``epsilon``):
+
+    ``optimistic``: plan with unvisited entries of r~ high; ``pessimistic`` and ``frontier``
+    (whose episodes follow it after their target): the greedy policy; ``count``: plan with
+    ``r~ / unit + bonus / sqrt(1 + N(t, s))`` (``r~ = 0`` before the first fit; ``unit`` =
+    the box, or ``max |r~|`` without one), the directed scheme.
+    """
+    T = mdp.T
+    if cfg.explore == "count":
+        if w is None:
+            r = np.zeros((T + 1, mdp.S))
+        else:
+            r = planner_reward(w, cfg.param, gamma, T)
+            scale = unit if cfg.box is not None else max(float(np.abs(r).max()), 1e-300)
+            r = r / scale
+        return gamma_optimal_policy(mdp, r + cfg.bonus / np.sqrt(1.0 + counts), gamma)
+    if w is not None and cfg.explore == "optimistic":
+        vis = visited_mask(buffer, cfg.param)
+        w_opt = _optimistic(w / unit, vis, None if cfg.box is None else 1.0, rng)
+        return gamma_optimal_policy(mdp, planner_reward(w_opt, cfg.param, gamma, T), gamma)
+    return greedy
+
+
 # ---------------------------------------------------------------------------------- Algorithm 1
 def reward_tweaking(
     mdp: MDP,
@@ -541,18 +736,38 @@ def reward_tweaking(
 
     plain = backward_induction(mdp, g).policy
     plain_total = policy_value(mdp, plain, 1.0)
+    plan_loss = cfg.loss in PLAN_LOSSES
+    if plan_loss:
+        check_deterministic(mdp, f"loss = {cfg.loss!r}")
     greedy, behaviour = plain.copy(), plain.copy()
     w: np.ndarray | None = None
     r_plan: np.ndarray | None = None
     buffer: Trajectories | None = None
+    counts = np.zeros((T + 1, S))
+    reach = reachable_times(mdp) if cfg.explore == "frontier" else None
     cuts: list[tuple[int, int]] = []
     n_traj, still, best_before = 0, 0, -np.inf
     last_raw: np.ndarray | None = None
+    plan_cache: tuple[bytes, bytes, Fit] | None = None
     log: list[IterationLog] = []
     for it in range(cfg.n_iterations):
-        new = sample_trajectories(
-            mdp, epsilon_greedy(behaviour, A, cfg.epsilon), cfg.trajectories_per_iteration, rng
-        )
+        eps = epsilon_at(cfg, it)
+        if cfg.explore == "frontier":
+            new = None
+            for _ in range(cfg.trajectories_per_iteration):
+                n_min = np.where(reach, counts, np.inf)
+                n_min[0] = np.inf  # the start is where every episode begins
+                cand = np.argwhere(n_min == n_min.min())
+                t_s = tuple(int(i) for i in cand[rng.integers(len(cand))])
+                one = sample_trajectories(
+                    mdp, epsilon_greedy(frontier_policy(mdp, t_s, behaviour, rng), A, eps),
+                    1, rng)
+                counts += visit_counts(one)
+                new = one if new is None else new.concat(one)
+        else:
+            new = sample_trajectories(mdp, epsilon_greedy(behaviour, A, eps),
+                                      cfg.trajectories_per_iteration, rng)
+            counts += visit_counts(new)
         n_traj += new.K
         buffer = new if buffer is None else buffer.concat(new)
         prev_greedy = greedy.copy()
@@ -560,10 +775,13 @@ def reward_tweaking(
         n_pairs, n_cuts = 0, 0
         for _ in range(cfg.max_cuts + 1):
             visited = visited_mask(buffer, cfg.param)
-            pairs = _pairs_with_cuts(buffer, cuts, cfg, rng)
-            n_pairs = int((~pairs.tie).sum())
-            fit = fit_reward(buffer, pairs, g, visited, cfg,
-                             None if fit.raw is None else _grow(fit.raw, visited))
+            if plan_loss:
+                fit, n_pairs, plan_cache = _plan_fit(mdp, g, buffer, cfg, plan_cache, fit.raw)
+            else:
+                pairs = _pairs_with_cuts(buffer, cuts, cfg, rng)
+                n_pairs = int((~pairs.tie).sum())
+                fit = fit_reward(buffer, pairs, g, visited, cfg,
+                                 None if fit.raw is None else _grow(fit.raw, visited))
             if fit.w is None:
                 break  # flagged: nothing learned at this refit, keep the previous policy
             w = fit.w
@@ -575,18 +793,14 @@ def reward_tweaking(
             G0 = buffer.returns()[:, 0]
             same = buffer.states[:, 0] == found.states[0, 0]
             best = int(np.flatnonzero(same)[np.argmax(G0[same])]) if same.any() else -1
-            n_traj += 1  # the roll-out is a real episode
-            if best < 0 or found.returns()[0, 0] >= G0[best] - RETURN_ATOL:
-                break
+            n_traj += 1  # the roll-out is a real episode, and stored like every episode
+            counts += visit_counts(found)
             buffer = buffer.concat(found)
+            if plan_loss or best < 0 or found.returns()[0, 0] >= G0[best] - RETURN_ATOL:
+                break  # not worse (or a plan loss, which takes no pairs): no cut
             cuts.append((best, buffer.K - 1))
             n_cuts += 1
-        if w is not None and cfg.explore == "optimistic":
-            vis = visited_mask(buffer, cfg.param)
-            w_opt = _optimistic(w / unit, vis, None if cfg.box is None else 1.0, rng)
-            behaviour = gamma_optimal_policy(mdp, planner_reward(w_opt, cfg.param, g, T), g)
-        else:
-            behaviour = greedy
+        behaviour = _behaviour(mdp, g, cfg, w, greedy, buffer, counts, unit, rng)
         last_raw = fit.raw
         total = policy_value(mdp, greedy, 1.0)
         acc = (

@@ -431,6 +431,55 @@ def chain_mdp(
     return MDP.create(P, r, T, np.eye(N)[0], terminal=terminal, reward_kind="state_action")
 
 
+def random_mdp(
+    S: int = 50,
+    A: int = 3,
+    T: int = 20,
+    seed: int = 0,
+    *,
+    jackpot_fraction: float = 0.1,
+    jackpot_reward: float = 2.0,
+) -> MDP:
+    """A seeded random MDP with deterministic transitions and a state reward (issue 30's
+    generality study of Algorithm 1), start state 0, no terminal state.
+
+    Each ``(s, a)`` leads to a uniformly drawn state; ``r(s)`` is drawn uniformly from
+    ``{-1, -0.9, ..., 0}`` except for a ``jackpot_fraction`` of the states, which pay
+    ``jackpot_reward``: reaching and circling them is worth a detour, which a short-horizon
+    agent may not see (``gamma_crit > 0``).  The objective is the paper's
+    ``sum_{t=0}^{T} r(s_t)`` (``reward_kind="state"``, the Remark's stationary setting).
+    The same arguments give the same MDP.
+
+    Raises
+    ------
+    ValueError
+        Naming ``S``, ``A``, ``T``, ``seed``, ``jackpot_fraction`` or ``jackpot_reward``.
+    """
+    S = _check_int("S", S, 2)
+    A = _check_int("A", A, 1)
+    T = _check_int("T", T, 1)
+    seed = _check_int("seed", seed, 0)
+    frac = _check_prob("jackpot_fraction", jackpot_fraction)
+    jackpot = check_finite("jackpot_reward", jackpot_reward)
+    rng = np.random.default_rng([seed, S, A, T])
+    nxt = rng.integers(0, S, size=(S, A))
+    P = np.zeros((S, A, S))
+    np.put_along_axis(P, nxt[..., None], 1.0, axis=2)
+    r = -rng.integers(0, 11, size=S) / 10.0
+    r[rng.random(S) < frac] = jackpot
+    return MDP.create(P, r, T, np.eye(S)[0], reward_kind="state")
+
+
+def large_puddle_world(size: int = 16, T: int = 40) -> MDP:
+    """The puddle world scaled up (issue 30: how episodes to v* grow with S and T): a
+    ``size x size`` grid, goal the right wall, puddle ``x in 2..size-6``, ``y in 1..size/2-1``,
+    the rewards of :func:`puddle_world`; ``size = 8`` is *not* the paper's grid (use
+    :func:`puddle_world`)."""
+    size = _check_int("size", size, 8)
+    grid = paper_puddle_grid(size, size, (2, size - 6), (1, size // 2 - 1))
+    return puddle_world(grid, T)
+
+
 # ---------------------------------------------------------------------------------- registry
 @dataclass(frozen=True)
 class World:

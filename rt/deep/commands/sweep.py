@@ -80,6 +80,10 @@ class Config:
     jobs: int = field(default=2, metadata={
         "help": "runs at a time (one torch thread each; at most one per core); with --engine "
                 "ray and no --ray-address: the CPUs of the local Ray instance"})
+    stack_seeds: bool = field(default=False, metadata={
+        "help": "with --engine local: train the seeds of each cell in one process, their "
+                "networks stacked (rt deep train --seeds; faster for small networks, not "
+                "bit-identical to single runs)"})
     ray_address: str = field(default="", metadata={
         "help": "with --engine ray: the cluster's head, HOST:6379; none: start a local "
                 "instance"})
@@ -105,6 +109,8 @@ class Config:
         if (isinstance(self.ray_gpus, bool) or not isinstance(self.ray_gpus, (int, float))
                 or not 0 <= self.ray_gpus <= 64):
             raise ValueError(f"ray_gpus={self.ray_gpus!r}, expected a number in [0, 64]")
+        if self.stack_seeds and self.engine != "local":
+            raise ValueError("stack_seeds=True needs --engine local (a Ray task is one run)")
         if self.ray_address and self.engine != "ray":
             raise ValueError(f"ray_address={self.ray_address!r} needs --engine ray")
         if isinstance(self.grid, str) or isinstance(self.seeds, (str, int)):
@@ -223,7 +229,8 @@ def run(cfg: Config) -> int:
                 planned, out, address=cfg.ray_address, max_retries=cfg.max_retries,
                 num_cpus=cfg.jobs, num_gpus=cfg.ray_gpus)
         else:
-            failed, interrupted, skipped = study.run_local(planned, out, cfg.jobs)
+            failed, interrupted, skipped = study.run_local(planned, out, cfg.jobs,
+                                                           stack_seeds=cfg.stack_seeds)
     finally:
         if started:
             import ray

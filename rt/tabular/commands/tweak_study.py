@@ -18,8 +18,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rt.tabular.tweak import LOSSES, PARAMS, TweakConfig
+from rt.tabular.tweak import PAPER_LOSSES, PARAMS, TweakConfig
 from rt.tabular.tweak_study import (
+    EXTRA_WORLDS,
     STUDY_GAMMAS,
     STUDY_WORLDS,
     load_cached,
@@ -39,11 +40,15 @@ class Config:
     worlds: tuple[str, ...] = field(
         default=tuple(STUDY_WORLDS),
         metadata={"help": "study worlds: " + "; ".join(
-            f"{k} = {v[0]} {v[1] or ''}" for k, v in STUDY_WORLDS.items())},
+            f"{k} = {v[0]} {v[1] or ''}" for k, v in STUDY_WORLDS.items())
+            + "; also " + ", ".join(EXTRA_WORLDS) + " (16 x 16 puddle, T = 40)"},
     )
     gammas: tuple[float, ...] = field(default=STUDY_GAMMAS, metadata={"help": "discounts"})
     params: tuple[str, ...] = field(default=PARAMS, metadata={"help": "parametrizations"})
-    losses: tuple[str, ...] = field(default=LOSSES, metadata={"help": "losses"})
+    losses: tuple[str, ...] = field(
+        default=PAPER_LOSSES,
+        metadata={"help": "losses: the paper's lp, qp, logistic (the default grid), and the plan "
+                          "losses plan-margin, plan-logistic (not for theorem2: n/a)"})
     n_seeds: int = field(default=10, metadata={"help": "seeds per cell: seed, seed + 1, ..."})
     out: str = field(default="runs/tweak-study",
                      metadata={"help": "folder for the cached runs, table and figure"})
