@@ -18,7 +18,9 @@ Markdown on stdout and, with ``--out DIR``, as ``DIR/tweak_budget.md`` and
      divided by the run's ``total_steps``; the input width is that of ``rt/deep/train.py``'s
      tweaker, the env's observation with the remaining-time feature (3 on the puddles, mode
      ``finite``), and the ratio of that to the paper point's FLOPs in the same (env, method);
-   * steps/s: the median over seeds of ``timing.json``'s ``steps_per_second`` ("k/n" says
+   * steps/s: the median over seeds of the env steps/s of the process that trained the run
+     (``timing.json``'s ``steps_per_second`` times ``seeds_in_process``: a K-seed process,
+     ``--stack-seeds``, shares its wall time among K runs) ("k/n" says
      how many seeds have one where not all do; "-": none, the study's first runs predate the
      file). The runs shared two cores with other training, so this is a run's cost there,
      not a clean timing of the code (``benchmarks/deep.py`` times that);
@@ -166,9 +168,14 @@ def flops_per_step(tweak_rows: float, obs_dim: int, hidden: Sequence[int],
 
 
 def steps_per_second(run_dir: Path) -> float:
-    """``timing.json``'s ``steps_per_second``; NaN for a run without the file."""
+    """The env steps/s of the process that trained the run: ``timing.json``'s
+    ``steps_per_second`` times its ``seeds_in_process`` (the K of a K-seed process, which
+    shares its wall time among K runs; 1 if not recorded); NaN for a run without the file."""
     path = Path(run_dir) / runs.TIMING
-    return float(runs.read_json(path)["steps_per_second"]) if path.exists() else math.nan
+    if not path.exists():
+        return math.nan
+    timing = runs.read_json(path)
+    return float(timing["steps_per_second"]) * int(timing.get("seeds_in_process", 1))
 
 
 def collect(folders: Iterable[str]) -> dict[tuple[str, str, Budget], list[dict]]:

@@ -164,7 +164,8 @@ def test_resume_after_kill_9_of_the_process(full, tmp_path):
     for s, pf in zip((0, 1, 2), uninterrupted, strict=True):
         pr = tmp_path / "kill" / f"x-s{s}"
         assert (pr / runs.FINAL).read_text() == (pf / runs.FINAL).read_text()
-        assert json.loads((pr / runs.TIMING).read_text())["steps"] == TINY["total_steps"]
+        timing = json.loads((pr / runs.TIMING).read_text())
+        assert timing["steps"] == TINY["total_steps"] and timing["seeds_in_process"] == 3
 
 
 @pytest.mark.parametrize("change, match", [

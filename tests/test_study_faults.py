@@ -303,7 +303,7 @@ def test_the_closing_table_leaves_out_a_run_another_study_trained(tmp_path, monk
     a, c = _colliding(out)
     c_run = sweep.plan(c)[0]
 
-    def c_trains_it(planned, out_, jobs):  # meanwhile C takes the folder over and trains it
+    def c_trains_it(planned, out_, jobs, **_):  # meanwhile C takes the folder over, trains it
         study.write_study(sweep.load(c)[0], [c_run], out_, sweep.command_line(c))
         c_run.run_dir.mkdir(parents=True, exist_ok=True)
         runs.write_config(c_run.run_dir, c_run.config)

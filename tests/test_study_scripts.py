@@ -416,3 +416,17 @@ def test_tweak_budget_script_on_a_fake_study(tmp_path, capsys):
     _budget_run(tmp_path / "again", PUDDLE_TRAP_ID, "rt", 4, 0, 1, -5.0, 8, 0.9, 1, None, 1.0)
     with pytest.raises(ValueError, match="a seed twice"):
         tb.collect([str(study), str(tmp_path / "again")])
+
+
+def test_tweak_budget_steps_per_second_is_the_processes(tmp_path):
+    """A K-seed process (--stack-seeds) shares its wall time among its K runs: the study's
+    steps/s column is the process's, K times each run's; a single run's is its own."""
+    tb = script("tweak_budget")
+    (tmp_path / "one").mkdir()
+    (tmp_path / "one" / "timing.json").write_text('{"steps_per_second": 120.0}')
+    (tmp_path / "k").mkdir()
+    (tmp_path / "k" / "timing.json").write_text(
+        '{"steps_per_second": 12.5, "seeds_in_process": 10}')
+    assert tb.steps_per_second(tmp_path / "one") == 120.0
+    assert tb.steps_per_second(tmp_path / "k") == 125.0
+    assert math.isnan(tb.steps_per_second(tmp_path / "none"))

@@ -456,6 +456,7 @@ def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
     assert "tweak_rows" not in runs.read_final(plain / runs.FINAL)
     timing = json.loads((full / runs.TIMING).read_text())
     assert timing["steps"] == TINY["total_steps"] and timing["train_seconds"] > 0
+    assert timing["seeds_in_process"] == 1
     assert timing["steps_per_second"] == pytest.approx(
         timing["steps"] / timing["train_seconds"])
     cfg = TrainConfig.flat(**TINY, run_dir=str(tmp_path / "killed"))

@@ -355,6 +355,8 @@ def train_seeds(cfgs: Sequence[TrainConfig], *, seeds_text: str = "",
         if not active:
             return dirs
         _align_steps(active)
+        for t in active:
+            t.seeds_in_process = len(active)
         td3 = StackedTD3([t.agent for t in active])
         opened = [open_writer(t, t.cfg, t.run_dir) for t in active]
         bar = tqdm(total=cfg0.total_steps, initial=active[0].step,

@@ -461,6 +461,9 @@ class Trainer:
         #: other work on the cores it measures the run's cost there, not the code's speed
         #: (benchmarks/deep.py times that)
         self.train_seconds = 0.0
+        #: runs trained in this process together (rt.deep.multiseed sets it): they share its
+        #: wall time, so a process's env steps/s is this times each run's
+        self.seeds_in_process = 1
         self._clock = time.perf_counter()
         #: (return, length) of the last :data:`RECENT` training episodes (with exploration
         #: noise; TensorBoard's rollout/ep_rew_mean, as Stable-Baselines3 logs it)
@@ -922,7 +925,8 @@ def finish_run(trainer: Trainer, writer, final: dict) -> None:
     if math.isfinite(seconds):  # apart from final.json, which stays a function of the seed
         runs.write_json(run_dir / runs.TIMING, {
             "train_seconds": seconds, "steps": trainer.step,
-            "steps_per_second": trainer.step / max(seconds, 1e-9)})
+            "steps_per_second": trainer.step / max(seconds, 1e-9),
+            "seeds_in_process": trainer.seeds_in_process})
     writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
     writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
     writer.close()
