@@ -87,11 +87,20 @@ def test_last_policy_is_the_trainers_actor(tweak_run):
     raw, aug, ts, _ = rollout()
     for o, w, t in zip(raw, aug, ts, strict=True):
         want = trainer.scale(policy_action(trainer.agent.actor, w))
-        assert np.array_equal(run.policy.predict(o, t), want)
-        assert np.array_equal(run.policy.predict(w), want)  # time feature already there
+        assert np.array_equal(run.policy.act(o, t), want)
+        assert np.array_equal(run.policy.act(w), want)  # time feature already there
     with pytest.raises(ValueError, match="size 5"):
-        run.policy.predict(np.zeros(5), 0)
+        run.policy.act(np.zeros(5), 0)
     with pytest.raises(ValueError, match="needs its time step t"):
+        run.policy.act(raw[0])
+    # Stable-Baselines3's shape: (actions, state), one observation or a batch of them
+    action, state = run.policy.predict(aug[0])
+    assert state is None and np.array_equal(action, run.policy.act(aug[0]))
+    batch, state = run.policy.predict(np.stack(aug), state="s", deterministic=False)
+    assert state == "s" and batch.shape == (len(aug), len(action)) and batch.dtype == np.float32
+    np.testing.assert_allclose(batch, np.stack([run.policy.act(w) for w in aug]), rtol=1e-5,
+                               atol=1e-6)
+    with pytest.raises(ValueError, match=r"make_env\(id, 'finite'\), or use Policy.act"):
         run.policy.predict(raw[0])
 
 
@@ -118,7 +127,7 @@ def test_best_holds_the_tweaker_of_its_evaluation(tweak_run):
     tweaker = copy.deepcopy(trainer.tweaker)
     tweaker.load_state_dict(trainer.best_state["tweaker"])
     _, aug, _, _ = rollout()
-    assert np.array_equal(best.policy.predict(aug[3]),
+    assert np.array_equal(best.policy.act(aug[3]),
                           trainer.scale(policy_action(actor, aug[3])))
     with torch.no_grad():
         assert np.array_equal(best.reward(aug), tweaker(torch.from_numpy(aug)).numpy())
@@ -164,7 +173,7 @@ def test_learned_reward_from_a_folder_or_a_tweaker(tweak_run):
 def test_a_run_without_tweaking_has_no_reward(plain_run):
     run = load_run(plain_run)
     assert run.reward is None and "tweak=False" in run.reward_note
-    assert run.policy.predict(np.zeros(2, np.float32), 0).shape == (2,)
+    assert run.policy.act(np.zeros(2, np.float32), 0).shape == (2,)
     with pytest.raises(ValueError, match="no learned r~.*tweak=False"):
         LearnedReward(gym.make(PUDDLE_ID), run)
 
@@ -183,7 +192,7 @@ def test_last_actor_file_equals_the_checkpoint(tweak_run, tmp_path):
     assert a.step == b.step == TINY["total_steps"]
     _, aug, _, _ = rollout(seed=5)
     for w in aug:
-        assert np.array_equal(a.policy.predict(w), b.policy.predict(w))
+        assert np.array_equal(a.policy.act(w), b.policy.act(w))
     assert np.array_equal(a.reward(aug), b.reward(aug))
     r = np.linspace(-1, 0, len(aug)).astype(np.float32)
     assert np.array_equal(a.reward.used(aug, None, r), b.reward.used(aug, None, r))
@@ -241,7 +250,7 @@ def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     runs.save_atomic(state, d / runs.CHECKPOINT)
     legacy, now = load_run(d, "last"), load_run(run_dir, "last")
     obs = np.array([0.3, 0.2, 0.5], np.float32)
-    assert np.array_equal(legacy.policy.predict(obs), now.policy.predict(obs))
+    assert np.array_equal(legacy.policy.act(obs), now.policy.act(obs))
     del state["agent"]
     runs.save_atomic(state, d / runs.CHECKPOINT)
     with pytest.raises(runs.RunFolderError, match="no key 'td3'"):
@@ -298,7 +307,7 @@ def test_eval_reports_the_forward_distance_where_the_env_has_x(capsys):
         obs, info = env.reset(seed=seed)
         x0, done, n = info["x_position"], False, 0
         while not done:
-            obs, _, term, trunc, info = env.step(policy.predict(obs))
+            obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
             done, n = term or trunc, n + 1
         assert out["distances"][i] == info["x_position"] - x0 and out["lengths"][i] == n
     assert out["distance"] == out["distances"].mean()

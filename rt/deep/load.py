@@ -17,7 +17,7 @@ Time convention (the one of training): in mode ``"finite"`` the networks see the
 observation with the remaining time appended, computed by
 :meth:`rt.deep.envs.RemainingTime.observation` itself with ``t`` = the number of steps taken
 in the episode before the observation (0 at reset). In mode ``"infinite"`` ``t`` is ignored.
-Observations given to :meth:`Policy.predict` / :meth:`LearnedRewardFn.__call__` are the
+Observations given to :meth:`Policy.act` / :meth:`LearnedRewardFn.__call__` are the
 base env's (``gym.make(env_id)``); ones that already carry the time feature (from
 :func:`rt.deep.envs.make_env`) are used as they are.
 """
@@ -105,7 +105,7 @@ class Policy:
     def obs_dim(self) -> int:
         return int(self.actor.net[0].in_features)
 
-    def predict(self, obs: np.ndarray, t: int | None = None) -> np.ndarray:
+    def act(self, obs: np.ndarray, t: int | None = None) -> np.ndarray:
         """``scale(pi(s_t))`` for one observation ``obs: (d,)`` at step ``t`` -> ``(k,)``
         float32 in the env's action units (bit for bit what training's evaluation does).
 
@@ -113,10 +113,37 @@ class Policy:
         it is ignored for one that already carries the time feature, and in ``"infinite"``."""
         from rt.deep.nets import policy_action
 
-        x = _network_input(obs, t, self.T, self.obs_dim, "Policy.predict")
+        x = _network_input(obs, t, self.T, self.obs_dim, "Policy.act")
         if x.ndim != 1:
-            raise ValueError(f"Policy.predict: one observation at a time, got {x.shape}")
+            raise ValueError(f"Policy.act: one observation at a time, got {x.shape}; "
+                             "Policy.predict takes batches")
         return self.scale(policy_action(self.actor, x))
+
+    def predict(self, observation: np.ndarray, state=None, episode_start=None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's ``predict``: ``(actions, state)`` for ``observation: (d,)`` or
+        a batch ``(B, d)`` -> ``(k,)`` or ``(B, k)`` float32, in the env's action units.
+
+        The observation is the network's input: in mode ``"finite"`` the env must carry the
+        remaining-time feature (``rt.deep.envs.make_env(id, "finite")``, as in training);
+        for a base env's observation use :meth:`act` with the step ``t``. ``state`` and
+        ``episode_start`` (recurrent policies in SB3) are passed through / ignored; the
+        policy is deterministic (TD3's actor), so ``deterministic`` changes nothing, as for
+        SB3's TD3. A batch row equals :meth:`act` of that row up to float rounding of the
+        batched matrix product.
+        """
+        x = np.asarray(observation, dtype=np.float32)
+        if x.ndim not in (1, 2) or x.shape[-1] != self.obs_dim:
+            hint = (f" (a base-env observation of size {self.obs_dim - 1}: wrap the env with "
+                    "rt.deep.envs.make_env(id, 'finite'), or use Policy.act(obs, t))"
+                    if self.T is not None and x.shape[-1:] == (self.obs_dim - 1,) else "")
+            raise ValueError(f"Policy.predict: observation of shape {x.shape}, expected "
+                             f"({self.obs_dim},) or (B, {self.obs_dim}){hint}")
+        if x.ndim == 1:
+            return self.act(x), state
+        with torch.inference_mode():
+            a = self.actor(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+        return self.scale(a), state
 
 
 @dataclass
@@ -126,7 +153,7 @@ class LearnedRewardFn:
     ``__call__(obs, t)``: ``obs: (d,)`` -> float, or ``(B, d)`` with ``t`` scalar or ``(B,)``
     -> ``(B,)`` float32; the same module call on the same float32 input as the critic target
     of training (``tweaker(batch.obs)``; a ``tweak_bound`` is inside the module, so it is
-    applied). ``t`` as in :meth:`Policy.predict`.
+    applied). ``t`` as in :meth:`Policy.act`.
 
     :meth:`used` is the reward the critic got from it (:func:`rt.deep.tweaker.reward_as_used`
     with the run's ``combine``, ``beta``, ``standardize``).  Standardization needs a batch's
