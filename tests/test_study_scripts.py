@@ -286,7 +286,9 @@ def test_tweak_budget_flops_per_step_by_hand_and_the_study_grid():
     loop = re.search(r"for point in ((?:\"\d+ \d+\" ?)+)",
                      (STUDIES / "tweak_budget.sh").read_text()).group(1)
     points = [tuple(map(int, p.split())) for p in re.findall(r"\"([^\"]+)\"", loop)]
-    assert [(b.every, b.subsample) for b in tb.POINTS] == points
+    # the same points (the script runs them in its own order: 1/30 and the paper's first)
+    assert sorted((b.every, b.subsample) for b in tb.POINTS) == sorted(points)
+    assert len(points) == len(set(points))
     assert [tb.nominal_ratio(b) for b in tb.POINTS] == pytest.approx([1 / 30, 1 / 10, 1 / 4, 1])
     assert tb.nominal_ratio(tb.PAPER._replace(segments=128, hidden=(256,))) == \
         pytest.approx(0.5 * (6 * (3 * 256 + 256)) / 792_576)
