@@ -139,7 +139,15 @@ def test_learned_reward_pays_r_tilde_of_s_t(tweak_run, on):
     run = load_run(run_dir, "last")
     _, aug, _, actions = rollout(seed=3)
     env = gym.make(PUDDLE_ID) if on == "base" else make_env(PUDDLE_ID, "finite")
-    replace = LearnedReward(env, run, mode="replace")
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        replace = LearnedReward(env, run, mode="replace")
+    # a base env: the agent would not see the remaining time that r~ depends on, and is told
+    assert [str(w.message).split(":")[1].split("(")[0].strip() for w in seen
+            if issubclass(w.category, UserWarning)] == (
+        ["the env's observations"] if on == "base" else [])
     add = LearnedReward(copy.deepcopy(env), run.reward, mode="add")
     replace.reset(seed=3), add.reset(seed=3)
     with torch.no_grad():

@@ -16,6 +16,7 @@ standardization) ``"used"`` equals ``"replace"``.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,14 @@ class LearnedReward(gym.Wrapper):
             raise ValueError(f"LearnedReward: observation size {d} does not fit r~'s input "
                              f"{self.fn.obs_dim}" + (" (incl. the time feature)" if self.fn.T
                                                      else ""))
+        if self.fn.T is not None and d == self.fn.obs_dim - 1:
+            warnings.warn(
+                f"LearnedReward: the env's observations ({d} numbers) lack the remaining time "
+                f"that r~ depends on (T = {self.fn.T}). The wrapper computes r~ with it, but an "
+                "agent trained on this env cannot see it, so it cannot plan for a reward that "
+                "changes with time (SB3's TD3 scored -100 on the testbed this way, against -10 "
+                "with the time feature). Wrap the env with rt.deep.envs.make_env(id, 'finite') "
+                "instead of gym.make(id).", UserWarning, stacklevel=2)
         self._obs: np.ndarray | None = None
         self._t = 0
 
