@@ -44,7 +44,7 @@ from rt.config import flatten
 from rt.deep import runs
 from rt.deep.cpu import setup_cpu
 from rt.deep.device import resolve_device
-from rt.deep.td3 import TD3Agent
+from rt.deep.td3 import Adam, TD3Agent
 from rt.deep.train import (
     RUN_ONLY,
     TrainConfig,
@@ -137,11 +137,10 @@ class StackedTD3:
         self.critic = self._stack([a.critic_opt.params for a in agents], grad=True)
         self.actor_target = self._stack([list(a.actor_target.parameters()) for a in agents])
         self.critic_target = self._stack([list(a.critic_target.parameters()) for a in agents])
-        self.moments = {}
-        for opt in ("actor_opt", "critic_opt"):
-            for key in ("exp_avg", "exp_avg_sq"):
-                lists = [getattr(getattr(a, opt), key) for a in agents]
-                self.moments[(opt, key)] = self._stack(lists, params=False)
+        # one Adam over the stacks is K Adams (it is elementwise); its moments are stacked
+        # from, and viewed by, the agents' own, its step count is theirs
+        self.actor_opt = self._stacked_adam([a.actor_opt for a in agents], self.actor)
+        self.critic_opt = self._stacked_adam([a.critic_opt for a in agents], self.critic)
         n_actor = len(self.actor) // 2  # named (net.i.weight, net.i.bias) per layer
         self._aw, self._ab = self.actor[0::2], self.actor[1::2]
         self._taw, self._tab = self.actor_target[0::2], self.actor_target[1::2]
@@ -151,6 +150,18 @@ class StackedTD3:
             raise ValueError(f"unexpected parameter layout {names}")
         self._cw, self._cb = self.critic[:depth], self.critic[depth:]
         self._tcw, self._tcb = self.critic_target[:depth], self.critic_target[depth:]
+
+    @classmethod
+    def _stacked_adam(cls, opts: Sequence[Adam], stacks: list[Tensor]) -> Adam:
+        """An :class:`rt.deep.td3.Adam` over ``stacks`` (exact: ``torch.optim.Adam``'s
+        arithmetic) whose moments are the agents' ``opts``' moments, stacked."""
+        ref = opts[0]
+        adam = Adam(dict(zip(ref.names, stacks, strict=True)), ref.lr,
+                    (ref.beta1, ref.beta2), ref.eps)
+        adam.exp_avg = cls._stack([o.exp_avg for o in opts], params=False)
+        adam.exp_avg_sq = cls._stack([o.exp_avg_sq for o in opts], params=False)
+        adam.set_step(ref.step)
+        return adam
 
     @staticmethod
     def _stack(lists: list[list[Tensor]], *, grad: bool = False, params: bool = True
@@ -206,19 +217,6 @@ class StackedTD3:
         return self._pi(self._aw, self._ab, x)[:, 0].numpy()
 
     # ------------------------------------------------------------------ learning
-    def _adam(self, opt: str, params: list[Tensor], grads: Sequence[Tensor]) -> None:
-        """``torch.optim.Adam``'s update on the stacks (elementwise, so one Adam over the
-        stacks is K Adams), with the bias corrections of agent 0's step count (all agents'
-        are equal; each agent's count is advanced by the caller)."""
-        ref = getattr(self.agents[0], opt)
-        m_list, v_list = self.moments[(opt, "exp_avg")], self.moments[(opt, "exp_avg_sq")]
-        with torch.no_grad():
-            for p, g, m, v in zip(params, grads, m_list, v_list, strict=True):
-                m.lerp_(g, 1 - ref.beta1)
-                v.mul_(ref.beta2).addcmul_(g, g, value=1 - ref.beta2)
-                denom = (v.sqrt() / ref._bc2_sqrt).add_(ref.eps)
-                p.addcdiv_(m, denom, value=-ref._step_size)
-
     def update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor,
                not_done: Tensor, noise: Tensor, gamma: float, update_actor: bool
                ) -> list[dict[str, float]]:
@@ -233,23 +231,24 @@ class StackedTD3:
 
         Returns each agent's stats (``critic_loss``, ``q1``, ``target``, ``actor_loss``).
         """
-        for a in self.agents:
+        for a in self.agents:  # their step counts, for their checkpoints
             a.critic_opt.advance()
             if update_actor:
                 a.actor_opt.advance()
+        self.critic_opt.advance()
+        if update_actor:
+            self.actor_opt.advance()
         with torch.no_grad():
             next_action = (self._pi(self._taw, self._tab, next_obs) + noise).clamp(-1.0, 1.0)
             q_next = self._twin(self._tcw, self._tcb, next_obs, next_action)
             y = reward + gamma * not_done * torch.min(q_next[:, 0], q_next[:, 1])
         q = self._twin(self._cw, self._cb, obs, action)
         per_seed = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum(dim=1)  # (K,)
-        self._adam("critic_opt", self.critic,
-                   torch.autograd.grad(per_seed.sum(), self.critic))
+        self.critic_opt.apply(torch.autograd.grad(per_seed.sum(), self.critic))
         stats = [per_seed.detach(), q[:, 0].detach().mean(dim=1), y.mean(dim=1)]
         if update_actor:
             actor_loss = -self._q1(obs, self._pi(self._aw, self._ab, obs)).mean(dim=1)  # (K,)
-            self._adam("actor_opt", self.actor,
-                       torch.autograd.grad(actor_loss.sum(), self.actor))
+            self.actor_opt.apply(torch.autograd.grad(actor_loss.sum(), self.actor))
             with torch.no_grad():
                 torch._foreach_lerp_(self.critic_target, [p.detach() for p in self.critic],
                                      self.cfg.tau)
@@ -273,12 +272,9 @@ def stacked_step(trainers: Sequence[Trainer], td3: StackedTD3) -> None:
         t.env_step(None if pis is None else pis[k])
     prepared = [t.td3_inputs() for t in trainers]
     if prepared[0] is not None:
-        c = cfg.td3
-        noise = []
-        for t, (batch, _, _) in zip(trainers, prepared, strict=True):
-            # TD3Agent.update's draw, from each run's own generator
-            n = torch.randn(batch.action.shape, generator=t.gen) * c.policy_noise
-            noise.append(n.clamp(-c.noise_clip, c.noise_clip))
+        # TD3Agent.update's draw, from each run's own generator
+        noise = [t.agent.target_noise(batch.action.shape, t.gen)
+                 for t, (batch, _, _) in zip(trainers, prepared, strict=True)]
         batches = [p[0] for p in prepared]
         rewards = [b.reward if r is None else r.detach() for b, (_, r, _) in
                    zip(batches, prepared, strict=True)]

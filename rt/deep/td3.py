@@ -353,6 +353,15 @@ class TD3Agent:
             stats.append(actor_loss.detach())
         return torch.stack(stats)
 
+    def target_noise(self, shape: tuple[int, ...] | torch.Size,
+                     generator: torch.Generator | None = None) -> Tensor:
+        """The target-policy smoothing noise ``clip(N(0, policy_noise), +-noise_clip)`` of
+        one update, ``shape`` = the batch's actions ``(B, k)``: drawn on the CPU from
+        ``generator`` (None: the global one), then moved to the agent's device."""
+        cfg = self.cfg
+        noise = torch.randn(shape, generator=generator) * cfg.policy_noise
+        return noise.clamp(-cfg.noise_clip, cfg.noise_clip).to(self.device)
+
     def update(self, batch, gamma: float, reward: Tensor | None = None,
                update_actor: bool = True, generator: torch.Generator | None = None
                ) -> dict[str, float]:
@@ -376,7 +385,6 @@ class TD3Agent:
         """
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma={gamma}, expected in [0, 1]")
-        cfg = self.cfg
         r = batch.reward if reward is None else reward
         if r.shape != batch.reward.shape:
             raise ValueError(
@@ -385,8 +393,7 @@ class TD3Agent:
             raise ValueError(
                 f"batch.obs.device={batch.obs.device}, reward.device={r.device}, expected the "
                 f"agent's device={self.device} (rt.deep.device.to_device(batch, device))")
-        noise = torch.randn(batch.action.shape, generator=generator) * cfg.policy_noise
-        noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip).to(self.device)
+        noise = self.target_noise(batch.action.shape, generator)
         self.critic_opt.advance()
         if update_actor:
             self.actor_opt.advance()

@@ -20,9 +20,10 @@ class Config(TrainConfig):
 
     seeds: str = field(default="", metadata={"help": (
         "train these seeds (e.g. 0-9 or 0,3,5) in ONE process, their TD3 networks stacked "
-        "(rt.deep.multiseed: about 4x the throughput of single runs for 64-64 networks; not "
-        "bit-identical to them). Each seed's folder is --run-dir with {seed} replaced, or its "
-        "default folder; --seed is then not used")})
+        "(rt.deep.multiseed: about 3x the throughput of single runs for 10 seeds of 64-64 "
+        "networks, 1.2x for 256-256, docs/benchmarks.md; not bit-identical to them). Each "
+        "seed's folder is --run-dir with {seed} replaced, or its default folder; --seed is "
+        "then not used")})
 
     def train_config(self, **changes) -> TrainConfig:
         """This config without ``seeds``, as :class:`TrainConfig` (what ``config.json``
