@@ -43,7 +43,7 @@ import numpy as np
 
 from rt.config import flatten
 from rt.deep import runs
-from rt.deep.envs import PUDDLE_TRAP_ID
+from rt.deep.envs import PUDDLE_T, PUDDLE_TOTALS, PUDDLE_TRAP_ID
 from rt.deep.presets import describe, method_of
 from rt.deep.report import figure_legend, iqm_ci, pooled_precisions
 from rt.deep.train import TrainConfig
@@ -51,8 +51,11 @@ from rt.deep.train import TrainConfig
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path
 from r_tilde_diagnostics import diagnostics_table, last_diagnostics  # noqa: E402
 
-T = 100
-GOAL_ABOVE, TRAP_AT_MOST = -50.0, -60.0
+T = PUDDLE_T
+#: the testbeds' totals (rt.deep.envs.PUDDLE_TOTALS): puddle-staying, the trap at once
+GOAL_ABOVE = PUDDLE_TOTALS[PUDDLE_TRAP_ID]["puddle"]
+TRAP_AT_MOST = PUDDLE_TOTALS[PUDDLE_TRAP_ID]["trap"]
+OPTIMAL = PUDDLE_TOTALS[PUDDLE_TRAP_ID]["optimal"]
 ORDER = ("td3", "td3, r -1 per step", "alive-bonus", "constant-cost", "rt", "rt-calibrated",
          "frozen-last", "frozen-best", "rt-authors")
 
@@ -202,9 +205,10 @@ def figure(cells, reps: int):
             top.errorbar(x, iqm, yerr=np.abs(np.vstack([iqm - lo, hi - iqm])), fmt="-o",
                          color=color[m], label=m, lw=1.6, ms=4, capsize=3)
             bottom.plot(x, goal, "-o", color=color[m], label=m, lw=1.6, ms=4)
-        top.axhline(-4.5, color="k", ls=":", lw=1)
-        top.axhline(-50, color="0.5", ls="--", lw=1)
-        top.set_title(f"{short(env)}\n(optimum -4.5 dotted, puddle-staying -50 dashed)",
+        top.axhline(OPTIMAL, color="k", ls=":", lw=1)
+        top.axhline(GOAL_ABOVE, color="0.5", ls="--", lw=1)
+        top.set_title(f"{short(env)}\n(optimum {OPTIMAL:g} dotted, puddle-staying "
+                      f"{GOAL_ABOVE:g} dashed)",
                       fontsize=10)
         top.set_ylabel("last policy's return: IQM, 95% CI")
         bottom.set_ylabel("fraction of seeds reaching the goal")

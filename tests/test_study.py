@@ -172,8 +172,8 @@ def test_run_names_are_filesystem_safe_and_unique(texts):
     for text in texts:
         for seed in (0, 12):
             values = {"reward_from": text, "gamma": 0.9}
-            cells.append((study.run_name("rt", 0.9, seed, values), values, seed))
-    names = study._unique_names(cells)
+            cells.append((runs.run_name("rt", 0.9, seed, values), values, seed))
+    names = runs.unique_names(cells)
     assert len({n.lower() for n in names}) == len(names)
     for n in names:
         assert SAFE.fullmatch(n) and len(n.encode()) < 255 and n not in (".", "..")
@@ -183,9 +183,9 @@ def test_run_names_are_filesystem_safe_and_unique(texts):
 def test_names_that_collide_get_a_hash(tmp_path):
     a = {"reward_from": "runs/a b", "gamma": 0.9}
     b = {"reward_from": "runs/a_b", "gamma": 0.9}
-    cells = [(study.run_name("td3", 0.9, 0, v), v, 0) for v in (a, b)]
+    cells = [(runs.run_name("td3", 0.9, 0, v), v, 0) for v in (a, b)]
     assert cells[0][0] == cells[1][0]
-    names = study._unique_names(cells)
+    names = runs.unique_names(cells)
     assert names[0] != names[1] and all(re.fullmatch(r".*-h[0-9a-f]{8}-s0", n) for n in names)
 
 

@@ -1,6 +1,6 @@
-"""The study scripts behind docs/results.md: studies/testbed_study.py (outcomes, tables),
-studies/frozen_runs.py (fresh agents on a study's frozen r~) and studies/tweak_budget.py (the
-tweaker-budget study: FLOPs per step, the selection rule, its tables)."""
+"""The study scripts behind docs/results.md: studies/testbed_study.py (outcomes, tables)
+and studies/tweak_budget.py (the tweaker-budget study: FLOPs per step, the selection rule,
+its tables); fresh agents on a study's frozen r~ are a sweep axis (tests/test_sweep.py)."""
 
 from __future__ import annotations
 
@@ -13,12 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from rt.config import flatten
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
-from rt.deep.presets import method_of
 from rt.deep.report import iqm_ci
-from rt.deep.train import TrainConfig, train
+from rt.deep.train import TrainConfig
 from tests.test_train import TINY
 
 torch.set_num_threads(1)
@@ -102,48 +100,6 @@ def test_study_tables_warn_when_a_cell_pools_precisions(tmp_path, capsys):
     assert hs.mixed_precision([r for r in rows if r["seed"] == 0]) == []
     assert hs.main([str(tmp_path / "hop"), "--at", "2000"]) == 0
     assert f"> warning: {line}" in capsys.readouterr().out
-
-
-def test_frozen_runs_train_fresh_agents_on_the_source_r_tilde(tmp_path, capsys):
-    fr = script("frozen_runs")
-    study, out = tmp_path / "study", tmp_path / "frozen"
-    src = train(TrainConfig.flat(**{**TINY, "total_steps": 400}, seed=1,
-                                 run_dir=str(study / "rt-g0.9-s1")))
-    train(TrainConfig.flat(**{**TINY, "total_steps": 400, "tweak": False}, seed=1,
-                           run_dir=str(study / "td3-g0.9-s1")))  # not a source: no r~
-    assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0", "2"]) == 0
-    names = sorted(p.name for p in out.iterdir())
-    assert names == ["ContinuousPuddle-v0-frozen-last-g0.9-r1-s0",
-                     "ContinuousPuddle-v0-frozen-last-g0.9-r1-s2"]
-    source = TrainConfig.from_saved(runs.read_config(src))
-    for name, seed in zip(names, (0, 2), strict=True):
-        cfg = TrainConfig.from_saved(runs.read_config(out / name))
-        assert (cfg.tweak, cfg.reward_from, cfg.reward_from_which, cfg.seed) == \
-            (False, str(src), "last", seed)
-        assert (cfg.env, cfg.gamma, cfg.total_steps, cfg.td3.hidden) == \
-            (source.env, source.gamma, source.total_steps, source.td3.hidden)
-        assert method_of(flatten(cfg)) == "frozen-last"
-        # the r~ it was paid, stored with its last policy, is the source's last r~
-        frozen = runs.load(out / name / runs.LAST)["tweaker"]
-        want = runs.load(src / runs.LAST)["tweaker"]
-        assert frozen.keys() == want.keys()
-        assert all(torch.equal(frozen[k], want[k]) for k in want)
-        from rt.deep import load_run
-
-        paid, obs = load_run(out / name, "last").reward, np.zeros((3, 2), np.float32)
-        np.testing.assert_array_equal(paid(obs, np.arange(3)),
-                                      load_run(src, "last").reward(obs, np.arange(3)))
-    stamp = (out / names[0] / runs.FINAL).stat().st_mtime_ns
-    capsys.readouterr()
-    assert fr.main([str(study), "--out", str(out), "--agent-seeds", "0"]) == 0
-    assert "done" in capsys.readouterr().out  # finished: not trained again
-    assert (out / names[0] / runs.FINAL).stat().st_mtime_ns == stamp
-    assert fr.main([str(study), "--out", str(out), "--method", "rt-calibrated"]) == 1
-    [short] = fr.plan(study, "rt", "", None, None, [0], "last", out, total_steps=200,
-                      final_episodes=3)
-    assert short.total_steps == 200 and short.run.run_dir.endswith("-r1-s0-steps200")
-    assert short.run.final_episodes == 3
-    assert math.isfinite(runs.read_json(out / names[1] / runs.FINAL)["last"]["mean"])
 
 
 def test_testbed_study_reads_a_frozen_run_as_frozen_last(tmp_path):

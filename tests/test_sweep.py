@@ -224,3 +224,69 @@ def test_stack_seeds_trains_each_cell_in_one_process_into_single_run_folders(tmp
         assert not (r.run_dir / ".sweep.lock").exists()
     with pytest.raises(ValueError, match="stack_seeds=True needs --engine local"):
         config(out, stack_seeds=True, engine="ray")
+
+
+def test_a_frozen_r_tilde_study_is_a_sweep_axis(swept, tmp_path, capsys):
+    """``reward_from_study`` + a ``reward_from`` axis of source methods: each run is a fresh
+    agent (no tweaker) paid the frozen r~ of the source study's run of its env, gamma and
+    seed (or of a ``reward_from_seed`` axis); a re-run is done; bad sources are refused
+    before anything is written."""
+    import numpy as np
+
+    from rt.config import flatten
+    from rt.deep import load_run
+    from rt.deep.presets import method_of
+
+    out = tmp_path / "frozen"
+    args = TRAIN_ARGS + " --reward-from-which last"
+    cfg = sweep.Config(grid=("gamma=0.9", "reward_from=rt", "reward_from_seed=3"),
+                       seeds=("0", "2"), jobs=2, out=str(out), train_args=args,
+                       reward_from_study=str(swept))
+    assert sweep.run(cfg) == 0
+    names = sorted(p.name for p in out.iterdir() if p.is_dir() and p.name != "logs")
+    assert names == ["frozen-last-g0.9-from-rt-r3-s0", "frozen-last-g0.9-from-rt-r3-s2"]
+    src = swept / "rt-g0.9-s3"
+    for name, seed in zip(names, (0, 2), strict=True):
+        c = TrainConfig.from_saved(runs.read_config(out / name))
+        assert (c.tweak, c.reward_from, c.reward_from_which, c.seed) == \
+            (False, str(src), "last", seed)
+        assert method_of(flatten(c)) == "frozen-last"
+        frozen = runs.load(out / name / runs.LAST)["tweaker"]  # the r~ it was paid
+        want = runs.load(src / runs.LAST)["tweaker"]
+        assert frozen.keys() == want.keys() and all(torch.equal(frozen[k], want[k])
+                                                    for k in want)
+        obs = np.zeros((3, 2), np.float32)
+        np.testing.assert_array_equal(load_run(out / name, "last").reward(obs, np.arange(3)),
+                                      load_run(src, "last").reward(obs, np.arange(3)))
+    stored = json.loads((out / "study.json").read_text())
+    assert stored["reward_from_study"] == str(swept)
+    assert stored["runs"][0]["values"] == {"gamma": 0.9, "reward_from": "rt",
+                                           "reward_from_seed": 3}
+    # the default source seed is the run's own; a second sweep finds every run done
+    own = sweep.Config(**{**cfg.__dict__, "grid": ("gamma=0.9", "reward_from=rt"),
+                          "seeds": ("3",), "dry_run": True})
+    [r] = sweep.plan(own)
+    assert r.name == "frozen-last-g0.9-from-rt-s3" and r.config.reward_from == str(src)
+    capsys.readouterr()
+    assert sweep.run(cfg) == 0
+    assert "(2 done, 0 to resume, 0 new)" in capsys.readouterr().out
+    bad = [(dict(grid=("gamma=0.9", "reward_from=rt-calibrated")),
+            "holds no rt-calibrated run of env="),
+           (dict(grid=("gamma=0.95", "reward_from=rt")), "gamma=0.95, seed=0"),
+           (dict(grid=("gamma=0.9", "reward_from=rtt")), "did you mean rt"),
+           (dict(grid=("gamma=0.9",)), "needs a reward_from axis"),
+           (dict(reward_from_study=str(tmp_path / "nowhere")), "is not a folder"),
+           (dict(reward_from_study=""), "'reward_from_seed' needs reward_from_study"),
+           (dict(train_args=args + " --reward-from x", grid=("gamma=0.9",)),
+            "needs a reward_from axis")]
+    for change, message in bad:
+        with pytest.raises(ValueError, match=message):
+            sweep.plan(sweep.Config(**{**cfg.__dict__, "out": str(tmp_path / "x"), **change}))
+    assert not (tmp_path / "x").exists()
+    # a source run that has not finished is named
+    (swept / "rt-g0.9-s3" / runs.FINAL).rename(tmp_path / "final.json")
+    try:
+        with pytest.raises(ValueError, match="rt-g0.9-s3 has not finished"):
+            sweep.plan(sweep.Config(**{**cfg.__dict__, "out": str(tmp_path / "y")}))
+    finally:
+        (tmp_path / "final.json").rename(swept / "rt-g0.9-s3" / runs.FINAL)

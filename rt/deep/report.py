@@ -321,7 +321,10 @@ def _from_study(study_dir: Path) -> list[RunRecord]:
 
 
 #: Study axes that are columns of the report; any other axis becomes part of the method.
-_COLUMN_AXES = ("method", "gamma", "env", "seed")
+#: A frozen-r~ study's source seed (``reward_from_seed``) is a seed too: the agents paid the
+#: r~ of the source runs of one method pool into one cell (a bootstrap over them treats the
+#: agents that share a source as independent, which makes that cell's CI too narrow).
+_COLUMN_AXES = ("method", "gamma", "env", "seed", "reward_from_seed")
 
 
 def method_label(method: str, values: dict[str, Any]) -> str:

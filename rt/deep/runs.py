@@ -94,19 +94,90 @@ class CheckpointError(RunFolderError):
 
 
 # ---------------------------------------------------------------------------- names
-def run_name(gamma: float, tweak: bool, seed: int, *, prefix: str = "", tag: str = "") -> str:
-    """The one naming scheme of run folders.
+#: The longest run-folder name (filesystems allow 255 bytes).
+MAX_NAME = 200
+#: Axes spelled other than ``<axis><value>`` in a run name: a frozen-r~ run's source method
+#: and source seed (``rt deep sweep`` with ``reward_from_study``, :mod:`rt.deep.study`).
+NAME_PARTS = {"reward_from": "from-{}", "reward_from_seed": "r{}"}
+#: Axes that are not part of the name's ``-<axis><value>`` list (they lead it).
+_LEADING = ("method", "gamma", "env")
 
-    ``[<prefix>-]g<gamma>-<tweak|no-tweak>[-<tag>]-s<seed>``, e.g. ``g0.95-tweak-s0``.
 
-    Used by ``rt deep train``'s default folder, ``rt deep sweep`` and ``rt deep testbed``;
-    ``rt deep compare`` groups runs by the name without its ``-s<seed>`` suffix.
+def name_value(v: Any) -> str:
+    """A value as a run name spells it: floats by ``repr``, lists joined by ``x``."""
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        return "x".join(map(name_value, v))
+    return str(v)
+
+
+def safe_name(text: str) -> str:
+    """Only letters, digits and ``._+-`` (others become ``_``); no leading dot or dash."""
+    import re
+
+    out = re.sub(r"[^A-Za-z0-9._+-]", "_", text)
+    return re.sub(r"^[.-]+", "_", out)
+
+
+def values_hash(values: dict[str, Any]) -> str:
+    """``h`` + 8 hex digits of a hash of ``values`` (as names spell them)."""
+    text = json.dumps({k: name_value(v) for k, v in values.items()}, sort_keys=True)
+    return "h" + hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def run_name(method: str, gamma: float, seed: int, values: dict[str, Any], *,
+             tag: str = "") -> str:
+    """The one naming scheme of run folders (``rt deep sweep``, ``rt deep train``'s default).
+
+    ``[<env>-]<method>-g<gamma>[-<axis><value>...][-<tag>]-s<seed>``, e.g.
+    ``ContinuousPuddle-v0-rt-g0.5-tweak_every12-s0``. ``values`` are the run's grid values
+    (``method`` and ``gamma`` among them are not repeated; ``env`` becomes the prefix,
+    without its namespace: ``rt/ContinuousPuddle-v0`` -> ``ContinuousPuddle-v0``; a bool
+    axis is ``-<axis>`` or ``-no-<axis>``; the axes of :data:`NAME_PARTS` as spelled there,
+    e.g. ``-from-rt-r0`` for a fresh agent on the frozen r~ of an ``rt`` run of seed 0).
+    ``tag`` (e.g. :func:`options_tag`) goes before the seed. Filesystem-safe and at most
+    :data:`MAX_NAME` characters before the seed (a longer one is cut and hashed);
+    :func:`unique_names` makes a study's names unique. ``rt deep compare`` groups runs by
+    the name without its ``-s<seed>`` suffix.
     """
-    parts = [prefix] if prefix else []
-    parts += [f"g{float(gamma)!r}", "tweak" if tweak else "no-tweak"]
+    parts = [safe_name(str(values["env"]).rsplit("/", 1)[-1])] if "env" in values else []
+    parts += [safe_name(method), f"g{float(gamma)!r}"]
+    for axis, v in values.items():
+        if axis in _LEADING:
+            continue
+        if axis in NAME_PARTS:
+            parts.append(safe_name(NAME_PARTS[axis].format(name_value(v))))
+        elif isinstance(v, bool):
+            parts.append(axis if v else f"no-{axis}")
+        else:
+            parts.append(safe_name(f"{axis}{name_value(v)}"))
     if tag:
-        parts.append(tag)
-    return "-".join([*parts, f"s{int(seed)}"])
+        parts.append(safe_name(tag))
+    stem = "-".join(parts)
+    if len(stem) > MAX_NAME:
+        stem = f"{stem[:MAX_NAME - 10]}-{values_hash(values)}"
+    return f"{stem}-s{int(seed)}"
+
+
+def unique_names(cells: list[tuple[str, dict[str, Any], int]]) -> list[str]:
+    """Names made unique: ``cells`` are ``(name, values, seed)``; runs whose names collide
+    (case-insensitively) while their values differ get ``-h<hash of their values>`` before
+    the seed."""
+    groups: dict[str, list[int]] = {}
+    for i, (name, _, _) in enumerate(cells):
+        groups.setdefault(name.lower(), []).append(i)
+    names = [c[0] for c in cells]
+    for idx in groups.values():
+        if len(idx) > 1:
+            for i in idx:
+                name, values, seed = cells[i]
+                stem = name[: -len(f"-s{seed}")]
+                names[i] = f"{stem}-{values_hash(values)}-s{seed}"
+    if len({n.lower() for n in names}) != len(names):  # pragma: no cover - a hash collision
+        raise ValueError("two runs of the grid got the same folder name: " + ", ".join(
+            n for n in names if sum(m.lower() == n.lower() for m in names) > 1))
+    return names
 
 
 def options_tag(options: dict[str, Any]) -> str:

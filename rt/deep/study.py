@@ -37,7 +37,6 @@ import contextlib
 import dataclasses
 import difflib
 import functools
-import hashlib
 import json
 import math
 import os
@@ -59,7 +58,7 @@ from rt.deep.train import RUN_ONLY, TrainConfig
 
 __all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "make_study",
            "option_argv", "parse_grid", "parse_seeds", "parse_train_args", "parse_value", "plan",
-           "ray_connect", "read_study_json", "run_local", "run_name", "run_ray", "start_flags",
+           "ray_connect", "read_study_json", "run_local", "run_ray", "start_flags",
            "study_json", "write_study"]
 
 #: The axis of method presets (:func:`rt.deep.presets.get_preset`).
@@ -73,9 +72,10 @@ STUDY_LOCK = ".study.lock"
 #: Options the sweep sets per run itself: never an axis nor a fixed option.
 SWEEP_SET = ("seed", *RUN_ONLY)
 #: Keys of a TOML study file.
-FILE_KEYS = ("description", "out", "seeds", "grid", "train")
-#: The longest run-folder name (filesystems allow 255 bytes).
-MAX_NAME = 200
+FILE_KEYS = ("description", "out", "seeds", "grid", "train", "reward_from_study")
+#: The axis of a frozen-r~ study's source seeds (with ``reward_from_study``): not an option
+#: of ``rt deep train``; by default a run's source has the run's own seed.
+SOURCE_SEED = "reward_from_seed"
 #: The most runs a study may plan (checked from the axis lengths, before any run is built:
 #: the paper's Hopper grid is 80 runs, the testbed study 450).
 MAX_RUNS = 10_000
@@ -102,6 +102,9 @@ class Study:
     train: dict[str, Any] = field(default_factory=dict)
     train_args: tuple[str, ...] = ()
     description: str = ""
+    #: a study folder whose finished runs pay the frozen r~: the ``reward_from`` axis then
+    #: holds method names of that study, resolved per run (:func:`frozen_source`)
+    reward_from_study: str = ""
 
     @property
     def fixed(self) -> dict[str, Any]:
@@ -150,7 +153,7 @@ def _option_name(name: str, what: str, *, axis: bool = False) -> str:
     known = _leaves()
     if flat == METHOD and axis:
         return flat
-    if flat == "seed" and axis:
+    if flat in ("seed", SOURCE_SEED) and axis:
         return flat
     if flat in SWEEP_SET:
         hint = "use --seeds (or seeds = ... in the study file)" if flat == "seed" else \
@@ -274,7 +277,8 @@ def parse_grid(specs: Sequence[str]) -> dict[str, tuple[Any, ...]]:
         if axis in axes:
             raise ValueError(f"grid axis {axis!r} is given twice")
         raws = [v for v in values.split(",") if v.strip()]
-        axes[axis] = parse_seeds(values) if axis == "seed" else _axis_values(axis, raws)
+        axes[axis] = parse_seeds(values) if axis in ("seed", SOURCE_SEED) else \
+            _axis_values(axis, raws)
     return axes
 
 
@@ -427,7 +431,8 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
 
 
 def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequence[str] = (),
-               train_args: str = "") -> tuple[Study, dict[str, Any]]:
+               train_args: str = "", reward_from_study: str = ""
+               ) -> tuple[Study, dict[str, Any]]:
     """The :class:`Study` of a study file and / or the command line (which wins).
 
     Parameters
@@ -436,6 +441,10 @@ def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequenc
     grid : ``AXIS=V1,V2`` specs (replace the file's axis of the same name).
     seeds : seed specs (``"0-4"``, ``"0,1"``; replace the file's seeds).
     train_args : ``rt deep train`` options for every run, one string (win over ``[train]``).
+    reward_from_study : a study folder of finished r~ runs (wins over the file's
+        ``reward_from_study``): the study trains fresh agents on their frozen r~; its
+        ``reward_from`` axis names the source methods, an optional ``reward_from_seed`` axis
+        the source seeds (see :func:`frozen_source`).
 
     Returns
     -------
@@ -457,7 +466,8 @@ def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequenc
         if isinstance(raws, (str, int, float, bool)) and axis != "seed":
             raws = [raws]
         try:
-            axes[axis] = parse_seeds(raws) if axis == "seed" else _axis_values(axis, raws)
+            axes[axis] = parse_seeds(raws) if axis in ("seed", SOURCE_SEED) else \
+                _axis_values(axis, raws)
         except ValueError as e:
             raise ValueError(f"{where}{e}") from None
     if "seeds" in data:
@@ -474,6 +484,10 @@ def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequenc
             continue
         axes.pop(axis, None)
         axes[axis] = values
+    source = reward_from_study or data.get("reward_from_study", "")
+    if not isinstance(source, str):
+        raise ValueError(f"{where}reward_from_study={source!r}, expected a folder name")
+    _check_sources(axes, source, where)
     if not axes:
         raise ValueError("the grid is empty: give at least one axis, e.g. --grid "
                          "method=td3,rt or --grid gamma=0.95,0.99, or --study FILE")
@@ -496,10 +510,71 @@ def make_study(*, study_file: str = "", grid: Sequence[str] = (), seeds: Sequenc
         if flat in SWEEP_SET:
             raise ValueError(f"train_args contains {option_argv(flat, given[flat])[0]!r}: the "
                              f"sweep sets {flat} itself (use --seeds, --out)")
+    if source and "reward_from" in {**fixed, **given}:
+        raise ValueError(f"{where}reward_from_study={source!r} and a fixed reward_from: with "
+                         "a source study, reward_from is an axis of its methods "
+                         "([grid] reward_from = [\"rt\"])")
     study = Study(axes=axes, seeds=seed_list, train=fixed, train_args=tuple(tokens),
-                  description=str(data.get("description", "")))
+                  description=str(data.get("description", "")), reward_from_study=source)
     _check_overlap(study)
     return study, data
+
+
+def _check_sources(axes: dict[str, tuple[Any, ...]], source: str, where: str) -> None:
+    """The axes of a frozen-r~ study: with ``source``, a ``reward_from`` axis of method
+    names; a ``reward_from_seed`` axis only with a source (``ValueError`` naming them)."""
+    if SOURCE_SEED in axes and not source:
+        raise ValueError(f"{where}grid axis {SOURCE_SEED!r} needs reward_from_study (the "
+                         "study whose runs' r~ the fresh agents are paid)")
+    if not source:
+        return
+    if not Path(source).is_dir():
+        raise ValueError(f"{where}reward_from_study={source!r} is not a folder")
+    if "reward_from" not in axes:
+        raise ValueError(f"{where}reward_from_study={source!r} needs a reward_from axis: the "
+                         "methods of its runs whose r~ is paid, e.g. reward_from = [\"rt\"]")
+    from rt.deep.presets import PRESETS
+
+    for v in axes["reward_from"]:
+        if v not in PRESETS and v not in ("td3", "rt"):
+            close = difflib.get_close_matches(str(v), list(PRESETS), n=3)
+            extra = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ValueError(f"{where}reward_from={v!r} with reward_from_study: expected a "
+                             f"method of {source}'s runs, one of {', '.join(PRESETS)}{extra}")
+
+
+def _source_index(source: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """``(run folder, flat config)`` of every run folder of ``source`` (with a config)."""
+    out = []
+    for d in sorted(p for p in source.iterdir() if (p / runs.CONFIG).is_file()):
+        out.append((d, flatten(TrainConfig.from_saved(runs.read_config(d)))))
+    return out
+
+
+def frozen_source(index: list[tuple[Path, dict[str, Any]]], source: str, method: str,
+                  env: str, gamma: float, seed: int) -> Path:
+    """The run of a source study whose frozen r~ a fresh agent is paid.
+
+    The one run of ``index`` (:func:`_source_index` of ``source``) of ``method``
+    (:func:`rt.deep.presets.method_of` of its config), ``env``, ``gamma`` and ``seed``; it
+    must have finished (``final.json``: its last r~ and best checkpoint are written).
+    ``ValueError`` naming what was looked for when none or several match, or when it has not
+    finished.
+    """
+    from rt.deep.presets import method_of
+
+    found = [d for d, flat in index if flat["env"] == env and flat["gamma"] == gamma
+             and flat["seed"] == seed and method_of(flat) == method]
+    what = f"{method} run of env={env!r}, gamma={gamma!r}, seed={seed}"
+    if not found:
+        raise ValueError(f"reward_from_study={source!r} holds no {what}")
+    if len(found) > 1:
+        raise ValueError(f"reward_from_study={source!r} holds {len(found)} {what}s ("
+                         f"{', '.join(d.name for d in found)}): one source per run is needed")
+    if not (found[0] / runs.FINAL).exists():
+        raise ValueError(f"the source run {found[0]} has not finished: finish its study "
+                         "first (its r~ files are written at the end)")
+    return found[0]
 
 
 def _check_overlap(study: Study) -> None:
@@ -514,68 +589,6 @@ def _check_overlap(study: Study) -> None:
             where = "train_args" if k in given else "[train]"
             raise ValueError(f"{where} sets {k}: the sweep sets {k} itself per run (its grid "
                              f"axis); remove it from {where}")
-
-
-# ------------------------------------------------------------------------------ names
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, (tuple, list)):
-        return "x".join(map(_fmt, v))
-    return str(v)
-
-
-def _safe(text: str) -> str:
-    """Only letters, digits and ``._+-`` (others become ``_``); no leading dot or dash."""
-    out = re.sub(r"[^A-Za-z0-9._+-]", "_", text)
-    return re.sub(r"^[.-]+", "_", out)
-
-
-def _hash(values: dict[str, Any]) -> str:
-    text = json.dumps({k: _fmt(v) for k, v in values.items()}, sort_keys=True)
-    return "h" + hashlib.sha256(text.encode()).hexdigest()[:8]
-
-
-def run_name(method: str, gamma: float, seed: int, values: dict[str, Any]) -> str:
-    """The folder name of a run: ``[<env>-]<method>-g<gamma>[-<axis><value>...]-s<seed>``.
-
-    ``values`` are the run's grid values (``method`` and ``gamma`` among them are not
-    repeated; ``env`` becomes the prefix, without its namespace: ``rt/ContinuousPuddle-v0``
-    -> ``ContinuousPuddle-v0``; a bool axis is ``-<axis>`` or ``-no-<axis>``).
-    Filesystem-safe; :func:`plan` makes the names of a study unique.
-    """
-    parts = [_safe(str(values["env"]).rsplit("/", 1)[-1])] if "env" in values else []
-    parts += [_safe(method), f"g{float(gamma)!r}"]
-    for axis, v in values.items():
-        if axis in (METHOD, "gamma", "env"):
-            continue
-        if isinstance(v, bool):
-            parts.append(axis if v else f"no-{axis}")
-        else:
-            parts.append(_safe(f"{axis}{_fmt(v)}"))
-    stem = "-".join(parts)
-    if len(stem) > MAX_NAME:
-        stem = f"{stem[:MAX_NAME - 10]}-{_hash(values)}"
-    return f"{stem}-s{int(seed)}"
-
-
-def _unique_names(cells: list[tuple[str, dict[str, Any], int]]) -> list[str]:
-    """Names made unique: runs whose names collide (case-insensitively) while their values
-    differ get ``-h<hash of their values>`` before the seed."""
-    groups: dict[str, list[int]] = {}
-    for i, (name, _, _) in enumerate(cells):
-        groups.setdefault(name.lower(), []).append(i)
-    names = [c[0] for c in cells]
-    for idx in groups.values():
-        if len(idx) > 1:
-            for i in idx:
-                name, values, seed = cells[i]
-                stem = name[: -len(f"-s{seed}")]
-                names[i] = f"{stem}-{_hash(values)}-s{seed}"
-    if len({n.lower() for n in names}) != len(names):  # pragma: no cover - a hash collision
-        raise ValueError("two runs of the grid got the same folder name: " + ", ".join(
-            n for n in names if sum(m.lower() == n.lower() for m in names) > 1))
-    return names
 
 
 # ------------------------------------------------------------------------------- plan
@@ -665,6 +678,9 @@ def plan(study: Study, out: str | Path) -> list[Run]:
         raise ValueError(f"the grid has {n_runs} runs ({sizes} x {len(study.seeds)} seeds): "
                          f"more than {MAX_RUNS}; split it into several studies")
     cells = []
+    source = study.reward_from_study
+    index = _source_index(Path(source)) if source else []
+    default = flatten(TrainConfig())
     for combo in itertools.product(*(study.axes[a] for a in axes)):
         values = dict(zip(axes, combo, strict=True))
         for seed in study.seeds:
@@ -672,9 +688,16 @@ def plan(study: Study, out: str | Path) -> list[Run]:
             argv = preset_argv(values[METHOD]) if METHOD in values else []
             want = dict(preset)
             for axis, v in values.items():
-                if axis != METHOD:
+                if axis not in (METHOD, SOURCE_SEED):
                     want[axis] = v
-                    argv += option_argv(axis, v)
+            if source:  # the frozen r~ of the source study's run of this env, gamma, seed
+                at = {**default, **want, **fixed}
+                want["reward_from"] = str(frozen_source(
+                    index, source, values["reward_from"], at["env"], at["gamma"],
+                    values.get(SOURCE_SEED, seed)))
+            for axis in values:
+                if axis not in (METHOD, SOURCE_SEED):
+                    argv += option_argv(axis, want[axis])
             want.update(fixed)
             want["seed"] = seed
             argv += ["--seed", str(seed), *fixed_argv, "--no-progress"]
@@ -692,9 +715,9 @@ def plan(study: Study, out: str | Path) -> list[Run]:
             raise ValueError(f"train_args overrides the grid ({detail}): remove it from "
                              "train_args")
         method = values.get(METHOD) or method_of(got)
-        name = run_name(method, tc.gamma, seed, values)
+        name = runs.run_name(method, tc.gamma, seed, values)
         parsed.append((name, values, seed, tc, got, argv, method, overrides))
-    names = _unique_names([(p[0], p[1], p[2]) for p in parsed])
+    names = runs.unique_names([(p[0], p[1], p[2]) for p in parsed])
     stored = _stored_runs(out)
     checked_envs: set[str] = set()
     configs: dict[str, str] = {}
@@ -704,7 +727,7 @@ def plan(study: Study, out: str | Path) -> list[Run]:
         run_dir = out / name
         argv = [*argv, "--run-dir", str(run_dir), *study.train_args]
         tc = dataclasses.replace(tc, run=dataclasses.replace(tc.run, run_dir=str(run_dir)))
-        key = json.dumps({k: _fmt(v) for k, v in got.items() if k not in RUN_ONLY},
+        key = json.dumps({k: runs.name_value(v) for k, v in got.items() if k not in RUN_ONLY},
                          sort_keys=True)
         if key in configs:
             raise ValueError(f"runs {configs[key]} and {name} would train the same config: an "
@@ -896,6 +919,7 @@ def study_json(study: Study, planned: list[Run], out: str | Path, command: str) 
         "axes": {k: [_jsonable(v) for v in vs] for k, vs in study.axes.items()},
         "seeds": list(study.seeds),
         "fixed": {k: _jsonable(v) for k, v in study.fixed.items()},
+        **({"reward_from_study": study.reward_from_study} if study.reward_from_study else {}),
         "runs": [{"name": r.name, "run_dir": str(r.run_dir.relative_to(out)),
                   "method": r.method, "env": r.config.env, "gamma": r.gamma, "seed": r.seed,
                   "values": {k: _jsonable(v) for k, v in r.values.items()},

@@ -71,6 +71,10 @@ class Config:
     train_args: str = field(default="", metadata={
         "help": "further rt deep train options for every run, as one string, e.g. "
                 "'--total-steps 200000 --td3-compile'"})
+    reward_from_study: str = field(default="", metadata={
+        "help": "a study folder of finished r~ runs: train fresh agents on their frozen r~ "
+                "(the grid's reward_from axis names their methods, e.g. reward_from=rt, and "
+                "an optional reward_from_seed axis their seeds; default: each run's own)"})
     out: str = field(default="", metadata={
         "help": f"folder for the run folders; none: the study file's out, or {DEFAULT_OUT} "
                 "(with --engine ray: a path every node shares)"})
@@ -176,7 +180,8 @@ def load(cfg: Config) -> tuple[study.Study, Path]:
     """The study of ``cfg`` (its file and command line) and its folder; ``ValueError`` for
     bad input (see :func:`rt.deep.study.make_study`)."""
     s, data = study.make_study(study_file=cfg.study, grid=cfg.grid, seeds=cfg.seeds,
-                               train_args=cfg.train_args)
+                               train_args=cfg.train_args,
+                               reward_from_study=cfg.reward_from_study)
     return s, _out(cfg, data)
 
 
