@@ -36,7 +36,6 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     },
     "deep": {
         "train": ("rt.deep.commands.train", "finite-horizon TD3 with optional reward tweaking"),
-        "testbed": ("rt.deep.commands.testbed", "continuous puddle: TD3 vs TD3 + tweaking"),
         "sweep": ("rt.deep.commands.sweep",
                   "rt deep train over a grid of any options x seeds, locally or on Ray"),
         "report": ("rt.deep.commands.report",

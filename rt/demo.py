@@ -14,6 +14,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+#: The testbed study's file (its settings' one home), in a checkout of the repository.
+TESTBED_STUDY = Path(__file__).resolve().parents[1] / "studies" / "testbed.toml"
+
 
 @dataclass
 class Config:
@@ -73,13 +76,18 @@ def sections(cfg: Config) -> list[tuple[str, list[str]]]:
           "--n-iterations", "15", "--max-cuts", "3"]),
         ("Figures", ["tabular", "figures", "--out", str(out / "figures")]),
     ]
-    if cfg.deep:
+    if cfg.deep and TESTBED_STUDY.is_file():
         items.append((
             "Continuous puddle testbed, gamma = 0.5 < gamma_crit: TD3 with and without reward "
-            "tweaking, seeds 0, 1, 2 (the 10-seed study with its controls and the two variants "
-            "of the testbed: docs/results.md)",
-            ["deep", "testbed", "--seeds", "0", "1", "2", "--out", str(out / "runs")],
+            "tweaking, seeds 0, 1, 2: three cells of the testbed study (studies/testbed.toml, "
+            "whose 10-seed study with its controls and the two variants of the testbed is in "
+            "docs/results.md), swept into this folder",
+            ["deep", "sweep", "--study", str(TESTBED_STUDY), "--grid", "env=rt/ContinuousPuddle-v0",
+             "gamma=0.5", "method=td3,rt", "--seeds", "0-2", "--out", str(out / "runs")],
         ))
+    elif cfg.deep:
+        print(f"[demo] skipping the testbed: its study file {TESTBED_STUDY} is not here (it "
+              "comes with a checkout of the repository)")
     return items
 
 

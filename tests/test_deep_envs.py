@@ -235,62 +235,6 @@ def test_variant_parameters_validate(kwargs, message):
         ContinuousPuddleEnv(**kwargs)
 
 
-# ---------------------------------------------------------------- rt deep testbed --env
-def fake_finished_runs(out, env_id, seeds, best, last):
-    """Run folders with a final.json, as ``rt deep testbed`` reports them (no training)."""
-    from rt.deep.commands import testbed
-
-    cfg = testbed.Config(out=str(out), env=env_id)
-    for seed in seeds:
-        for tweak, label in testbed.AGENTS:
-            d = testbed.run_dir_of(cfg, tweak, seed)
-            d.mkdir(parents=True)
-            (d / "final.json").write_text(f'{{"last": {{"mean": {last[label][seed]}}}, '
-                                          f'"best": {{"mean": {best[label][seed]}}}}}')
-
-
-def test_testbed_env_option_and_summary_over_seeds(tmp_path, capsys):
-    import json
-
-    from rt.cli import main
-    from rt.deep.commands import testbed
-
-    best = {"TD3": [-50.0, -50.0, -7.0], "TD3 + tweaking": [-4.5, -60.0, -4.5]}
-    last = {"TD3": [-50.0, -50.0, -50.0], "TD3 + tweaking": [-5.0, -60.0, -50.5]}
-    fake_finished_runs(tmp_path, PUDDLE_TRAP_ID, [0, 1, 2], best, last)
-    assert main(["deep", "testbed", "--env", PUDDLE_TRAP_ID, "--out", str(tmp_path),
-                 "--seeds", "0", "1", "2"]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == ("continuous puddle (terminal trap), gamma = 0.5: optimal total -4.5, "
-                        "puddle-staying -50, trap at once -60")
-    assert lines[2].split() == ["0", "TD3", "-50.00", "-50.00", lines[2].split()[-1]]
-    assert lines[3].split()[:6] == ["0", "TD3", "+", "tweaking", "-5.00", "-4.50"]
-    assert len(lines) == 2 + 6 + 2
-    assert lines[8] == ("over 3 seed(s): TD3              best  -35.67 [-50.00, -7.00] goal 1/3"
-                        " | last  -50.00 [-50.00, -50.00] goal 0/3")
-    assert lines[9] == ("over 3 seed(s): TD3 + tweaking   best  -23.00 [-60.00, -4.50] goal 2/3"
-                        " | last  -38.50 [-60.00, -5.00] goal 1/3")
-    saved = json.loads((tmp_path / "summary-trap-g0.5.json").read_text())
-    assert saved["summary"]["TD3 + tweaking"]["best"]["goal_seeds"] == 2
-    assert saved["summary"]["TD3 + tweaking"]["last"]["goal_fraction"] == pytest.approx(1 / 3)
-    assert saved["returns"]["TD3"] == {"best": best["TD3"], "last": last["TD3"]}
-    assert saved["env"] == PUDDLE_TRAP_ID
-    assert testbed.header(PUDDLE_ID, 0.5) == ("continuous puddle, gamma = 0.5: optimal total "
-                                              "-4.5, puddle-staying -50")  # as before
-    # the base keeps its folder names; variants get a prefix, so no run is mixed up
-    names = {testbed.run_dir_of(testbed.Config(out="o", env=e), True, 0).name
-             for e in PUDDLE_IDS}
-    assert names == {"g0.5-tweak-s0", "absorbing-g0.5-tweak-s0", "trap-g0.5-tweak-s0"}
-    with pytest.raises(SystemExit):  # argparse choices
-        main(["deep", "testbed", "--env", "Hopper-v5"])
-    with pytest.raises(ValueError, match="env='Hopper-v5'"):
-        testbed.run(testbed.Config(env="Hopper-v5"))
-    with pytest.raises(ValueError, match=r"seeds=\(\)"):
-        testbed.run(testbed.Config(seeds=(), out=str(tmp_path)))
-    with pytest.raises(ValueError, match=r"returns\['TD3'\]\['last'\]=\[\]"):
-        testbed.summarize({"TD3": {"best": [-4.5]}})
-
-
 @pytest.mark.parametrize("env_id", PUDDLE_IDS)
 def test_variants_are_registered_with_the_base_limit_and_time_feature(env_id):
     env = make_env(env_id, "finite")

@@ -60,11 +60,14 @@ def test_overwrite_replaces_a_finished_run(tmp_path):
 def test_default_folder_names_differ_in_every_option():
     """The default folder used to omit most options: another --lr landed in the same one."""
     a = TrainConfig()
-    assert a.default_run_dir() == Path("runs/Hopper-v5-finite-g0.99-no-tweak-s0")
+    assert a.default_run_dir() == Path("runs/Hopper-v5-td3-g0.99-s0")
     names = {a.default_run_dir(), a.replace(lr=1e-3).default_run_dir(),
              a.replace(tweak_lr=1e-5).default_run_dir(), a.replace(seed=1).default_run_dir(),
-             a.replace(tweak=True).default_run_dir(), a.replace(batch_size=100).default_run_dir()}
-    assert len(names) == 6
+             a.replace(tweak=True).default_run_dir(), a.replace(batch_size=100).default_run_dir(),
+             a.replace(mode="infinite").default_run_dir()}
+    assert len(names) == 7
+    assert TrainConfig.flat(env="rt/ContinuousPuddle-v0", gamma=0.5, tweak=True
+                            ).default_run_dir().name == "ContinuousPuddle-v0-rt-g0.5-s0"
     # options that do not change the numbers do not change the folder
     assert a.replace(progress=False).default_run_dir() == a.default_run_dir()
 

@@ -242,13 +242,14 @@ class TrainConfig:
         return from_flat(cls, flat)
 
     def default_run_dir(self) -> Path:
-        """``runs/<env>-<mode>-g<gamma>-<tweak|no-tweak>[-h<hash>]-s<seed>``: the hash covers
-        every other option that differs from its default (:func:`rt.deep.runs.options_tag`)."""
-        named = ("env", "mode", "gamma", "tweak", "seed", *RUN_ONLY)
+        """``runs/<env>-<td3|rt>-g<gamma>[-h<hash>]-s<seed>`` (:func:`rt.deep.runs.run_name`,
+        the sweep's scheme): the hash covers every other option that differs from its default
+        (:func:`rt.deep.runs.options_tag`), the mode included."""
+        named = ("env", "gamma", "tweak", "seed", *RUN_ONLY)
         default = flatten(TrainConfig())
         other = {k: v for k, v in flatten(self).items() if k not in named and v != default[k]}
-        prefix = f"{self.env.replace('/', '_')}-{self.mode}"
-        return Path("runs") / runs.run_name(self.gamma, self.tweak, self.seed, prefix=prefix,
+        return Path("runs") / runs.run_name("rt" if self.tweak else "td3", self.gamma,
+                                            self.seed, {"env": self.env},
                                             tag=runs.options_tag(other))
 
     def inactive_options(self) -> tuple[str, ...]:
