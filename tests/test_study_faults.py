@@ -173,7 +173,7 @@ def _colliding(out: Path) -> tuple[sweep.Config, sweep.Config]:
             config(out, grid=("gamma=0.9", "method=td3"), train_args=BASE + " --lr 0.001"))
 
 
-def _plan_and_write(cfg: sweep.Config) -> list[study.Run]:
+def _plan_and_write(cfg: sweep.Config) -> list[study.PlannedRun]:
     s, out_ = sweep.load(cfg)
     planned = study.plan(s, out_)
     study.write_study(s, planned, out_, sweep.command_line(cfg))

@@ -21,7 +21,7 @@ in a TOML file (``--study studies/paper-hopper.toml``)::
 The command line wins over the file: a ``--grid`` axis replaces the file's axis of that name,
 ``--seeds`` its seeds, and an option of ``--train-args`` its ``[train]`` value.
 
-:func:`plan` turns a :class:`Study` into :class:`Run` s (folder, parsed config, status,
+:func:`plan` turns a :class:`Study` into :class:`PlannedRun` s (folder, parsed config, status,
 ``rt deep train`` arguments); every value is checked by the same parser and the same
 ``TrainConfig`` checks as ``rt deep train`` before anything runs. :func:`write_study` writes
 ``<out>/study.json``, the contract with ``rt deep report`` (see :func:`study_json`).
@@ -56,7 +56,7 @@ from rt.config import Leaf, add_dataclass_args, flatten, from_namespace, leaves
 from rt.deep import runs
 from rt.deep.train import RUN_ONLY, TrainConfig
 
-__all__ = ["METHOD", "Run", "Study", "check_ray_address", "load_study_file", "make_study",
+__all__ = ["METHOD", "PlannedRun", "Study", "check_ray_address", "load_study_file", "make_study",
            "option_argv", "parse_grid", "parse_seeds", "parse_train_args", "parse_value", "plan",
            "ray_connect", "read_study_json", "run_local", "run_ray", "start_flags",
            "study_json", "write_study"]
@@ -113,7 +113,7 @@ class Study:
 
 
 @dataclass(frozen=True)
-class Run:
+class PlannedRun:
     """One cell x seed of a study: its folder, training config, status and command."""
 
     name: str
@@ -639,7 +639,7 @@ def _check_env(env: str) -> None:
     check_env(env)
 
 
-def plan(study: Study, out: str | Path) -> list[Run]:
+def plan(study: Study, out: str | Path) -> list[PlannedRun]:
     """The study's runs in grid order (axes in order, the last fastest, then the seeds).
 
     Every run's arguments are parsed as ``rt deep train`` parses them and must give a config
@@ -649,11 +649,11 @@ def plan(study: Study, out: str | Path) -> list[Run]:
     Parameters
     ----------
     study : the grid, seeds and fixed options.
-    out : the study folder (its run folders are ``out / Run.name``).
+    out : the study folder (its run folders are ``out / PlannedRun.name``).
 
     Returns
     -------
-    list of Run : with status ``new`` / ``resume`` / ``done`` read from the folders.
+    list of PlannedRun : with status ``new`` / ``resume`` / ``done`` read from the folders.
 
     Raises
     ------
@@ -741,7 +741,7 @@ def plan(study: Study, out: str | Path) -> list[Run]:
         status = _status(run_dir, tc)
         if status != "done":
             argv += start_flags(run_dir)
-        result.append(Run(name, run_dir, tc, status, tuple(argv), method=method, seed=seed,
+        result.append(PlannedRun(name, run_dir, tc, status, tuple(argv), method=method, seed=seed,
                           values=dict(values), overrides=overrides, fixed=dict(fixed)))
     return result
 
@@ -899,7 +899,7 @@ def _check_stored(stored: dict[str, Any], name: str, run_dir: Path, method: str,
                          "again, choose another --out, or remove the folder")
 
 
-def study_json(study: Study, planned: list[Run], out: str | Path, command: str) -> dict:
+def study_json(study: Study, planned: list[PlannedRun], out: str | Path, command: str) -> dict:
     """The ``study.json`` payload (version 1), the contract with ``rt deep report``::
 
         {"version": 1, "env": str (or [str, ...] when env is an axis),
@@ -929,7 +929,7 @@ def study_json(study: Study, planned: list[Run], out: str | Path, command: str) 
     }
 
 
-def write_study(study: Study, planned: list[Run], out: str | Path, command: str) -> Path:
+def write_study(study: Study, planned: list[PlannedRun], out: str | Path, command: str) -> Path:
     """Write ``<out>/study.json`` atomically (see :func:`study_json`); every study swept
     into ``out`` stays recorded.
 
@@ -977,7 +977,7 @@ def _held_by_a_sweep(run_dir: Path) -> bool:
     return False
 
 
-def _write_study(study: Study, planned: list[Run], out: Path, command: str) -> Path:
+def _write_study(study: Study, planned: list[PlannedRun], out: Path, command: str) -> Path:
     payload = study_json(study, planned, out, command)
     path = out / STUDY_FILE
     studies = read_study_json(path) if path.exists() else []
@@ -1013,7 +1013,7 @@ def _write_study(study: Study, planned: list[Run], out: Path, command: str) -> P
 
 
 # ---------------------------------------------------------------------------- engines
-def _claim(r: Run, bar, skipped: list[str]) -> runs.RunLock | None:
+def _claim(r: PlannedRun, bar, skipped: list[str]) -> runs.RunLock | None:
     """The lock of run ``r`` for this sweep, or None (said, counted on ``bar`` and added to
     ``skipped``) when another process is training it, or when, since the plan, another
     sweep took it over (:func:`_taken`); None too (said and counted, not skipped) when
@@ -1036,7 +1036,7 @@ def _claim(r: Run, bar, skipped: list[str]) -> runs.RunLock | None:
     return lock
 
 
-def _taken(r: Run) -> str:
+def _taken(r: PlannedRun) -> str:
     """Why this sweep must not train ``r`` although it holds its lock now ("" if it may):
     since the plan, the folder got a run of another config, or ``study.json`` lists the
     run under another study (with other fixed options: a sweep of that study took the
@@ -1157,14 +1157,14 @@ def _without(argv: Sequence[str], *flags: str) -> tuple[str, ...]:
     return tuple(out)
 
 
-def seed_groups(todo: Sequence[Run], stack: bool) -> list[list[Run]]:
+def seed_groups(todo: Sequence[PlannedRun], stack: bool) -> list[list[PlannedRun]]:
     """The runs to train, in groups of one process each: one run per group, or with
     ``stack`` the runs that differ only in their seed (same options, same start flags,
     folders ``<name>-s<seed>`` side by side), in plan order, for ``rt deep train --seeds``
     (:mod:`rt.deep.multiseed`)."""
     if not stack:
         return [[r] for r in todo]
-    groups: dict[Any, list[Run]] = {}
+    groups: dict[Any, list[PlannedRun]] = {}
     for r in todo:
         suffix = f"-s{r.seed}"
         if not r.name.endswith(suffix):  # a name made unique otherwise: alone
@@ -1176,7 +1176,7 @@ def seed_groups(todo: Sequence[Run], stack: bool) -> list[list[Run]]:
     return list(groups.values())
 
 
-def _group_argv(group: Sequence[Run]) -> list[str]:
+def _group_argv(group: Sequence[PlannedRun]) -> list[str]:
     """``rt deep train``'s arguments for a group of :func:`seed_groups`."""
     r = group[0]
     if len(group) == 1:
@@ -1188,14 +1188,14 @@ def _group_argv(group: Sequence[Run]) -> list[str]:
             *start_flags(r.run_dir)]
 
 
-def _group_name(group: Sequence[Run]) -> str:
+def _group_name(group: Sequence[PlannedRun]) -> str:
     r = group[0]
     if len(group) == 1:
         return r.name
     return f"{r.name[:-len(f'-s{r.seed}')]}-s{','.join(str(g.seed) for g in group)}"
 
 
-def run_local(planned: list[Run], out: Path, jobs: int, *, stack_seeds: bool = False
+def run_local(planned: list[PlannedRun], out: Path, jobs: int, *, stack_seeds: bool = False
               ) -> tuple[list[str], bool, list[str]]:
     """Train the runs that are not done, ``jobs`` child processes at a time.
 
@@ -1216,7 +1216,7 @@ def run_local(planned: list[Run], out: Path, jobs: int, *, stack_seeds: bool = F
     todo = [r for r in planned if r.status != "done"]
     failed: list[str] = []
     skipped: list[str] = []
-    running: dict[str, tuple[subprocess.Popen, list[runs.RunLock], float, list[Run]]] = {}
+    running: dict[str, tuple[subprocess.Popen, list[runs.RunLock], float, list[PlannedRun]]] = {}
     queue = seed_groups(todo, stack_seeds)
     bar = _progress(len(planned), len(planned) - len(todo))
     with _sigterm_as_interrupt():
@@ -1344,7 +1344,7 @@ def ray_connect(address: str = "", num_cpus: int | None = None) -> bool:
     return True
 
 
-def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: int = 3,
+def run_ray(planned: list[PlannedRun], out: Path, *, address: str = "", max_retries: int = 3,
             num_cpus: int | None = None, num_gpus: float = 0.0
             ) -> tuple[list[str], bool, list[str]]:
     """Train the runs that are not done as Ray tasks (see :func:`_ray_task`).
@@ -1372,7 +1372,7 @@ def run_ray(planned: list[Run], out: Path, *, address: str = "", max_retries: in
     task = ray.remote(num_cpus=1, num_gpus=num_gpus, max_retries=max_retries)(_ray_task)
     failed: list[str] = []
     bar = _progress(len(planned), len(planned) - len(todo))
-    pending: dict[Any, tuple[Run, runs.RunLock, float]] = {}
+    pending: dict[Any, tuple[PlannedRun, runs.RunLock, float]] = {}
     try:
         with _sigterm_as_interrupt():
             try:

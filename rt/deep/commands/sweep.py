@@ -47,9 +47,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from rt.deep import runs, study
-from rt.deep.study import SWEEP_LOCK, Run, _die_with_parent, _lock  # noqa: F401 - re-exported
+from rt.deep.study import SWEEP_LOCK, PlannedRun, _die_with_parent, _lock  # noqa: F401 - re-exported
 
-__all__ = ["Config", "Run", "command_line", "expand_argv", "plan", "run"]
+__all__ = ["Config", "PlannedRun", "command_line", "expand_argv", "plan", "run"]
 
 ENGINES = ("local", "ray")
 #: The default folder of a sweep without ``--out`` and without ``out`` in its study file.
@@ -185,7 +185,7 @@ def load(cfg: Config) -> tuple[study.Study, Path]:
     return s, _out(cfg, data)
 
 
-def plan(cfg: Config) -> list[Run]:
+def plan(cfg: Config) -> list[PlannedRun]:
     """The runs of ``cfg``'s grid in order, with their status (see :func:`rt.deep.study.plan`).
 
     Raises ``ValueError`` for a bad axis, value, ``train_args`` or a folder that holds a run
