@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install lint bench clean
+.PHONY: demo test install lint bench clean notebooks
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ bench: $(STAMP)
 	$(PY) benchmarks/tabular.py
 	$(PY) benchmarks/maxmargin.py
 	$(PY) benchmarks/deep.py
+
+# Execute every notebook and store its outputs and figures in its .ipynb (notebooks/README.md).
+notebooks: $(STAMP)
+	$(PY) notebooks/build.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis

@@ -65,7 +65,7 @@ plot.plot_curves(gs, {"sparse r": d["gap_sparse"], "Theorem 1 r~": d["gap_kappa"
                  title="learning the policy")
 plot.plot_curves(gs, {"LP margin, |r~| <= 1": d["margin_r"]}, xlabel="gamma",
                  ylabel="margin", ax=a2, title="learning r~")
-print(dict(zip(np.round(gs, 2), np.round(d["margin_r"], 5), strict=True)))
+print(dict(zip(np.round(gs, 2).tolist(), np.round(d["margin_r"], 5).tolist(), strict=True)))
 # N = 6, T = 8: forward reaches S_6 after 5 moves, back wastes one: gamma^4 - gamma^5
 assert np.allclose(d["gap_sparse"][:-1], gs[:-1] ** 4 * (1 - gs[:-1]))
 assert np.allclose(d["gap_kappa"], 1.0)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+import rt
 from rt.tabular import figures, plot
 from rt.tabular.critical import critical_discount
 from rt.tabular.solve import backward_induction, policy_value
@@ -120,9 +121,9 @@ assert runs[1.0].w.shape == (mdp.S,) and runs[1.0].r_scale <= 1 + 1e-9  # bounde
 # parametrization and loss (docs/results.md has the full tables and the command).
 
 # %%
-summary_file = Path("../docs/figures/tweak_study_summary.json")
-if not summary_file.exists():
-    summary_file = Path("docs/figures/tweak_study_summary.json")
+# the checkout's docs/ (rt is installed from it, editable), wherever the notebook runs
+summary_file = Path(rt.__file__).resolve().parents[1] / "docs/figures/tweak_study_summary.json"
+assert summary_file.exists(), f"{summary_file}: run from a checkout (pip install -e .)"
 study = json.loads(summary_file.read_text())
 rows = [r for r in study if r["world"] == "puddle"]
 gam = sorted({r["gamma"] for r in rows})

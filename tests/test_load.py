@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-from rt.cli import console_main
 from rt.cli import main as cli_main
 from rt.deep import load_run, runs
 from rt.deep.commands.eval import check_video, evaluate_run
@@ -284,17 +283,17 @@ def test_rt_deep_eval_prints_what_evaluate_gives(tweak_run, capsys):
     assert best["mean"] == final["mean"] and best["std"] == final["std"]
 
 
-def test_video_without_a_renderer_is_a_clear_error(tweak_run, tmp_path, capsys):
-    run_dir, _ = tweak_run
-    rc = console_main(["deep", "eval", "--run", str(run_dir), "--episodes", "1",
-                       "--video", str(tmp_path / "v")])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.count("\n") == 0
-    assert err.startswith("rt: error: --video") and "rgb_array" in err
+def test_video_without_a_renderer_is_a_clear_error():
+    """An env that draws no frames is refused naming rgb_array (the testbeds draw theirs,
+    tests/test_video.py); Hopper renders here, or names what is missing."""
+    import rt.tabular.envs  # noqa: F401 - registers the tabular worlds (they draw no frames)
+
+    with pytest.raises(ValueError, match="rgb_array"):
+        check_video("rt/FourState-v0", "finite")
     try:
         env = check_video("Hopper-v5", "finite")
-    except ValueError as e:  # no moviepy, or no offscreen OpenGL context
-        assert "moviepy" in str(e) or "MUJOCO_GL" in str(e)
+    except ValueError as e:  # no imageio-ffmpeg, or no offscreen OpenGL context
+        assert "imageio-ffmpeg" in str(e) or "MUJOCO_GL" in str(e)
     else:  # rendering works here: a frame of the right kind comes back
         assert env.render().ndim == 3
         env.close()

@@ -201,12 +201,17 @@ class ContinuousPuddleEnv(gym.Env):
         (``terminated``, reward ``r_trap``, ``info["trap"] = True``), or ``None`` (default).
         It must not contain the start.
     r_trap : reward of entering the trap.
+    render_mode : ``None`` (default) or ``"rgb_array"``: :meth:`render` returns a
+        ``(RENDER_PX, RENDER_PX, 3)`` uint8 frame (what ``rt deep eval --video`` records).
 
     ``info`` holds ``"puddle"`` (bool), plus ``"trap"`` when there is a trap and ``"goal"``
     when the goal is absorbing. With the defaults the env is the base one, number for number.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    #: Side of a rendered frame in pixels: the box inside an 8-pixel wall (a multiple of 16, so
+    #: video encoders take it as it is).
+    RENDER_PX = 256
 
     def __init__(
         self,
@@ -219,7 +224,13 @@ class ContinuousPuddleEnv(gym.Env):
         goal: GoalKind = "terminal",
         trap: tuple[float, float, float, float] | None = None,
         r_trap: float = PUDDLE_R_TRAP,
+        render_mode: str | None = None,
     ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r}, expected None or one of "
+                             f"{self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self._trail: list[np.ndarray] = []  # the positions rendered since reset
         x0, x1, y0, y1 = puddle
         if not (0 <= x0 < x1 < size and 0 <= y0 < y1 <= size):
             raise ValueError(f"puddle={puddle!r} must be x0 < x1 < size={size}, y0 < y1 <= size")
@@ -273,7 +284,58 @@ class ContinuousPuddleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.pos = self.start.copy()
+        self._trail = []
         return self._obs(), {}
+
+    def render(self) -> np.ndarray | None:
+        """The ``rgb_array`` frame: the box (grid of cells, y up, start bottom-left), the
+        puddle (blue), the trap (red), the goal wall x = size (green), the path so far (orange:
+        the positions of the frames rendered since reset) and the agent (black disc).
+
+        ``None`` (with a warning) when the env was made without ``render_mode``.
+        """
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the env with "
+                            "render_mode='rgb_array'")
+            return None
+        if not self._trail or not np.array_equal(self._trail[-1], self.pos):
+            self._trail.append(self.pos.copy())
+        n, wall = self.RENDER_PX, 8
+        cell = (n - 2 * wall) / self.size
+
+        def col(x: float) -> int:
+            return int(round(wall + x * cell))
+
+        def row(y: float) -> int:
+            return int(round(n - wall - y * cell))
+
+        def rect(x0: float, x1: float, y0: float, y1: float, rgb) -> None:
+            frame[row(y1):row(y0), col(x0):col(x1)] = rgb
+
+        frame = np.empty((n, n, 3), np.uint8)
+        frame[:] = (90, 90, 90)  # the walls
+        frame[:, col(self.size):] = (40, 170, 70)  # the goal: the right wall
+        rect(0.0, self.size, 0.0, self.size, (246, 246, 240))
+        for k in range(1, int(np.ceil(self.size))):
+            frame[row(self.size):row(0.0), col(k)] = (222, 222, 214)
+            frame[row(k), col(0.0):col(self.size)] = (222, 222, 214)
+        rect(*self.puddle, (110, 160, 225))
+        if self.trap is not None:
+            rect(*self.trap, (205, 60, 60))
+        sx, sy = self.start
+        rect(sx - 0.15, sx + 0.15, sy - 0.15, sy + 0.15, (150, 150, 150))
+        pts = np.array([(col(x), row(y)) for x, y in self._trail], np.float64)
+        for (c0, r0), (c1, r1) in zip(pts[:-1], pts[1:], strict=True):
+            m = int(np.hypot(c1 - c0, r1 - r0)) + 2
+            cs = np.rint(np.linspace(c0, c1, m)).astype(int)
+            rs = np.rint(np.linspace(r0, r1, m)).astype(int)
+            for dc in (-1, 0):
+                for dr in (-1, 0):
+                    frame[np.clip(rs + dr, 0, n - 1), np.clip(cs + dc, 0, n - 1)] = (240, 140, 30)
+        rr, cc = np.ogrid[:n, :n]
+        ac, ar = col(self.pos[0]), row(self.pos[1])
+        frame[(rr - ar) ** 2 + (cc - ac) ** 2 <= 7**2] = (20, 20, 20)
+        return frame
 
     def step(self, action):
         if self.goal == "absorbing" or self.trap is not None:

@@ -4,8 +4,13 @@ Deterministic episodes (the actor without noise), the true reward of the env. Ep
 resets with seed ``rt.deep.train.eval_seeds(S, N, final=True, scheme)[i]``: with ``S`` the
 run's own seed (the default), ``N`` its ``final_episodes`` and the run's own seeding scheme
 (``config.json``'s ``eval_seeding``) these are the episodes of ``final.json``.
-``--video FOLDER`` records every episode with gymnasium's ``RecordVideo`` (needs
-``moviepy`` and an offscreen renderer, e.g. ``MUJOCO_GL=egl`` or ``osmesa``).
+``--video FOLDER`` records every episode (:class:`rt.deep.video.RecordEpisodes`), one
+``<run>-<which>-episode-<i>.mp4`` per episode (the reset frame and one frame per step). It
+needs the ``video`` extra (``pip install -e ".[video]"``: ``imageio-ffmpeg``) and an env
+with an ``rgb_array`` render mode: the continuous puddles draw their own frames;
+a MuJoCo env needs an OpenGL context, and without a display and without ``MUJOCO_GL``
+:func:`rt.deep.video.choose_mujoco_gl` picks a headless backend that renders (``egl``, else
+``osmesa``) before the run is loaded.
 """
 
 from __future__ import annotations
@@ -38,24 +43,26 @@ class Config:
 def check_video(env_id: str, mode: str):
     """The env of ``env_id`` with ``render_mode="rgb_array"``, checked to render a frame.
 
-    Raises ``ValueError`` naming what is missing: the env's rgb_array rendering, ``moviepy``,
-    or an offscreen OpenGL context for MuJoCo (``MUJOCO_GL``).
+    Raises ``ValueError`` naming what is missing: the env's rgb_array rendering, the video
+    writer (``imageio-ffmpeg``) or an offscreen OpenGL context for MuJoCo (``MUJOCO_GL``;
+    chosen here by :func:`rt.deep.video.choose_mujoco_gl` where unset and needed).
     """
-    import importlib.util
     import os
 
     import gymnasium as gym
 
     from rt.deep.envs import make_env
+    from rt.deep.video import choose_mujoco_gl, needs_opengl, writer_missing
 
+    gl = choose_mujoco_gl() if needs_opengl(env_id) else None
     probe = gym.make(env_id)
     render_modes = probe.unwrapped.metadata.get("render_modes", [])
     probe.close()
     if "rgb_array" not in render_modes:
         raise ValueError(f"--video: env {env_id!r} has no rgb_array render mode")
-    if importlib.util.find_spec("moviepy") is None:
-        raise ValueError("--video needs moviepy for gymnasium's RecordVideo: pip install "
-                         "moviepy")
+    missing = writer_missing()
+    if missing:
+        raise ValueError(f"--video: {missing}")
     env = make_env(env_id, mode, render_mode="rgb_array")
     try:
         env.reset(seed=0)
@@ -63,10 +70,12 @@ def check_video(env_id: str, mode: str):
     except Exception as e:  # noqa: BLE001 - MuJoCo raises its own FatalError types
         env.close()
         first = str(e).strip().splitlines()[0][:160] if str(e).strip() else ""
-        gl = os.environ.get("MUJOCO_GL", "unset")
-        raise ValueError(f"--video: no offscreen renderer (MUJOCO_GL={gl}; {type(e).__name__}: "
-                         f"{first}): set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (install "
-                         "libosmesa6) and retry") from None
+        now = os.environ.get("MUJOCO_GL", "unset")
+        fix = (gl.reason() if gl is not None and gl.how == "none" else
+               "set MUJOCO_GL=egl (libegl1 libegl-mesa0, or a GPU driver) or MUJOCO_GL=osmesa "
+               "(libosmesa6) and retry")
+        raise ValueError(f"--video: no offscreen renderer (MUJOCO_GL={now}; "
+                         f"{type(e).__name__}: {first}): {fix}") from None
     if frame is None:
         env.close()
         raise ValueError(f"--video: env {env_id!r} rendered no frame")
@@ -88,10 +97,10 @@ def evaluate_run(run: Run, seeds: list[int], video: str = "") -> dict:
 
     cfg = run.config
     if video:
-        from gymnasium.wrappers import RecordVideo
+        from rt.deep.video import RecordEpisodes
 
-        env = RecordVideo(check_video(cfg.env, cfg.mode), video, episode_trigger=lambda e: True,
-                          name_prefix=f"{run.path.name}-{run.which}", disable_logger=True)
+        env = RecordEpisodes(check_video(cfg.env, cfg.mode), video,
+                             prefix=f"{run.path.name}-{run.which}")
     else:
         env = make_env(cfg.env, cfg.mode)
     try:
@@ -121,11 +130,30 @@ def check(cfg: Config) -> None:
     check_int("seed", cfg.seed, -1, MAX_SEED)
 
 
+def _prepare_video(run_dir: str) -> None:
+    """Choose ``MUJOCO_GL`` (:func:`rt.deep.video.choose_mujoco_gl`) before :func:`load_run`
+    makes the env, and so imports mujoco; a folder whose config cannot be read is left to
+    :func:`load_run` to report."""
+    from pathlib import Path
+
+    from rt.deep.load import saved_config
+    from rt.deep.video import choose_mujoco_gl, needs_opengl
+
+    try:
+        env_id = saved_config(Path(run_dir)).env
+    except Exception:  # noqa: BLE001 - load_run names what is wrong with the folder
+        return
+    if needs_opengl(env_id):
+        choose_mujoco_gl()
+
+
 def run(cfg: Config) -> int:
     """Load the run, roll out ``--episodes`` episodes, print the numbers."""
     from rt.deep.train import eval_seeds
 
     check(cfg)
+    if cfg.video:
+        _prepare_video(cfg.run)
     loaded = load_run(cfg.run, cfg.which)
     seed = loaded.config.seed if cfg.seed == -1 else cfg.seed
     scheme = runs.read_eval_seeding(loaded.path)  # the run's own (1 for older runs)
