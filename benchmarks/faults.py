@@ -2033,7 +2033,7 @@ def _outputs(work: Path, res: dict, what: str) -> dict[str, Any]:
     got: dict[str, Any] = {"rc": res["rc"], "stdout": res["stdout"]}
     files = {"report": [work / "report" / n for n in (
                  "report.csv", "poi.csv", "paper_table.csv", "report.md", "report.tex",
-                 "return_vs_gamma.png", "learning_curves.png")],
+                 "return_vs_gamma.png", "learning_curves.png", "performance_profiles.png")],
              "sweep": [work / "learning_curves.png", work / "study.json"],
              "dry-run": []}[what]
     for p in files:

@@ -10,8 +10,9 @@ method: mean [min, max] over seeds and how many last policies stay up the whole 
 (mean length >= 99% of the time limit) and travel (distance >= ``--travel`` metres, default
 2: more forward motion than any standing policy of ours drifted, <= 1 m). ``--out`` also
 writes ``hopper_study.md`` and ``hopper_study.png`` (return, episode length and distance
-against the step, one line per run, one colour per method). The tables of
-``docs/results.md``::
+against the step: per method the IQM over its seeds and its 95% bootstrap CI,
+:func:`rt.deep.figures.plot_learning_curves`, the report's learning-curve figure). The
+runs are read by :func:`rt.deep.records.collect`. The tables of ``docs/results.md``::
 
     python studies/hopper_study.py studies/results/hopper-g0.97 \
         studies/results/hopper-g0.97-frozen --out docs/figures/hopper_study
@@ -23,12 +24,12 @@ import argparse
 import math
 import sys
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 
-from rt.deep import runs
-from rt.deep.report import collect, figure_legend, method_key, pooled_precisions
+from rt.deep.figures import plot_learning_curves
+from rt.deep.records import collect, method_key, pooled_precisions
+from rt.deep.report import publish
 
 NAN = float("nan")
 
@@ -57,24 +58,24 @@ def at_step(rows: list[dict[str, float]], step: int) -> dict[str, float]:
 def gather(folders: list[str], step: int) -> list[dict]:
     """One row per finished run: method, seed, source (the folder name of the run whose
     frozen r~ it was paid, ``""`` if none), steps, its final.json's best and last, its
-    evaluation rows, the evaluation at ``step`` and the precision it computed in
-    (:func:`rt.deep.runs.resolved_precision`). ``ValueError`` if a method has a seed
-    twice for one source (the same run given twice under two folders)."""
+    evaluation rows, the evaluation at ``step``, the precision it computed in
+    (:func:`rt.deep.runs.resolved_precision`) and the record itself (``"record"``, of
+    :func:`rt.deep.records.collect`). ``ValueError`` if a method has a seed twice for one
+    source (the same run given twice under two folders)."""
     out, seen = [], set()
     for rec in collect(folders):
         if not rec.finished:
             continue
-        cfg = runs.read_config(rec.path)
-        source = Path(cfg.get("reward_from") or "").name
+        source = rec.source
         if (rec.method, rec.seed, source) in seen:
             raise ValueError(f"{rec.where}: method {rec.method!r} has seed {rec.seed} twice"
                              + (f" on the r~ of {source}" if source else ""))
         seen.add((rec.method, rec.seed, source))
-        rows = runs.read_evals(rec.path) if (rec.path / runs.EVALS).exists() else []
+        rows = list(rec.evals)
         out.append({"method": rec.method, "seed": rec.seed, "source": source, "env": rec.env,
-                    "steps": int(cfg["total_steps"]), "best": rec.final["best"],
+                    "steps": int(rec.config.total_steps), "best": rec.final["best"],
                     "last": rec.final["last"], "rows": rows, "at": at_step(rows, step),
-                    "precision": rec.precision})
+                    "precision": rec.precision, "record": rec})
     out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
     return out
 
@@ -103,19 +104,19 @@ def _k(steps: float) -> str:
 
 def per_run(rows: list[dict], step: int) -> str:
     """The per-run table (markdown)."""
-    head = (f"| method | seed | steps | best checkpoint: return, length, distance (step) | "
-            f"last policy: return, length, distance | evaluation at {_k(step)}: return, "
-            "length, distance |\n|---|---|---|---|---|---|")
+    head = (f"| method | seed | steps | last policy: return, length, distance | best "
+            "checkpoint (optimistic): return, length, distance (step) | evaluation at "
+            f"{_k(step)}: return, length, distance |\n|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         b, la, a = r["best"], r["last"], r["at"]
         seed = f"{r['seed']} (r~ of {r['source']})" if r["source"] else str(r["seed"])
         lines.append(
             f"| {r['method']} | {seed} | {_k(r['steps'])} | "
-            f"{_f(b['mean'])} ± {_f(b.get('std'))}, {_f(b.get('length'), 0)}, "
-            f"{_f(b.get('distance'), 2)} m ({_k(b.get('step', NAN))}) | "
             f"{_f(la['mean'])} ± {_f(la.get('std'))}, {_f(la.get('length'), 0)}, "
             f"{_f(la.get('distance'), 2)} m | "
+            f"{_f(b['mean'])} ± {_f(b.get('std'))}, {_f(b.get('length'), 0)}, "
+            f"{_f(b.get('distance'), 2)} m ({_k(b.get('step', NAN))}) | "
             f"{_f(a['return_mean'])}, {_f(a['episode_length'], 0)}, "
             f"{_f(a['forward_distance'], 2)} m |")
     return "\n".join(lines)
@@ -144,7 +145,7 @@ def per_method(rows: list[dict], step: int, travel: float, horizons: dict[str, i
     for r in rows:
         groups[r["method"]].append(r)
     lines = [f"| method | n | last policy: return | length | distance (m) | stays up | "
-             f"travels >= {travel:g} m | best checkpoint: return | distance (m) | "
+             f"travels >= {travel:g} m | best checkpoint (optimistic): return | distance (m) | "
              f"evaluation at {_k(step)}: return |", "|---|---|---|---|---|---|---|---|---|---|"]
     for m in sorted(groups, key=method_key):
         g = groups[m]
@@ -160,31 +161,17 @@ def per_method(rows: list[dict], step: int, travel: float, horizons: dict[str, i
     return "\n".join(lines)
 
 
-def figure(rows: list[dict]):
+#: The figure's panels: (evals.csv column, y label).
+PANELS = (("return_mean", "evaluation return\n(standing still: 999, dotted)"),
+          ("episode_length", "episode length"), ("forward_distance", "forward distance (m)"))
+
+
+def figure(rows: list[dict], reps: int = 2_000):
     """Return, episode length and forward distance of the periodic evaluations against the
-    step: one line per run, one colour per method."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    methods = sorted({r["method"] for r in rows}, key=method_key)
-    color = {m: f"C{i}" for i, m in enumerate(methods)}
-    keys = (("return_mean", "return (standing still: 999)"),
-            ("episode_length", "episode length"), ("forward_distance", "forward distance (m)"))
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for r in rows:
-        steps = np.array([row.get("step", NAN) for row in r["rows"]], dtype=float)
-        for ax, (k, _) in zip(axes, keys, strict=True):
-            y = np.array([row.get(k, NAN) for row in r["rows"]], dtype=float)
-            ax.plot(steps, y, color=color[r["method"]], lw=1.2, alpha=0.8,
-                    label=r["method"])
-    axes[0].axhline(999.0, color="k", ls=":", lw=1)
-    for ax, (_, label) in zip(axes, keys, strict=True):
-        ax.set_xlabel("env step")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    figure_legend(fig, axes[:1], bottom=0.08)
+    step: per method the IQM over its seeds and its 95% bootstrap CI
+    (:func:`rt.deep.figures.plot_learning_curves`)."""
+    fig = plot_learning_curves([r["record"] for r in rows], reps, 0, metrics=PANELS)
+    fig.axes[0].axhline(999.0, color="k", ls=":", lw=1)
     return fig
 
 
@@ -209,17 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         [*args.folders, *([] if args.at == 100_000 else ["--at", str(args.at)]),
          *([] if args.travel == 2.0 else ["--travel", str(args.travel)]),
          *(["--out", args.out] if args.out else [])])
-    warnings = "".join(f"> warning: {line}\n\n" for line in mixed_precision(rows))
-    text = (f"<!-- regenerate with: {command} -->\n\n{warnings}"
-            f"{per_method(rows, args.at, args.travel, horizons)}\n\n{per_run(rows, args.at)}\n")
-    print(text)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "hopper_study.md").write_text(text)
-        figure(rows).savefig(out / "hopper_study.png", dpi=110)
-        print(f"wrote {out / 'hopper_study.md'} and {out / 'hopper_study.png'}",
-              file=sys.stderr)
+    publish([per_method(rows, args.at, args.travel, horizons), per_run(rows, args.at)],
+            command=command, warnings=mixed_precision(rows), out=args.out, stem="hopper_study",
+            figure=lambda: figure(rows))
     return 0
 
 

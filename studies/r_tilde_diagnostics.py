@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import records
 from rt.deep.envs import PUDDLE_IDS
 from rt.deep.presets import describe
+from rt.deep.records import RunRecord
 from rt.deep.train import TrainConfig
 
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
@@ -65,12 +66,14 @@ def used_mean(row: dict[str, float], cfg: TrainConfig) -> float:
     return row.get("r_mean", math.nan) + tw.beta * x if tw.combine == "add" else x
 
 
-def last_diagnostics(run_dir: Path, cfg: TrainConfig) -> dict[str, float]:
-    """The last evaluation row of a tweaking run, with ``used_mean`` and, on the puddles,
+def last_diagnostics(run: RunRecord) -> dict[str, float]:
+    """The last evaluation row of a tweaking run (a record of
+    :func:`rt.deep.records.collect`), with ``used_mean`` and, on the puddles,
     ``x_correlation``."""
-    row = dict(runs.read_evals(run_dir)[-1])
+    cfg = run.config
+    row = dict(run.evals[-1])
     row["used_mean"] = used_mean(row, cfg)
-    row["x_correlation"] = x_correlation(run_dir) if cfg.env in PUDDLE_IDS else math.nan
+    row["x_correlation"] = x_correlation(run.path) if cfg.env in PUDDLE_IDS else math.nan
     return row
 
 
@@ -97,16 +100,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--gamma", type=float, default=None, help="only runs of this gamma")
     args = p.parse_args(argv)
     cells: dict[tuple[str, float], dict[str, list]] = defaultdict(lambda: defaultdict(list))
-    for folder in args.folders:
-        for run_dir in sorted(Path(folder).iterdir()):
-            if not (run_dir / runs.FINAL).exists():
-                continue
-            cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-            if not cfg.tweak or (args.env and cfg.env != args.env) or \
-                    (args.gamma is not None and cfg.gamma != args.gamma):
-                continue
-            cells[(cfg.env, cfg.gamma)][describe(flatten(cfg))].append(
-                last_diagnostics(run_dir, cfg))
+    for run in records.collect(args.folders):
+        cfg = run.config
+        if not run.finished or not cfg.tweak or (args.env and cfg.env != args.env) or \
+                (args.gamma is not None and cfg.gamma != args.gamma):
+            continue
+        cells[(cfg.env, cfg.gamma)][describe(flatten(cfg))].append(last_diagnostics(run))
     for (env, gamma), groups in sorted(cells.items()):
         print(diagnostics_table(f"{env}, gamma = {gamma}, last evaluation: median [min, max] "
                                 "over seeds", dict(groups)) + "\n")

@@ -1,7 +1,9 @@
 """The Swimmer pilot's table (docs/results.md, "Swimmer"): per run of
-studies/results/swimmer-pilot, the evaluation return at fixed budgets, the first step at
-which it reaches 250 and 300, the best evaluation, the final re-evaluation of the best and
-the last policy, and the training speed (from TensorBoard, where the run folder has it).
+studies/results/swimmer-pilot (read by :func:`rt.deep.records.collect`), the evaluation
+return at fixed budgets, the first step at which it reaches 250 and 300, the final
+re-evaluation of the last policy (the headline) and of the best checkpoint, the best
+evaluation (both optimistic: the max over evaluations), and the training speed (from
+TensorBoard, where the run folder has it).
 
     python studies/swimmer_pilot.py studies/results/swimmer-pilot
 """
@@ -12,8 +14,7 @@ import argparse
 import math
 from pathlib import Path
 
-from rt.deep import runs
-from rt.deep.load import saved_config
+from rt.deep import records, runs
 
 #: environment steps at which the table reads the evaluation return
 BUDGETS = (100_000, 200_000, 300_000, 500_000, 700_000, 1_000_000)
@@ -51,22 +52,18 @@ def _f(v: float, digits: int = 0) -> str:
 def table(folder: Path) -> str:
     """The markdown table of the pilot runs in ``folder``."""
     head = ["run", "gamma", "hidden", "steps", *(f"{b // 1000}k" for b in BUDGETS),
-            "first >= 250", "first >= 300", "best eval", "final best", "final last",
-            "steps/s"]
+            "first >= 250", "first >= 300", "final last", "final best (optimistic)",
+            "best eval (optimistic)", "steps/s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for run_dir in sorted(d for d in folder.iterdir() if (d / runs.CONFIG).exists()):
-        cfg = saved_config(run_dir)
-        rows = runs.read_evals(run_dir)
-        final = runs.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() \
-            else None
+    found = [r for r in records.collect([folder]) if r.config is not None]
+    for run in sorted(found, key=lambda r: r.path.name):
+        cfg, rows = run.config, list(run.evals)
         best = max((r["return_mean"] for r in rows), default=math.nan)
-        fb = final["best"]["mean"] if final else math.nan
-        fl = final["last"]["mean"] if final else math.nan
-        cells = [run_dir.name, f"{cfg.gamma:g}", "x".join(map(str, cfg.td3.hidden)),
+        cells = [run.path.name, f"{cfg.gamma:g}", "x".join(map(str, cfg.td3.hidden)),
                  f"{int(rows[-1]['step']) if rows else 0}",
                  *(_f(return_at(rows, b)) for b in BUDGETS),
-                 _f(first_step(rows, 250)), _f(first_step(rows, 300)), _f(best), _f(fb),
-                 _f(fl), _f(steps_per_second(run_dir))]
+                 _f(first_step(rows, 250)), _f(first_step(rows, 300)), _f(run.last),
+                 _f(run.best), _f(best), _f(steps_per_second(run.path))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -7,11 +7,12 @@ RUN --reward-from-which last``) and writes, as Markdown on stdout and, with ``--
 ``DIR/testbed_study.md`` and ``DIR/testbed_study.png``:
 
 1. an overview per env: per method and gamma, the IQM of the last policy's final return with
-   its 95% percentile-bootstrap CI over seeds (:func:`rt.deep.report.iqm_ci`, Agarwal et al.
+   its 95% percentile-bootstrap CI over seeds (:func:`rt.deep.stats.iqm_ci`, Agarwal et al.
    2021) and the seeds whose last policy reaches the goal (and, on the trap variant, ends in
    the trap);
-2. per (env, gamma): last policy, best checkpoint and the training steps until an evaluated
-   policy first reached the goal (see "goal" below), each as IQM [95% CI] (mean);
+2. per (env, gamma): last policy, best checkpoint (optimistic: the max over evaluations) and
+   the training steps until an evaluated policy first reached the goal (see "goal" below),
+   each as IQM [95% CI] (mean);
 3. per (env, gamma), what r~ is at the last evaluation (``evals.csv`` diagnostics, median
    [min, max] over seeds): r~ on the TD3 batch beside r, held-out ranking accuracy beside a
    constant r~'s on the same pairs, on equal-length pairs and on the run's own pairing, and
@@ -42,11 +43,13 @@ from pathlib import Path
 import numpy as np
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import records
 from rt.deep.envs import PUDDLE_T, PUDDLE_TOTALS, PUDDLE_TRAP_ID
+from rt.deep.figures import figure_legend
 from rt.deep.presets import describe, method_of
-from rt.deep.report import figure_legend, iqm_ci, pooled_precisions
-from rt.deep.train import TrainConfig
+from rt.deep.records import RunRecord, pooled_precisions
+from rt.deep.report import publish
+from rt.deep.stats import iqm_ci
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path
 from r_tilde_diagnostics import diagnostics_table, last_diagnostics  # noqa: E402
@@ -74,39 +77,42 @@ def steps_to_goal(rows: list[dict[str, float]]) -> float:
     return rows[-1]["step"] if rows else math.nan
 
 
-def run_record(run_dir: Path) -> tuple[TrainConfig, dict]:
-    """A finished run's config and record: seed, last, best, length, steps to the goal, goal /
-    trap flags, the precision it computed in and (tweaking runs) the last evaluation's
-    diagnostics (``"diag"``). ``studies/tweak_budget.py`` reads its runs with it too."""
-    cfg = TrainConfig.from_saved(runs.read_config(run_dir))
-    final, rows = runs.read_final(run_dir / runs.FINAL), runs.read_evals(run_dir)
+def run_record(run: RunRecord) -> dict:
+    """A finished run's record (of :func:`rt.deep.records.collect`): seed, last, best,
+    length, steps to the goal, goal / trap flags, the precision it computed in and
+    (tweaking runs) the last evaluation's diagnostics (``"diag"``).
+    ``studies/tweak_budget.py`` reads its runs with it too."""
+    cfg, final = run.config, run.final
     last = final["last"]
-    rec = {"seed": cfg.seed, "run": str(run_dir), "last": last["mean"],
-           "best": final["best"]["mean"], "steps": steps_to_goal(rows),
+    rec = {"seed": cfg.seed, "run": str(run.path), "last": last["mean"],
+           "best": final["best"]["mean"], "steps": steps_to_goal(list(run.evals)),
            "goal": last["mean"] > GOAL_ABOVE,
            "trap": cfg.env == PUDDLE_TRAP_ID and last["length"] < T
            and last["mean"] <= TRAP_AT_MOST,
-           "precision": runs.resolved_precision(cfg, runs.read_machines(run_dir))}
+           "precision": run.precision}
     if cfg.tweak:
-        rec["diag"] = last_diagnostics(run_dir, cfg)
-    return cfg, rec
+        rec["diag"] = last_diagnostics(run)
+    return rec
+
+
+def method_name(cfg) -> str:
+    """The testbed's name of a run's method: its preset (:func:`rt.deep.presets.method_of`),
+    ``"td3, r <bonus> per step"`` for TD3 with an alive bonus added to r (the time-cost
+    control), else its nearest preset and what differs (an ablation)."""
+    method = method_of(flatten(cfg))
+    if method == "custom" and not cfg.tweak and cfg.alive_bonus and cfg.reward_scale == 1.0:
+        return f"td3, r {cfg.alive_bonus:+g} per step"  # e.g. the time-cost control
+    return describe(flatten(cfg)) if method == "custom" else method
 
 
 def collect(folders: list[str]) -> dict[tuple[str, float, str], list[dict]]:
-    """(env, gamma, method) -> one record per finished run (:func:`run_record`)."""
+    """(env, gamma, method) -> one record per finished run (:func:`run_record`) of the study
+    folders or folders of run folders ``folders`` (:func:`rt.deep.records.collect`)."""
     cells: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
-    for folder in folders:
-        for run_dir in sorted(Path(folder).iterdir()):
-            if not (run_dir / runs.FINAL).exists():
-                continue
-            cfg, rec = run_record(run_dir)
-            method = method_of(flatten(cfg))
-            if method == "custom" and not cfg.tweak and cfg.alive_bonus and \
-                    cfg.reward_scale == 1.0:
-                method = f"td3, r {cfg.alive_bonus:+g} per step"  # e.g. the time-cost control
-            elif method == "custom":  # an ablation: its nearest preset and what differs
-                method = describe(flatten(cfg))
-            cells[(cfg.env, float(cfg.gamma), method)].append(rec)
+    for run in records.collect(folders):
+        if run.finished:
+            cfg = run.config
+            cells[(cfg.env, float(cfg.gamma), method_name(cfg))].append(run_record(run))
     for (env, gamma, method), recs in cells.items():
         seeds = [r["seed"] for r in recs]
         if len(set(seeds)) != len(seeds):
@@ -152,8 +158,8 @@ def overview(cells, env: str, reps: int) -> str:
 
 def detail(cells, env: str, gamma: float, reps: int) -> str:
     out = [f"{short(env)}, gamma = {gamma}: IQM [95% CI] (mean) over seeds",
-           "| method | n | last policy | best checkpoint | steps until the goal is first "
-           "reached | goal | trap |", "|---|---|---|---|---|---|---|"]
+           "| method | n | last policy | best checkpoint (optimistic) | steps until the goal is "
+           "first reached | goal | trap |", "|---|---|---|---|---|---|---|"]
     for m in _methods(cells, env):
         recs = cells.get((env, gamma, m), [])
         if not recs:
@@ -243,8 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python studies/testbed_study.py " + " ".join(
         [*args.folders, *(["--out", args.out] if args.out else []),
          *([] if args.reps == 20_000 else ["--reps", str(args.reps)])])
-    parts = [f"<!-- regenerate with: {command} -->",
-             *(f"> warning: {line}" for line in mixed_precision(cells))]
+    parts = []
     for env in sorted({e for (e, _, _) in cells}):
         parts.append(overview(cells, env, args.reps))
         for gamma in sorted({g for (e, g, _) in cells if e == env}):
@@ -252,16 +257,8 @@ def main(argv: list[str] | None = None) -> int:
             d = diagnostics(cells, env, gamma)
             if d:
                 parts.append(d)
-    text = "\n\n".join(parts) + "\n"
-    print(text)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "testbed_study.md").write_text(text)
-        fig = figure(cells, args.reps)
-        fig.savefig(out / "testbed_study.png", dpi=110)
-        print(f"wrote {out / 'testbed_study.md'} and {out / 'testbed_study.png'}",
-              file=sys.stderr)
+    publish(parts, command=command, warnings=mixed_precision(cells), out=args.out,
+            stem="testbed_study", figure=lambda: figure(cells, args.reps))
     return 0
 
 

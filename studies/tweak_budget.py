@@ -35,7 +35,7 @@ Markdown on stdout and, with ``--out DIR``, as ``DIR/tweak_budget.md`` and
      trap variant ends in the trap (:mod:`testbed_study`'s outcomes, exact from the envs'
      totals);
    * the last policy's return (``final.json`` ``last.mean``): IQM [95% CI] over seeds
-     (:func:`rt.deep.report.iqm_ci`, percentile bootstrap), and n, the number of seeds;
+     (:func:`rt.deep.stats.iqm_ci`, percentile bootstrap), and n, the number of seeds;
 
 2. the chosen budget (:func:`choose`): the cheapest budget point whose last-policy IQM and
    the paper point's each lie inside the other's 95% CI, and whose median held-out
@@ -66,10 +66,13 @@ from typing import NamedTuple
 import numpy as np
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import records, runs
 from rt.deep.envs import PUDDLE_IDS, make_env
+from rt.deep.figures import figure_legend
 from rt.deep.presets import describe
-from rt.deep.report import figure_legend, iqm_ci, pooled_precisions
+from rt.deep.records import pooled_precisions
+from rt.deep.report import publish
+from rt.deep.stats import iqm_ci
 from rt.deep.train import TrainConfig
 from rt.deep.tweaker import flops_per_row
 
@@ -182,22 +185,20 @@ def collect(folders: Iterable[str]) -> dict[tuple[str, str, Budget], list[dict]]
     """(env, method, budget) -> one record per finished tweaking run: that of
     :func:`testbed_study.run_record` (seed, last, goal, trap, precision, ``diag``), with
     ``budget``, ``flops`` (:func:`flops_per_step`) and ``steps_per_second``. The method is
-    the preset (:func:`rt.deep.presets.describe`: budget options do not change it). A seed
-    twice in a cell is refused."""
+    the preset (:func:`rt.deep.presets.describe`: budget options do not change it). The
+    runs are read by :func:`rt.deep.records.collect`. A seed twice in a cell is refused."""
     cells: dict[tuple[str, str, Budget], list[dict]] = defaultdict(list)
-    for folder in folders:
-        for run_dir in sorted(Path(folder).iterdir()):
-            if not (run_dir / runs.FINAL).exists():
-                continue
-            cfg, rec = run_record(run_dir)
-            if not cfg.tweak:
-                continue
-            b = budget_of(cfg)
-            rows = runs.read_json(run_dir / runs.FINAL).get("tweak_rows", math.nan)
-            rec.update(budget=b, steps_per_second=steps_per_second(run_dir),
-                       flops=flops_per_step(rows, tweaker_inputs(cfg.env, cfg.mode), b.hidden,
-                                            cfg.total_steps))
-            cells[(cfg.env, describe(flatten(cfg)), b)].append(rec)
+    for run in records.collect(list(folders)):
+        cfg = run.config
+        if not run.finished or not cfg.tweak:
+            continue
+        rec = run_record(run)
+        b = budget_of(cfg)
+        rows = run.final.get("tweak_rows", math.nan)
+        rec.update(budget=b, steps_per_second=steps_per_second(run.path),
+                   flops=flops_per_step(rows, tweaker_inputs(cfg.env, cfg.mode), b.hidden,
+                                        cfg.total_steps))
+        cells[(cfg.env, describe(flatten(cfg)), b)].append(rec)
     for (env, method, b), recs in cells.items():
         seeds = [r["seed"] for r in recs]
         if len(set(seeds)) != len(seeds):
@@ -238,7 +239,7 @@ def summarize(recs: Sequence[dict], reps: int = 20_000) -> Cell:
     Parameters
     ----------
     recs : the cell's records (:func:`collect`).
-    reps : bootstrap resamples of the IQM's CI (:func:`rt.deep.report.iqm_ci`, seed 0).
+    reps : bootstrap resamples of the IQM's CI (:func:`rt.deep.stats.iqm_ci`, seed 0).
 
     Returns
     -------
@@ -521,22 +522,13 @@ def main(argv: list[str] | None = None) -> int:
     command = "python studies/tweak_budget.py " + " ".join(
         [*args.folders, *(["--out", args.out] if args.out else []),
          *([] if args.reps == 20_000 else ["--reps", str(args.reps)])])
-    parts = [f"<!-- regenerate with: {command} -->",
-             *(f"> warning: {line}" for line in mixed_precision(cells))]
-    parts += [table(stats, env) for env in sorted({e for (e, _, _) in stats})]
+    parts = [table(stats, env) for env in sorted({e for (e, _, _) in stats})]
     parts.append("steps/s: the median of the seeds' timing.json; the runs shared 2 cores with "
                  "other training, so it is a run's cost there, not a clean timing of the code "
                  "(benchmarks/deep.py times that).")
     parts.append(selection_text(choose(stats, budgets={b for (_, _, b) in stats} | set(POINTS))))
-    text = "\n\n".join(parts) + "\n"
-    print(text)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "tweak_budget.md").write_text(text)
-        figure(stats).savefig(out / "tweak_budget.png", dpi=110)
-        print(f"wrote {out / 'tweak_budget.md'} and {out / 'tweak_budget.png'}",
-              file=sys.stderr)
+    publish(parts, command=command, warnings=mixed_precision(cells), out=args.out,
+            stem="tweak_budget", figure=lambda: figure(stats))
     return 0
 
 

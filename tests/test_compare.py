@@ -1,11 +1,16 @@
-"""``rt deep compare``: groups seeds, prints the right numbers, plots one line per run."""
+"""``rt deep compare``: groups seeds, prints the right numbers (the last policy first), draws
+the report's learning-curve figure (IQM over each group's seeds, its band labelled)."""
 
 import json
 
+import numpy as np
 import pytest
+from scipy import stats
 
 from rt.cli import main
-from rt.deep import runs
+from rt.deep import figures, runs
+from rt.deep.commands import compare
+from rt.deep.train import TrainConfig
 
 
 def _fake_run(path, returns, final=None, length=None):
@@ -28,10 +33,13 @@ def test_compare_groups_seeds_and_prints_tail_means(tmp_path, capsys):
     out_png = tmp_path / "c.png"
     assert main(["deep", "compare", "--runs", str(tmp_path / "a-s0"), str(tmp_path / "a-s1"),
                  str(tmp_path / "b-s0"), "--tail", "2", "--out", str(out_png)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[-2] == compare.NOTE and "optimistic" in out[-2]
     lines = {line.split()[0] if not line.startswith("mean of") else line.split()[2]:
-             line.split() for line in capsys.readouterr().out.splitlines()[1:-1]}
-    assert lines["a-s1"][1:] == ["4000", "6.0", "5.5", "20.0", "12.0", "300.0", "3.00"]
-    assert lines["a"][-6:] == ["5.0", "4.5", "15.0", "10.0", "200.0", "2.00"]  # seed means
+             line.split() for line in out[1:-2]}
+    # last (final) before best (final): the last policy is the headline
+    assert lines["a-s1"][1:] == ["4000", "6.0", "5.5", "12.0", "20.0", "300.0", "3.00"]
+    assert lines["a"][-6:] == ["5.0", "4.5", "10.0", "15.0", "200.0", "2.00"]  # seed means
     # unfinished, and an older evals.csv: final, length and distance columns blank
     assert lines["b-s0"][1:] == ["4000", "1.0", "1.0"]
     assert lines["b"] == ["mean", "of", "b", "1.0", "1.0"]
@@ -41,9 +49,10 @@ def test_compare_groups_seeds_and_prints_tail_means(tmp_path, capsys):
 def _columns(out: str) -> dict[str, dict[str, str]]:
     """The table of ``rt deep compare`` by header column positions: row name -> column ->
     text (stripped; blank = not there)."""
-    lines = [line for line in out.splitlines() if line and not line.startswith("wrote")]
+    lines = [line for line in out.splitlines() if line and not line.startswith("wrote")
+             and line != compare.NOTE]
     head = lines[0]
-    names = ["run", "steps", "last eval", "tail mean", "best (final)", "last (final)", "length",
+    names = ["run", "steps", "last eval", "tail mean", "last (final)", "best (final)", "length",
              "distance"]
     # the run column is left-aligned, 34 wide; the others are right-aligned to their header
     ends = [34] + [head.index(n) + len(n) for n in names[1:]]
@@ -79,5 +88,38 @@ def test_compare_shows_length_and_distance_of_the_last_evaluation(tmp_path, caps
 
 
 def test_compare_rejects_folders_without_evals(tmp_path):
-    with pytest.raises(ValueError, match="has no evals.csv"):
+    with pytest.raises(ValueError, match="is neither a run folder"):
         main(["deep", "compare", "--runs", str(tmp_path)])
+    (tmp_path / "r").mkdir()
+    runs.write_config(tmp_path / "r", TrainConfig.flat(gamma=0.9))  # not evaluated yet
+    with pytest.raises(ValueError, match="has no evals.csv"):
+        main(["deep", "compare", "--runs", str(tmp_path / "r")])
+
+
+def test_compare_draws_the_reports_iqm_curves(tmp_path, monkeypatch):
+    """The figure is :func:`rt.deep.figures.plot_learning_curves`, in one panel titled
+    --title: per group the IQM over its seeds at each step, the band named in the legend."""
+    five = [[1, 2, 3], [2, 3, 4], [3, 4, 5], [4, 5, 6], [100, 100, 100]]
+    for s, returns in enumerate(five):
+        _fake_run(tmp_path / f"a-s{s}", returns)
+    _fake_run(tmp_path / "b-s0", [0, 1, 2])  # one seed: a line, no band
+    drawn = []
+    plot = figures.plot_learning_curves
+
+    def spy(*args, **kwargs):
+        drawn.append(plot(*args, **kwargs))
+        return drawn[-1]
+
+    monkeypatch.setattr(figures, "plot_learning_curves", spy)
+    assert main(["deep", "compare", "--runs", *(str(tmp_path / f"a-s{s}") for s in range(5)),
+                 str(tmp_path / "b-s0"), "--out", str(tmp_path / "c.png"), "--title", "T"]) == 0
+    (fig,) = drawn
+    (ax,) = [a for a in fig.axes if a.get_visible()]
+    assert ax.get_title() == "T"
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    label = "a: IQM, 95% bootstrap CI over 5 seeds"
+    np.testing.assert_allclose(lines[label].get_ydata(),
+                               stats.trim_mean(np.array(five), 0.25, axis=0))  # not the mean
+    assert [c.get_label() for c in ax.collections] == [label]  # b has one seed: no band
+    assert "b: 1 seed (no CI)" in lines
+    assert (tmp_path / "c.png").read_bytes().count(b"rt deep compare") == 1  # its command

@@ -27,7 +27,7 @@ import torch
 from rt.cli import console_main
 from rt.cli import main as cli_main
 from rt.config import MAX_EPISODES, MAX_SEED
-from rt.deep import load_run, report, runs
+from rt.deep import load_run, records, runs
 from rt.deep.envs import PUDDLE_ABSORBING_ID, PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.train import TrainConfig, train
 from tests.test_report import make_run
@@ -72,7 +72,7 @@ def test_a_boolean_in_final_json_is_not_a_number(tmp_path, where, text):
     spelled = "false" if "false" in text else "true"
     message = rf"final\.json: '{re.escape(where)}' is {spelled}, expected a"
     with pytest.raises(ValueError, match=message):
-        report.collect([run_dir])
+        records.collect([run_dir])
     with pytest.raises(ValueError, match=message):
         cli_main(["deep", "compare", "--runs", str(run_dir), "--out", str(tmp_path / "c.png")])
 
@@ -83,13 +83,13 @@ def test_a_nan_mean_of_a_re_evaluation_is_refused_naming_the_key(tmp_path):
     run_dir = make_run(tmp_path / "r", gamma=0.9, seed=0, best=1.0)
     _set_final(run_dir, _final_text(best="NaN"))
     with pytest.raises(ValueError, match=r"final\.json: 'best\.mean' is NaN over 100 episodes"):
-        report.collect([run_dir])
+        records.collect([run_dir])
     _set_final(run_dir, _final_text(last="NaN"))
     with pytest.raises(ValueError, match=r"final\.json: 'last\.mean' is NaN over 100 episodes"):
-        report.collect([run_dir])
+        records.collect([run_dir])
     _set_final(run_dir, _final_text(best="Infinity"))
     with pytest.raises(ValueError, match=r"'best\.mean' is inf, expected a finite number"):
-        report.collect([run_dir])
+        records.collect([run_dir])
 
 
 def test_final_episodes_zero_is_a_finished_run_without_a_score(tmp_path, capsys):
@@ -101,7 +101,7 @@ def test_final_episodes_zero_is_a_finished_run_without_a_score(tmp_path, capsys)
     runs.write_json(noscore / runs.FINAL, {"best": {"mean": math.nan},
                                            "last": {"mean": math.nan}})
     unfinished = make_run(root / "c", gamma=0.9, seed=2)
-    by_name = {r.path.name: r for r in report.collect([root])}
+    by_name = {r.path.name: r for r in records.collect([root])}
     assert by_name["b"].status == "no final score" and by_name["b"].final is not None
     assert math.isnan(by_name["b"].final["best"]["mean"])
     assert by_name["c"].status == "unfinished" and by_name["c"].final is None
@@ -120,11 +120,11 @@ def test_an_integer_too_large_for_a_float_is_named_with_its_value(tmp_path):
     _set_final(run_dir, _final_text(best=str(10**400)))
     with pytest.raises(ValueError, match=r"final\.json: 'best\.mean' is 1\.000000e\+400 \(an "
                                          r"integer of 401 digits\), too large for a float"):
-        report.collect([run_dir])
+        records.collect([run_dir])
     assert console_main(["deep", "report", str(run_dir), "--out", str(tmp_path / "o")]) == 2
     _set_final(run_dir, _final_text(last="9" * 5000))  # past Python's int parsing limit
     with pytest.raises(ValueError, match=r"final\.json is damaged"):
-        report.collect([run_dir])
+        records.collect([run_dir])
 
 
 # ----------------------------------------------------------------------- 3. env of .pt files
@@ -246,7 +246,7 @@ def test_a_config_without_a_section_names_it_and_the_file(tiny_run, tmp_path, ca
     (run_dir / runs.CONFIG).write_text(json.dumps(payload))
     message = (rf"{re.escape(str(run_dir / runs.CONFIG))}.*has no {section!r} section")
     with pytest.raises(ValueError, match=message):
-        report.collect([run_dir])
+        records.collect([run_dir])
     with pytest.raises(ValueError, match=message):
         load_run(run_dir)
     with pytest.raises(ValueError, match=message):
@@ -263,4 +263,4 @@ def test_a_config_section_that_is_not_an_object_is_named(tmp_path):
     (run_dir / runs.CONFIG).write_text(json.dumps(payload))
     with pytest.raises(ValueError, match=r"config\.json.*'td3' section is None, expected an "
                                          r"object"):
-        report.collect([run_dir])
+        records.collect([run_dir])

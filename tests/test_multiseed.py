@@ -210,7 +210,7 @@ def test_the_stacked_testbed_cells_agree_with_single_runs_in_distribution():
 
     from scipy.stats import mannwhitneyu
 
-    from rt.deep.report import iqm_ci
+    from rt.deep.stats import iqm_ci
 
     root = Path(__file__).resolve().parents[1] / "studies" / "results"
     for method in ("td3", "rt"):

@@ -1,7 +1,10 @@
-"""``rt deep report``: known statistics of synthetic run folders, checked against rliable.
+"""``rt deep report`` by stage: records (:mod:`rt.deep.records`), statistics checked against
+rliable (:mod:`rt.deep.stats`), tables (:mod:`rt.deep.tables`), figures
+(:mod:`rt.deep.figures`) and the command (:mod:`rt.deep.report`).
 
 No training: every run folder is written here (config.json, evals.csv, final.json) with known
-numbers. Bootstraps use 2,000 resamples and a fixed seed.
+numbers. Bootstraps use 2,000 resamples and a fixed seed. The headline of every table and
+figure is the last policy (``final.json`` ``last``); the best checkpoint is secondary.
 """
 
 from __future__ import annotations
@@ -19,12 +22,13 @@ import scipy.stats
 from rliable import metrics
 
 from rt.cli import main
-from rt.deep import report, runs
+from rt.deep import figures, records, runs, stats, tables
+from rt.deep.records import RunRecord
 from rt.deep.train import TrainConfig
 
 REPS = 2_000
-BEST_TD3 = [1.0, 2.0, 3.0, 4.0, 100.0]  # mean 22, IQM 3 (mean of the middle 3), max 100
-BEST_RT = [200.0, 210.0, 220.0, 230.0, 240.0]  # beats every td3 seed
+LAST_TD3 = [1.0, 2.0, 3.0, 4.0, 100.0]  # mean 22, IQM 3 (mean of the middle 3), max 100
+LAST_RT = [200.0, 210.0, 220.0, 230.0, 240.0]  # beats every td3 seed
 
 
 def make_run(path: Path, *, gamma: float, seed: int, tweak: bool = False, env: str = "Hopper-v5",
@@ -32,15 +36,17 @@ def make_run(path: Path, *, gamma: float, seed: int, tweak: bool = False, env: s
              distance: float | None = None, steps=(1000, 2000, 3000), returns=None,
              **options) -> Path:
     """A run folder: config.json of TrainConfig(env, gamma, seed, tweak, **options),
-    evals.csv, and final.json when ``best`` is given (finished)."""
+    evals.csv, and final.json when ``last`` or ``best`` is given (finished; the other is
+    ``best = 2 last``, ``last = best / 2``)."""
     path.mkdir(parents=True)
     cfg = TrainConfig.flat(env=env, gamma=gamma, seed=seed, tweak=tweak, **options)
     (path / runs.CONFIG).write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
     rets = list(returns) if returns is not None else [0.0] * len(steps)
     runs.write_evals(path, [{"step": float(s), "return_mean": float(r), "return_std": 0.0}
                             for s, r in zip(steps, rets, strict=True)])
-    if best is not None:
-        b = {"mean": best, "std": 1.0, "episodes": 100, "step": 3000}
+    if best is not None or last is not None:
+        b = {"mean": 2 * last if best is None else best, "std": 1.0, "episodes": 100,
+             "step": 3000}
         lst = {"mean": best / 2 if last is None else last, "std": 1.0, "episodes": 100}
         if length is not None:
             b["length"] = lst["length"] = length
@@ -56,11 +62,11 @@ def sweep(tmp_path) -> Path:
     gamma 0.9 and 0.99, 5 seeds each, plus one unfinished rt run at 0.99."""
     root = tmp_path / "sweep"
     for g, shift in ((0.9, 0.0), (0.99, 1000.0)):
-        for s, b in enumerate(BEST_TD3):
-            make_run(root / f"g{g}-no-tweak-s{s}", gamma=g, seed=s, best=b + shift,
+        for s, b in enumerate(LAST_TD3):
+            make_run(root / f"g{g}-no-tweak-s{s}", gamma=g, seed=s, last=b + shift,
                      length=100.0 + s, distance=2.0 * s, returns=[0, b, b + shift])
-        for s, b in enumerate(BEST_RT):
-            make_run(root / f"g{g}-tweak-s{s}", gamma=g, seed=s, tweak=True, best=b + shift,
+        for s, b in enumerate(LAST_RT):
+            make_run(root / f"g{g}-tweak-s{s}", gamma=g, seed=s, tweak=True, last=b + shift,
                      returns=[0, b, b + shift])
     make_run(root / "g0.99-tweak-s9", gamma=0.99, seed=9, tweak=True, returns=[0, 5e6, 5e6])
     return root
@@ -73,29 +79,30 @@ def _cell(cells, method, gamma):
 
 # ------------------------------------------------------------------ statistics
 def test_cells_have_the_papers_columns_and_iqm_of_known_scores(sweep):
-    records = report.collect([sweep])
-    assert len(records) == 21
-    assert {r.method for r in records} == {"td3", "rt"}  # from config.json via method_of
-    cells = report.cell_table(records, REPS, seed=0)
+    found = records.collect([sweep])
+    assert len(found) == 21
+    assert {r.method for r in found} == {"td3", "rt"}  # from config.json via method_of
+    cells = stats.cell_table(found, REPS, seed=0)
     c = _cell(cells, "td3", 0.9)
     assert (c.n, c.n_unfinished, c.seeds) == (5, 0, (0, 1, 2, 3, 4))
-    assert c.mean == pytest.approx(22.0)
+    assert c.mean == pytest.approx(22.0)  # of the last policies
     assert c.std == pytest.approx(math.sqrt(7610 / 4))  # ddof=1: sum of squares / (n - 1)
-    assert c.std == pytest.approx(np.std(BEST_TD3, ddof=1))
+    assert c.std == pytest.approx(np.std(LAST_TD3, ddof=1))
     assert (c.max, c.min) == (100.0, 1.0)
     assert c.iqm == pytest.approx(3.0)  # middle three of five: (2 + 3 + 4) / 3
-    assert c.iqm == pytest.approx(metrics.aggregate_iqm(np.array(BEST_TD3)[:, None]))
-    assert c.iqm == pytest.approx(scipy.stats.trim_mean(BEST_TD3, 0.25))
+    assert c.iqm == pytest.approx(metrics.aggregate_iqm(np.array(LAST_TD3)[:, None]))
+    assert c.iqm == pytest.approx(scipy.stats.trim_mean(LAST_TD3, 0.25))
     assert c.iqm_lo <= c.iqm <= c.iqm_hi and c.mean_lo <= c.mean <= c.mean_hi
     assert c.iqm_lo >= 1.0 and c.iqm_hi <= 100.0 and c.iqm_hi > c.iqm_lo
-    assert c.last_mean == pytest.approx(11.0)  # make_run: last = best / 2
+    assert c.best_mean == pytest.approx(44.0)  # make_run: best = 2 last
+    assert (c.best_max, c.best_iqm) == (200.0, pytest.approx(6.0))
     assert c.length == pytest.approx(102.0) and c.distance == pytest.approx(4.0)
     assert math.isnan(_cell(cells, "rt", 0.9).length)  # rt runs have no length in final.json
     assert c.t_eff == pytest.approx(10.0)
 
 
 def test_unfinished_runs_are_excluded_from_the_final_scores(sweep):
-    cells = report.cell_table(report.collect([sweep]), REPS, seed=0)
+    cells = stats.cell_table(records.collect([sweep]), REPS, seed=0)
     c = _cell(cells, "rt", 0.99)
     assert (c.n, c.n_unfinished) == (5, 1)
     assert c.mean == pytest.approx(1220.0) and c.max == 1240.0  # not the unfinished 5e6
@@ -103,9 +110,9 @@ def test_unfinished_runs_are_excluded_from_the_final_scores(sweep):
     # a run trained with final_episodes=0 (best.mean NaN) has no final score either
     nan_run = make_run(sweep / "g0.99-tweak-s8", gamma=0.99, seed=8, tweak=True, best=1.0)
     (nan_run / runs.FINAL).write_text('{"best": {"mean": NaN}, "last": {"mean": NaN}}')
-    records = report.collect([sweep])
-    assert next(r for r in records if r.seed == 8).status == "no final score"
-    c = _cell(report.cell_table(records, REPS, seed=0), "rt", 0.99)
+    found = records.collect([sweep])
+    assert next(r for r in found if r.seed == 8).status == "no final score"
+    c = _cell(stats.cell_table(found, REPS, seed=0), "rt", 0.99)
     assert (c.n, c.n_unfinished, c.mean) == (5, 2, pytest.approx(1220.0))
 
 
@@ -114,7 +121,7 @@ def test_iqm_ci_agrees_with_rliable_stratified_bootstrap():
     agree to Monte Carlo error (rliable draws from numpy's global RNG: seeded here)."""
     rly = _rliable_library()
     x = np.random.default_rng(1).normal(10.0, 2.0, size=12)
-    point, lo, hi = report.iqm_ci(x, reps=REPS, seed=0)
+    point, lo, hi = stats.iqm_ci(x, reps=REPS, seed=0)
     pe, ie = _rliable_intervals(
         rly, {"m": x[:, None]}, lambda s: np.array([metrics.aggregate_iqm(s)]))
     assert point == pytest.approx(float(pe["m"][0]))
@@ -123,19 +130,19 @@ def test_iqm_ci_agrees_with_rliable_stratified_bootstrap():
     assert lo == pytest.approx(float(ie["m"][0, 0]), abs=0.1 * width)
     assert hi == pytest.approx(float(ie["m"][1, 0]), abs=0.1 * width)
     # reproducible: the same seed gives the same interval, another seed a different one
-    assert report.iqm_ci(x, reps=REPS, seed=0) == (point, lo, hi)
-    assert report.iqm_ci(x, reps=REPS, seed=1) != (point, lo, hi)
+    assert stats.iqm_ci(x, reps=REPS, seed=0) == (point, lo, hi)
+    assert stats.iqm_ci(x, reps=REPS, seed=1) != (point, lo, hi)
 
 
 def test_probability_of_improvement_against_rliable():
     rly = _rliable_library()
-    rt, td3 = np.array(BEST_RT), np.array(BEST_TD3)
-    assert report.probability_of_improvement(rt, td3, REPS, 0) == (1.0, 1.0, 1.0)
-    assert report.probability_of_improvement(td3, rt, REPS, 0) == (0.0, 0.0, 0.0)
-    assert report.probability_of_improvement(td3, td3, REPS, 0)[0] == 0.5
+    rt, td3 = np.array(LAST_RT), np.array(LAST_TD3)
+    assert stats.probability_of_improvement(rt, td3, REPS, 0) == (1.0, 1.0, 1.0)
+    assert stats.probability_of_improvement(td3, rt, REPS, 0) == (0.0, 0.0, 0.0)
+    assert stats.probability_of_improvement(td3, td3, REPS, 0)[0] == 0.5
     x = np.array([1.0, 3.0, 5.0, 7.0, 9.0, 11.0])
     y = np.array([2.0, 4.0, 4.0, 6.0, 8.0])
-    p, lo, hi = report.probability_of_improvement(x, y, REPS, 0)
+    p, lo, hi = stats.probability_of_improvement(x, y, REPS, 0)
     # P(X > Y) + P(X = Y) / 2 by counting the 30 pairs: 0 + 1 + 3 + 4 + 5 + 5 wins, no ties
     assert p == pytest.approx(18 / 30)
     assert p == pytest.approx(metrics.probability_of_improvement(x[:, None], y[:, None]))
@@ -146,26 +153,26 @@ def test_probability_of_improvement_against_rliable():
     assert hi == pytest.approx(float(ie["xy"][1, 0]), abs=0.08)
     # ties count one half, in every bootstrap resample too (a third of these pairs tie)
     t = np.array([1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
-    p, lo, hi = report.probability_of_improvement(t, t, REPS, 0)
+    p, lo, hi = stats.probability_of_improvement(t, t, REPS, 0)
     _, ie = _rliable_intervals(rly, {"tt": [t[:, None], t[:, None]]}, poi, reps=1000)
     assert p == 0.5 and lo < 0.5 < hi
     assert (lo, hi) == pytest.approx((float(ie["tt"][0, 0]), float(ie["tt"][1, 0])), abs=0.06)
 
 
 def test_poi_table_is_against_td3_per_gamma(sweep):
-    cells = report.cell_table(report.collect([sweep]), REPS, seed=0)
-    pois = report.poi_table(cells, "", REPS, 0)
+    cells = stats.cell_table(records.collect([sweep]), REPS, seed=0)
+    pois = stats.poi_table(cells, "", REPS, 0)
     assert [(p.gamma, p.x, p.y, p.n_x, p.n_y, p.p) for p in pois] == [
         (0.9, "rt", "td3", 5, 5, 1.0), (0.99, "rt", "td3", 5, 5, 1.0)]
     assert all(p.lo == p.hi == 1.0 for p in pois)
-    every = report.poi_table(cells, "all", REPS, 0)  # alphabetical: X = td3, Y = rt
+    every = stats.poi_table(cells, "all", REPS, 0)  # alphabetical: X = td3, Y = rt
     assert [(p.x, p.y, p.p) for p in every] == [("td3", "rt", 0.0)] * 2
 
 
 def test_one_seed_gives_no_interval():
-    assert report.iqm_ci([5.0], REPS, 0)[0] == 5.0
-    assert all(math.isnan(v) for v in report.iqm_ci([5.0], REPS, 0)[1:])
-    assert all(math.isnan(v) for v in report.iqm_ci([], REPS, 0))
+    assert stats.iqm_ci([5.0], REPS, 0)[0] == 5.0
+    assert all(math.isnan(v) for v in stats.iqm_ci([5.0], REPS, 0)[1:])
+    assert all(math.isnan(v) for v in stats.iqm_ci([], REPS, 0))
 
 
 def test_learning_curve_averages_the_seeds_that_reached_each_step(tmp_path):
@@ -175,7 +182,8 @@ def test_learning_curve_averages_the_seeds_that_reached_each_step(tmp_path):
     c = make_run(tmp_path / "c", gamma=0.9, seed=2, steps=(50, 150, 250), returns=(7, 7, 7))
     d = make_run(tmp_path / "d", gamma=0.9, seed=3, steps=(0, 300), returns=(1, 1))
     e = make_run(tmp_path / "e", gamma=0.9, seed=4, steps=(0, 400), returns=(0, 40))
-    steps, mean, lo, hi, n = report.curve(report.collect([a, b, c, d, e]), REPS, 0)
+    five = [r.series() for r in records.collect([a, b, c, d, e])]
+    steps, mean, lo, hi, n = stats.curve(five, "mean", REPS, 0)
     # the union of the steps that 3 of the 5 seeds reach (400: e alone, left out)
     np.testing.assert_array_equal(steps, [0, 50, 100, 150, 200, 250, 300])
     np.testing.assert_array_equal(n, [3, 5, 5, 5, 5, 5, 3])
@@ -183,86 +191,94 @@ def test_learning_curve_averages_the_seeds_that_reached_each_step(tmp_path):
     np.testing.assert_allclose(mean[inner], (0.2 * steps[inner] + 13) / 5)
     np.testing.assert_allclose(mean[[0, -1]], [1 / 3, 61 / 3])  # b, c not extrapolated
     assert np.all(lo <= mean) and np.all(mean <= hi) and np.all(hi - lo > 0)
-    single = report.curve(report.collect([a]), REPS, 0)
+    single = stats.curve([records.collect([a])[0].series()], "iqm", REPS, 0)
     np.testing.assert_allclose(single[1], [0, 10, 20, 30])
     assert np.isnan(single[2]).all() and np.isnan(single[3]).all()  # one seed: no CI
+    # the IQM curve: at the inner steps over all five seeds, the mean of the middle three
+    steps, iqm, lo, hi, n = stats.curve(five, "iqm", REPS, 0)
+    for k in range(1, 6):
+        at = [np.interp(steps[k], r[0], r[1]) for r in five]
+        assert iqm[k] == pytest.approx(scipy.stats.trim_mean(at, 0.25))
+        assert lo[k] <= iqm[k] <= hi[k]
+    with pytest.raises(ValueError, match="statistic='median'"):
+        stats.curve(five, "median")
 
 
 # ------------------------------------------------------------------ inputs
 def test_study_json_gives_method_and_lists_runs_not_started(tmp_path):
     study = tmp_path / "study"
-    make_run(study / "runs" / "a", gamma=0.95, seed=0, tweak=True, best=7.0)
+    make_run(study / "runs" / "a", gamma=0.95, seed=0, tweak=True, last=7.0)
     make_run(study / "runs" / "b", gamma=0.95, seed=1, tweak=True)  # unfinished
-    (study / report.STUDY).write_text(json.dumps({
+    (study / records.STUDY).write_text(json.dumps({
         "version": 1, "env": "Hopper-v5", "axes": {"method": ["mine"]}, "seeds": [0, 1, 2],
         "fixed": {}, "command": "rt deep sweep ...",
         "runs": [{"name": n, "run_dir": f"runs/{n}", "method": "mine", "gamma": 0.95,
                   "seed": s, "values": {"method": "mine"}}
                  for n, s in (("a", 0), ("b", 1), ("c", 2))]}))
-    records = report.collect([study])
-    assert [(r.path.name, r.method, r.status) for r in records] == [
+    found = records.collect([study])
+    assert [(r.path.name, r.method, r.status) for r in found] == [
         ("a", "mine", "finished"), ("b", "mine", "unfinished"), ("c", "mine", "not started")]
-    (c,) = report.cell_table(records, REPS, 0)
+    (c,) = stats.cell_table(found, REPS, 0)
     assert (c.method, c.n, c.n_unfinished, c.mean) == ("mine", 1, 2, 7.0)
     # another axis of the study (here tweak_lr) becomes part of the method: never pooled
     study2 = tmp_path / "study2"
     for s, lr in ((0, 1e-4), (0, 1e-5)):
-        make_run(study2 / f"lr{lr}", gamma=0.95, seed=s, tweak=True, best=lr * 1e5)
-    (study2 / report.STUDY).write_text(json.dumps({
+        make_run(study2 / f"lr{lr}", gamma=0.95, seed=s, tweak=True, last=lr * 1e5)
+    (study2 / records.STUDY).write_text(json.dumps({
         "version": 1, "env": "Hopper-v5", "axes": {"tweak_lr": [1e-4, 1e-5]}, "seeds": [0],
         "fixed": {}, "command": "rt deep sweep ...",
         "runs": [{"name": f"lr{lr}", "run_dir": f"lr{lr}", "method": "rt", "env": "Hopper-v5",
                   "gamma": 0.95, "seed": 0, "values": {"tweak_lr": lr, "method": "rt"}}
                  for lr in (1e-4, 1e-5)]}))
-    cells = report.cell_table(report.collect([study2]), REPS, 0)
+    cells = stats.cell_table(records.collect([study2]), REPS, 0)
     assert [(c.method, c.mean) for c in cells] == [("rt tweak_lr=0.0001", 10.0),
                                                    ("rt tweak_lr=1e-05", 1.0)]
     from rt.deep.study import STUDY_FILE
 
-    assert report.STUDY == STUDY_FILE
+    assert records.STUDY == STUDY_FILE
     # a study entry that contradicts the run's config.json is refused, naming the run
-    text = (study / report.STUDY).read_text().replace('"gamma": 0.95, "seed": 0',
+    text = (study / records.STUDY).read_text().replace('"gamma": 0.95, "seed": 0',
                                                       '"gamma": 0.9, "seed": 0')
-    (study / report.STUDY).write_text(text)
+    (study / records.STUDY).write_text(text)
     with pytest.raises(ValueError, match=r"runs/a: study.json says gamma=0.9"):
-        report.collect([study])
+        records.collect([study])
 
 
 def test_fresh_agents_of_two_sources_sharing_seeds_pool_as_distinct_samples(tmp_path):
     """Agents trained on the frozen r~ of different runs are told apart by their source."""
     frozen = [make_run(tmp_path / "frozen" / f"r{src}-s{seed}", gamma=0.9, seed=seed,
-                       best=10.0 * src + seed, reward_from=f"studies/x/rt-g0.9-s{src}")
+                       last=10.0 * src + seed, reward_from=f"studies/x/rt-g0.9-s{src}")
               for src in (0, 1) for seed in (0, 1)]
-    (cell,) = report.cell_table(report.collect([tmp_path / "frozen"]), REPS, 0)
+    (cell,) = stats.cell_table(records.collect([tmp_path / "frozen"]), REPS, 0)
     assert cell.method == "frozen-best" and cell.n == 4
     assert cell.seeds == ("rt-g0.9-s0:0", "rt-g0.9-s0:1", "rt-g0.9-s1:0", "rt-g0.9-s1:1")
     assert cell.scores.tolist() == [0.0, 1.0, 10.0, 11.0]
-    again = make_run(tmp_path / "again", gamma=0.9, seed=1, best=5.0,
+    again = make_run(tmp_path / "again", gamma=0.9, seed=1, last=5.0,
                      reward_from="elsewhere/rt-g0.9-s1")  # same source name, same seed
     with pytest.raises(ValueError, match=r"are both .* seed=1 on the r~ of rt-g0.9-s1"):
-        report.cell_table(report.collect([frozen[3], again]), REPS, 0)
+        stats.cell_table(records.collect([frozen[3], again]), REPS, 0)
 
 
 def test_bad_inputs_are_refused_naming_them(tmp_path, sweep):
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(ValueError, match=r"empty is neither a run folder .* nor a study"):
-        report.collect([empty])
+        records.collect([empty])
     with pytest.raises(ValueError, match=r"nowhere: no such folder"):
-        report.collect([tmp_path / "nowhere"])
+        records.collect([tmp_path / "nowhere"])
     bad = make_run(tmp_path / "bad", gamma=0.9, seed=0, best=1.0)
     (bad / runs.CONFIG).write_text("{not json")
     with pytest.raises(ValueError, match=r"bad/config.json is damaged"):
-        report.collect([bad])
+        records.collect([bad])
     (bad / runs.CONFIG).write_text(json.dumps({"config": {"gamma": 0.9, "no_such": 1}}))
     with pytest.raises(ValueError, match=r"bad/config.json cannot be read"):
-        report.collect([bad])
+        records.collect([bad])
     unf = make_run(tmp_path / "unf" / "r", gamma=0.9, seed=0)
     with pytest.raises(ValueError, match=r"no finished runs .*unf"):
         main(["deep", "report", str(tmp_path / "unf"), "--out", str(tmp_path / "o")])
     twice = make_run(tmp_path / "twice", gamma=0.9, seed=0, best=1.0)
     with pytest.raises(ValueError, match=r"twice and .* are both Hopper-v5 td3 gamma=0.9 seed=0"):
-        report.cell_table(report.collect([twice, sweep / "g0.9-no-tweak-s0"]), REPS, 0)
+        stats.cell_table(records.collect([twice, sweep / "g0.9-no-tweak-s0"]), REPS, 0)
     assert unf.exists()
     for argv, msg in ((["--bootstrap", "10"], "bootstrap=10, expected an integer >= 100"),
                       (["--baseline", "sac"], "baseline='sac' has no finished runs"),
@@ -272,9 +288,11 @@ def test_bad_inputs_are_refused_naming_them(tmp_path, sweep):
 
 
 # ------------------------------------------------------------------ command and files
-def _md_table(md: str, first_header: str) -> list[list[str]]:
+def _md_table(md: str, first_header: str, after: str = "") -> list[list[str]]:
     lines = md.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
+    skip = next(i for i, line in enumerate(lines) if line.startswith(after)) if after else 0
+    start = next(i for i, line in enumerate(lines)
+                 if i >= skip and line.startswith(f"| {first_header} |"))
     rows = []
     for line in lines[start + 2:]:
         if not line.startswith("|"):
@@ -289,7 +307,7 @@ def test_command_writes_consistent_files(sweep, tmp_path, capsys):
                  "--curve-bootstrap", "200", "--seed", "3"]) == 0
     stdout = capsys.readouterr().out
     names = ["report.md", "report.csv", "poi.csv", "paper_table.csv", "report.tex",
-             "return_vs_gamma.png", "learning_curves.png"]
+             "return_vs_gamma.png", "learning_curves.png", "performance_profiles.png"]
     for name in names:
         assert (out / name).stat().st_size > 0
         assert f"wrote {out / name}" in stdout
@@ -297,7 +315,7 @@ def test_command_writes_consistent_files(sweep, tmp_path, capsys):
     md = (out / "report.md").read_text()
     for name in ("report.md", "report.csv", "poi.csv", "paper_table.csv", "report.tex"):
         assert command in (out / name).read_text().splitlines()[0], name
-    assert md.count(command) == 3  # first line and both figure captions
+    assert md.count(command) == 4  # first line and the three figure captions
     assert "| td3 | 0.9 |" in stdout and "P(X > Y)" in stdout  # the tables on stdout
     assert "excluded" in stdout and "g0.99-tweak-s9" in stdout
 
@@ -310,26 +328,30 @@ def test_command_writes_consistent_files(sweep, tmp_path, capsys):
         assert (m[1], float(m[2])) == (c["method"], float(c["gamma"]))
         assert (int(m[4]), int(m[5])) == (int(c["n"]), int(c["n_unfinished"]))
         mean, std = (float(v) for v in m[6].split("±"))
-        assert mean == pytest.approx(float(c["best_mean"]), abs=0.051)
-        assert std == pytest.approx(float(c["best_std"]), abs=0.051)
-        assert float(m[7]) == pytest.approx(float(c["best_max"]), abs=0.051)
-        iqm, lo, hi = (float(v) for v in re.findall(r"-?\d+\.\d+", m[8]))
-        for v, k in ((iqm, "iqm"), (lo, "iqm_ci_low"), (hi, "iqm_ci_high")):
+        assert mean == pytest.approx(float(c["last_mean"]), abs=0.051)
+        assert std == pytest.approx(float(c["last_std"]), abs=0.051)
+        iqm, lo, hi = (float(v) for v in re.findall(r"-?\d+\.\d+", m[7]))
+        for v, k in ((iqm, "last_iqm"), (lo, "last_iqm_ci_low"), (hi, "last_iqm_ci_high")):
             assert v == pytest.approx(float(c[k]), abs=0.051)
+        assert float(m[8]) == pytest.approx(float(c["last_max"]), abs=0.051)
     td3 = next(c for c in rows if c["method"] == "td3" and c["gamma"] == "0.9")
-    assert float(td3["best_mean"]) == 22.0 and float(td3["iqm"]) == pytest.approx(3.0)
-    assert [r for r in md_rows if r[1] == "rt"][0][10] == ""  # no length: blank
+    assert float(td3["last_mean"]) == 22.0 and float(td3["last_iqm"]) == pytest.approx(3.0)
+    assert float(td3["best_mean"]) == 44.0  # the best checkpoint's: secondary
+    assert [r for r in md_rows if r[1] == "rt"][0][9] == ""  # no length: blank
+    best_rows = _md_table(md, "env", after=f"## The {tables.BEST_LABEL}")
+    assert [(r[1], r[2], r[4]) for r in best_rows][0] == ("td3", "0.9", "44.0 ± 87.2")
     assert "## Unfinished runs" in md and "g0.99-tweak-s9" in md
     assert "Few seeds" not in md and "scores file" not in md.split("Final score")[0]
     assert "| td3 | 22.0 ± 43.6 | 1022.0 ± 43.6 |" not in md  # gammas decrease: 0.99 first
     assert "| td3 | 1022.0 ± 43.6 | 22.0 ± 43.6 |" in md
     assert b"rt deep report" in (out / "return_vs_gamma.png").read_bytes()  # PNG text chunk
 
-    # LaTeX: one row per cell in the first tabular, one per pair in the second, then the
-    # paper's layout: 2 methods' mean +- std and 2 methods' max
+    # LaTeX: one row per cell in the last policy's and the best checkpoint's tabulars, one
+    # per pair in the third, then the paper's layout: 2 methods x (last mean +- std, last
+    # max, best mean +- std, best max)
     tex = (out / "report.tex").read_text()
     tabulars = re.findall(r"\\midrule\n(.*?)\\bottomrule", tex, flags=re.S)
-    assert [t.count("\\\\") for t in tabulars] == [4, 2, 4]
+    assert [t.count("\\\\") for t in tabulars] == [4, 4, 2, 8]
     assert "Hopper-v5 & $\\gamma = 0.99$ & $\\gamma = 0.9$ \\\\" in tex
     assert "$22.0 \\pm 43.6$" in tex
     with (out / "poi.csv").open() as f:
@@ -346,18 +368,39 @@ def test_pdf_and_svg_figures(sweep, tmp_path, capsys):
         assert (out / f"learning_curves.{fmt}").stat().st_size > 0
 
 
-def test_return_vs_gamma_plots_the_table(sweep):
-    cells = report.cell_table(report.collect([sweep]), REPS, 0)
-    fig = report.plot_return_vs_gamma(cells)
+def _records(env: str, method: str, gamma: float, last, best=None,
+             evals=()) -> list[RunRecord]:
+    """Finished records in memory: one per seed, ``last`` and ``best`` (default 2 last) as
+    final.json's means, ``evals`` (per seed: (step, return) pairs) as evals.csv's rows."""
+    best = [2 * v for v in last] if best is None else best
+    evals = evals or [()] * len(last)
+    return [RunRecord(Path(f"/nowhere/{method}-g{gamma}-s{s}"), env, method, gamma, s,
+                      "finished", {"best": {"mean": b}, "last": {"mean": v}},
+                      tuple({"step": float(t), "return_mean": float(y)} for t, y in e))
+            for s, (v, b, e) in enumerate(zip(last, best, evals, strict=True))]
+
+
+def _close(fig) -> None:
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_return_vs_gamma_plots_the_last_policy(sweep):
+    cells = stats.cell_table(records.collect([sweep]), REPS, 0)
+    fig = figures.plot_return_vs_gamma(cells)
     (ax,) = [a for a in fig.axes if a.get_title() == "Hopper-v5"]
     lines = {ln.get_label(): ln for ln in ax.get_lines()}
     for m in ("td3", "rt"):
         cs = sorted((c for c in cells if c.method == m), key=lambda c: c.gamma)
-        np.testing.assert_allclose(lines[f"{m} mean"].get_xdata(), [1 - c.gamma for c in cs])
-        np.testing.assert_allclose(lines[f"{m} mean"].get_ydata(), [c.mean for c in cs])
-        np.testing.assert_allclose(lines[f"{m} max"].get_ydata(), [c.max for c in cs])
-        assert lines[f"{m} max"].get_linestyle() == "--"
-    np.testing.assert_allclose(lines["td3 mean"].get_ydata(), [22.0, 1022.0])
+        np.testing.assert_allclose(lines[m].get_xdata(), [1 - c.gamma for c in cs])
+        np.testing.assert_allclose(lines[m].get_ydata(), [c.mean for c in cs])  # last policy
+        best = lines[f"{m}: best checkpoint (optimistic), mean"]
+        np.testing.assert_allclose(best.get_ydata(), [c.best_mean for c in cs])
+        assert best.get_linestyle() == "--"
+    np.testing.assert_allclose(lines["td3"].get_ydata(), [22.0, 1022.0])
+    assert "95% bootstrap CI of the mean" in ax.get_ylabel()  # what the band is
+    assert {c.get_label() for c in ax.collections} == {"td3", "rt"}  # each curve's band
     assert ax.get_xscale() == "log"
     # the top axis's T_eff = 10 and 100 sit exactly above gamma = 0.9 and 0.99
     fig.canvas.draw()
@@ -367,50 +410,155 @@ def test_return_vs_gamma_plots_the_table(sweep):
     for g in (0.9, 0.99):
         px = ax.transData.transform((1 - g, 0))[0]
         assert top.transData.transform((1 / (1 - g), 0))[0] == pytest.approx(px)
-    import matplotlib.pyplot as plt
+    _close(fig)
 
-    plt.close(fig)
+
+def test_the_headline_is_the_last_policy(tmp_path, capsys):
+    """A run whose best checkpoint scores 10 and whose last policy scores 1 shows 1 in every
+    headline: the per-cell table, report.csv's last_* columns, the paper's layout, the
+    return-vs-gamma figure, the probability of improvement; 10 only as the best checkpoint,
+    labelled optimistic."""
+    root = tmp_path / "s"
+    make_run(root / "a-s0", gamma=0.9, seed=0, best=10.0, last=1.0)
+    make_run(root / "a-g99-s0", gamma=0.99, seed=0, best=10.0, last=1.0)
+    make_run(root / "b-s0", gamma=0.9, seed=0, tweak=True, best=2.0, last=5.0)
+    cells = stats.cell_table(records.collect([root]), REPS, 0)
+    c = _cell(cells, "td3", 0.9)
+    assert (c.mean, c.iqm, c.max, c.best_mean) == (1.0, 1.0, 1.0, 10.0)
+    main_md, best_md, _ = tables.markdown_tables(cells, [])
+    assert "| Hopper-v5 | td3 | 0.9 | 10.0 | 1 | 0 | 1.0 | 1.0 | 1.0 |" in main_md
+    assert "| Hopper-v5 | td3 | 0.9 | 1 | 10.0 | 10.0 | 10.0 |" in best_md
+    assert "td3 | 1.0 |" in tables.paper_markdown(cells).split("best checkpoint")[0]
+    (p,) = stats.poi_table(cells, "", REPS, 0)  # on the last policies: rt 5 beats td3 1
+    assert (p.x, p.y, p.p) == ("rt", "td3", 1.0)
+    fig = figures.plot_return_vs_gamma(cells)
+    line = next(ln for ln in fig.axes[0].get_lines() if ln.get_label() == "td3")
+    np.testing.assert_allclose(line.get_ydata(), [1.0, 1.0])
+    _close(fig)
+    out = tmp_path / "o"
+    assert main(["deep", "report", str(root), "--out", str(out), "--bootstrap", "200",
+                 "--curve-bootstrap", "100"]) == 0
+    with (out / "report.csv").open() as f:
+        row = next(r for r in csv.DictReader(line for line in f if not line.startswith("#"))
+                   if r["method"] == "td3" and r["gamma"] == "0.9")
+    assert (float(row["last_mean"]), float(row["best_mean"])) == (1.0, 10.0)
+    md = (out / "report.md").read_text()
+    assert f"## The {tables.BEST_LABEL}" in md
+    assert md.index("## The last policy") < md.index("## The best checkpoint")
+    assert tables.BEST_LABEL == "best checkpoint (optimistic: the max over evaluations)"
+
+
+def test_no_return_vs_gamma_figure_with_one_gamma(tmp_path, capsys):
+    """One gamma per env: no figure (plot_return_vs_gamma returns None, the command writes
+    none and says so); with two envs of which one has 2 gammas, only that env's panel."""
+    one = stats.cell_table(_records("E", "td3", 0.9, [1.0, 2.0])
+                           + _records("E", "rt", 0.9, [3.0, 4.0]), REPS, 0)
+    assert figures.plot_return_vs_gamma(one) is None
+    two = one + stats.cell_table(_records("F", "td3", 0.9, [1.0, 2.0])
+                                 + _records("F", "td3", 0.99, [1.0, 2.0]), REPS, 0)
+    fig = figures.plot_return_vs_gamma(two)
+    assert [a.get_title() for a in fig.axes if a.get_title()] == ["F"]
+    _close(fig)
+    root = tmp_path / "s"
+    for s_ in (0, 1):
+        make_run(root / f"td3-s{s_}", gamma=0.9, seed=s_, last=1.0 + s_)
+    out = tmp_path / "o"
+    assert main(["deep", "report", str(root), "--out", str(out), "--bootstrap", "200",
+                 "--curve-bootstrap", "100"]) == 0
+    assert not (out / "return_vs_gamma.png").exists()
+    assert "No return-vs-γ figure (return_vs_gamma.png not written)" in (
+        out / "report.md").read_text()
+    assert (out / "performance_profiles.png").stat().st_size > 0
+    assert "no return_vs_gamma.png: every env has one gamma" in capsys.readouterr().out
 
 
 def test_return_vs_gamma_legend_lies_inside_the_figure_below_the_panels():
-    """Seven methods on three envs (the testbed study): one legend, each label once, a column
-    per method, fully inside the saved figure and below every panel's decorations."""
+    """Seven methods on three envs (the testbed study): one legend, each label once, at most
+    4 columns, fully inside the saved figure and below every panel's decorations."""
     methods = [f"method-{i} with a long name" for i in range(7)]
-    cells = [report.Cell(env, m, g, 2, 0, (0, 1), np.array([1.0, 3.0]), 2.0, 1.4, 3.0,
-                         1.0, 1.0, 3.0, 2.0, 1.0, 3.0, *[math.nan] * 6)
-             for env in ("E1", "E2", "E3") for m in methods for g in (0.3, 0.5, 0.7)]
-    fig = report.plot_return_vs_gamma(cells)
+    cells = stats.cell_table([r for env in ("E1", "E2", "E3") for m in methods
+                              for g in (0.3, 0.5, 0.7)
+                              for r in _records(env, m, g, [1.0, 3.0])], 200, 0)
+    fig = figures.plot_return_vs_gamma(cells)
     fig.canvas.draw()
     (legend,) = fig.legends
     labels = [t.get_text() for t in legend.get_texts()]
-    assert len(labels) == len(set(labels)) == 3 * len(methods)
-    assert legend._ncols == len(methods)
+    assert len(labels) == len(set(labels)) == 2 * len(methods)  # last (and band), best
+    assert legend._ncols == 4
     box, renderer = legend.get_window_extent(), fig.canvas.get_renderer()
     assert fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1
     assert fig.bbox.y0 <= box.y0 and box.y1 <= fig.bbox.y1
     for ax in fig.axes:
         if ax.get_title():
             assert box.y1 <= ax.get_tightbbox(renderer).y0  # under the x label, not over it
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    _close(fig)
 
 
-def test_learning_curves_plot_seed_means(sweep):
-    records = report.collect([sweep])
-    fig = report.plot_learning_curves(records, 200, 0)
+def test_learning_curves_are_iqm_curves_with_a_labelled_band(sweep):
+    fig = figures.plot_learning_curves(records.collect([sweep]), 200, 0)
     ax = next(a for a in fig.axes if "0.99" in a.get_title())
     lines = {ln.get_label(): ln for ln in ax.get_lines()}
-    assert set(lines) == {"td3 (n=5)", "rt (n=6)"}  # the unfinished rt run enters
-    np.testing.assert_allclose(lines["td3 (n=5)"].get_xdata(), [1000, 2000, 3000])
-    np.testing.assert_allclose(lines["td3 (n=5)"].get_ydata(),
-                               [0, 22, 1022])  # means of [0, b, b + 1000] over seeds
-    np.testing.assert_allclose(lines["rt (n=6)"].get_ydata()[1], (sum(BEST_RT) + 5e6) / 6)
-    np.testing.assert_allclose(lines["rt (n=6)"].get_ydata()[2],
-                               (sum(BEST_RT) + 5e6 + 5000) / 6)
-    import matplotlib.pyplot as plt
+    td3 = "td3: IQM, 95% bootstrap CI over 5 seeds"
+    rt = "rt: IQM, 95% bootstrap CI over 6 seeds"  # the unfinished rt run enters
+    assert set(lines) == {td3, rt}
+    np.testing.assert_allclose(lines[td3].get_xdata(), [1000, 2000, 3000])
+    np.testing.assert_allclose(lines[td3].get_ydata(),
+                               [0, 3, 1003])  # IQMs of [0, b, b + 1000] over seeds
+    # rt at step 2000: 200 ... 240 and the unfinished 5e6; the IQM drops 200 and 5e6
+    np.testing.assert_allclose(lines[rt].get_ydata()[1], (210 + 220 + 230 + 240) / 4)
+    # every band says what it is: the legend entry of its curve
+    assert sorted(c.get_label() for c in ax.collections) == sorted([td3, rt])
+    (legend,) = fig.legends
+    assert td3 in [t.get_text() for t in legend.get_texts()]
+    _close(fig)
+    # one seed: a line, no band, and the label says so; runs that stop early: "up to"
+    short = _records("E", "a", 0.9, [1.0], evals=[[(0, 1), (10, 2)]]) + _records(
+        "E", "b", 0.9, [1.0, 1.0, 1.0],
+        evals=[[(0, 1), (10, 2), (20, 3)], [(0, 1), (10, 2), (20, 3)], [(0, 1), (10, 2)]])
+    fig = figures.plot_learning_curves(short, 200, 0)
+    (ax,) = [a for a in fig.axes if a.get_visible()]
+    assert {ln.get_label() for ln in ax.get_lines()} == {
+        "a: 1 seed (no CI)", "b: IQM, 95% bootstrap CI over up to 3 seeds"}
+    assert [c.get_label() for c in ax.collections] == [
+        "b: IQM, 95% bootstrap CI over up to 3 seeds"]
+    _close(fig)
+    with pytest.raises(ValueError, match="no run has evaluations"):
+        figures.plot_learning_curves(_records("E", "a", 0.9, [1.0]))
 
-    plt.close(fig)
+
+def test_performance_profile_is_the_fraction_of_runs_above_each_threshold():
+    """By hand: of the scores 1, 2, 2, 5, 9, above 2 are 2 of 5 (strictly), above 0 all, above
+    9 none; rliable's score distribution gives the same; the figure plots it, normalized on
+    the testbeds between puddle-staying (0) and the optimum (1)."""
+    x = np.array([1.0, 2.0, 2.0, 5.0, 9.0])
+    taus = np.array([0.0, 1.5, 2.0, 4.0, 9.0])
+    profile, lo, hi = stats.performance_profile(x, taus, REPS, 0)
+    np.testing.assert_allclose(profile, [5 / 5, 4 / 5, 2 / 5, 2 / 5, 0 / 5])
+    np.testing.assert_allclose(profile, _rliable_library().score_distributions(x, taus))
+    assert np.all(lo <= profile) and np.all(profile <= hi)
+    assert (lo[0], hi[0], lo[-1], hi[-1]) == (1.0, 1.0, 0.0, 0.0)  # all on one side
+    assert 0.0 <= lo[2] < 0.4 < hi[2] <= 1.0
+    assert np.isnan(stats.performance_profile([3.0], taus)[1]).all()  # one run: no band
+    from rt.deep.envs import PUDDLE_ID, PUDDLE_TOTALS
+
+    puddle, optimum = PUDDLE_TOTALS[PUDDLE_ID]["puddle"], PUDDLE_TOTALS[PUDDLE_ID]["optimal"]
+    last = [puddle, puddle, optimum, optimum, (puddle + optimum) / 2]  # 0, 0, 1, 1, 0.5
+    cells = stats.cell_table(_records(PUDDLE_ID, "rt", 0.5, last)
+                             + _records("Hopper-v5", "rt", 0.97, [100.0, 300.0]), 200, 0)
+    fig = figures.plot_performance_profiles(cells, 200, 0)
+    axes = {a.get_title(): a for a in fig.axes if a.get_visible()}
+    ax = axes[f"{PUDDLE_ID}, $\\gamma$ = 0.5 (last policy)"]
+    assert "normalized" in ax.get_xlabel() and "puddle-staying" in ax.get_xlabel()
+    (line,) = ax.get_lines()
+    tau, frac = line.get_xdata(), line.get_ydata()
+    for t in (-0.01, 0.25, 0.75, 0.99):
+        k = int(np.argmin(np.abs(tau - t)))
+        assert frac[k] == pytest.approx(np.mean(np.array([0, 0, 1, 1, 0.5]) > tau[k]))
+    assert line.get_label() == "rt: 5 runs, 95% bootstrap CI"
+    assert [c.get_label() for c in ax.collections] == ["rt: 5 runs, 95% bootstrap CI"]
+    hop = axes["Hopper-v5, $\\gamma$ = 0.97 (last policy)"]
+    assert hop.get_xlabel() == "return τ (raw)"
+    _close(fig)
 
 
 def _rliable_library():
@@ -422,17 +570,15 @@ def _rliable_library():
 
 
 def test_gamma_one_is_drawn_right_of_the_largest_gamma_below_one():
-    np.testing.assert_allclose(report.gamma_position([0.9, 0.99, 1.0]), [0.1, 0.01, 0.0025])
-    cells = [report.Cell("E", "td3", g, 2, 0, (0, 1), np.array([1.0, 3.0]), 2.0, 1.4, 3.0,
-                         1.0, 1.0, 3.0, 2.0, 1.0, 3.0, *[math.nan] * 6) for g in (0.9, 1.0)]
-    fig = report.plot_return_vs_gamma(cells)
+    np.testing.assert_allclose(figures.gamma_position([0.9, 0.99, 1.0]), [0.1, 0.01, 0.0025])
+    cells = stats.cell_table([r for g in (0.9, 1.0) for r in _records("E", "td3", g, [1.0, 3.0])],
+                             200, 0)
+    fig = figures.plot_return_vs_gamma(cells)
     ax = fig.axes[0]
     np.testing.assert_allclose(ax.get_lines()[0].get_xdata(), [0.1, 0.025])
     assert [t.get_text() for t in ax.get_xticklabels()] == ["0.9", "1"]
     assert [t.get_text() for t in ax.child_axes[0].get_xticklabels()] == ["10", r"$\infty$"]
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    _close(fig)
 
 
 def _rliable_intervals(rly, scores: dict, func, reps: int = REPS):
@@ -447,16 +593,16 @@ def _rliable_intervals(rly, scores: dict, func, reps: int = REPS):
 
 
 # ------------------------------------------------------------------ scores files
-def _scores_of(records, path: Path, *, comment: str = "# from the synthetic sweep") -> Path:
-    """A scores file with the final numbers of ``records`` (finished run folders)."""
-    lines = [comment, "env,method,gamma,seed,best,last,length,distance,steps,last_length,"
-                      "last_distance"]
-    for r in records:
+def _scores_of(found, path: Path, *, comment: str = "# from the synthetic sweep") -> Path:
+    """A scores file with the final numbers of ``found`` (finished run folders)."""
+    lines = [comment, "env,method,gamma,seed,last,best,length,distance,steps,best_length,"
+                      "best_distance"]
+    for r in found:
         b, lst = r.final["best"], r.final["last"]
-        lines.append(",".join([r.env, r.method, repr(r.gamma), str(r.seed), repr(b["mean"]),
-                               repr(lst["mean"]), str(b.get("length", "")),
-                               str(b.get("distance", "")), "3000", str(lst.get("length", "")),
-                               str(lst.get("distance", ""))]))
+        lines.append(",".join([r.env, r.method, repr(r.gamma), str(r.seed), repr(lst["mean"]),
+                               repr(b["mean"]), str(lst.get("length", "")),
+                               str(lst.get("distance", "")), "3000", str(b.get("length", "")),
+                               str(b.get("distance", ""))]))
         if r.seed == 2:
             lines.append("# a comment between rows")
     path.write_text("\n".join(lines) + "\n")
@@ -472,17 +618,17 @@ def test_scores_file_gives_the_cells_of_equivalent_run_folders(sweep, tmp_path, 
     import shutil
 
     shutil.rmtree(sweep / "g0.99-tweak-s9")  # the unfinished run: a scores file has none
-    folders = report.collect([sweep])
+    folders = records.collect([sweep])
     scores = _scores_of(folders, tmp_path / "scores.csv")
-    from_csv = report.read_scores(scores)
+    from_csv = records.read_scores(scores)
     assert len(from_csv) == len(folders) == 20
     assert all(r.finished and r.steps.size == 0 and r.path == scores for r in from_csv)
     assert from_csv[0].line == 3 and from_csv[0].where == f"{scores}, line 3"  # after 2 lines
-    a = report.cell_table(folders, REPS, 0)
-    b = report.cell_table(from_csv, REPS, 0)
+    a = stats.cell_table(folders, REPS, 0)
+    b = stats.cell_table(from_csv, REPS, 0)
     assert len(a) == len(b) == 4
     for ca, cb in zip(a, b, strict=True):
-        for f in dataclasses.fields(report.Cell):
+        for f in dataclasses.fields(stats.Cell):
             va, vb = getattr(ca, f.name), getattr(cb, f.name)
             if isinstance(va, np.ndarray):
                 np.testing.assert_array_equal(va, vb)
@@ -491,7 +637,7 @@ def test_scores_file_gives_the_cells_of_equivalent_run_folders(sweep, tmp_path, 
             else:
                 assert va == vb, f.name
     td3 = _cell(b, "td3", 0.9)
-    assert (td3.mean, td3.max, td3.iqm, td3.last_mean) == (22.0, 100.0, pytest.approx(3.0), 11.0)
+    assert (td3.mean, td3.max, td3.iqm, td3.best_mean) == (22.0, 100.0, pytest.approx(3.0), 44.0)
     assert td3.length == pytest.approx(102.0) and math.isnan(_cell(b, "rt", 0.9).length)
 
     # the command: the same report.csv and paper_table.csv as from the folders
@@ -518,42 +664,42 @@ def test_scores_file_gives_the_cells_of_equivalent_run_folders(sweep, tmp_path, 
 
 def test_scores_file_beside_run_folders(sweep, tmp_path):
     extra = tmp_path / "extra.csv"
-    extra.write_text("env,method,gamma,seed,best\nHopper-v5,td3,0.9,7,50\n")
-    records = report.collect([sweep], [extra, extra])  # the same file twice: once
-    assert len(records) == 22 and records[-1].where == f"{extra}, line 2"
-    c = _cell(report.cell_table(records, REPS, 0), "td3", 0.9)
+    extra.write_text("env,method,gamma,seed,last\nHopper-v5,td3,0.9,7,50\n")
+    found = records.collect([sweep], [extra, extra])  # the same file twice: once
+    assert len(found) == 22 and found[-1].where == f"{extra}, line 2"
+    c = _cell(stats.cell_table(found, REPS, 0), "td3", 0.9)
     assert c.seeds == (0, 1, 2, 3, 4, 7) and c.mean == pytest.approx((110.0 + 50.0) / 6)
-    assert math.isnan(c.last_mean)  # seed 7 has no last: no mean of last over the cell
+    assert math.isnan(c.best_mean)  # seed 7 has no best: no mean of best over the cell
     # a row that is also a run folder is refused, naming both
-    extra.write_text("env,method,gamma,seed,best\nHopper-v5,td3,0.9,0,50\n")
+    extra.write_text("env,method,gamma,seed,last\nHopper-v5,td3,0.9,0,50\n")
     with pytest.raises(ValueError, match=r"g0.9-no-tweak-s0 and .*extra.csv, line 2 are both "
                                          r"Hopper-v5 td3 gamma=0.9 seed=0"):
-        report.cell_table(report.collect([sweep], [extra]), REPS, 0)
+        stats.cell_table(records.collect([sweep], [extra]), REPS, 0)
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("# c\nenv,method,gamma,seed\n", r"line 2 \(header\): no column 'best'"),
-    ("env,method,gamma,seed,best,lenght\n", r"line 1 \(header\): column 'lenght' unknown"),
-    ("env,method,gamma,seed,best\nH,td3,0.9,0,1\nH,td3,0.9,1,abc\n",
-     r"line 3, column 'best': 'abc' is not a number"),
-    ("env,method,gamma,seed,best,last\nH,td3,0.9,0,1,\nH,td3,0.9,1,2,x\n",
-     r"line 3, column 'last': 'x' is not a number"),
-    ("env,method,gamma,seed,best\nH,td3,0.9,0,1\n# c\nH,rt,0.9,0,1\nH,td3,0.90,0,2\n",
+    ("# c\nenv,method,gamma,seed,best\n", r"line 2 \(header\): no column 'last'"),
+    ("env,method,gamma,seed,last,lenght\n", r"line 1 \(header\): column 'lenght' unknown"),
+    ("env,method,gamma,seed,last\nH,td3,0.9,0,1\nH,td3,0.9,1,abc\n",
+     r"line 3, column 'last': 'abc' is not a number"),
+    ("env,method,gamma,seed,last,best\nH,td3,0.9,0,1,\nH,td3,0.9,1,2,x\n",
+     r"line 3, column 'best': 'x' is not a number"),
+    ("env,method,gamma,seed,last\nH,td3,0.9,0,1\n# c\nH,rt,0.9,0,1\nH,td3,0.90,0,2\n",
      r"line 5, columns env, method, gamma, seed: H td3 gamma=0.9 seed=0 again \(first on "
      r"line 2\)"),
-    ("env,method,gamma,seed,best\nH,td3,0.9,0.5,1\n", r"line 2, column 'seed': '0.5' is not an"),
-    ("env,method,gamma,seed,best\nH,td3,1.5,0,1\n", r"line 2, column 'gamma': '1.5', expected"),
-    ("env,method,gamma,seed,best\nH,,0.9,0,1\n", r"line 2, column 'method': empty"),
-    ("env,method,gamma,seed,best\nH,td3,0.9,0,nan\n", r"line 2, column 'best': 'nan', expected"),
-    ("env,method,gamma,seed,best\nH,td3,0.9,0\n", r"line 2: 4 values, the header has 5"),
+    ("env,method,gamma,seed,last\nH,td3,0.9,0.5,1\n", r"line 2, column 'seed': '0.5' is not an"),
+    ("env,method,gamma,seed,last\nH,td3,1.5,0,1\n", r"line 2, column 'gamma': '1.5', expected"),
+    ("env,method,gamma,seed,last\nH,,0.9,0,1\n", r"line 2, column 'method': empty"),
+    ("env,method,gamma,seed,last\nH,td3,0.9,0,nan\n", r"line 2, column 'last': 'nan', expected"),
+    ("env,method,gamma,seed,last\nH,td3,0.9,0\n", r"line 2: 4 values, the header has 5"),
     ("# only a comment\n", r"no header line"),
-    ("env,method,gamma,seed,best\n", r"a header but no rows"),
+    ("env,method,gamma,seed,last\n", r"a header but no rows"),
 ])
 def test_bad_scores_files_are_refused_naming_file_line_and_column(tmp_path, text, message):
     path = tmp_path / "bad.csv"
     path.write_text(text)
     with pytest.raises(ValueError, match=re.escape(str(path)) + r".*" + message):
-        report.read_scores(path)
+        records.read_scores(path)
 
 
 def test_scores_option_is_checked(tmp_path):
@@ -563,45 +709,61 @@ def test_scores_option_is_checked(tmp_path):
     with pytest.raises(ValueError, match=r"runs and scores are empty"):
         main(["deep", "report", "--out", str(tmp_path / "o")])
     two = tmp_path / "two.csv"  # 2 seeds: the report warns that its CIs are not reliable
-    two.write_text("env,method,gamma,seed,best\nH,td3,0.9,0,1\nH,td3,0.9,1,3\n")
+    two.write_text("env,method,gamma,seed,last\nH,td3,0.9,0,1\nH,td3,0.9,1,3\n")
     assert main(["deep", "report", "--scores", str(two), "--out", str(tmp_path / "o"),
                  "--bootstrap", "100"]) == 0
     md = (tmp_path / "o" / "report.md").read_text()
     assert "Few seeds: 1 of the 1 cells have fewer than 5" in md
-    assert "| H | td3 | 0.9 | 10.0 | 2 | 0 | 2.0 ± 1.4 | 3.0 | 2.0 [1.0, 3.0] |" in md
+    assert "| H | td3 | 0.9 | 10.0 | 2 | 0 | 2.0 ± 1.4 | 2.0 [1.0, 3.0] | 3.0 |" in md
 
 
 # ------------------------------------------------------------------ the paper's layout
 def test_paper_layout_has_the_per_cell_numbers_gammas_decreasing(tmp_path):
+    """The last policy's blocks first, then the best checkpoint's (here best = last + 1000;
+    Walker2d's rows have no best: blank)."""
     path = tmp_path / "s.csv"
-    rows = ["env,method,gamma,seed,best"]
+    rows = ["env,method,gamma,seed,last,best"]
     for g, shift in ((0.99, 0), (1.0, 100), (0.995, 200)):
-        rows += [f"Hopper-v5,td3,{g},{s},{b + shift}" for s, b in enumerate(BEST_TD3)]
-        rows += [f"Hopper-v5,rt,{g},{s},{b + shift}" for s, b in enumerate(BEST_RT)]
-    rows += ["Walker2d-v5,rt,0.99,0,5", "Walker2d-v5,rt,0.99,1,7", "Walker2d-v5,td3,0.9,0,3"]
+        rows += [f"Hopper-v5,td3,{g},{s},{b + shift},{b + shift + 1000}"
+                 for s, b in enumerate(LAST_TD3)]
+        rows += [f"Hopper-v5,rt,{g},{s},{b + shift},{b + shift + 1000}"
+                 for s, b in enumerate(LAST_RT)]
+    rows += ["Walker2d-v5,rt,0.99,0,5,", "Walker2d-v5,rt,0.99,1,7,", "Walker2d-v5,td3,0.9,0,3,"]
     path.write_text("\n".join(rows) + "\n")
-    cells = report.cell_table(report.read_scores(path), REPS, 0)
-    md = report.paper_markdown(cells)
-    for name in ("mean ± std", "max"):
-        table = _md_table(md, f"Hopper-v5: {name}")
-        header = next(line for line in md.splitlines()
-                      if line.startswith(f"| Hopper-v5: {name} |"))
-        assert header == f"| Hopper-v5: {name} | γ = 1 | γ = 0.995 | γ = 0.99 |"
-        assert [r[0] for r in table] == ["td3", "rt"]  # td3 first, as the per-cell table
-        for r in table:
-            for text, g in zip(r[1:], (1.0, 0.995, 0.99), strict=True):
-                c = _cell([c for c in cells if c.env == "Hopper-v5"], r[0], g)
-                want = f"{c.mean:.1f} ± {c.std:.1f}" if name != "max" else f"{c.max:.1f}"
-                assert text == want
-    assert _md_table(md, "Hopper-v5: mean ± std")[0][1] == "122.0 ± 43.6"  # td3, gamma 1
-    assert _md_table(md, "Hopper-v5: max")[1][2] == "440.0"  # rt, gamma 0.995
-    assert "Hopper-v5, final score of the best checkpoint over seeds (5 seeds per cell)" in md
+    cells = stats.cell_table(records.read_scores(path), REPS, 0)
+    md = tables.paper_markdown(cells)
+    for name, mean, std, mx in (("last policy", "mean", "std", "max"),
+                                ("best checkpoint (optimistic)", "best_mean", "best_std",
+                                 "best_max")):
+        for stat in ("mean ± std", "max"):
+            table = _md_table(md, f"Hopper-v5: {name}: {stat}")
+            header = next(line for line in md.splitlines()
+                          if line.startswith(f"| Hopper-v5: {name}: {stat} |"))
+            assert header == f"| Hopper-v5: {name}: {stat} | γ = 1 | γ = 0.995 | γ = 0.99 |"
+            assert [r[0] for r in table] == ["td3", "rt"]  # td3 first, as the per-cell table
+            for r in table:
+                for text, g in zip(r[1:], (1.0, 0.995, 0.99), strict=True):
+                    c = _cell([c for c in cells if c.env == "Hopper-v5"], r[0], g)
+                    want = (f"{getattr(c, mean):.1f} ± {getattr(c, std):.1f}"
+                            if stat != "max" else f"{getattr(c, mx):.1f}")
+                    assert text == want
+    assert _md_table(md, "Hopper-v5: last policy: mean ± std")[0][1] == "122.0 ± 43.6"  # td3, 1
+    assert _md_table(md, "Hopper-v5: last policy: max")[1][2] == "440.0"  # rt, gamma 0.995
+    assert _md_table(md, "Hopper-v5: best checkpoint (optimistic): max")[1][2] == "1440.0"
+    assert md.index("last policy: mean") < md.index("best checkpoint (optimistic): mean")
+    assert "Hopper-v5, final score of the last policy over seeds (5 seeds per cell)" in md
+    assert (f"Hopper-v5, final score of the {tables.BEST_LABEL} over seeds (5 seeds per "
+            "cell)") in md
     # Walker2d: cells of 2 and 1 seeds (each cell says its n), a gamma one method lacks
-    walker = _md_table(md, "Walker2d-v5: mean ± std")
+    walker = _md_table(md, "Walker2d-v5: last policy: mean ± std")
     assert walker == [["td3", "", "3.0 (n=1)"], ["rt", "6.0 ± 1.4 (n=2)", ""]]
+    assert _md_table(md, "Walker2d-v5: best checkpoint (optimistic): mean ± std") == [
+        ["td3", "", ""], ["rt", "", ""]]  # no best recorded
     # the CSV: the same numbers at full precision, gammas decreasing over all envs
-    csv_rows = list(csv.DictReader(io_lines(report.paper_csv_text(cells, "rt deep report x"))))
+    csv_rows = list(csv.DictReader(io_lines(tables.paper_csv_text(cells, "rt deep report x"))))
     assert list(csv_rows[0]) == ["env", "method", "statistic", "1.0", "0.995", "0.99", "0.9"]
+    assert {r["statistic"] for r in csv_rows} == {"mean", "std", "max", "n", "best_mean",
+                                                  "best_std", "best_max"}
     for r in csv_rows:
         for g in ("1.0", "0.995", "0.99", "0.9"):
             cs = [c for c in cells if (c.env, c.method, c.gamma) == (r["env"], r["method"],
@@ -610,19 +772,20 @@ def test_paper_layout_has_the_per_cell_numbers_gammas_decreasing(tmp_path):
                 assert r[g] == ""
                 continue
             want = getattr(cs[0], r["statistic"])
-            if math.isnan(want):  # the std of one seed
-                assert (r[g], r["statistic"], cs[0].n) == ("", "std", 1)
+            if math.isnan(want):  # the std of one seed, Walker2d's missing best
+                assert r[g] == "" and (r["env"] == "Walker2d-v5" or r["statistic"] == "std")
             else:
                 assert float(r[g]) == pytest.approx(want, rel=1e-15)
     by = {(r["env"], r["method"], r["statistic"]): r for r in csv_rows}
-    assert float(by[("Hopper-v5", "td3", "std")]["0.99"]) == pytest.approx(np.std(BEST_TD3,
+    assert float(by[("Hopper-v5", "td3", "std")]["0.99"]) == pytest.approx(np.std(LAST_TD3,
                                                                                  ddof=1))
     assert by[("Walker2d-v5", "rt", "std")]["0.99"] == repr(float(np.std([5.0, 7.0], ddof=1)))
-    tex = report.paper_latex(cells)
+    tex = tables.paper_latex(cells)
     assert r"Hopper-v5 & $\gamma = 1$ & $\gamma = 0.995$ & $\gamma = 0.99$ \\" in tex
-    assert r"td3 avg. & $122.0 \pm 43.6$ & $222.0 \pm 43.6$ & $22.0 \pm 43.6$ \\" in tex
-    assert r"rt max & 340.0 & 440.0 & 240.0 \\" in tex
-    assert r"rt avg. & $6.0 \pm 1.4$ (n=2) &  \\" in tex
+    assert r"td3 last avg. & $122.0 \pm 43.6$ & $222.0 \pm 43.6$ & $22.0 \pm 43.6$ \\" in tex
+    assert r"rt last max & 340.0 & 440.0 & 240.0 \\" in tex
+    assert r"rt best max & 1340.0 & 1440.0 & 1240.0 \\" in tex
+    assert r"rt last avg. & $6.0 \pm 1.4$ (n=2) &  \\" in tex
 
 
 def io_lines(text: str) -> list[str]:
@@ -636,24 +799,24 @@ def test_a_cell_that_pools_precisions_is_named_and_the_report_warns(tmp_path, ca
     root = tmp_path / "study"
     fp32, bf16 = {"auto_precision": "fp32"}, {"auto_precision": "bf16"}
     for seed, resumed in ((0, []), (1, []), (2, [{"step": 1000, "machine": bf16}])):
-        run = make_run(root / f"rt-s{seed}", gamma=0.9, seed=seed, tweak=True, best=10.0 + seed)
+        run = make_run(root / f"rt-s{seed}", gamma=0.9, seed=seed, tweak=True, last=10.0 + seed)
         payload = json.loads((run / runs.CONFIG).read_text())
         (run / runs.CONFIG).write_text(json.dumps({**payload, "machine": fp32,
                                                    "resumed": resumed}))
     for seed in (0, 1):  # TD3 has no tweaker: its tweak_precision does not count
-        make_run(root / f"td3-s{seed}", gamma=0.9, seed=seed, best=5.0)
-    records = report.collect([root])
-    by_seed = {r.seed: r.precision for r in records if r.method != "td3"}
+        make_run(root / f"td3-s{seed}", gamma=0.9, seed=seed, last=5.0)
+    found = records.collect([root])
+    by_seed = {r.seed: r.precision for r in found if r.method != "td3"}
     assert by_seed[0] == by_seed[1] != by_seed[2]
     assert "tweak_precision=fp32->bf16" in by_seed[2] and "tweak_precision=fp32" in by_seed[0]
-    assert all("tweak" not in r.precision for r in records if r.method == "td3")
-    (line,) = report.mixed_precision(records)
+    assert all("tweak" not in r.precision for r in found if r.method == "td3")
+    (line,) = records.mixed_precision(found)
     assert line.startswith("Hopper-v5 rt gamma=0.9 pools runs of different precisions")
     assert "seeds 0, 1: " in line and "seeds 2: " in line
     assert main(["deep", "report", str(root), "--out", str(tmp_path / "out"),
                  "--bootstrap", "200"]) == 0
     assert f"warning: {line}" in capsys.readouterr().out
-    assert report.mixed_precision([r for r in records if r.seed != 2]) == []
+    assert records.mixed_precision([r for r in found if r.seed != 2]) == []
 
 
 def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, capsys):
@@ -668,9 +831,9 @@ def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, 
                                out=str(out), train_args=f"--env Hopper-v5 --lr {lr}")
         s, out_ = sweep_cmd.load(cfg)
         planned = study.plan(s, out_)
-        make_run(planned[0].run_dir, gamma=gamma, seed=0, lr=lr, best=best)
+        make_run(planned[0].run_dir, gamma=gamma, seed=0, lr=lr, last=best)
         study.write_study(s, planned, out_, sweep_cmd.command_line(cfg))
-    records = report.collect([out])
-    assert sorted((r.method, r.gamma, r.status) for r in records) == [
+    found = records.collect([out])
+    assert sorted((r.method, r.gamma, r.status) for r in found) == [
         ("td3 lr=0.0003", 0.9, "finished"), ("td3 lr=0.001", 0.8, "finished")]
     assert "holds 2 studies (fixed options differ in lr)" in capsys.readouterr().err

@@ -366,7 +366,7 @@ def test_study_json_keeps_the_parts_of_a_study_run_part_by_part(tmp_path):
     ({"version": 7, "runs": []}, "version 7"),
 ])
 def test_a_damaged_study_json_is_named_by_the_sweep_and_the_report(tmp_path, payload, match):
-    from rt.deep import report
+    from rt.deep import records
 
     out = tmp_path / "o"
     out.mkdir()
@@ -374,7 +374,7 @@ def test_a_damaged_study_json_is_named_by_the_sweep_and_the_report(tmp_path, pay
     with pytest.raises(ValueError, match=match):
         sweep.plan(config(out))
     with pytest.raises(ValueError, match=match):
-        report.collect([out])
+        records.collect([out])
 
 
 def test_plan_refuses_a_run_with_only_the_previous_checkpoint(tmp_path):

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from rt.cli import console_main
-from rt.deep import report, runs, study
+from rt.deep import records, runs, study
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -57,7 +57,7 @@ def test_a_gamma_too_large_for_a_float_in_study_json_is_named(tmp_path, capsys):
                                          "a number"):
         sweep.plan(cfg)
     with pytest.raises(ValueError, match="expected a number"):
-        report.collect([out])
+        records.collect([out])
     assert "study.json" in one_line_error(capsys, ["deep", "report", str(out), "--out",
                                                    str(tmp_path / "r")])
 
@@ -276,7 +276,7 @@ def test_wrong_types_in_study_json_records_are_named(tmp_path, key, value, match
     with pytest.raises(ValueError, match=match):
         sweep.plan(cfg)
     with pytest.raises(ValueError, match=match):
-        report.collect([out])
+        records.collect([out])
 
 
 def test_negative_numbers_in_exponent_form_are_values_not_options(tmp_path):

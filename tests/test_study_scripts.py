@@ -15,7 +15,7 @@ import torch
 
 from rt.deep import runs
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
-from rt.deep.report import iqm_ci
+from rt.deep.stats import iqm_ci
 from rt.deep.train import TrainConfig
 from tests.test_train import TINY
 
@@ -146,8 +146,22 @@ def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
     td3 = next(line for line in table.splitlines() if line.startswith("| td3 |"))
     assert td3.startswith("| td3 | 2 | -6.5 [-7.0, -6.0] | 75 [50, 100] |")
     assert "| 1/2 | 1/2 |" in td3 and td3.endswith("| -9.5 [-10.0, -9.0] |")
-    assert "| td3 | 1 | 4k | -5.0 ± 0.5, 6, 2.50 m (4k) | -7.0 ± 0.0, 50, 3.00 m | " \
+    # the last policy first, then the best checkpoint (optimistic)
+    assert "| td3 | 1 | 4k | -7.0 ± 0.0, 50, 3.00 m | -5.0 ± 0.5, 6, 2.50 m (4k) | " \
            "-10.0, 7, 1.50 m |" in hs.per_run(rows, 4000)
+    assert "| best checkpoint (optimistic): return |" in table
+    # the figure: the report's IQM curves of return, length and distance, bands labelled
+    fig = hs.figure(rows, reps=200)
+    ret, length, distance = fig.axes[:3]
+    assert [a.get_ylabel().split("\n")[0] for a in (ret, length, distance)] == [
+        "evaluation return", "episode length", "forward distance (m)"]
+    td3 = "td3: IQM, 95% bootstrap CI over 2 seeds"
+    line = next(ln for ln in length.get_lines() if ln.get_label() == td3)
+    np.testing.assert_allclose(line.get_ydata(), [100.0, 7.0])
+    assert td3 in [c.get_label() for c in length.collections]
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
     assert hs.main([str(tmp_path / "study"), "--at", "4000", "--out", str(tmp_path / "o")]) == 0
     md = (tmp_path / "o" / "hopper_study.md").read_text()
     assert md.startswith("<!-- regenerate with: python studies/hopper_study.py ")
