@@ -555,8 +555,10 @@ def plot_learning_curve(run_dir: Path, rows: list[dict[str, float]], title: str)
     mean = np.array([r["return_mean"] for r in rows])
     std = np.array([r["return_std"] for r in rows])
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(step, mean, marker="o", ms=3)
-    ax.fill_between(step, mean - std, mean + std, alpha=0.25)
+    ax.plot(step, mean, marker="o", ms=3, label="mean over the evaluation episodes")
+    ax.fill_between(step, mean - std, mean + std, alpha=0.25,
+                    label="± std over the evaluation episodes")
+    ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return (true total reward)")
     ax.set_title(title)
@@ -751,7 +753,7 @@ def read_final(path: Path) -> dict:
 
     NaN: a run trained with ``final_episodes=0`` records ``{"best": {"mean": NaN}, "last":
     {"mean": NaN}}`` (no ``episodes``): a finished run without a final score, kept as NaN
-    (:class:`rt.deep.report.RunRecord` says ``"no final score"``). Where ``episodes`` >= 1 a
+    (:class:`rt.deep.records.RunRecord` says ``"no final score"``). Where ``episodes`` >= 1 a
     NaN is a NaN return of the re-evaluation (the env or the policy produced NaN): refused,
     since no statistic of a study can use it and it is neither "no score" nor unfinished.
 
