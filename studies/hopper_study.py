@@ -15,7 +15,8 @@ against the step: per method the IQM over its seeds and its 95% bootstrap CI,
 runs are read by :func:`rt.deep.records.collect`. The tables of ``docs/results.md``::
 
     python studies/hopper_study.py studies/results/hopper-g0.97 \
-        studies/results/hopper-g0.97-frozen --out docs/figures/hopper_study
+        studies/results/hopper-g0.97-frozen studies/results/hopper-g0.97-bonus10 \
+        --out docs/figures/hopper_study
 """
 
 from __future__ import annotations
