@@ -837,3 +837,39 @@ def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, 
     assert sorted((r.method, r.gamma, r.status) for r in found) == [
         ("td3 lr=0.0003", 0.9, "finished"), ("td3 lr=0.001", 0.8, "finished")]
     assert "holds 2 studies (fixed options differ in lr)" in capsys.readouterr().err
+
+
+def test_a_reference_cell_is_a_line_across_the_return_vs_gamma_figure(tmp_path):
+    """--reference td3@0.9999 (Swimmer's long-horizon agent): that cell is a horizontal line
+    at its last-policy mean with its CI band, not a point of the gamma axis; a reference
+    without runs, or malformed, is refused naming it."""
+    from rt.deep.commands import report as command
+
+    recs = (_records("Swimmer-v5", "td3", 0.9, [20.0, 22.0]) + _records("Swimmer-v5", "td3",
+            0.99, [40.0, 44.0]) + _records("Swimmer-v5", "rt", 0.9, [30.0, 36.0])
+            + _records("Swimmer-v5", "rt", 0.99, [50.0, 60.0])
+            + _records("Swimmer-v5", "td3", 0.9999, [300.0, 340.0]))
+    cells = stats.cell_table(recs, REPS, 0)
+    ref = next(c for c in cells if c.gamma == 0.9999)
+    fig = figures.plot_return_vs_gamma(cells, reference=("td3", 0.9999))
+    (ax,) = [a for a in fig.axes if a.get_title()]
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    label = "td3 at γ = 0.9999 (reference, 2 seeds)"
+    assert np.allclose(lines[label].get_ydata(), ref.mean)  # horizontal, at its mean
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0.9", "0.99"]  # not a point
+    assert np.allclose(lines["td3"].get_ydata(), [21.0, 42.0])
+    _close(fig)
+    without = figures.plot_return_vs_gamma(cells)
+    (ax,) = [a for a in without.axes if a.get_title()]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0.9", "0.99", "0.9999"]
+    _close(without)
+    assert command.parse_reference("td3@0.9999") == ("td3", 0.9999)
+    for bad in ("td3", "td3@", "@0.9", "td3@1.5", "td3@x"):
+        with pytest.raises(ValueError, match=re.escape(f"reference={bad!r}")):
+            command.parse_reference(bad)
+    root = tmp_path / "s"
+    make_run(root / "td3-s0", gamma=0.9, seed=0, last=1.0)
+    with pytest.raises(ValueError, match=r"reference='td3@0.9999' has no finished runs; "
+                                         r"cells: td3@0.9"):
+        main(["deep", "report", str(root), "--out", str(tmp_path / "o"), "--reference",
+              "td3@0.9999", "--bootstrap", "200", "--curve-bootstrap", "100"])

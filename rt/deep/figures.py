@@ -111,7 +111,8 @@ def gamma_position(gammas: Sequence[float] | np.ndarray) -> np.ndarray:
     return np.where(gaps > 0, gaps, one)
 
 
-def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = None):
+def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = None,
+                         reference: tuple[str, float] | None = None):
     """The paper's Hopper figure with the last policy as the headline: final score against
     gamma, one panel per env that has at least 2 gammas (None if none has).
 
@@ -126,8 +127,18 @@ def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = N
     below 1), so that 0.9, 0.99, 0.999 are evenly spaced and 0.3 ... 0.7 nearly so. The top
     axis shows :math:`T_{\\mathrm{eff}} = 1/(1-\\gamma)`. One legend for all panels, below
     them (:func:`figure_legend`), a column per method.
+
+    ``reference`` ``(method, gamma)``, e.g. ``("td3", 0.9999)``: that cell of each env is
+    not a point of the gamma axis but a horizontal line across the panel at its last-policy
+    mean, with its 95% CI as a band (``"td3 at gamma 0.9999 (reference)"``): what the long
+    horizon earns, against which the short-horizon methods are read (Swimmer). An env whose
+    other cells have fewer than 2 gammas gets no panel, as without it.
     """
     cells = [c for c in cells if c.n]
+    refs: dict[str, Cell] = {}
+    if reference is not None:
+        refs = {c.env: c for c in cells if (c.method, c.gamma) == reference}
+        cells = [c for c in cells if (c.method, c.gamma) != reference]
     envs = sorted(e for e in {c.env for c in cells}
                   if len({c.gamma for c in cells if c.env == e}) >= 2)
     if not envs:
@@ -151,6 +162,11 @@ def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = N
                 ax.vlines(x, lo, hi, color=color[m], alpha=0.4, lw=6)
             ax.plot(x, [c.best_mean for c in cs], "--x", color=color[m], lw=1.1, ms=5,
                     alpha=0.8, label=f"{m}: best checkpoint (optimistic), mean")
+        if env in refs:
+            r = refs[env]
+            what = f"{r.method} at γ = {_g(r.gamma)} (reference, {r.n} seeds)"
+            ax.axhline(r.mean, color="0.2", ls="-.", lw=1.5, label=what)
+            ax.axhspan(r.mean_lo, r.mean_hi, color="0.5", alpha=0.15, lw=0, label=what)
         ax.set_xscale("log")
         xt = [where[g] for g in gammas]
         ax.set_xticks(xt, [_g(g) for g in gammas])

@@ -48,6 +48,8 @@ class Settings:
     command : the command that regenerates the report (first line of every file).
     inputs : the inputs as the report names them.
     scores : the scores files among them.
+    reference : ``(method, gamma)`` drawn as a line in the return-vs-gamma figure
+        (:func:`rt.deep.figures.plot_return_vs_gamma`), or None.
     """
 
     bootstrap: int = 50_000
@@ -58,6 +60,7 @@ class Settings:
     command: str = ""
     inputs: str = ""
     scores: tuple[str, ...] = ()
+    reference: tuple[str, float] | None = None
 
 
 def _notes(cells: Sequence[stats.Cell], s: Settings) -> dict[str, str]:
@@ -134,7 +137,7 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
     name = {k: f"{k}.{s.format}" for k in ("return_vs_gamma", "learning_curves",
                                            "performance_profiles")}
     color = figures.colors({r.method for r in records})  # one colour per method, every figure
-    gamma_fig = figures.plot_return_vs_gamma(cells, color)
+    gamma_fig = figures.plot_return_vs_gamma(cells, color, s.reference)
     scores_note = ""
     if from_scores:
         steps = sorted({r.final["steps"] for r in from_scores if "steps" in r.final})
@@ -167,7 +170,11 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
                "seeds (solid) and its 95% percentile-bootstrap CI (band), the mean of the "
                "best checkpoint (dashed; optimistic); x axis 1-γ on a log scale (labelled "
                "with γ; γ = 1 drawn just right of the largest γ below 1), top axis "
-               f"T_eff = 1/(1-γ). Regenerate with `{command}`.", ""]
+               f"T_eff = 1/(1-γ)"
+               + (f"; {s.reference[0]} at γ = {s.reference[1]:g} is the reference line "
+                  "(dash-dot; band: its 95% CI), not a point of the γ axis"
+                  if s.reference else "")
+               + f". Regenerate with `{command}`.", ""]
     else:
         md += [f"No return-vs-γ figure ({name['return_vs_gamma']} not written): every env "
                "has one γ.", ""]

@@ -57,6 +57,9 @@ class Config:
     baseline: str = field(default="", metadata={
         "help": "method the others are compared to ('' = td3 if present, else every pair; "
                 "'all' = every pair)"})
+    reference: str = field(default="", metadata={
+        "help": "METHOD@GAMMA, e.g. td3@0.9999: that cell is a reference line across the "
+                "return-vs-gamma figure (what the long horizon earns), not a point of it"})
 
 
 def expand_argv(argv: list[str]) -> list[str]:
@@ -79,7 +82,25 @@ def command_line(cfg: Config) -> str:
             "--seed", str(cfg.seed)]
     if cfg.baseline:
         argv += ["--baseline", cfg.baseline]
+    if cfg.reference:
+        argv += ["--reference", cfg.reference]
     return shlex.join(argv)
+
+
+def parse_reference(text: str) -> tuple[str, float] | None:
+    """``"td3@0.9999"`` -> ``("td3", 0.9999)``; ``""`` -> None; ``ValueError`` naming
+    ``reference`` for anything else."""
+    if not text:
+        return None
+    method, at, gamma = text.rpartition("@")
+    try:
+        g = float(gamma)
+    except ValueError:
+        g = float("nan")
+    if not at or not method or not 0 <= g <= 1:
+        raise ValueError(f"reference={text!r}, expected METHOD@GAMMA with GAMMA in [0, 1], "
+                         "e.g. td3@0.9999")
+    return method, g
 
 
 def _check(cfg: Config) -> None:
@@ -96,6 +117,7 @@ def _check(cfg: Config) -> None:
             raise ValueError(f"{name}={v!r}, expected an integer >= 100")
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ValueError(f"seed={cfg.seed!r}, expected an integer >= 0")
+    parse_reference(cfg.reference)
 
 
 def run(cfg: Config) -> int:
@@ -110,9 +132,14 @@ def run(cfg: Config) -> int:
     if cfg.baseline not in ("", "all") and cfg.baseline not in methods:
         raise ValueError(f"baseline={cfg.baseline!r} has no finished runs; methods: "
                          f"{', '.join(sorted(methods))}")
+    reference = parse_reference(cfg.reference)
+    if reference and not any((r.method, r.gamma) == reference for r in finished):
+        raise ValueError(f"reference={cfg.reference!r} has no finished runs; cells: "
+                         + ", ".join(sorted({f"{r.method}@{r.gamma:g}" for r in finished})))
     settings = report.Settings(bootstrap=cfg.bootstrap, curve_bootstrap=cfg.curve_bootstrap,
                                seed=cfg.seed, baseline=cfg.baseline, format=cfg.format,
-                               command=command_line(cfg), inputs=inputs, scores=cfg.scores)
+                               command=command_line(cfg), inputs=inputs, scores=cfg.scores,
+                               reference=reference)
     _, text = report.write_report(found, cfg.out, settings)
     print(text)
     return 0
