@@ -66,10 +66,11 @@ from sb3_td3_hopper import MISSING  # noqa: E402  (benchmarks/, this script's fo
 
 from rt.deep import runs  # noqa: E402
 from rt.deep.buffer import Segments  # noqa: E402
+from rt.deep.config import TD3Config, TrainConfig  # noqa: E402
 from rt.deep.cpu import has_amx_bf16, resolve_precision, tune_allocator  # noqa: E402
 from rt.deep.fast_tweaker import fast_tweaker_update  # noqa: E402
-from rt.deep.td3 import TD3Agent, TD3Config  # noqa: E402
-from rt.deep.train import TrainConfig, Trainer  # noqa: E402
+from rt.deep.td3 import TD3Agent  # noqa: E402
+from rt.deep.train import Trainer  # noqa: E402
 from rt.deep.tweaker import RewardTweaker, tweaker_update  # noqa: E402
 
 HIDDEN = 256
@@ -265,7 +266,8 @@ import time, torch
 torch.set_num_threads(1)
 from rt.deep.buffer import Batch, Segments
 from rt.deep.fast_tweaker import fast_tweaker_update
-from rt.deep.td3 import TD3Agent, TD3Config
+from rt.deep.config import TD3Config
+from rt.deep.td3 import TD3Agent
 from rt.deep.tweaker import RewardTweaker
 what = {what!r}
 t0 = time.perf_counter()
@@ -526,12 +528,59 @@ def profile_updates(n_seg: int) -> None:
         print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
 
 
+def bench_distinct(repeat: int, sizes: tuple[int, ...] = (4000, 12000, 20000)) -> None:
+    """The paper's tweaker update (256 segments of up to 100 states, 4096 pairs, MLP
+    3-256-256-256-1) on testbed-shaped buffers (episodes of T = 100 states, so every segment
+    is a suffix of its episode) of ``sizes`` states, as between a testbed run's warm-up
+    (4k) and its end (20k): r~ on every occurrence of a state against r~ once per distinct
+    state (``rt.deep.tweaker.unique_states``), in one process, interleaved."""
+    from rt.deep import tweaker as twm
+    from rt.deep.buffer import EpisodeReplayBuffer
+
+    print("\nDistinct states (paper tweaker, testbed-shaped buffer; ms per update, median "
+          f"of {repeat}; rows = states r~ is evaluated on)")
+    print(f"{'buffer':>8} {'per occurrence':>16} {'rows':>7} {'distinct':>10} {'rows':>7} "
+          f"{'speed-up':>9}")
+    real = twm.unique_states
+    for size in sizes:
+        buf = EpisodeReplayBuffer(3, 2, max(sizes), time_feature=True, time_limit=100)
+        rng = np.random.default_rng(0)
+        buf.obs[:size] = rng.standard_normal((size, 3)).astype(np.float32)
+        buf.reward[:size] = rng.standard_normal(size)
+        buf.episode[:size] = np.arange(size) // 100
+        buf.total = buf.size = size
+        segs = [buf.sample_segments(256, 100, rng) for _ in range(repeat)]
+        times: dict[bool, list[float]] = {False: [], True: []}
+        rows: dict[bool, float] = {}
+        nets = {}
+        for distinct in (False, True):
+            torch.manual_seed(0)
+            net = twm.RewardTweaker(3, (256, 256, 256))
+            nets[distinct] = (net, torch.optim.Adam(net.parameters(), 3e-4),
+                              torch.Generator().manual_seed(0))
+        try:
+            for i, sg in enumerate([segs[0], *segs]):  # the first: warm-up, not timed
+                for distinct in (False, True):
+                    twm.unique_states = real if distinct else (lambda p: (p, None))
+                    net, opt, gen = nets[distinct]
+                    t0 = time.perf_counter()
+                    st = twm.tweaker_update(net, opt, sg, 0.5, 4096, gen)
+                    if i:
+                        times[distinct].append(time.perf_counter() - t0)
+                        rows[distinct] = rows.get(distinct, 0) + st.rows / repeat
+        finally:
+            twm.unique_states = real
+        a, b = (1e3 * float(np.median(times[k])) for k in (False, True))
+        print(f"{size:>8} {a:>14.0f} ms {rows[False]:>7.0f} {b:>8.0f} ms {rows[True]:>7.0f} "
+              f"{a / b:>8.2f}x")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--parts", nargs="+",
                    default=["tweaker", "td3", "tweak", "compile", "budget", "seeds"],
                    choices=["tweaker", "td3", "tweak", "compile", "profile", "budget",
-                            "seeds"])
+                            "seeds", "distinct"])
     p.add_argument("--steps", type=int, default=3000, help="timed env steps per TD3 variant")
     p.add_argument("--tweak-steps", type=int, default=400,
                    help="timed env steps per TD3 + tweaker variant")
@@ -583,6 +632,8 @@ def main() -> int:
                      args.prefill, args.rounds)
     if "seeds" in args.parts:
         bench_seeds(args.steps, args.learning_starts, args.seed, args.ks, args.rounds)
+    if "distinct" in args.parts:
+        bench_distinct(args.repeat)
     if "profile" in args.parts:
         profile_updates(args.segments)
     print(f"\nload average at the end {os.getloadavg()}")

@@ -331,7 +331,7 @@ class Reference:
 def train_argv(run_dir: Path, **extra: Any) -> list[str]:
     """``deep train`` arguments of the tiny run in ``run_dir`` (``extra``: more options)."""
     from rt.config import to_argv
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     cfg = TrainConfig.flat(**{**TINY, **extra}, run_dir=str(run_dir))
     return ["deep", "train", *to_argv(cfg, skip=("resume", "overwrite"))]
@@ -853,7 +853,7 @@ def text_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
     values (silently wrong).
     """
     from rt.deep import runs
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     d = out / "text"
     cfg = TrainConfig.flat(**TINY, run_dir=str(d), resume=True)
@@ -1706,8 +1706,8 @@ def _labels_match_configs(d: Path) -> list[str]:
     must hold its study's fixed options (else the record is silently wrong)."""
     from rt.config import flatten
     from rt.deep import runs
+    from rt.deep.config import TrainConfig
     from rt.deep.study import read_study_json
-    from rt.deep.train import TrainConfig
 
     problems = []
     for st in read_study_json(d / "study.json"):

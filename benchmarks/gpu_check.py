@@ -22,7 +22,8 @@ from pathlib import Path
 
 def steps_per_second(device: str, steps: int, start: int, compile_: bool) -> float:
     """Learning-phase env steps/s of one short tweaking run on ``device``."""
-    from rt.deep.train import TrainConfig, train
+    from rt.deep.config import TrainConfig
+    from rt.deep.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
         common = dict(env="Hopper-v5", gamma=0.97, tweak=True, start_steps=start,

@@ -54,7 +54,7 @@ from rt.config import MAX_STEPS, add_dataclass_args, from_namespace
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.commands.train import expand_argv
-from rt.deep.train import TrainConfig
+from rt.deep.config import TrainConfig
 
 #: The arrays of :class:`rt.deep.buffer.EpisodeReplayBuffer`, one row per transition.
 BUFFER_ARRAYS = ("obs", "action", "reward", "next_obs", "not_done", "episode")

@@ -2,7 +2,12 @@
 
 Every sub-command is a module with a ``Config`` dataclass and a ``run(cfg)`` function,
 registered in :data:`COMMANDS` as ``group -> name -> (module, one-line help)``. Modules are
-imported only when their command runs, so ``rt tabular`` never imports torch.
+imported only when their command runs, so ``rt tabular`` never imports torch; a deep
+command's module imports torch only in ``run`` (``--help`` stays fast). Optional hooks of a
+module: ``expand_argv(argv)`` rewrites the arguments first (``rt deep train --preset``),
+``file_defaults(argv)`` gives option defaults read from a file (``rt deep train --config``).
+An unknown command, option or choice is a usage error that names the closest known one
+("did you mean ...?").
 
 :func:`main` is the Python entry (errors propagate as exceptions); :func:`console_main` is
 the ``rt`` program: a ``ValueError`` (bad input) becomes one line ``rt: error: ...`` and exit
@@ -16,9 +21,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
-from rt.config import add_dataclass_args, from_namespace
+from rt.config import add_dataclass_args, did_you_mean, from_namespace, plain_text
 
 COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
     "tabular": {
@@ -49,9 +55,21 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose "invalid choice" errors (a command, ``--mode``'s values)
+    name the closest choice."""
+
+    def error(self, message: str):  # type: ignore[override]
+        m = re.search(r"invalid choice: '([^']*)'", message)
+        if m:
+            choices = {str(c) for a in self._actions if a.choices for c in a.choices}
+            message = message.replace(m[0], m[0] + did_you_mean(m[1], sorted(choices)), 1)
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rt", description=__doc__.splitlines()[0],
-                                     allow_abbrev=False)
+    parser = _Parser(prog="rt", description=plain_text(__doc__.splitlines()[0]),
+                     allow_abbrev=False)
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     top = parser.add_subparsers(dest="group", required=True, metavar="COMMAND")
     for group, cmds in COMMANDS.items():
@@ -90,8 +108,12 @@ def main(argv: list[str] | None = None) -> int:
         argv = list(module.expand_argv(argv))
     sub = _subparser_for(parser, argv)
     add_dataclass_args(sub, module.Config)
+    if hasattr(module, "file_defaults") and "-h" not in argv and "--help" not in argv:
+        sub.set_defaults(**module.file_defaults(argv))  # e.g. rt deep train --config FILE
     argv = _glue_string_values(sub, argv)
-    ns = parser.parse_args(argv)
+    ns, extra = parser.parse_known_args(argv)
+    if extra:
+        sub.error(_unrecognized(sub, extra))
     cfg = from_namespace(module.Config, ns)
     result = module.run(cfg)
     return int(result) if isinstance(result, int) else 0
@@ -116,6 +138,15 @@ def _glue_string_values(sub: argparse.ArgumentParser, argv: list[str]) -> list[s
             out.append(argv[i])
             i += 1
     return out
+
+
+def _unrecognized(sub: argparse.ArgumentParser, extra: list[str]) -> str:
+    """argparse's "unrecognized arguments" message, with the option closest to the first
+    unknown one (``--totl-steps`` -> ``--total-steps``)."""
+    known = [opt for a in sub._actions for opt in a.option_strings if opt.startswith("--")]
+    hint = next((did_you_mean(tok.split("=")[0], known) for tok in extra
+                 if tok.startswith("--")), "")
+    return f"unrecognized arguments: {' '.join(extra)}{hint}"
 
 
 def _find_module(argv: list[str]) -> str | None:

@@ -24,10 +24,10 @@ import numpy as np
 
 from rt.config import flatten
 from rt.deep import records
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS
 from rt.deep.presets import describe
 from rt.deep.records import RunRecord
-from rt.deep.train import TrainConfig
 
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
                ("used_mean", "mean critic reward on the batch (r~ as used)"),

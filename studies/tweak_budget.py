@@ -67,13 +67,13 @@ import numpy as np
 
 from rt.config import flatten
 from rt.deep import records, runs
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS, make_env
 from rt.deep.figures import figure_legend
 from rt.deep.presets import describe
 from rt.deep.records import pooled_precisions
 from rt.deep.report import publish
 from rt.deep.stats import iqm_ci
-from rt.deep.train import TrainConfig
 from rt.deep.tweaker import flops_per_row
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or loaded by path

@@ -17,11 +17,11 @@ import torch
 from rt.cli import main as cli_main
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
+from rt.deep.config import TrainConfig, TweakerConfig
 from rt.deep.presets import PRESETS, get_preset, method_of, preset_argv
-from rt.deep.train import TrainConfig, train
+from rt.deep.train import train
 from rt.deep.tweaker import (
     RewardTweaker,
-    TweakerConfig,
     draw_pairs,
     pair_key,
     ranking_loss,

@@ -10,7 +10,7 @@ from scipy import stats
 from rt.cli import main
 from rt.deep import figures, runs
 from rt.deep.commands import compare
-from rt.deep.train import TrainConfig
+from rt.deep.config import TrainConfig
 
 
 def _fake_run(path, returns, final=None, length=None):

@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
+from rt.deep.config import TD3Config
 from rt.deep.device import DEVICES, resolve_device, to_device
-from rt.deep.td3 import TD3Agent, TD3Config
+from rt.deep.td3 import TD3Agent
 
 torch.set_num_threads(1)
 

@@ -28,12 +28,13 @@ import torch
 
 from rt.deep import runs
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
+from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
 from rt.deep.envs import PUDDLE_ID
 from rt.deep.fast_tweaker import auto_bucket, bucket_rows, evaluate_packed, fast_tweaker_update
 from rt.deep.nets import TwinCritic, stacked_mlp
-from rt.deep.td3 import TD3Agent, TD3Config
-from rt.deep.train import TrainConfig, train
+from rt.deep.td3 import TD3Agent
+from rt.deep.train import train
 from rt.deep.tweaker import RewardTweaker, evaluate_on_segments, ranking_loss, tweaker_update
 from tests import td3_reference as oracle
 

@@ -28,8 +28,9 @@ from rt.cli import console_main
 from rt.cli import main as cli_main
 from rt.config import MAX_EPISODES, MAX_SEED
 from rt.deep import load_run, records, runs
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ABSORBING_ID, PUDDLE_ID, PUDDLE_TRAP_ID
-from rt.deep.train import TrainConfig, train
+from rt.deep.train import train
 from tests.test_report import make_run
 from tests.test_train import TINY
 
@@ -205,7 +206,7 @@ HUGE = 4611686018427387904  # 2**62
 
 def test_eval_refuses_absurd_episodes_and_seeds_by_name(tiny_run, monkeypatch, capsys):
     """``--episodes 2**62`` built a list of 2**62 reset seeds (out of memory)."""
-    from rt.deep import train as train_mod
+    from rt.deep import evaluate as train_mod
 
     real = train_mod.eval_seeds
 

@@ -18,10 +18,12 @@ import torch
 from rt.cli import main as cli_main
 from rt.deep import load_run, runs
 from rt.deep.commands.eval import check_video, evaluate_run
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, make_env
+from rt.deep.evaluate import eval_seeds, evaluate
 from rt.deep.load import with_time
 from rt.deep.nets import policy_action
-from rt.deep.train import TrainConfig, Trainer, eval_seeds, evaluate, train
+from rt.deep.train import Trainer, train
 from rt.deep.wrappers import LearnedReward
 from tests.test_train import TINY
 
@@ -300,9 +302,9 @@ def test_video_without_a_renderer_is_a_clear_error():
 
 
 def test_eval_reports_the_forward_distance_where_the_env_has_x(capsys):
+    from rt.deep.evaluate import ActionScale
     from rt.deep.load import Policy, Run
     from rt.deep.nets import Actor
-    from rt.deep.train import ActionScale
 
     torch.manual_seed(0)
     env = make_env("Hopper-v5", "finite")

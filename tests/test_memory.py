@@ -100,7 +100,8 @@ def test_rss_does_not_keep_the_peak_of_each_checkpoint(tmp_path):
         import psutil
         from rt.deep.cpu import setup_cpu
         from rt.deep.envs import PUDDLE_ID
-        from rt.deep.train import TrainConfig, Trainer
+        from rt.deep.config import TrainConfig
+        from rt.deep.train import Trainer
 
         setup_cpu(1)  # as rt deep train: the tuned allocator
         run_dir = Path(sys.argv[1])

@@ -15,9 +15,10 @@ import torch
 
 from rt.deep import runs
 from rt.deep.buffer import Batch
+from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.multiseed import StackedTD3, check_stackable, seed_run_dirs, train_seeds
-from rt.deep.td3 import TD3Agent, TD3Config
-from rt.deep.train import TrainConfig, train
+from rt.deep.td3 import TD3Agent
+from rt.deep.train import train
 
 torch.set_num_threads(1)
 

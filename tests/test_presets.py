@@ -7,7 +7,7 @@ from rt.deep.presets import PRESETS, describe, get_preset, method_of, preset_arg
 
 def test_every_preset_is_a_valid_config_and_is_recognised_as_itself():
     from rt.config import flatten
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     for name in PRESETS:
         flat = flatten(TrainConfig.flat(**get_preset(name)))
@@ -68,3 +68,49 @@ def test_describe_names_an_ablation_by_its_nearest_preset():
     tie = {**PRESETS["rt-calibrated"], "tweak_pairing": "equal-length", "tweak_weight_decay": 0.0}
     assert describe(tie) == "rt-calibrated tweak_pairing=equal-length tweak_weight_decay=0.0"
     assert describe({"tweak": False, "alive_bonus": -1.0}) == "td3 alive_bonus=-1.0"  # a tie
+
+
+def test_quick_is_the_testbed_settings_and_no_method():
+    """``--preset quick`` is studies/testbed.toml's [train] (the testbed settings' home; the
+    preset repeats them so that an installed rt has them) with half its steps, and says
+    nothing of the method."""
+    from pathlib import Path
+
+    from rt.config import read_toml
+    from rt.deep.presets import SIZES, preset_options
+
+    study = Path(__file__).resolve().parents[1] / "studies" / "testbed.toml"
+    if study.exists():
+        train = {k: tuple(v) if isinstance(v, list) else v
+                 for k, v in read_toml(study)["train"].items()}
+        assert SIZES["quick"] == {**train, "total_steps": train["total_steps"] // 2}
+    assert "quick" not in PRESETS and preset_options("quick") == SIZES["quick"]
+    with pytest.raises(ValueError, match="not a method preset"):
+        get_preset("quick")  # not a study's method
+    assert method_of(SIZES["quick"]) == "td3"
+    assert method_of({**SIZES["quick"], "tweak": True}) == "rt"
+
+
+def test_a_size_and_a_method_preset_compose(monkeypatch):
+    import rt.deep.commands.train as cmd
+    from rt.cli import main
+
+    seen = {}
+    monkeypatch.setattr(cmd, "run", lambda cfg: seen.setdefault("cfg", cfg) and 0)
+    main(["deep", "train", "--env", "rt/ContinuousPuddle-v0", "--preset", "quick",
+          "--preset", "rt-calibrated", "--tweak-pairs", "64"])
+    cfg = seen["cfg"]
+    assert cfg.total_steps == 10_000 and cfg.td3.hidden == (64, 64) and cfg.tweak
+    assert cfg.tweaker.standardize and cfg.tweaker.pairs == 64  # a later option wins
+    assert cfg.preset == ""  # expanded before parsing: the config holds its options
+    with pytest.raises(ValueError, match="preset='rt'"):
+        cmd.Config(preset="rt")
+
+
+def test_an_unknown_preset_names_the_closest_one():
+    from rt.deep.commands.train import expand_argv
+
+    with pytest.raises(ValueError, match=r"preset='quik' is not a preset \(did you mean quick"):
+        expand_argv(["--preset", "quik"])
+    with pytest.raises(ValueError, match=r"did you mean rt-calibrated\?"):
+        get_preset("rt-calibratd")

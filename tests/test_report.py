@@ -23,8 +23,8 @@ from rliable import metrics
 
 from rt.cli import main
 from rt.deep import figures, records, runs, stats, tables
+from rt.deep.config import TrainConfig
 from rt.deep.records import RunRecord
-from rt.deep.train import TrainConfig
 
 REPS = 2_000
 LAST_TD3 = [1.0, 2.0, 3.0, 4.0, 100.0]  # mean 22, IQM 3 (mean of the middle 3), max 100

@@ -19,7 +19,8 @@ import torch
 from rt.cli import console_main
 from rt.cli import main as cli_main
 from rt.deep import runs
-from rt.deep.train import TrainConfig, train
+from rt.deep.config import TrainConfig
+from rt.deep.train import train
 from tests.test_train import TINY
 
 torch.set_num_threads(1)

@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from rt.deep import runs
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.stats import iqm_ci
-from rt.deep.train import TrainConfig
 from tests.test_train import TINY
 
 torch.set_num_threads(1)
@@ -312,9 +312,9 @@ def _budget_run(folder: Path, env: str, method: str, every: int, subsample: int,
     """A finished tweaking run: config, evals.csv with the ranking diagnostics, final.json
     with tweak_rows, timing.json (unless None) and a last_actor.pt whose r~ is x_sign * x."""
     from rt.deep.envs import make_env
+    from rt.deep.load import policy_file
     from rt.deep.nets import Actor
     from rt.deep.presets import get_preset
-    from rt.deep.train import policy_file
     from rt.deep.tweaker import RewardTweaker
 
     d = folder / f"{method}-e{every}-m{subsample}-s{seed}"

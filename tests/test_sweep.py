@@ -12,8 +12,9 @@ import torch
 
 from rt.deep import runs
 from rt.deep.commands import sweep
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
-from rt.deep.train import TrainConfig, train
+from rt.deep.train import train
 
 torch.set_num_threads(1)
 

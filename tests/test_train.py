@@ -12,8 +12,9 @@ import torch
 
 from rt.cli import main as cli_main
 from rt.deep import runs
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
-from rt.deep.train import TrainConfig, Trainer, train
+from rt.deep.train import Trainer, train
 
 torch.set_num_threads(1)
 
@@ -367,7 +368,7 @@ def test_reward_from_resume_needs_nothing_of_the_source(tmp_path, change):
 def test_evaluation_reset_seeds_never_collide_across_runs_or_purposes():
     """Scheme 1 (``seed * 1_000_003 + 10_000_000 / 20_000_000 + i``) gave seed 10's
     training evaluations the reset seeds of seed 0's final one; scheme 2 is injective."""
-    from rt.deep.train import eval_seeds
+    from rt.deep.evaluate import eval_seeds
 
     old = set(eval_seeds(10, 100, scheme=1)) & set(eval_seeds(0, 100, final=True, scheme=1))
     assert old  # the collision the issue found
@@ -385,16 +386,19 @@ def test_a_run_keeps_its_evaluation_seeding_when_resumed(tmp_path, monkeypatch):
     equals the uninterrupted run under scheme 1."""
     import json
 
+    from rt.deep import evaluate
     from rt.deep import train as train_mod
 
     schemes: list[int] = []
-    real = train_mod.eval_seeds
+    real = evaluate.eval_seeds
 
     def recorded(seed, n, final=False, scheme=2):
         schemes.append(scheme)
         return real(seed, n, final, scheme)
 
+    # the training evaluations (rt.deep.train) and the final one (rt.deep.evaluate)
     monkeypatch.setattr(train_mod, "eval_seeds", recorded)
+    monkeypatch.setattr(evaluate, "eval_seeds", recorded)
     opts = {**TINY, "tweak": False, "total_steps": 400}
     monkeypatch.setattr(runs, "EVAL_SEEDING", 1)
     full = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "full")))
@@ -466,3 +470,21 @@ def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
     resumed = train(cfg.replace(resume=True))
     assert json.loads((resumed / runs.TIMING).read_text())["train_seconds"] > before
     assert runs.read_final(resumed / runs.FINAL)["tweak_rows"] == rows
+
+
+def test_the_committed_runs_configs_still_load():
+    """Every ``config.json`` of an ``rt deep train`` run kept under studies/results (nested
+    and older flat layouts) reads into today's TrainConfig and writes back unchanged."""
+    import json
+    from pathlib import Path
+
+    from rt.config import flatten
+
+    results = Path(__file__).resolve().parents[1] / "studies" / "results"
+    files = [f for f in sorted(results.glob("**/config.json"))
+             if isinstance(json.loads(f.read_text()).get("config"), dict)]
+    if not files:
+        pytest.skip("no committed runs here")
+    for f in files:
+        cfg = TrainConfig.from_saved(runs.read_config(f.parent))
+        assert TrainConfig.flat(**flatten(cfg)) == cfg, f

@@ -15,7 +15,8 @@ FAST = dict(env="rt/ContinuousPuddle-v0", gamma=0.5, total_steps=600, start_step
 
 def test_device_cpu_and_auto_give_the_same_run_on_a_cpu_machine(tmp_path):
     from rt.deep import runs
-    from rt.deep.train import TrainConfig, train
+    from rt.deep.config import TrainConfig
+    from rt.deep.train import train
 
     if torch.cuda.is_available():
         pytest.skip("auto is cuda here")
@@ -27,14 +28,14 @@ def test_device_cpu_and_auto_give_the_same_run_on_a_cpu_machine(tmp_path):
 
 
 def test_a_bad_device_is_refused_naming_it():
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     with pytest.raises(ValueError, match="device='tpu'"):
         TrainConfig.flat(device="tpu")
 
 
 def test_the_device_is_not_part_of_the_run_folder_name_nor_of_resume_checks():
-    from rt.deep.train import RUN_ONLY, TrainConfig
+    from rt.deep.config import RUN_ONLY, TrainConfig
 
     assert "device" in RUN_ONLY
     assert TrainConfig.flat(device="cpu").default_run_dir() == TrainConfig().default_run_dir()
@@ -45,7 +46,7 @@ def test_options_without_effect_are_not_compared_on_resume(tmp_path):
     tweak_compile for every run accepts a finished TD3 run made without it; any option that
     does act still has to match."""
     from rt.deep import runs
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     cfg = TrainConfig.flat(env="rt/ContinuousPuddle-v0", tweak=False, run_dir=str(tmp_path))
     tmp_path.mkdir(exist_ok=True)
@@ -61,8 +62,9 @@ def test_options_without_effect_are_not_compared_on_resume(tmp_path):
 
 def test_reward_from_which_last_uses_the_r_tilde_at_the_end_of_the_source_run(tmp_path,
                                                                               td3_rewards):
+    from rt.deep.config import TrainConfig
     from rt.deep.load import load_run
-    from rt.deep.train import TrainConfig, train
+    from rt.deep.train import train
 
     src_cfg = TrainConfig.flat(**FAST, run_dir=str(tmp_path / "src"))
     from rt.deep import runs

@@ -357,7 +357,55 @@ def test_tweaker_update_with_a_subsample_evaluates_fewer_states():
     ({"every": 0}, "tweak_every"), ({"segments": 0}, "tweak_segments"),
 ])
 def test_a_bad_budget_is_refused_naming_the_option(opts, match):
-    from rt.deep.tweaker import TweakerConfig
+    from rt.deep.config import TweakerConfig
 
     with pytest.raises(ValueError, match=match):
         TweakerConfig(**opts)
+
+
+def test_shared_states_are_evaluated_once_with_the_same_loss_and_gradient(monkeypatch):
+    """Segments that share states (suffixes of one episode, as on the testbeds): r~ runs on
+    the distinct states only (``stats.rows``), and the update equals the per-occurrence
+    computation to rounding (the gathered rows' gradients are summed)."""
+    from rt.deep import tweaker as tw_mod
+
+    unique_states = tw_mod.unique_states  # (patched out below for the reference)
+    torch.manual_seed(0)
+    episode = torch.randn(12, 3)  # one episode of 12 states; segments are its suffixes
+    starts = [0, 3, 3, 7, 0, 10]
+    L = 12
+    mask = torch.arange(L)[None, :] < torch.tensor([L - s for s in starts])[:, None]
+    obs = torch.zeros(len(starts), L, 3)
+    reward = torch.zeros(len(starts), L)
+    r_ep = torch.randn(12)
+    for i, s in enumerate(starts):
+        obs[i, :L - s] = episode[s:]
+        reward[i, :L - s] = r_ep[s:]
+    segs = Segments(obs=obs, reward=reward, length=mask.sum(1), mask=mask)
+    results = []
+    for dedupe in (True, False):
+        if not dedupe:
+            monkeypatch.setattr(tw_mod, "unique_states", lambda packed: (packed, None))
+        torch.manual_seed(1)
+        net = RewardTweaker(3, (16, 16))
+        opt = torch.optim.SGD(net.parameters(), lr=0.1)
+        stats = tweaker_update(net, opt, segs, 0.9, 64, torch.Generator().manual_seed(2))
+        results.append((stats, [p.detach().clone() for p in net.parameters()]))
+    (a, pa), (b, pb) = results
+    assert a.rows == 12 and b.rows == int(mask.sum()) == 12 + 9 + 9 + 5 + 12 + 2
+    assert a.loss == pytest.approx(b.loss, rel=1e-6) and a.accuracy == b.accuracy
+    for x, y in zip(pa, pb, strict=True):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-7)
+    # distinct rows keep their order when none repeats (no needless sort)
+    rows = torch.randn(5, 3)
+    same, inverse = unique_states(rows)
+    assert inverse is None and same is rows
+    # keys that collide (here: all equal) never merge unequal rows
+    packed = torch.cat([rows, rows[[1, 3]]])
+    states, inverse = unique_states(packed)
+    assert states.shape == (5, 3) and torch.equal(states[inverse], packed)
+    monkeypatch.setattr(tw_mod, "_row_keys", lambda p: torch.zeros(len(p), dtype=torch.int64))
+    for x in (packed, rows):
+        states, inverse = unique_states(x)
+        assert torch.equal(x if inverse is None else states[inverse], x)
+    assert unique_states(packed)[0].shape == (5, 3)

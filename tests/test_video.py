@@ -18,8 +18,9 @@ import torch
 
 from rt.cli import console_main
 from rt.deep import video
+from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS, PUDDLE_TRAP_ID, ContinuousPuddleEnv
-from rt.deep.train import TrainConfig, train
+from rt.deep.train import train
 
 pytestmark = pytest.mark.deep
 torch.set_num_threads(1)

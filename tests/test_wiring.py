@@ -20,13 +20,14 @@ import torch
 
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
+from rt.deep.config import PAIRINGS, TrainConfig, TweakerConfig
 from rt.deep.envs import PUDDLE_ID, make_env
 from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.load import load_run
 from rt.deep.nets import policy_action
 from rt.deep.td3 import TD3Agent
-from rt.deep.train import TrainConfig, Trainer
-from rt.deep.tweaker import PAIRINGS, RewardTweaker, TweakerConfig, tweaker_update
+from rt.deep.train import Trainer
+from rt.deep.tweaker import RewardTweaker, tweaker_update
 from rt.deep.wrappers import LearnedReward
 from tests.test_train import TINY, assert_same_params
 

@@ -19,9 +19,10 @@ then moved), so the random streams do not depend on the device.
 from __future__ import annotations
 
 import dataclasses
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["DEVICES", "resolve_device", "to_device"]
 
@@ -41,6 +42,8 @@ def resolve_device(name: str) -> torch.device:
         ``device='cuda'`` (or ``'cuda:<i>'``) where ``torch.cuda.is_available()`` is False or
         the index is out of range; anything else than :data:`DEVICES` or ``cuda:<i>``.
     """
+    import torch
+
     if not isinstance(name, str):
         raise ValueError(f"device={name!r}, expected one of {DEVICES}")
     if name == "auto":
@@ -66,6 +69,8 @@ def to_device(batch: B, device: torch.device | str) -> B:
     tensors; non-tensor fields are kept). Tensors already there are kept as they are (no
     copy), so on the CPU this changes nothing.
     """
+    import torch
+
     if not dataclasses.is_dataclass(batch) or isinstance(batch, type):
         raise ValueError(f"batch={type(batch).__name__}, expected a dataclass of tensors "
                          "(rt.deep.buffer.Batch or Segments)")

@@ -27,7 +27,6 @@ See ``docs/profile.md`` for where the time goes and ``docs/benchmarks.md`` for n
 
 from __future__ import annotations
 
-import functools
 import math
 
 import torch
@@ -35,7 +34,13 @@ from torch import Tensor
 
 from rt.deep.buffer import Segments
 from rt.deep.cpu import resolve_precision
-from rt.deep.tweaker import RankingStats, RewardTweaker, evaluate_on_segments, tweaker_update
+from rt.deep.tweaker import (
+    RankingStats,
+    RewardTweaker,
+    evaluate_on_segments,
+    evaluate_states,
+    tweaker_update,
+)
 
 __all__ = ["auto_bucket", "bucket_rows", "evaluate_packed", "fast_tweaker_update"]
 
@@ -95,16 +100,28 @@ def evaluate_packed(
     if resolve_precision(precision, next(tweaker.parameters()).device) == "fp32":
         return evaluate_on_segments(tweaker, segments)
     mask = segments.mask
-    packed = segments.obs[mask]  # (M, obs_dim)
-    m = packed.shape[0]
-    b = auto_bucket(mask.numel()) if bucket is None else bucket
-    rows = bucket_rows(m, b)
-    if rows > m:
-        packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
-    forward = _compiled_forward_bf16() if compile else _forward_bf16
-    r_packed = forward(tweaker, packed)[:m]
+    forward = forward_rows(precision, auto_bucket(mask.numel()) if bucket is None else bucket,
+                           compile)
+    r_packed, _ = evaluate_states(tweaker, segments.obs[mask], forward)
     r_tilde = r_packed.new_zeros(mask.shape)
     return r_tilde.masked_scatter(mask, r_packed)
+
+
+def forward_rows(precision: str, bucket: int, compile: bool):
+    """``forward(tweaker, rows) -> r~ (M,)`` of :func:`rt.deep.tweaker.evaluate_states` for
+    ``precision``: None (the fp32 MLP) when it resolves to fp32, else the bf16 MLP on the
+    rows padded to a multiple of ``bucket`` (the padding's outputs are dropped)."""
+    def bf16(tweaker: RewardTweaker, packed: Tensor) -> Tensor:
+        if resolve_precision(precision, packed.device) == "fp32":
+            return tweaker(packed)
+        m = packed.shape[0]
+        rows = bucket_rows(m, bucket)
+        if rows > m:
+            packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
+        run = _compiled_forward_bf16() if compile else _forward_bf16
+        return run(tweaker, packed)[:m]
+
+    return bf16
 
 
 def fast_tweaker_update(
@@ -138,7 +155,8 @@ def fast_tweaker_update(
     -------
     :class:`rt.deep.tweaker.RankingStats` (loss and U in float32 from the bf16 r~).
     """
-    evaluate = functools.partial(evaluate_packed, precision=precision, bucket=bucket,
-                                 compile=compile)
+    capacity = segments.mask.numel()
+    forward = forward_rows(precision, auto_bucket(capacity) if bucket is None else bucket,
+                           compile)
     return tweaker_update(tweaker, optimizer, segments, gamma, n_pairs, generator,
-                          evaluate=evaluate, pairing=pairing, subsample=subsample)
+                          forward=forward, pairing=pairing, subsample=subsample)

@@ -26,14 +26,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from rt.deep import runs
+from rt.deep.config import TrainConfig
+from rt.deep.evaluate import ActionScale, check_env
 from rt.deep.runs import RunFolderError
 
-__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "with_time", "write_last_actor"]
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "policy_file", "with_time",
+           "write_last_actor"]
 
 WHICH = ("best", "last")
 
@@ -93,7 +99,7 @@ class Policy:
     Attributes
     ----------
     actor : :class:`rt.deep.nets.Actor` (input ``obs_dim`` incl. the time feature).
-    scale : :class:`rt.deep.train.ActionScale` of the env's action space.
+    scale : :class:`rt.deep.evaluate.ActionScale` of the env's action space.
     T : time limit in mode ``"finite"``, else None.
     """
 
@@ -141,6 +147,8 @@ class Policy:
                              f"({self.obs_dim},) or (B, {self.obs_dim}){hint}")
         if x.ndim == 1:
             return self.act(x), state
+        import torch
+
         with torch.inference_mode():
             a = self.actor(torch.from_numpy(np.ascontiguousarray(x))).numpy()
         return self.scale(a), state
@@ -182,6 +190,8 @@ class LearnedRewardFn:
         ``affine``: ``"stored"`` (the run's ``reward_affine``; ``ValueError`` if the run
         standardized but none is stored) or ``"batch"`` (the statistics of this batch).
         """
+        import torch
+
         from rt.deep.tweaker import reward_as_used
 
         if affine not in ("stored", "batch"):
@@ -200,6 +210,8 @@ class LearnedRewardFn:
         return float(out[0]) if single else out.numpy()
 
     def __call__(self, obs: np.ndarray, t: int | np.ndarray | None = None) -> float | np.ndarray:
+        import torch
+
         x = _network_input(obs, t, self.T, self.obs_dim, "LearnedRewardFn")
         with torch.no_grad():
             if x.ndim == 1:
@@ -213,7 +225,7 @@ class Run:
 
     Attributes
     ----------
-    config : the run's :class:`rt.deep.train.TrainConfig`.
+    config : the run's :class:`rt.deep.config.TrainConfig`.
     path : the run folder.
     which : ``"best"`` or ``"last"``.
     step : env step at which the loaded networks were saved.
@@ -253,10 +265,8 @@ def _load_into(module: torch.nn.Module, state: dict, path: Path, what: str) -> N
 
 
 def saved_config(run_dir: Path):
-    """The :class:`rt.deep.train.TrainConfig` of ``run_dir/config.json``;
+    """The :class:`rt.deep.config.TrainConfig` of ``run_dir/config.json``;
     :class:`RunFolderError` naming the file for one that cannot be read."""
-    from rt.deep.train import TrainConfig
-
     try:
         return TrainConfig.from_saved(runs.read_config(run_dir))
     except (TypeError, ValueError) as e:
@@ -285,7 +295,6 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     """
     from rt.deep.envs import make_env, time_limit
     from rt.deep.nets import Actor
-    from rt.deep.train import ActionScale, check_env
     from rt.deep.tweaker import RewardTweaker
 
     if which not in WHICH:
@@ -375,11 +384,9 @@ def load_run(path: str | Path, which: str = "best") -> Run:
 
 
 def _source_options(source: str):
-    """The tweaker options (:class:`rt.deep.train.TweakerConfig`) of the run a frozen r~ came
-    from, read from its ``config.json`` at ``source`` as the run recorded it (absolute, or
-    relative to the working directory), and ``""``; or None and why they cannot be read."""
-    from rt.deep.train import TrainConfig
-
+    """The tweaker options (:class:`rt.deep.config.TweakerConfig`) of the run a frozen r~
+    came from, read from its ``config.json`` at ``source`` as the run recorded it (absolute,
+    or relative to the working directory), and ``""``; or None and why they cannot be read."""
     src = Path(source)
     if not (src / runs.CONFIG).exists():
         return None, (f"{src / runs.CONFIG} is not found (the r~ is stored, its options "
@@ -389,6 +396,19 @@ def _source_options(source: str):
         return TrainConfig.from_saved(runs.read_config(src)).tweaker, ""
     except (TypeError, ValueError) as e:
         return None, f"{src / runs.CONFIG} cannot be read ({e})"
+
+
+def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float,
+                reward_affine: tuple[float, float] | None, *, env: dict) -> dict:
+    """The payload of ``best_actor.pt`` / ``last_actor.pt`` (written by
+    :class:`rt.deep.train.Trainer` and :func:`write_last_actor`, read by :func:`load_run`):
+    actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
+    ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
+    against the run's config when loaded)."""
+    return {"actor": actor, "tweaker": tweaker, "step": int(step),
+            "return_mean": float(return_mean), "reward_affine": reward_affine,
+            runs.ENV: dict(env)}
+
 
 
 def write_last_actor(path: str | Path) -> Path:
@@ -414,8 +434,6 @@ def write_last_actor(path: str | Path) -> Path:
         raise RunFolderError(f"{target} exists already")
     if not ckpt.exists():
         raise RunFolderError(f"{ckpt} does not exist: nothing to write {runs.LAST} from")
-    from rt.deep.train import policy_file
-
     state = runs.load(ckpt)
     evals = _key(state, "evals", ckpt)
     payload = policy_file(_key(_key(state, "td3", ckpt), "actor", ckpt), state.get("tweaker"),
@@ -429,7 +447,6 @@ def _env_of(run_dir: Path, state: dict, ckpt: Path) -> dict:
     """The env record of ``state`` (``checkpoint.pt`` of ``run_dir``), checked against the
     run's ``config.json``; for a checkpoint without one, the record of the config."""
     from rt.deep.envs import make_env
-    from rt.deep.train import check_env
 
     cfg = saved_config(run_dir)
     check_env(cfg.env)

@@ -42,19 +42,16 @@ from torch import Tensor
 
 from rt.config import flatten
 from rt.deep import runs
+from rt.deep.config import RUN_ONLY, TrainConfig
 from rt.deep.cpu import setup_cpu
 from rt.deep.device import resolve_device
+from rt.deep.evaluate import _Stopped, check_env, final_evaluation
 from rt.deep.td3 import Adam, TD3Agent
 from rt.deep.train import (
-    RUN_ONLY,
-    TrainConfig,
     Trainer,
     _signals_as_flag,
-    _Stopped,
     after_step,
     budget_warnings,
-    check_env,
-    final_evaluation,
     finish_run,
     open_run,
     open_writer,

@@ -1,6 +1,6 @@
 """Named methods: bundles of ``rt deep train`` options, so that a study reads like a table.
 
-A preset is a dict of flat option names (those of :meth:`rt.deep.train.TrainConfig.flat`,
+A preset is a dict of flat option names (those of :meth:`rt.deep.config.TrainConfig.flat`,
 e.g. ``tweak_lr``) to values. ``rt deep train --preset NAME`` applies one before the options
 typed after it (which therefore override it); ``rt deep sweep --grid method=td3,rt`` makes
 presets an axis of a grid.
@@ -61,13 +61,28 @@ presets an axis of a grid.
 * ``rt-calibrated-paper``: ``rt-calibrated`` with the paper's all-offset pairs
   (``--preset rt-calibrated --tweak-pairing paper``), the testbed's best-defended
   calibration (``docs/results.md``, "Ablations", says on which cells it was chosen).
+
+A *size* preset (:data:`SIZES`) says how much work, not which method, so it is no method of
+a study and :func:`method_of` does not see it; it composes with a method preset
+(``--preset quick --preset rt``, or ``--preset quick --tweak``):
+
+* ``quick``: the continuous puddle testbed's settings (the ``[train]`` table of
+  ``studies/testbed.toml``, their home; ``tests/test_presets.py`` checks that they agree)
+  with half its steps: 10k steps, 2k random ones, TD3 64-64 with batches of 128, a tweaker
+  64-64 on 64 segments of up to 50 states and 1024 pairs, r~ from step 4k, one evaluation
+  episode every 2k steps and 5 at the end. On ``rt/ContinuousPuddle-v0`` at gamma = 0.5 that
+  is 35-45 s a run on one core and already tells TD3 (in the puddle, -50, on 4 of the study's
+  first 5 seeds at step 10k) from reward tweaking (at the goal, -5 to -8, on all 5): the
+  README's quickstart. The paper's defaults (1M steps, 25k random, r~ from 50k) are the other
+  extreme.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PRESETS", "get_preset", "preset_argv", "method_of", "describe"]
+__all__ = ["PRESETS", "SIZES", "describe", "get_preset", "method_of", "preset_argv",
+           "preset_options"]
 
 #: name -> flat ``rt deep train`` options (see the module docstring).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -87,21 +102,48 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+#: name -> flat ``rt deep train`` options of a run's size, not of its method (see the module
+#: docstring): ``--preset`` takes them, a study's ``method`` axis does not.
+SIZES: dict[str, dict[str, Any]] = {
+    "quick": {"total_steps": 10_000, "start_steps": 2000, "eval_every": 2000,
+              "eval_episodes": 1, "final_episodes": 5, "hidden": (64, 64), "batch_size": 128,
+              "tweak_hidden": (64, 64), "tweak_segments": 64, "tweak_max_len": 50,
+              "tweak_pairs": 1024, "tweak_warmup": 4000, "checkpoint_every": 100_000},
+}
+
+
 def get_preset(name: str) -> dict[str, Any]:
-    """The options of preset ``name``; ``ValueError`` naming it and the known ones."""
+    """The options of method preset ``name``; ``ValueError`` naming it and the known ones."""
     try:
         return dict(PRESETS[name])
     except KeyError:
-        raise ValueError(f"preset={name!r} is not a method preset; known: "
-                         f"{', '.join(PRESETS)}") from None
+        from rt.config import did_you_mean
+
+        raise ValueError(f"preset={name!r} is not a method preset{did_you_mean(name, PRESETS)}; "
+                         f"known: {', '.join(PRESETS)}") from None
+
+
+def preset_options(name: str) -> dict[str, Any]:
+    """The options of preset ``name``, a method (:data:`PRESETS`) or a size (:data:`SIZES`);
+    ``ValueError`` naming it, its closest match and the known ones."""
+    if name in SIZES:
+        return dict(SIZES[name])
+    if name in PRESETS:
+        return dict(PRESETS[name])
+    from rt.config import did_you_mean
+
+    known = (*PRESETS, *SIZES)
+    raise ValueError(f"preset={name!r} is not a preset{did_you_mean(name, known)}; known: "
+                     f"{', '.join(PRESETS)} (methods), {', '.join(SIZES)} (sizes)")
 
 
 def preset_argv(name: str) -> list[str]:
-    """The ``rt deep train`` arguments of preset ``name`` (``["--tweak", ...]``)."""
+    """The ``rt deep train`` arguments of preset ``name``, a method or a size
+    (``["--tweak", ...]``)."""
     from rt.config import option_argv
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
-    opts = get_preset(name)
+    opts = preset_options(name)
     TrainConfig.flat(**opts)  # a preset that is not a valid config fails here, naming it
     return [arg for flat, v in opts.items() for arg in option_argv(flat, v)]
 
@@ -124,7 +166,7 @@ def method_of(flat: dict[str, Any]) -> str:
     (``reward_from_which``).
     """
     from rt.config import flatten
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     if flat.get("reward_from"):  # TD3 on another run's frozen r~ (rt deep train --reward-from)
         return f"frozen-{flat.get('reward_from_which', 'best')}"
@@ -143,7 +185,7 @@ def describe(flat: dict[str, Any]) -> str:
     :func:`method_of`; so two runs with the same description differ only in those.
     """
     from rt.config import flatten
-    from rt.deep.train import TrainConfig
+    from rt.deep.config import TrainConfig
 
     name = method_of(flat)
     if name != "custom":

@@ -396,8 +396,8 @@ def read_run(run_dir: str | Path, *, bare: bool = False) -> RunRecord:
 def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = "",
               bare: bool = False) -> RunRecord:
     from rt.config import flatten
+    from rt.deep.config import TrainConfig
     from rt.deep.presets import describe
-    from rt.deep.train import TrainConfig
 
     if not (run_dir / runs.CONFIG).exists():
         if not bare:

@@ -52,10 +52,12 @@ import platform
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 CONFIG = "config.json"
 EVALS = "evals.csv"
@@ -618,6 +620,8 @@ def save_atomic(obj: Any, path: Path, *, keep_previous: bool = False) -> Path:
     (``torch.save`` bytes). With ``keep_previous`` the file it replaces is kept as
     :data:`PREVIOUS` beside it (a hard link, so ``path`` exists at every moment).
     """
+    import torch
+
     path = Path(path)
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -653,6 +657,8 @@ def load(path: Path) -> Any:
     empty, truncated, damaged or foreign file raises :class:`CheckpointError` naming it and
     the way out.
     """
+    import torch
+
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -682,6 +688,8 @@ def load(path: Path) -> Any:
 
 def arrays_to_tensors(d: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     """numpy arrays -> tensors (so checkpoints load with ``weights_only=True``)."""
+    import torch
+
     return {k: torch.from_numpy(np.array(v)) for k, v in d.items()}
 
 

@@ -44,7 +44,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from rt.deep.records import RunRecord, method_key
 
@@ -67,6 +66,8 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic: Callable[..., np.ndarray
                seed: int, confidence: float) -> tuple[np.ndarray, np.ndarray]:
     """Percentile bootstrap CI of ``statistic`` (vectorized, resampling each array of
     ``data`` independently, ``numpy.random.default_rng(seed)``): ``(low, high)``."""
+    from scipy import stats
+
     res = stats.bootstrap(data, statistic, n_resamples=int(reps), method="percentile",
                           confidence_level=confidence, vectorized=True, paired=False,
                           rng=np.random.default_rng(seed))
@@ -74,6 +75,8 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic: Callable[..., np.ndarray
 
 
 def _iqm_axis(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    from scipy import stats
+
     return stats.trim_mean(x, 0.25, axis=axis)
 
 
@@ -255,6 +258,8 @@ def curve(series: Sequence[tuple[np.ndarray, np.ndarray]], statistic: str = "iqm
     ValueError
         for a ``statistic`` other than those of :data:`CURVE_STATISTICS`.
     """
+    from scipy import stats
+
     if statistic not in CURVE_STATISTICS:
         raise ValueError(f"statistic={statistic!r}, expected one of "
                          f"{', '.join(CURVE_STATISTICS)}")

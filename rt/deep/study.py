@@ -54,7 +54,7 @@ from typing import Any
 
 from rt.config import Leaf, add_dataclass_args, flatten, from_namespace, leaves
 from rt.deep import runs
-from rt.deep.train import RUN_ONLY, TrainConfig
+from rt.deep.config import RUN_ONLY, TrainConfig
 
 __all__ = ["METHOD", "PlannedRun", "Study", "check_ray_address", "load_study_file", "make_study",
            "option_argv", "parse_grid", "parse_seeds", "parse_train_args", "parse_value", "plan",
@@ -396,24 +396,9 @@ def load_study_file(path: str | Path) -> dict[str, Any]:
 
     ``ValueError`` naming the file for a missing file, invalid TOML or an unknown key.
     """
-    try:
-        import tomllib
-    except ImportError:  # pragma: no cover - Python 3.10
-        try:
-            import tomli as tomllib  # type: ignore[no-redef]
-        except ImportError:
-            raise ValueError(f"study={str(path)!r}: reading TOML needs Python >= 3.11 or "
-                             "`pip install tomli`") from None
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"study={str(path)!r} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"study={str(path)!r} is not valid TOML: {e}") from None
-    except (ValueError, RecursionError) as e:  # valid TOML past the reader's limits
-        why = "nested too deeply" if isinstance(e, RecursionError) else str(e)
-        raise ValueError(f"study={str(path)!r} cannot be read: {why}") from None
+    from rt.config import read_toml
+
+    data = read_toml(path, what="study")
     unknown = [k for k in data if k not in FILE_KEYS]
     if unknown:
         raise ValueError(f"study={str(path)!r}: unknown key {unknown[0]!r} (keys: "
@@ -634,7 +619,7 @@ def start_flags(run_dir: Path) -> list[str]:
 
 
 def _check_env(env: str) -> None:
-    from rt.deep.train import check_env
+    from rt.deep.evaluate import check_env
 
     check_env(env)
 

@@ -46,83 +46,21 @@ One agent, one update, options of the same object (:class:`TD3Config`):
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from rt.config import MAX_STEPS, MAX_WIDTH, check_int, check_range
+from rt.deep.config import TD3Config
 from rt.deep.device import resolve_device
 from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
 
-__all__ = ["COMPILE_OPTIONS", "TD3_PRECISIONS", "Actor", "Adam", "TD3Agent", "TD3Config",
-           "TwinCritic", "mlp", "policy_action"]
+__all__ = ["COMPILE_OPTIONS", "Actor", "Adam", "TD3Agent", "TD3Config", "TwinCritic", "mlp",
+           "policy_action"]
 
 #: Inductor options of the compiled step (see module docstring).
 COMPILE_OPTIONS = {"cpp_wrapper": True}
-TD3_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
-#: ``--td3-compile``'s help (``docs/benchmarks.md``: Hopper-v5, one thread, 2026-12-15).
-COMPILE_HELP = (
-    "torch.compile the TD3 update step (first call 25-55 s cold, 5-13 s with a warm inductor "
-    "cache; Hopper steps/s about 1.5x Stable-Baselines3's in fp32 and 2.2x with "
-    "--td3-precision bf16, against about 1.15x and 1.4x uncompiled)")
-
-
-def _h(text: str, **kw) -> dict:
-    return {"help": text, **kw}
-
-
-@dataclass(frozen=True)
-class TD3Config:
-    """TD3 hyper-parameters (defaults: the TD3 paper's and sfujim/TD3's) and how to compute.
-
-    Attributes
-    ----------
-    hidden : hidden layer widths of actor and critics.
-    lr : Adam step size of actor and critics.
-    tau : Polyak rate of the target networks, ``theta' <- tau theta + (1 - tau) theta'``.
-    policy_noise, noise_clip : target policy smoothing ``clip(N(0, policy_noise), +-noise_clip)``.
-    policy_delay : one actor (and target) update per ``policy_delay`` critic updates (the
-        caller passes ``update_actor``).
-    expl_noise : std of the Gaussian exploration noise (drawn by the training loop).
-    precision : ``"fp32"`` or ``"bf16"`` (autocast, fp32 master weights and Adam).
-    compile : ``torch.compile`` the update step.
-
-    The ``help`` metadata is the command line's (``rt deep train``, via :mod:`rt.config`).
-    Every field is validated; a ``ValueError`` names the field and its value.
-    """
-
-    hidden: tuple[int, ...] = field(default=(256, 256), metadata=_h("actor / critic widths"))
-    lr: float = field(default=3e-4, metadata=_h("actor and critic Adam learning rate"))
-    tau: float = field(default=0.005, metadata=_h("target network Polyak rate"))
-    policy_noise: float = field(default=0.2, metadata=_h("target policy smoothing noise std"))
-    noise_clip: float = field(default=0.5, metadata=_h("target policy noise clip"))
-    policy_delay: int = field(default=2, metadata=_h("critic updates per actor update"))
-    expl_noise: float = field(default=0.1, metadata=_h("exploration noise std (action units)"))
-    precision: str = field(default="fp32", metadata=_h(
-        "TD3 arithmetic: fp32, or bf16 autocast with fp32 master weights and Adam "
-        "(experimental: not shown to learn as well; gradients differ ~5%%)",
-        choices=TD3_PRECISIONS))
-    compile: bool = field(default=False, metadata=_h(COMPILE_HELP))
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.hidden, (tuple, list)) or len(self.hidden) == 0:
-            raise ValueError(f"hidden={self.hidden!r}, expected a non-empty tuple of widths")
-        for h in self.hidden:
-            check_int("hidden", h, 1, MAX_WIDTH)
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-        check_range("lr", self.lr, 0.0, low_open=True)
-        check_range("tau", self.tau, 0.0, 1.0, low_open=True)
-        for name in ("policy_noise", "noise_clip", "expl_noise"):
-            check_range(name, getattr(self, name), 0.0)
-        check_int("policy_delay", self.policy_delay, 1, MAX_STEPS)
-        if self.precision not in TD3_PRECISIONS:
-            raise ValueError(f"td3_precision={self.precision!r}, expected one of "
-                             f"{TD3_PRECISIONS}")
-        if not isinstance(self.compile, bool):
-            raise ValueError(f"td3_compile={self.compile!r}, expected True or False")
 
 
 class Adam:
@@ -258,7 +196,7 @@ class TD3Agent:
     device : the ``torch.device`` of all of them, with its index (``cuda:0`` for ``"cuda"``).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TD3Config = TD3Config(),
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TD3Config = TD3Config(),  # noqa: B008
                  device: torch.device | str | None = None):
         for name, v in (("obs_dim", obs_dim), ("act_dim", act_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

@@ -13,6 +13,11 @@ One environment, our own loop (explicit terminated / truncated, no vector autore
         every eval_every steps: evaluate, diagnostics of r~, checkpoint best actor
         every checkpoint_every steps: full atomic checkpoint (resume gives identical numbers)
 
+The options are :class:`rt.deep.config.TrainConfig` (torch-free: read and checked without this
+module); the evaluation episodes, their reset seeds and the final re-evaluation are
+:mod:`rt.deep.evaluate`; the run folder's files :mod:`rt.deep.runs`, the layout of
+``best_actor.pt`` / ``last_actor.pt`` :func:`rt.deep.load.policy_file`.
+
 Determinism: every random draw of TD3 comes from the run's numpy Generator ``rng``
 (actions, exploration noise, batches, env reset seeds) or from one ``torch.Generator``
 ``gen`` (target-policy noise); its networks are initialised from ``torch.manual_seed``.
@@ -27,277 +32,37 @@ episode's seed and actions and a resume replays them, so no env RNG needs pickli
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import math
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from rt.config import (
-    MAX_BATCH,
-    MAX_EPISODES,
-    MAX_SEED,
-    MAX_STEPS,
-    check_int,
-    check_range,
-    flatten,
-    from_flat,
-    leaves,
-    to_argv,
-)
+from rt.config import flatten
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
+from rt.deep.config import RUN_ONLY, TrainConfig, TweakerConfig
 from rt.deep.cpu import release_free_memory, setup_cpu
-from rt.deep.device import DEVICES, resolve_device
-from rt.deep.envs import MODES, bootstrap_mask, check_mode, make_env, time_limit
+from rt.deep.device import resolve_device
+from rt.deep.envs import bootstrap_mask, make_env, time_limit
+from rt.deep.evaluate import (
+    ActionScale,
+    _Stopped,
+    check_env,
+    check_spaces,
+    eval_seeds,
+    evaluate_episodes,
+    final_evaluation,
+)
 from rt.deep.fast_tweaker import fast_tweaker_update
-from rt.deep.td3 import Actor, TD3Agent, TD3Config, policy_action
-from rt.deep.tweaker import RewardTweaker, TweakerConfig, ranking_diagnostics, reward_as_used
-
-
-def _h(text: str, **kw) -> dict:
-    return {"help": text, **kw}
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Where a run writes, how often it evaluates and checkpoints, how it shows progress."""
-
-    run_dir: str = field(default="", metadata=_h(
-        "run folder (default runs/<env>-<mode>-g<gamma>-<tweak|no-tweak>[-h<hash of the other "
-        "non-default options>]-s<seed>)"))
-    resume: bool = field(default=False, metadata=_h("continue from run_dir/checkpoint.pt"))
-    overwrite: bool = field(default=False, metadata=_h(
-        "start afresh in a run_dir that holds a run, deleting its files"))
-    eval_every: int = field(default=5000, metadata=_h("evaluate every this many steps"))
-    eval_episodes: int = field(default=10, metadata=_h("deterministic episodes per evaluation"))
-    final_episodes: int = field(default=100, metadata=_h(
-        "episodes of the final re-evaluation of the best and of the last policy"))
-    checkpoint_every: int = field(default=50_000, metadata=_h("full checkpoint every k steps"))
-    threads: int = field(default=1, metadata=_h("torch threads"))
-    progress: bool = field(default=True, metadata=_h("show a tqdm progress bar"))
-    device: str = field(default="auto", metadata=_h(
-        "where TD3, the tweaker and the replay batches compute: auto (cuda if "
-        "torch.cuda.is_available(), else cpu), cpu, cuda (or cuda:<i>); the CPU's numbers do "
-        "not depend on it, a GPU's agree with them up to float rounding"))
-
-    def __post_init__(self) -> None:
-        for name in ("eval_every", "checkpoint_every"):
-            check_int(name, getattr(self, name), 1, MAX_STEPS)
-        check_int("eval_episodes", self.eval_episodes, 1, MAX_EPISODES)
-        check_int("final_episodes", self.final_episodes, 0, MAX_EPISODES)
-        check_int("threads", self.threads, 1, 1024)
-        if not isinstance(self.device, str) or not (
-                self.device in DEVICES or self.device.startswith("cuda:")):
-            raise ValueError(f"device={self.device!r}, expected one of {DEVICES} or cuda:<i>")
-        if self.resume and self.overwrite:
-            raise ValueError("resume=True and overwrite=True: choose one")
-
-
-#: Options that say where and how a run is shown, not what it computes: they may differ
-#: between a run and its resume, and they do not enter the default folder name.
-RUN_ONLY = ("run_dir", "resume", "overwrite", "progress", "device")
-
-
-#: The nested sections of :class:`TrainConfig` (objects of ``config.json``'s ``config``).
-_SECTIONS = ("td3", "tweaker", "run")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """All options of ``rt deep train`` (defaults: TD3 paper and reward-tweaking appendix).
-
-    Nested: ``td3`` (:class:`rt.deep.td3.TD3Config`, flags without prefix, e.g. ``--lr``,
-    but ``--td3-precision`` / ``--td3-compile``), ``tweaker``
-    (:class:`rt.deep.tweaker.TweakerConfig`, flags ``--tweak-*``) and ``run``
-    (:class:`RunConfig`, flags without prefix). From Python with the flags' names:
-    ``TrainConfig.flat(gamma=0.9, lr=1e-3, tweak_lr=1e-5, run_dir="runs/x")``.
-    """
-
-    env: str = field(default="Hopper-v5", metadata=_h("gymnasium environment id"))
-    gamma: float = field(default=0.99, metadata=_h("discount of the TD3 critic"))
-    mode: str = field(default="finite", metadata=_h(
-        "finite: time limit ends the return, remaining time in the state (paper); "
-        "infinite: time limit bootstraps, no time feature (sfujim TD3)", choices=MODES))
-    total_steps: int = field(default=1_000_000, metadata=_h("environment steps"))
-    seed: int = field(default=0, metadata=_h("random seed (>= 0)"))
-    start_steps: int = field(default=25_000, metadata=_h(
-        "uniformly random actions before this step; learning starts here"))
-    batch_size: int = field(default=256, metadata=_h("TD3 minibatch size"))
-    buffer_size: int = field(default=1_000_000, metadata=_h("replay capacity (transitions)"))
-    tweak: bool = field(default=False, metadata=_h("learn r~ and use it in the critic target"))
-    alive_bonus: float = field(default=0.0, metadata=_h(
-        "control: the critic learns from r + c per step (a survival bonus, no r~); the logged "
-        "and evaluated returns stay those of r; not with --tweak or --reward-from; 0: off "
-        "(paper)"))
-    reward_scale: float = field(default=1.0, metadata=_h(
-        "control: the critic learns from reward_scale * r + alive_bonus; 0 with an alive "
-        "bonus c is a constant reward c that ignores r (what an r~ that is only a "
-        "time cost, c < 0, or only a survival bonus, c > 0, amounts to); not with --tweak or "
-        "--reward-from; 1: off (paper)"))
-    reward_from: str = field(default="", metadata=_h(
-        "a finished tweaking run's folder: train a fresh agent on its frozen r~ (the tweaker "
-        "of --reward-from-which, its widths from that run's config) from the first update, with "
-        "no tweaker updates, so the --tweak-* options are unused; the env and mode must be "
-        "the run's"))
-    reward_from_which: str = field(default="best", metadata=_h(
-        "with --reward-from: best (the r~ saved with the best checkpoint's actor) or last (the "
-        "r~ at the end of that run: last_actor.pt, else its last checkpoint)",
-        choices=("best", "last")))
-    td3: TD3Config = field(default_factory=TD3Config, metadata={
-        "prefix": "", "flags": {"precision": "td3_precision", "compile": "td3_compile"}})
-    tweaker: TweakerConfig = field(default_factory=TweakerConfig, metadata={"prefix": "tweak"})
-    run: RunConfig = field(default_factory=RunConfig, metadata={"prefix": ""})
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.env, str) or not self.env:
-            raise ValueError(f"env={self.env!r}, expected a gymnasium environment id")
-        check_range("gamma", self.gamma, 0.0, 1.0)
-        check_mode(self.mode)
-        check_int("total_steps", self.total_steps, 1, MAX_STEPS)
-        check_int("buffer_size", self.buffer_size, 1, MAX_STEPS)
-        check_int("batch_size", self.batch_size, 1, MAX_BATCH)
-        check_int("start_steps", self.start_steps, 0, MAX_STEPS)
-        check_int("seed", self.seed, 0, MAX_SEED)
-        if not isinstance(self.tweak, bool):
-            raise ValueError(f"tweak={self.tweak!r}, expected True or False")
-        check_range("alive_bonus", self.alive_bonus)
-        if self.reward_from_which not in ("best", "last"):
-            raise ValueError(f"reward_from_which={self.reward_from_which!r}, expected 'best' "
-                             "or 'last'")
-        check_range("reward_scale", self.reward_scale)
-        other = "tweak=True" if self.tweak else f"reward_from={self.reward_from!r}"
-        if self.alive_bonus and (self.tweak or self.reward_from):
-            raise ValueError(f"alive_bonus={self.alive_bonus!r} with {other}: the alive bonus "
-                             "is the control of reward tweaking (TD3 on r + c), not a term "
-                             "added to r~; use --tweak-combine add for r + beta r~")
-        if self.reward_scale != 1.0 and (self.tweak or self.reward_from):
-            raise ValueError(f"reward_scale={self.reward_scale!r} with {other}: the reward "
-                             "scale is a control of reward tweaking (TD3 on k r + c), not a "
-                             "scale of r~; use --tweak-combine add with --tweak-beta")
-        if self.reward_scale == 0.0 and not self.alive_bonus:
-            raise ValueError("reward_scale=0.0 with alive_bonus=0.0: the critic's reward would "
-                             "be 0 everywhere; set alive_bonus=c for a constant reward c")
-        for name, cls in (("td3", TD3Config), ("tweaker", TweakerConfig), ("run", RunConfig)):
-            if not isinstance(getattr(self, name), cls):
-                raise ValueError(f"{name}={getattr(self, name)!r}, expected a {cls.__name__}")
-        if self.tweak and self.tweaker.pairing == "same-time" and self.mode != "finite":
-            raise ValueError(f"tweak_pairing='same-time' with mode={self.mode!r}: the states "
-                             "have no remaining-time feature; use mode='finite' or another "
-                             "pairing")
-
-    @classmethod
-    def flat(cls, **options) -> TrainConfig:
-        """Build from the command line's option names (``hidden``, ``tweak_lr``, ``run_dir``)."""
-        return from_flat(cls, options)
-
-    def replace(self, **options) -> TrainConfig:
-        """A copy with some options changed, by their flat names (``cfg.replace(resume=True)``)."""
-        return from_flat(type(self), {**flatten(self), **options})
-
-    @classmethod
-    def from_saved(cls, saved: dict) -> TrainConfig:
-        """The config of a ``config.json``: nested (this version) or flat (runs before the
-        nested configs; ``compile`` then meant both ``td3_compile`` and ``tweak_compile``,
-        and ``td3_impl`` chose between two equal TD3 updates, now one). Options missing from
-        the file count as their default; an unknown one raises ``ValueError`` naming it, and
-        so does a nested config missing one of its sections ``td3``, ``tweaker``, ``run``
-        (every nested config was written with all three) or holding one that is not an
-        object."""
-        if not isinstance(saved, dict):
-            raise ValueError(f"saved config is {type(saved).__name__} {str(saved)[:60]!r}, "
-                             "expected an object of options")
-        sections = _SECTIONS
-        if any(name in saved for name in sections):  # nested: every section is written
-            for name in sections:
-                if name not in saved:
-                    raise ValueError(f"saved config has no {name!r} section (a nested config "
-                                     f"has the sections {', '.join(map(repr, sections))})")
-                if not isinstance(saved[name], dict):
-                    raise ValueError(f"saved config's {name!r} section is {saved[name]!r}, "
-                                     "expected an object of options")
-            flat, used = {}, set()
-            for leaf in leaves(cls):
-                d = saved
-                for name in leaf.path[:-1]:
-                    d = d.get(name, {})
-                if leaf.path[-1] in d:
-                    flat[leaf.flat] = d[leaf.path[-1]]
-                used.add(leaf.path[0])
-            unknown = set(saved) - used
-            if unknown:
-                raise ValueError(f"saved config has unknown option {sorted(unknown)[0]!r}")
-        else:  # the flat layout of earlier versions
-            flat = {k: v for k, v in saved.items() if k != "td3_impl"}
-            if "compile" in flat:
-                flat["td3_compile"] = flat["tweak_compile"] = flat.pop("compile")
-        flat = {k: tuple(v) if isinstance(v, list) else v for k, v in flat.items()}
-        return from_flat(cls, flat)
-
-    def default_run_dir(self) -> Path:
-        """``runs/<env>-<td3|rt>-g<gamma>[-h<hash>]-s<seed>`` (:func:`rt.deep.runs.run_name`,
-        the sweep's scheme): the hash covers every other option that differs from its default
-        (:func:`rt.deep.runs.options_tag`), the mode included."""
-        named = ("env", "gamma", "tweak", "seed", *RUN_ONLY)
-        default = flatten(TrainConfig())
-        other = {k: v for k, v in flatten(self).items() if k not in named and v != default[k]}
-        return Path("runs") / runs.run_name("rt" if self.tweak else "td3", self.gamma,
-                                            self.seed, {"env": self.env},
-                                            tag=runs.options_tag(other))
-
-    def inactive_options(self) -> tuple[str, ...]:
-        """Flat names of the options that cannot change this run: the ``tweak_*`` options
-        when no r~ is learned here (no ``--tweak``; a ``--reward-from`` r~ is used with its
-        own run's options). Resume and sweep checks do not compare them."""
-        if self.tweak:
-            return ()
-        return tuple(leaf.flat for leaf in leaves(TrainConfig) if leaf.path[0] == "tweaker")
-
-    def command(self, run_dir: Path | None = None, *, resume: bool = False) -> str:
-        """The ``rt deep train`` command line of this config (defaults left out)."""
-        import shlex
-
-        argv = to_argv(self, skip=("run_dir", "resume", "overwrite"))
-        if run_dir is not None:
-            argv += ["--run-dir", str(run_dir)]
-        if resume:
-            argv.append("--resume")
-        return shlex.join(["rt", "deep", "train", *argv])
-
-
-def check_env(env_id: str) -> None:
-    """``ValueError`` naming ``env_id`` if gymnasium does not know it (before any folder is
-    made)."""
-    import gymnasium as gym
-
-    import rt.deep.envs  # noqa: F401 - registers the continuous puddle testbed
-
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as e:
-        raise ValueError(f"env={env_id!r} is not a registered gymnasium environment: {e}") \
-            from None
-
-
-class ActionScale:
-    """Map the agent's [-1, 1]^k to the env's Box ``[low, high]`` (affine)."""
-
-    def __init__(self, space) -> None:
-        low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            raise ValueError(f"action space {space} must be bounded")
-        self.mid, self.half = (high + low) / 2, (high - low) / 2
-
-    def __call__(self, a: np.ndarray) -> np.ndarray:
-        return (self.mid + self.half * a).astype(np.float32)
-
+from rt.deep.load import load_run, policy_file
+from rt.deep.td3 import TD3Agent
+from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used
 
 #: Ranking diagnostics of r~ on held-out segments (columns of ``evals.csv``).
 HELDOUT_COLUMNS = ("rank_loss", "rank_accuracy", "tie_fraction", "return_correlation",
@@ -306,94 +71,6 @@ HELDOUT_COLUMNS = ("rank_loss", "rank_accuracy", "tie_fraction", "return_correla
 #: r~ on the last TD3 batch (columns of ``evals.csv``).
 REWARD_COLUMNS = ("r_tilde_mean", "r_tilde_std", "r_tilde_min", "r_tilde_max", "r_mean",
                   "r_tilde_r_correlation", "tweak_loss")
-
-
-@dataclass(frozen=True)
-class EpisodeStats:
-    """Per-episode results of :func:`evaluate_episodes`, each ``(n_episodes,)``.
-
-    ``distances``: final minus initial ``info["x_position"]`` (MuJoCo locomotion envs),
-    NaN where the env reports no position; ``speeds``: distance / (length * ``env.dt``).
-    """
-
-    returns: np.ndarray
-    lengths: np.ndarray
-    distances: np.ndarray
-    speeds: np.ndarray
-
-
-class _Stopped(Exception):
-    """A signal arrived during an evaluation (see :func:`train`)."""
-
-
-def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int],
-             stop: list[int] | None = None) -> np.ndarray:
-    """True total reward of the deterministic policy ``actor``, one episode per reset seed.
-
-    Returns (len(seeds),) episode returns (undiscounted sums of the env's rewards). If
-    ``stop`` (the signal flag of :func:`train`) becomes non-empty, it stops between episodes
-    by raising ``_Stopped``.
-    """
-    return evaluate_episodes(actor, env, scale, seeds, stop).returns
-
-
-def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
-                      stop: list[int] | None = None) -> EpisodeStats:
-    """:func:`evaluate` with episode lengths and forward distances (:class:`EpisodeStats`)."""
-    n = len(seeds)
-    out = EpisodeStats(np.empty(n), np.empty(n), np.full(n, np.nan), np.full(n, np.nan))
-    dt = float(getattr(env.unwrapped, "dt", math.nan))
-    device = next(actor.parameters()).device
-    device = None if device.type == "cpu" else device  # None: policy_action's CPU path
-    for i, s in enumerate(seeds):
-        if stop:
-            raise _Stopped
-        obs, info = env.reset(seed=int(s))
-        x0 = info.get("x_position")
-        total, done, length = 0.0, False, 0
-        while not done:
-            a = policy_action(actor, obs, device)
-            obs, r, terminated, truncated, info = env.step(scale(a))
-            total += float(r)
-            length += 1
-            done = terminated or truncated
-        out.returns[i], out.lengths[i] = total, length
-        x1 = info.get("x_position")
-        if x0 is not None and x1 is not None:
-            out.distances[i] = float(x1) - float(x0)
-            out.speeds[i] = out.distances[i] / (length * dt)
-    return out
-
-
-#: Episodes per evaluation purpose that seeding scheme 2 of :func:`eval_seeds` can number
-#: (2**20 > rt.config.MAX_EPISODES).
-EVAL_SLOTS = 2**20
-
-
-def eval_seeds(seed: int, n: int, final: bool = False,
-               scheme: int = runs.EVAL_SEEDING) -> list[int]:
-    """Reset seeds of the evaluation episodes: fixed per run; the final re-evaluation uses
-    fresh ones (the best checkpoint was chosen on the training-time ones).
-
-    ``scheme`` 2 (runs from 2026-12-22 on): episode ``i`` of run seed ``seed`` resets with
-    ``(2 * seed + final) * 2**20 + i``, injective in (seed, purpose, episode) for
-    ``i < 2**20``, so no two runs or purposes ever share an episode (gymnasium passes the
-    integer through numpy's ``SeedSequence``, which decorrelates neighbouring integers).
-    ``scheme`` 1, that of the runs written before (``config.json`` without
-    ``eval_seeding``), is ``seed * 1_000_003 + (20_000_000 if final else 10_000_000) + i``:
-    the training evaluations of seed ``s + 10`` reuse reset seeds of seed ``s``'s final
-    one; it is kept so that old runs resume and re-evaluate as they ran.
-    """
-    if scheme == 1:
-        base = seed * 1_000_003 + (20_000_000 if final else 10_000_000)
-        return [base + i for i in range(n)]
-    if scheme != 2:
-        raise ValueError(f"eval_seeding={scheme!r}, expected 1 or 2")
-    if seed < 0 or not 0 <= n <= EVAL_SLOTS:
-        raise ValueError(f"eval_seeds: seed={seed}, n={n}: expected seed >= 0 and "
-                         f"0 <= n <= {EVAL_SLOTS}")
-    base = (2 * int(seed) + int(bool(final))) * EVAL_SLOTS
-    return [base + i for i in range(n)]
 
 
 def tweak_seeds(seed: int) -> tuple[np.random.SeedSequence, int, int]:
@@ -418,7 +95,7 @@ class Trainer:
         self.tweak_gen = torch.Generator().manual_seed(pair_seed)
         self.env = make_env(cfg.env, cfg.mode)
         self.eval_env = make_env(cfg.env, cfg.mode)
-        _check_spaces(cfg.env, self.env)
+        check_spaces(cfg.env, self.env)
         self.T = time_limit(self.env)
         self.scale = ActionScale(self.env.action_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
@@ -772,17 +449,6 @@ class Trainer:
         return path
 
 
-def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float,
-                reward_affine: tuple[float, float] | None, *, env: dict) -> dict:
-    """The payload of ``best_actor.pt`` / ``last_actor.pt`` (read by :func:`rt.deep.load.
-    load_run`): actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
-    ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
-    against the run's config when loaded)."""
-    return {"actor": actor, "tweaker": tweaker, "step": int(step),
-            "return_mean": float(return_mean), "reward_affine": reward_affine,
-            runs.ENV: dict(env)}
-
-
 def _cpu_copy(v: torch.Tensor) -> torch.Tensor:
     """A CPU copy of ``v`` (files written from a GPU run load anywhere; on the CPU, a clone)."""
     return v.detach().to("cpu", copy=True)
@@ -941,8 +607,6 @@ def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, Twea
     ``ValueError`` naming the option if the run is not a tweaking run of the same env and
     mode (its r~ would see other observations), or if this run also tweaks.
     """
-    from rt.deep.load import load_run
-
     if cfg.tweak:
         raise ValueError(f"reward_from={cfg.reward_from!r} and tweak=True: a frozen r~ is not "
                          "trained; drop --tweak")
@@ -966,19 +630,6 @@ def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, Twea
 def finished(run_dir: Path) -> bool:
     """Whether the run in ``run_dir`` finished (its ``final.json`` exists)."""
     return (Path(run_dir) / runs.FINAL).exists()
-
-
-def _check_spaces(env_id: str, env) -> None:
-    """``ValueError`` naming the space unless observations and actions are bounded-or-not
-    ``Box`` spaces with finite action bounds (what TD3 needs)."""
-    from gymnasium import spaces
-
-    if not isinstance(env.action_space, spaces.Box):
-        raise ValueError(f"env={env_id!r} has action space {env.action_space}: rt deep train "
-                         "needs a continuous Box action space (TD3)")
-    if not isinstance(env.observation_space, spaces.Box):
-        raise ValueError(f"env={env_id!r} has observation space {env.observation_space}: "
-                         "rt deep train needs a Box observation space")
 
 
 #: Training episodes averaged in TensorBoard's rollout/ep_rew_mean (SB3's window).
@@ -1035,32 +686,3 @@ def _signals_as_flag():
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-def final_evaluation(trainer: Trainer, stop: list[int] | None = None) -> dict:
-    """Re-evaluate the best checkpoint and the last policy over ``final_episodes`` fresh
-    episodes (paper: "we re-evaluate (over 100 episodes) the policy believed to be best").
-
-    Each of ``"best"`` and ``"last"`` holds the mean, std, min, max of the true returns, the
-    number of episodes, ``length`` (mean episode length) and ``distance`` (mean forward
-    distance of :func:`evaluate_episodes`; None where the env reports no ``x_position``).
-    """
-    cfg = trainer.cfg
-    out: dict = {}
-    seeds = eval_seeds(cfg.seed, cfg.run.final_episodes, final=True,
-                       scheme=trainer.eval_seeding)
-    if cfg.run.final_episodes == 0:
-        return {"best": {"mean": math.nan}, "last": {"mean": math.nan}}
-    best_state = runs.load(trainer.run_dir / runs.BEST)
-    best_actor = copy.deepcopy(trainer.agent.actor)
-    best_actor.load_state_dict(best_state["actor"])
-    for name, actor in (("best", best_actor), ("last", trainer.agent.actor)):
-        ep = evaluate_episodes(actor, trainer.eval_env, trainer.scale, seeds, stop)
-        ret, dist = ep.returns, float(ep.distances.mean())
-        out[name] = {"mean": float(ret.mean()), "std": float(ret.std()),
-                     "min": float(ret.min()), "max": float(ret.max()), "episodes": len(seeds),
-                     "length": float(ep.lengths.mean()),
-                     "distance": None if math.isnan(dist) else dist}
-    out["best"]["step"] = int(best_state["step"])
-    out["best"]["train_eval_mean"] = float(best_state["return_mean"])
-    return out

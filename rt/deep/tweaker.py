@@ -34,13 +34,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from rt.deep.buffer import Segments
+from rt.deep.config import COMBINES, PAIRINGS, TweakerConfig
 
 __all__ = [
     "TweakerConfig",
@@ -60,118 +61,6 @@ __all__ = [
     "standardization",
     "reward_as_used",
 ]
-
-
-PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
-#: Which sub-trajectories a ranking pair may join (:func:`pair_key`).
-PAIRINGS: tuple[str, ...] = ("paper", "equal-length", "same-time", "start")
-#: How the critic target uses r~ (:func:`reward_as_used`).
-COMBINES: tuple[str, ...] = ("replace", "add")
-#: Remaining-time feature of the segments' states (``EpisodeReplayBuffer.sample_segments``).
-TIME_LABELS: tuple[str, ...] = ("relabel", "true")
-
-
-def _h(text: str, **kw) -> dict:
-    return {"help": text, **kw}
-
-
-@dataclass(frozen=True)
-class TweakerConfig:
-    """Options of the reward tweaker r~ and its ranking updates (paper Sec. 4, appendix).
-
-    On the command line of ``rt deep train`` each field has the prefix ``tweak``
-    (``--tweak-lr``); whether r~ is learned at all is ``--tweak``.
-    """
-
-    every: int = field(default=4, metadata=_h("env steps between tweaker updates"))
-    segments: int = field(default=256, metadata=_h("segments per tweaker update"))
-    max_len: int = field(default=100, metadata=_h("max states per segment (L)"))
-    pairs: int = field(default=4096, metadata=_h("ranking pairs per tweaker update"))
-    lr: float = field(default=3e-4, metadata=_h("tweaker Adam learning rate"))
-    hidden: tuple[int, ...] = field(default=(256, 256, 256), metadata=_h("tweaker widths"))
-    warmup: int = field(default=50_000, metadata=_h(
-        "env step from which r~(s_t) replaces r_t in the critic target"))
-    holdout_every: int = field(default=10, metadata=_h(
-        "every k-th episode is held out of the tweaker's training; its segments give the "
-        "held-out ranking diagnostics (0: no hold-out, diagnostics on training data)"))
-    precision: str = field(default="auto", metadata=_h(
-        "tweaker update arithmetic: auto (bf16 autocast where the CPU has AMX, else fp32), "
-        "fp32 (bit-identical to the reference update) or bf16 (forced)", choices=PRECISIONS))
-    compile: bool = field(default=False, metadata=_h(
-        "torch.compile the bf16 tweaker MLP (about 15 s cold, 4 s with a warm inductor cache; "
-        "no effect in fp32; see docs/benchmarks.md)"))
-    weight_decay: float = field(default=0.0, metadata=_h(
-        "Adam weight decay (L2 added to the gradient) of the tweaker; 0 is the paper's "
-        "(unstated), the authors' code uses 1e-3 (preset rt-authors)"))
-    pairing: str = field(default="paper", metadata=_h(
-        "which sub-trajectories a ranking pair compares: paper (any segments i, j and offsets "
-        "n, m, eq. (loss)), equal-length (suffixes of equal length), same-time (suffixes that "
-        "start at the same remaining-time feature, i.e. the same time step t; needs mode "
-        "finite), start (whole segments, offset 0, as the authors' code)", choices=PAIRINGS))
-    bound: float = field(default=0.0, metadata=_h(
-        "B > 0: r~(s) = B tanh(f(s) / B), |r~| <= B, also inside the ranking loss; "
-        "0: unbounded r~ = f(s) (paper)"))
-    standardize: bool = field(default=False, metadata=_h(
-        "in the critic target, standardize r~ on each TD3 batch to the batch's mean and std "
-        "of r (a constant r~ becomes the batch mean of r); default off (paper)"))
-    combine: str = field(default="replace", metadata=_h(
-        "critic reward: replace (r~ replaces r, paper) or add (r + beta r~)", choices=COMBINES))
-    beta: float = field(default=1.0, metadata=_h(
-        "weight of r~ in r + beta r~ (tweak_combine add); must stay 1 with replace (paper)"))
-    subsample: int = field(default=0, metadata=_h(
-        "m > 0: r~ is evaluated on m states drawn uniformly (without replacement) from each "
-        "segment, each weighted L/m, an unbiased estimate of every suffix sum "
-        "(rt.deep.tweaker.subsample_states); 0: every state (paper). Cuts the tweaker's "
-        "FLOPs by about L/m"))
-    time_labels: str = field(default="relabel", metadata=_h(
-        "remaining-time feature of the segments r~ is trained on: relabel (as if the time "
-        "limit fell after the segment's last state, paper appendix) or true (the stored "
-        "remaining time, the one r~ is applied at)", choices=TIME_LABELS))
-
-    def __post_init__(self) -> None:
-        from rt.config import MAX_BATCH, MAX_STEPS, MAX_WIDTH, check_int, check_range
-
-        check_int("tweak_every", self.every, 1, MAX_STEPS)
-        for name in ("segments", "max_len", "pairs"):
-            check_int(f"tweak_{name}", getattr(self, name), 1, MAX_BATCH)
-        for name in ("warmup", "holdout_every"):
-            check_int(f"tweak_{name}", getattr(self, name), 0, MAX_STEPS)
-        check_range("tweak_lr", self.lr, 0.0, low_open=True)
-        if not isinstance(self.hidden, tuple):
-            raise ValueError(f"tweak_hidden={self.hidden!r}, expected a tuple of widths")
-        for h in self.hidden:
-            check_int("tweak_hidden", h, 1, MAX_WIDTH)
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"tweak_precision={self.precision!r}, expected one of {PRECISIONS}")
-        if not isinstance(self.compile, bool):
-            raise ValueError(f"tweak_compile={self.compile!r}, expected True or False")
-        check_range("tweak_weight_decay", self.weight_decay, 0.0)
-        check_range("tweak_bound", self.bound, 0.0)
-        check_range("tweak_beta", self.beta, 0.0)
-        for name, value, allowed in (("tweak_pairing", self.pairing, PAIRINGS),
-                                     ("tweak_combine", self.combine, COMBINES),
-                                     ("tweak_time_labels", self.time_labels, TIME_LABELS)):
-            if value not in allowed:
-                raise ValueError(f"{name}={value!r}, expected one of {allowed}")
-        if not isinstance(self.standardize, bool):
-            raise ValueError(f"tweak_standardize={self.standardize!r}, expected True or False")
-        if self.combine == "replace" and self.beta != 1.0:
-            raise ValueError(f"tweak_beta={self.beta!r} with tweak_combine='replace': beta "
-                             "weighs r~ only with tweak_combine='add'")
-        if self.combine == "add" and self.beta == 0.0:
-            raise ValueError("tweak_combine='add' with tweak_beta=0.0: r~ would not enter the "
-                             "critic's reward (r + 0 r~ = r); drop --tweak or choose beta > 0"
-                             + (f" (tweak_bound={self.bound!r} is then unused too)"
-                                if self.bound else ""))
-        check_int("tweak_subsample", self.subsample, 0, MAX_BATCH)
-        if self.subsample > self.max_len:
-            raise ValueError(f"tweak_subsample={self.subsample} is larger than the segments "
-                             f"(tweak_max_len={self.max_len}): choose m <= {self.max_len}, "
-                             "or 0 for every state")
-        if self.pairing == "equal-length" and self.max_len == 1:
-            raise ValueError("tweak_pairing='equal-length' with tweak_max_len=1: every "
-                             "suffix has length 1, so the pairing restricts nothing; use "
-                             "tweak_pairing='paper' or tweak_max_len > 1")
 
 
 class RewardTweaker(nn.Module):
@@ -576,13 +465,72 @@ def subsample_states(mask: Tensor, m: int, generator: torch.Generator
     return keep.to(mask.device), weight.to(mask.device)
 
 
+def _row_keys(packed: Tensor) -> Tensor:
+    """(M,) int64 keys of the rows of float32 ``packed`` (M, d): the bits of each component
+    (as int32) times odd 64-bit constants, summed with wrap-around. Equal rows have equal
+    keys; unequal rows may collide, which :func:`unique_states` checks for. (Sorting the
+    keys is about 15x cheaper than ``torch.unique(dim=0)``'s lexicographic sort of rows.)"""
+    d = packed.shape[1]
+    odd = torch.tensor([(0x9E3779B97F4A7C15 * (2 * j + 1)) % 2**64 - 2**63 for j in range(d)],
+                       dtype=torch.int64, device=packed.device)
+    return (packed.contiguous().view(torch.int32).long() * odd).sum(dim=1)
+
+
+def unique_states(packed: Tensor) -> tuple[Tensor, Tensor | None]:
+    """The distinct rows of ``packed`` (M, obs_dim) and where each row is among them.
+
+    Segments share states: on the testbeds every segment runs to its episode's end
+    (``max_len`` = T), so two segments of one episode hold the same suffix, and early in a
+    run 256 segments fall in a few dozen episodes. r~ is then computed once per distinct
+    state and gathered back (``r = r~(states)[inverse]``); autograd sums the gathered rows'
+    gradients, so the loss and its gradient are those of the per-occurrence computation
+    (up to the order of float additions: results are not bit-identical to it). Rows are
+    equal when every component is (the relabelled remaining time included).
+
+    Returns
+    -------
+    states : (U, obs_dim), U <= M; ``packed`` itself when no row repeats (or ``packed`` is
+        not float32 (M, obs_dim)).
+    inverse : (M,) int64 with ``states[inverse] == packed``, or None when no row repeats.
+    """
+    M = packed.shape[0]
+    if M < 2 or packed.dtype != torch.float32 or packed.dim() != 2:
+        return packed, None
+    distinct, inverse = torch.unique(_row_keys(packed), return_inverse=True)
+    if distinct.shape[0] == M:
+        return packed, None  # no row repeats (no two keys are equal)
+    first = torch.empty(distinct.shape[0], dtype=torch.int64, device=packed.device)
+    first.scatter_(0, inverse, torch.arange(M, device=packed.device))
+    states = packed[first]
+    if not torch.equal(states[inverse], packed):  # two unequal rows share a key
+        states, inverse = torch.unique(packed, dim=0, return_inverse=True)
+        if states.shape[0] == M:
+            return packed, None
+    return states, inverse
+
+
+def evaluate_states(tweaker: RewardTweaker, packed: Tensor,
+                    forward: Callable[[RewardTweaker, Tensor], Tensor] | None = None
+                    ) -> tuple[Tensor, int]:
+    """``r~`` of every row of ``packed`` (M, obs_dim), computed once per distinct row
+    (:func:`unique_states`) by ``forward(tweaker, rows)`` (default: the MLP in fp32).
+
+    Returns ``(r, rows)``: r (M,) and the number of rows evaluated (forward and backward).
+    """
+    forward = forward or (lambda tw, x: tw(x))
+    states, inverse = unique_states(packed)
+    r = forward(tweaker, states)
+    return (r if inverse is None else r[inverse]), int(states.shape[0])
+
+
 def evaluate_on_segments(tweaker: RewardTweaker, segments: Segments) -> Tensor:
-    """``r~`` on the real states of ``segments``: one forward pass over the packed states.
+    """``r~`` on the real states of ``segments``: one forward pass over their distinct
+    packed states (:func:`evaluate_states`).
 
     Returns (N, Lmax) with 0 in padding.
     """
     mask = segments.mask
-    r_packed = tweaker(segments.obs[mask])  # (M,)
+    r_packed, _ = evaluate_states(tweaker, segments.obs[mask])  # (M,)
     r_tilde = r_packed.new_zeros(mask.shape)
     return r_tilde.masked_scatter(mask, r_packed)
 
@@ -595,30 +543,31 @@ def tweaker_update(
     n_pairs: int,
     generator: torch.Generator,
     *,
-    evaluate: Callable[[RewardTweaker, Segments], Tensor] | None = None,
+    forward: Callable[[RewardTweaker, Tensor], Tensor] | None = None,
     pairing: str = "paper",
     subsample: int = 0,
 ) -> RankingStats:
     """One gradient step of the ranking loss (Algorithm 1, "Minimize sum L(r~; ...)").
 
-    Forward r~ over the packed real states, :func:`ranking_loss`, backward, ``optimizer.step``.
-    When every drawn pair is tied (``stats.n_pairs == 0``) no step is taken.  ``evaluate``
-    (default :func:`evaluate_on_segments`) computes r~ (N, Lmax) on the segments; the fast
-    path (:mod:`rt.deep.fast_tweaker`) passes its bf16 evaluation here.  ``pairing``: which
-    pairs (:func:`pair_key`; ``"same-time"`` reads the last observation component).
+    Forward r~ over the distinct packed real states (:func:`evaluate_states`),
+    :func:`ranking_loss`, backward, ``optimizer.step``. When every drawn pair is tied
+    (``stats.n_pairs == 0``) no step is taken.  ``forward(tweaker, rows)`` (default: the MLP
+    in fp32) computes r~ of (U, obs_dim) rows; the fast path (:mod:`rt.deep.fast_tweaker`)
+    passes its bf16 evaluation here. ``stats.rows`` counts the distinct rows evaluated.
+    ``pairing``: which pairs (:func:`pair_key`; ``"same-time"`` reads the last observation
+    component).
     ``subsample`` m > 0: r~ on m states of each segment only, weighted so that every suffix
     sum stays unbiased (:func:`subsample_states`, drawn from ``generator`` before the pairs);
     0: every state (the paper; the same draws as before the option existed).
     """
-    evaluate = evaluate or evaluate_on_segments
     if subsample:
         keep, weight = subsample_states(segments.mask, subsample, generator)
-        kept = Segments(segments.obs, segments.reward, segments.length, keep)
-        r_tilde = evaluate(tweaker, kept) * weight[:, None]
-        rows = int(keep.sum())
     else:
-        r_tilde = evaluate(tweaker, segments)
-        rows = int(segments.mask.sum())
+        keep, weight = segments.mask, None
+    r_packed, rows = evaluate_states(tweaker, segments.obs[keep], forward)
+    r_tilde = r_packed.new_zeros(keep.shape).masked_scatter(keep, r_packed)
+    if weight is not None:
+        r_tilde = r_tilde * weight[:, None]
     loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
                                pairing=pairing, time=_time_of(segments, pairing))
     if stats.n_pairs > 0:

@@ -93,7 +93,7 @@ def evaluate_run(run: Run, seeds: list[int], video: str = "") -> dict:
     ``min``, ``max`` of the returns, ``length`` and ``distance`` (their means).
     """
     from rt.deep.envs import make_env
-    from rt.deep.train import evaluate_episodes
+    from rt.deep.evaluate import evaluate_episodes
 
     cfg = run.config
     if video:
@@ -149,7 +149,7 @@ def _prepare_video(run_dir: str) -> None:
 
 def run(cfg: Config) -> int:
     """Load the run, roll out ``--episodes`` episodes, print the numbers."""
-    from rt.deep.train import eval_seeds
+    from rt.deep.evaluate import eval_seeds
 
     check(cfg)
     if cfg.video:
