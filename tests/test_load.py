@@ -140,17 +140,13 @@ def test_learned_reward_pays_r_tilde_of_s_t(tweak_run, on):
     run = load_run(run_dir, "last")
     _, aug, _, actions = rollout(seed=3)
     env = gym.make(PUDDLE_ID) if on == "base" else make_env(PUDDLE_ID, "finite")
-    import warnings
-
-    with warnings.catch_warnings(record=True) as seen:
-        warnings.simplefilter("always")
-        replace = LearnedReward(env, run, mode="replace")
-    # a base env: the agent would not see the remaining time that r~ depends on, and is told
-    assert [str(w.message).split(":")[1].split("(")[0].strip() for w in seen
-            if issubclass(w.category, UserWarning)] == (
-        ["the env's observations"] if on == "base" else [])
+    replace = LearnedReward(env, run, mode="replace")
     add = LearnedReward(copy.deepcopy(env), run.reward, mode="add")
-    replace.reset(seed=3), add.reset(seed=3)
+    # a base env gets the remaining time appended: the agent sees what r~ depends on
+    assert replace.observation_space.shape == add.observation_space.shape == (3,)
+    obs, _ = replace.reset(seed=3)
+    add.reset(seed=3)
+    np.testing.assert_array_equal(obs, aug[0])  # (x, y, (T - t) / T), as rt's runs saw it
     with torch.no_grad():
         batched = trainer.tweaker(torch.from_numpy(aug[:-1])).numpy()
     for i, a in enumerate(actions):
@@ -177,6 +173,8 @@ def test_learned_reward_from_a_folder_or_a_tweaker(tweak_run):
         LearnedReward(gym.make(PUDDLE_ID), run_dir, mode="both")
     with pytest.raises(ValueError, match="Discrete"):
         LearnedReward(gym.make("FrozenLake-v1"), trainer.tweaker, time_limit=trainer.T)
+    with pytest.raises(ValueError, match="time limit 50 is not r~'s T = 100"):
+        LearnedReward(gym.make(PUDDLE_ID, max_episode_steps=50), run_dir)
 
 
 def test_a_run_without_tweaking_has_no_reward(plain_run):

@@ -16,7 +16,6 @@ standardization) ``"used"`` equals ``"replace"``.
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from rt.deep.envs import RemainingTime
 from rt.deep.load import LearnedRewardFn, Run, load_run
 
 __all__ = ["LearnedReward"]
@@ -55,8 +55,10 @@ class LearnedReward(gym.Wrapper):
     Parameters
     ----------
     env : an env with a 1-D ``Box`` observation space: the base env (``gym.make(id)``; the
-        wrapper then appends the remaining time itself, counting steps since reset) or one
-        made by :func:`rt.deep.envs.make_env` (the time feature already present).
+        wrapper then appends the remaining time ``(T - t) / T`` to its observations itself,
+        :class:`rt.deep.envs.RemainingTime`, so that the agent sees what r~ depends on; its
+        time limit must be r~'s T) or one made by :func:`rt.deep.envs.make_env` (the time
+        feature already present).
     run_or_tweaker : a run folder (its best checkpoint is loaded), a :class:`rt.deep.load.Run`,
         a :class:`rt.deep.load.LearnedRewardFn`, or a ``RewardTweaker`` with ``time_limit``.
     mode : ``"used"`` (default): the run's critic reward (module docstring);
@@ -70,28 +72,31 @@ class LearnedReward(gym.Wrapper):
 
     def __init__(self, env: gym.Env, run_or_tweaker: Any, mode: str = "used", *,
                  time_limit: int | None = None) -> None:
-        super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode={mode!r}, expected one of {MODES}")
         box = env.observation_space
         if not isinstance(box, spaces.Box) or len(box.shape) != 1:
             raise ValueError(f"LearnedReward: observation space {box} is not a 1-D Box: r~ is "
                              "a function of flat continuous observations")
-        self.fn = _reward_fn(run_or_tweaker, time_limit)
-        self.mode = mode
+        fn = _reward_fn(run_or_tweaker, time_limit)
         d = box.shape[0]
-        if d != self.fn.obs_dim and not (self.fn.T is not None and d == self.fn.obs_dim - 1):
+        if d != fn.obs_dim and not (fn.T is not None and d == fn.obs_dim - 1):
             raise ValueError(f"LearnedReward: observation size {d} does not fit r~'s input "
-                             f"{self.fn.obs_dim}" + (" (incl. the time feature)" if self.fn.T
-                                                     else ""))
-        if self.fn.T is not None and d == self.fn.obs_dim - 1:
-            warnings.warn(
-                f"LearnedReward: the env's observations ({d} numbers) lack the remaining time "
-                f"that r~ depends on (T = {self.fn.T}). The wrapper computes r~ with it, but an "
-                "agent trained on this env cannot see it, so it cannot plan for a reward that "
-                "changes with time (SB3's TD3 scored -100 on the testbed this way, against -10 "
-                "with the time feature). Wrap the env with rt.deep.envs.make_env(id, 'finite') "
-                "instead of gym.make(id).", UserWarning, stacklevel=2)
+                             f"{fn.obs_dim}" + (" (incl. the time feature)" if fn.T else ""))
+        if fn.T is not None and d == fn.obs_dim - 1:
+            # a base env (gym.make(id)): the agent must see the remaining time that r~
+            # depends on, or it cannot plan for a reward that changes with time (SB3's TD3
+            # scored -100 on the testbed without it, -10 with it), so it is appended here
+            limit = env.spec.max_episode_steps if env.spec is not None else None
+            if limit is not None and int(limit) != fn.T:
+                raise ValueError(f"LearnedReward: the env's time limit {limit} is not r~'s T = "
+                                 f"{fn.T}: its remaining-time feature would mean another "
+                                 "time; make the env with that limit (gym.make(id, "
+                                 f"max_episode_steps={fn.T}))")
+            env = RemainingTime(env, T=fn.T)
+        super().__init__(env)
+        self.fn = fn
+        self.mode = mode
         self._obs: np.ndarray | None = None
         self._t = 0
 
