@@ -68,7 +68,6 @@ from rt.deep import runs  # noqa: E402
 from rt.deep.buffer import Segments  # noqa: E402
 from rt.deep.config import TD3Config, TrainConfig  # noqa: E402
 from rt.deep.cpu import has_amx_bf16, resolve_precision, tune_allocator  # noqa: E402
-from rt.deep.fast_tweaker import fast_tweaker_update  # noqa: E402
 from rt.deep.td3 import TD3Agent  # noqa: E402
 from rt.deep.train import Trainer  # noqa: E402
 from rt.deep.tweaker import RewardTweaker, tweaker_update  # noqa: E402
@@ -116,7 +115,7 @@ def bench_tweaker(n_seg: int, length: int, obs_dim: int, repeat: int) -> None:
         tweaker_update(tw, opt, segs, 0.99, 4096, gen)
 
     def fast(prec, comp=False):
-        return lambda: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision=prec,
+        return lambda: tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision=prec,
                                            compile=comp)
 
     rows.append(("reference, default malloc", _timeit(ref, repeat)))
@@ -265,7 +264,7 @@ _COMPILE_SNIPPET = """
 import time, torch
 torch.set_num_threads(1)
 from rt.deep.buffer import Batch, Segments
-from rt.deep.fast_tweaker import fast_tweaker_update
+from rt.deep.tweaker import tweaker_update
 from rt.deep.config import TD3Config
 from rt.deep.td3 import TD3Agent
 from rt.deep.tweaker import RewardTweaker
@@ -277,7 +276,7 @@ if what == "tweaker":
     segs = Segments(torch.randn(256, 100, 12), torch.randn(256, 100),
                     torch.full((256,), 100), torch.ones(256, 100, dtype=torch.bool))
     g = torch.Generator().manual_seed(0)
-    fast_tweaker_update(tw, opt, segs, 0.99, 4096, g, precision="bf16", compile=True)
+    tweaker_update(tw, opt, segs, 0.99, 4096, g, precision="bf16", compile=True)
 else:
     f = TD3Agent(12, 3, TD3Config(precision=what, compile=True))
     b = Batch(torch.randn(256, 12), torch.zeros(256, 3), torch.zeros(256),
@@ -509,10 +508,10 @@ def profile_updates(n_seg: int) -> None:
     cases = [
         ("reference tweaker_update", 3,
          lambda i: tweaker_update(tw, opt, segs, 0.99, 4096, gen)),
-        ("fast_tweaker_update bf16", 3,
-         lambda i: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16")),
-        ("fast_tweaker_update bf16 compiled", 3,
-         lambda i: fast_tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16",
+        ("tweaker_update bf16", 3,
+         lambda i: tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16")),
+        ("tweaker_update bf16 compiled", 3,
+         lambda i: tweaker_update(tw, opt, segs, 0.99, 4096, gen, precision="bf16",
                                        compile=True)),
     ] + [(name, 50, lambda i, a=a: a.update(batch, 0.99, update_actor=i % 2 == 0,
                                              generator=gen)) for name, a in agents.items()]

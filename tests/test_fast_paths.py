@@ -1,4 +1,4 @@
-"""Fast deep paths (rt.deep.fast_tweaker, rt.deep.td3's options, rt.deep.cpu) against references.
+"""Fast deep paths (the tweaker's bf16 option, td3's options, rt.deep.cpu) against references.
 
 * fp32 fast tweaker update == reference ``tweaker_update`` bit for bit (same pairs, same
   parameters after several steps) on variable-length segments from a real replay buffer.
@@ -31,11 +31,17 @@ from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
 from rt.deep.envs import PUDDLE_ID
-from rt.deep.fast_tweaker import auto_bucket, bucket_rows, evaluate_packed, fast_tweaker_update
 from rt.deep.nets import TwinCritic, stacked_mlp
 from rt.deep.td3 import TD3Agent
 from rt.deep.train import train
-from rt.deep.tweaker import RewardTweaker, evaluate_on_segments, ranking_loss, tweaker_update
+from rt.deep.tweaker import (
+    RewardTweaker,
+    auto_bucket,
+    bucket_rows,
+    evaluate_on_segments,
+    ranking_loss,
+    tweaker_update,
+)
 from tests import td3_reference as oracle
 
 pytestmark = pytest.mark.deep
@@ -113,7 +119,7 @@ def test_fp32_fast_tweaker_equals_reference_exactly():
         segs = buf.sample_segments(24, 40, rng)
         lengths |= set(segs.length.tolist())
         s_r = tweaker_update(ref, opt_r, segs, 0.9, 512, g_r)
-        s_f = fast_tweaker_update(fast, opt_f, segs, 0.9, 512, g_f, precision="fp32")
+        s_f = tweaker_update(fast, opt_f, segs, 0.9, 512, g_f, precision="fp32")
         assert s_r == s_f
     assert len(lengths) > 3  # segments really had different lengths
     for a, b in zip(ref.parameters(), fast.parameters(), strict=True):
@@ -125,7 +131,7 @@ def _loss_and_grad(tw: RewardTweaker, segs: Segments, precision: str, bucket=Non
                    compile=False):
     tw.zero_grad(set_to_none=True)
     g = torch.Generator().manual_seed(3)
-    r = evaluate_packed(tw, segs, precision=precision, bucket=bucket, compile=compile)
+    r = evaluate_on_segments(tw, segs, precision=precision, bucket=bucket, compile=compile)
     loss, _ = ranking_loss(r, segs.reward, segs.mask, 0.95, 2048, g)
     loss.backward()
     return loss.item(), torch.cat([p.grad.reshape(-1) for p in tw.parameters()]), r.detach()
@@ -164,7 +170,7 @@ def test_bf16_training_reaches_fp32_heldout_accuracy():
         g, rng = torch.Generator().manual_seed(4), np.random.default_rng(4)
         for _ in range(60):
             segs = buf_train.sample_segments(32, 30, rng)
-            fast_tweaker_update(tw, opt, segs, 0.95, 1024, g, precision=prec, bucket=256,
+            tweaker_update(tw, opt, segs, 0.95, 1024, g, precision=prec, bucket=256,
                                 compile=compile)
         with torch.no_grad():
             r = evaluate_on_segments(tw, test_segs)

@@ -114,3 +114,21 @@ def test_an_unknown_preset_names_the_closest_one():
         expand_argv(["--preset", "quik"])
     with pytest.raises(ValueError, match=r"did you mean rt-calibrated\?"):
         get_preset("rt-calibratd")
+
+
+def test_every_tweak_option_is_classified():
+    """A new ``tweak_*`` option must say whether it changes the method (a preset's option or
+    TWEAK_OPTIONS: runs that change it are not their preset), is a study's scale
+    (SCALE_OPTIONS) or only how the run computes (HOW_OPTIONS); unclassified, its runs
+    would silently carry their preset's name."""
+    from rt.config import flatten
+    from rt.deep.config import TrainConfig
+    from rt.deep.presets import HOW_OPTIONS, PRESETS, SCALE_OPTIONS, TWEAK_OPTIONS
+
+    preset_keys = {k for opts in PRESETS.values() for k in opts}
+    classes = [preset_keys | TWEAK_OPTIONS, SCALE_OPTIONS, HOW_OPTIONS]
+    tweak = [k for k in flatten(TrainConfig()) if k.startswith("tweak_")]
+    unclassified = [k for k in tweak if not any(k in c for c in classes)]
+    assert unclassified == [], f"classify {unclassified} in rt/deep/presets.py"
+    assert not (SCALE_OPTIONS & HOW_OPTIONS) and not (TWEAK_OPTIONS & HOW_OPTIONS)
+    assert HOW_OPTIONS <= set(tweak) and SCALE_OPTIONS <= set(tweak)

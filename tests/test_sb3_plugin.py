@@ -145,7 +145,7 @@ def test_tweaker_updates_are_rts_ranking_steps_on_stored_segments(monkeypatch):
     tweak = _tweak(holdout_every=3, every=4)
     model = _model(tweak=tweak)
     calls = []
-    real = sb3.fast_tweaker_update
+    real = sb3.tweaker_update
 
     def spy(tweaker, optimizer, segments, gamma, n_pairs, generator, **kw):
         before = copy.deepcopy(tweaker)
@@ -155,7 +155,7 @@ def test_tweaker_updates_are_rts_ranking_steps_on_stored_segments(monkeypatch):
         calls.append((before, gen, segments, gamma, n_pairs, kw, st))
         return st
 
-    monkeypatch.setattr(sb3, "fast_tweaker_update", spy)
+    monkeypatch.setattr(sb3, "tweaker_update", spy)
     p0 = [p.detach().clone() for p in model.tweaker.parameters()]
     n = 300
     model.learn(total_timesteps=n)

@@ -16,12 +16,12 @@ from rt.deep.tweaker import (
     discounted_suffix_sums,
     draw_pairs,
     evaluate_on_segments,
-    naive_ranking_loss,
     ranking_diagnostics,
     ranking_loss,
     suffix_sums,
     tweaker_update,
 )
+from tests.tweaker_reference import naive_ranking_loss
 
 
 @pytest.fixture(autouse=True, scope="module")

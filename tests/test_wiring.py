@@ -22,7 +22,6 @@ from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import PAIRINGS, TrainConfig, TweakerConfig
 from rt.deep.envs import PUDDLE_ID, make_env
-from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.load import load_run
 from rt.deep.nets import policy_action
 from rt.deep.td3 import TD3Agent
@@ -150,7 +149,7 @@ def test_fused_update_equals_the_reference_for_every_pairing(pairing):
     gens = [torch.Generator().manual_seed(5) for _ in range(3)]
     for _ in range(3):
         a = tweaker_update(ref, opts[0], segs, 0.9, 256, gens[0], pairing=pairing)
-        b = fast_tweaker_update(fused, opts[1], segs, 0.9, 256, gens[1], precision="fp32",
+        b = tweaker_update(fused, opts[1], segs, 0.9, 256, gens[1], precision="fp32",
                                 pairing=pairing)
         tweaker_update(paper, opts[2], segs, 0.9, 256, gens[2])
         assert (a.loss, a.accuracy, a.n_pairs) == (b.loss, b.accuracy, b.n_pairs)
@@ -165,13 +164,13 @@ def test_the_trainer_hands_the_update_its_options_and_own_generator(tmp_path, mo
     from rt.deep import train as train_mod
 
     calls = []
-    real = train_mod.fast_tweaker_update
+    real = train_mod.tweaker_update
 
     def record(tweaker, opt, segs, gamma, n_pairs, generator, **kw):
         calls.append((segs, generator, kw, copy.deepcopy(opt.param_groups[0]["weight_decay"])))
         return real(tweaker, opt, segs, gamma, n_pairs, generator, **kw)
 
-    monkeypatch.setattr(train_mod, "fast_tweaker_update", record)
+    monkeypatch.setattr(train_mod, "tweaker_update", record)
     cfg = TrainConfig.flat(**{**TINY, "total_steps": 200, "tweak_pairing": "equal-length",
                               "tweak_time_labels": "true", "tweak_weight_decay": 0.01},
                            run_dir=str(tmp_path))

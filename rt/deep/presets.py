@@ -212,6 +212,11 @@ def _differences(flat: dict[str, Any], opts: dict[str, Any], default: dict[str, 
 #: Options that change how r~ is learned or used though no preset sets them: a run that
 #: changes one is not its preset (``rt`` with ``tweak_combine="add"`` is an ablation).
 TWEAK_OPTIONS = frozenset({"tweak_bound", "tweak_combine", "tweak_beta"})
+#: ``tweak_*`` options that say how a run computes or measures, not which method it is (the
+#: precision and compilation of the tweaker's MLP; the held-out split of the diagnostics).
+#: Every ``tweak_*`` option is a preset's, or in :data:`TWEAK_OPTIONS`, :data:`SCALE_OPTIONS`
+#: or here (``tests/test_presets.py`` checks it, so a new option is classified on purpose).
+HOW_OPTIONS = frozenset({"tweak_precision", "tweak_compile", "tweak_holdout_every"})
 
 
 def _all_preset_keys() -> set[str]:

@@ -30,8 +30,8 @@ What the plug-in changes, and nothing else
   first gradient step on (0-based step ``t >= learning_starts`` with ``t % every == 0``,
   as rt's trainer trains r~ from ``start_steps``), in the algorithm's per-step hook
   ``_on_step`` (``OffPolicyAlgorithm`` calls it after each transition is stored). It is
-  rt's own :func:`rt.deep.fast_tweaker.fast_tweaker_update` (= :func:`rt.deep.tweaker.
-  tweaker_update` in fp32) on ``tweak.segments`` segments of up to ``tweak.max_len``
+  rt's own :func:`rt.deep.tweaker.tweaker_update` (in ``tweak.precision``) on
+  ``tweak.segments`` segments of up to ``tweak.max_len``
   consecutive transitions of one episode, drawn by rt's own
   :meth:`rt.deep.buffer.EpisodeReplayBuffer.sample_segments` over the SB3 buffer's arrays
   (episode ids recorded by :meth:`TweakedReplayBuffer.add`; the remaining time relabelled
@@ -89,13 +89,13 @@ from torch import Tensor
 from rt.deep.buffer import EpisodeReplayBuffer, Segments
 from rt.deep.config import TweakerConfig
 from rt.deep.envs import RemainingTime
-from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.train import tweak_seeds
 from rt.deep.tweaker import (
     RankingStats,
     RewardTweaker,
     ranking_diagnostics,
     reward_as_used,
+    tweaker_update,
 )
 
 __all__ = [
@@ -439,10 +439,10 @@ class RewardTweakingMixin:
         segs = buf.sample_segments(tw.segments, tw.max_len, self.tweak_rng, split=split,
                                    holdout_every=tw.holdout_every,
                                    relabel_time=tw.time_labels == "relabel")
-        st = fast_tweaker_update(self.tweaker, self.tweak_optimizer, segs, float(self.gamma),
-                                 tw.pairs, self.tweak_gen, precision=tw.precision,
-                                 compile=tw.compile, pairing=tw.pairing,
-                                 subsample=tw.subsample)
+        st = tweaker_update(self.tweaker, self.tweak_optimizer, segs, float(self.gamma),
+                            tw.pairs, self.tweak_gen, precision=tw.precision,
+                            compile=tw.compile, pairing=tw.pairing,
+                            subsample=tw.subsample)
         self.tweak_updates += 1
         self.tweak_rows += st.rows
         self.tweak_stats = {"rank_loss": st.loss, "rank_accuracy": st.accuracy,

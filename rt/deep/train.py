@@ -59,10 +59,9 @@ from rt.deep.evaluate import (
     evaluate_episodes,
     final_evaluation,
 )
-from rt.deep.fast_tweaker import fast_tweaker_update
 from rt.deep.load import load_run, policy_file
 from rt.deep.td3 import TD3Agent
-from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used
+from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used, tweaker_update
 
 #: Ranking diagnostics of r~ on held-out segments (columns of ``evals.csv``).
 HELDOUT_COLUMNS = ("rank_loss", "rank_accuracy", "tie_fraction", "return_correlation",
@@ -256,10 +255,10 @@ class Trainer:
                 tw.segments, tw.max_len, self.tweak_rng,
                 split="train" if tw.holdout_every else "all", holdout_every=tw.holdout_every,
                 relabel_time=tw.time_labels == "relabel")
-            st = fast_tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
-                                     self.tweak_gen, precision=tw.precision,
-                                     compile=tw.compile, pairing=tw.pairing,
-                                     subsample=tw.subsample)
+            st = tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
+                                self.tweak_gen, precision=tw.precision,
+                                compile=tw.compile, pairing=tw.pairing,
+                                subsample=tw.subsample)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
             self.tweak_rows += st.rows
 

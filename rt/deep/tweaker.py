@@ -27,6 +27,27 @@ equal suffix lengths, the same start time, or whole segments (the authors' code)
 Adam weight decay; ``time_labels`` (:meth:`rt.deep.buffer.EpisodeReplayBuffer.sample_segments`):
 the paper's relabelled remaining time or the stored one; ``standardize``, ``combine``,
 ``beta`` (:func:`reward_as_used`): how r~ enters the critic's reward.
+
+How the MLP runs (``tweak_precision``, ``tweak_compile``; :func:`forward_rows`)
+-------------------------------------------------------------------------------
+The same pairs are drawn from the same generator and the loss is the same float32
+computation in every precision; what changes is how ``r~(s)`` is evaluated on the ``M``
+distinct packed states of an update:
+
+* ``fp32`` (the default of :func:`tweaker_update`): the MLP as written (its speed comes from
+  :func:`rt.deep.cpu.tune_allocator`, applied process-wide).
+* ``bf16``: the MLP under ``torch.autocast(torch.bfloat16)`` (fp32 master weights, the
+  caller's fp32 optimizer), its output cast to float32 before the loss; ``M`` is rounded up
+  to a multiple of ``bucket`` with zero rows whose outputs are dropped (they get zero
+  gradient): oneDNN builds one AMX kernel per matrix shape (about 1.4 ms per new shape per
+  product) and a fresh ``M`` every update would rebuild all of them. ``"auto"`` is bf16 on
+  AMX CPUs, fp32 elsewhere (bf16 without AMX is about 10x slower).
+* ``compile=True`` (bf16 only): the autocast MLP ``torch.compile``-d with a dynamic row
+  count (one graph for every bucket): Inductor fuses bias + ReLU (+ the casts) after each
+  matmul (paper size: 65 -> 49 ms); the first call compiles (about 15 s with an empty
+  inductor cache). fp32 is never compiled (it did not pay).
+
+See ``docs/profile.md`` for where the time goes and ``docs/benchmarks.md`` for numbers.
 """
 
 from __future__ import annotations
@@ -51,12 +72,16 @@ __all__ = [
     "suffix_sums",
     "draw_pairs",
     "ranking_loss",
-    "naive_ranking_loss",
     "tweaker_update",
     "ranking_diagnostics",
     "subsample_states",
     "flops_per_row",
     "evaluate_on_segments",
+    "evaluate_states",
+    "unique_states",
+    "forward_rows",
+    "auto_bucket",
+    "bucket_rows",
     "pair_key",
     "standardization",
     "reward_as_used",
@@ -382,36 +407,6 @@ def ranking_loss(
                              lengths[i] - n, lengths[j] - m)
 
 
-def naive_ranking_loss(
-    r_tilde: Tensor,
-    reward: Tensor,
-    mask: Tensor,
-    gamma: float,
-    pairs: Tensor,
-) -> Tensor:
-    """Readable per-pair reference of :func:`ranking_loss` (test oracle, speed baseline).
-
-    Literally eq. (loss): for every pair ``(i, n, j, m)``, sum the true rewards and the
-    discounted r~ along each suffix with Python loops, skip ties, and average
-    ``-log(e^{U_win} / (e^{U_win} + e^{U_lose}))``.  Overflows for ``|U| > ~700`` (float64):
-    use it on moderate values only.  Returns a scalar (0 when every pair is tied).
-    """
-    lengths = mask.sum(dim=1).tolist()
-    total = r_tilde.new_zeros(())
-    count = 0
-    for i, n, j, m in pairs.tolist():
-        R_a = sum(float(reward[i, t]) for t in range(n, lengths[i]))
-        R_b = sum(float(reward[j, t]) for t in range(m, lengths[j]))
-        if R_a == R_b:
-            continue
-        U_a = sum(gamma ** (t - n) * r_tilde[i, t] for t in range(n, lengths[i]))
-        U_b = sum(gamma ** (t - m) * r_tilde[j, t] for t in range(m, lengths[j]))
-        U_win, U_lose = (U_a, U_b) if R_a > R_b else (U_b, U_a)
-        total = total - torch.log(torch.exp(U_win) / (torch.exp(U_win) + torch.exp(U_lose)))
-        count += 1
-    return total / max(count, 1)
-
-
 def flops_per_row(obs_dim: int, hidden: tuple[int, ...]) -> int:
     """FLOPs of one state in a tweaker update, forward and backward: ``6 sum in * out`` over
     the MLP's layers (``obs_dim -> hidden... -> 1``; 2 per multiply-add forward, 4 backward
@@ -523,16 +518,87 @@ def evaluate_states(tweaker: RewardTweaker, packed: Tensor,
     return (r if inverse is None else r[inverse]), int(states.shape[0])
 
 
-def evaluate_on_segments(tweaker: RewardTweaker, segments: Segments) -> Tensor:
+def evaluate_on_segments(tweaker: RewardTweaker, segments: Segments, *,
+                         precision: str = "fp32", bucket: int | None = None,
+                         compile: bool = False) -> Tensor:
     """``r~`` on the real states of ``segments``: one forward pass over their distinct
-    packed states (:func:`evaluate_states`).
+    packed states (:func:`evaluate_states`), as float32 (N, Lmax) with 0 in padding.
 
-    Returns (N, Lmax) with 0 in padding.
+    ``precision``, ``bucket``, ``compile``: how the MLP runs (:func:`forward_rows`); the
+    default, fp32, is the readable computation. Differentiable with respect to the
+    tweaker's parameters.
     """
     mask = segments.mask
-    r_packed, _ = evaluate_states(tweaker, segments.obs[mask])  # (M,)
+    forward = forward_rows(precision, next(tweaker.parameters()).device,
+                           auto_bucket(mask.numel()) if bucket is None else bucket, compile)
+    r_packed, _ = evaluate_states(tweaker, segments.obs[mask], forward)  # (M,)
     r_tilde = r_packed.new_zeros(mask.shape)
     return r_tilde.masked_scatter(mask, r_packed)
+
+
+# ------------------------------------------------- how the MLP runs: fp32, or bf16 on AMX
+def auto_bucket(capacity: int) -> int:
+    """Row bucket for at most ``capacity`` packed states (``n_segments * max_len``).
+
+    A multiple of 256 such that at most about 32 distinct bucketed row counts occur, so the
+    oneDNN primitives stay in its cache (1024 entries by default): 256 up to 8192 rows,
+    1024 at the paper's 25600.
+    """
+    if capacity < 1:
+        raise ValueError(f"capacity={capacity}, expected >= 1")
+    return 256 * max(1, math.ceil(capacity / (256 * 32)))
+
+
+def bucket_rows(m: int, bucket: int) -> int:
+    """``m`` rounded up to a multiple of ``bucket`` (``bucket = 1``: ``m`` itself)."""
+    if bucket < 1:
+        raise ValueError(f"bucket={bucket}, expected >= 1")
+    if m < 1:
+        raise ValueError(f"m={m}, expected >= 1")
+    return -(-m // bucket) * bucket
+
+
+def _forward_bf16(tweaker: RewardTweaker, x: Tensor) -> Tensor:
+    with torch.autocast(x.device.type, dtype=torch.bfloat16):
+        return tweaker(x).float()
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _compiled_forward_bf16():
+    """The process-wide compiled :func:`_forward_bf16` (created on first use)."""
+    if "bf16" not in _COMPILED:
+        _COMPILED["bf16"] = torch.compile(_forward_bf16, dynamic=True)
+    return _COMPILED["bf16"]
+
+
+def forward_rows(precision: str, device: torch.device, bucket: int, compile: bool
+                 ) -> Callable[[RewardTweaker, Tensor], Tensor] | None:
+    """How r~ runs on packed rows (:func:`evaluate_states`'s ``forward``).
+
+    ``precision`` (``tweak_precision``): ``"fp32"`` (None: the MLP as written, the
+    reference), ``"bf16"`` or ``"auto"`` (bf16 on AMX CPUs, else fp32:
+    :func:`rt.deep.cpu.resolve_precision` on ``device``). In bf16 the MLP runs under
+    ``torch.autocast`` (fp32 master weights, the caller's fp32 optimizer) on the rows padded
+    with zeros to a multiple of ``bucket`` (their outputs dropped: oneDNN builds one AMX
+    kernel per matrix shape), ``torch.compile``-d with a dynamic row count when ``compile``
+    (no effect in fp32: it did not pay). See the module docstring.
+    """
+    from rt.deep.cpu import resolve_precision
+
+    if resolve_precision(precision, device) == "fp32":
+        return None
+
+    def bf16(tweaker: RewardTweaker, packed: Tensor) -> Tensor:
+        m = packed.shape[0]
+        rows = bucket_rows(m, bucket)
+        if rows > m:
+            packed = torch.cat([packed, packed.new_zeros(rows - m, packed.shape[1])])
+        run = _compiled_forward_bf16() if compile else _forward_bf16
+        return run(tweaker, packed)[:m]
+
+    return bf16
 
 
 def tweaker_update(
@@ -543,17 +609,20 @@ def tweaker_update(
     n_pairs: int,
     generator: torch.Generator,
     *,
-    forward: Callable[[RewardTweaker, Tensor], Tensor] | None = None,
     pairing: str = "paper",
     subsample: int = 0,
+    precision: str = "fp32",
+    bucket: int | None = None,
+    compile: bool = False,
 ) -> RankingStats:
     """One gradient step of the ranking loss (Algorithm 1, "Minimize sum L(r~; ...)").
 
     Forward r~ over the distinct packed real states (:func:`evaluate_states`),
     :func:`ranking_loss`, backward, ``optimizer.step``. When every drawn pair is tied
-    (``stats.n_pairs == 0``) no step is taken.  ``forward(tweaker, rows)`` (default: the MLP
-    in fp32) computes r~ of (U, obs_dim) rows; the fast path (:mod:`rt.deep.fast_tweaker`)
-    passes its bf16 evaluation here. ``stats.rows`` counts the distinct rows evaluated.
+    (``stats.n_pairs == 0``) no step is taken. ``precision`` / ``bucket`` / ``compile``: how
+    the MLP runs (:func:`forward_rows`; the default fp32 is the reference; ``"auto"`` is
+    bf16 on AMX CPUs); the pairs and the loss are the same in every precision (the loss and
+    U in float32 from the bf16 r~). ``stats.rows`` counts the distinct rows evaluated.
     ``pairing``: which pairs (:func:`pair_key`; ``"same-time"`` reads the last observation
     component).
     ``subsample`` m > 0: r~ on m states of each segment only, weighted so that every suffix
@@ -564,6 +633,8 @@ def tweaker_update(
         keep, weight = subsample_states(segments.mask, subsample, generator)
     else:
         keep, weight = segments.mask, None
+    forward = forward_rows(precision, keep.device,
+                           auto_bucket(keep.numel()) if bucket is None else bucket, compile)
     r_packed, rows = evaluate_states(tweaker, segments.obs[keep], forward)
     r_tilde = r_packed.new_zeros(keep.shape).masked_scatter(keep, r_packed)
     if weight is not None:
