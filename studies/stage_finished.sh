@@ -14,8 +14,11 @@ shopt -s nullglob
 n=0
 for f in studies/results/*/*/final.json; do
   d=$(dirname "$f")
-  git add -- "$d/config.json" "$d/evals.csv" "$d/final.json"
-  if [ -e "$d/timing.json" ]; then git add -- "$d/timing.json"; fi
+  git add -- "$d/config.json" "$d/final.json"
+  # (the SB3 runs of studies/sb3_testbed.py have no evals.csv)
+  for extra in evals.csv timing.json; do
+    if [ -e "$d/$extra" ]; then git add -- "$d/$extra"; fi
+  done
   if grep -q -e '"tweak": true' -e '"reward_from": "[^"]' "$d/config.json"; then
     git add -f -- "$d"/*_actor.pt  # (*.pt is ignored in studies/results)
   fi
