@@ -27,15 +27,17 @@ Sections (counts are options; ``--seed`` fixes every draw):
     in the final evaluation): the child must exit 0 and print a ``--resume`` command, and
     that command (run as printed) must finish identically.
 ``flips`` (``--flips``)
-    Single-bit flips at random offsets (a tenth of them in the 40-byte header) of the
-    reference's ``checkpoint.pt`` and ``best_actor.pt``; each must make
-    :func:`rt.deep.runs.load` raise :class:`rt.deep.runs.CheckpointError` naming the file.
-    Once end to end: ``--resume`` on a flipped checkpoint of an unfinished run must exit 2
-    with one ``rt: error:`` line naming the way out (``mv checkpoint.prev.pt
-    checkpoint.pt``), and following it must finish identically.
+    Single-bit flips at random offsets (a tenth of them in the first 64 bytes: the zip's
+    first header) of the reference's ``checkpoint.pt`` and ``best_actor.pt``; each must
+    make :func:`rt.deep.runs.load` raise :class:`rt.deep.runs.CheckpointError` naming the
+    file, or load exactly the reference's content (a flip in bytes of the zip that hold no
+    content: its CRC fields, padding, the serialization id). Once end to end: ``--resume``
+    on a flipped checkpoint of an unfinished run must exit 2 with one ``rt: error:`` line
+    naming the way out (``mv checkpoint.prev.pt checkpoint.pt``), and following it must
+    finish identically; or, where the flip held no content, finish identically at once.
 ``truncations`` (``--truncations``)
-    ``.pt`` files cut to 0, 1, the header's edges, ``len - 1`` and random lengths; each
-    must raise ``CheckpointError``.
+    ``.pt`` files cut to 0, 1, the zip's first header's edges, ``len - 22`` (the zip's end
+    record), ``len - 1`` and random lengths; each must raise ``CheckpointError``.
 ``disk`` (``--disk``)
     ``bash -c "ulimit -f K; exec python -m rt.cli deep train ..."`` with K below the first
     checkpoint's size or between the sizes of a later one (the checkpoint grows with the
@@ -153,7 +155,8 @@ TINY: dict[str, Any] = dict(
 
 #: Files of a run that the kills target inside their atomic write, with weights.
 WRITE_TARGETS = {"checkpoint.pt": 0.5, "checkpoint.prev.pt": 0.1, "best_actor.pt": 0.1,
-                 "evals.csv": 0.1, "learning_curve.png": 0.05, "final.json": 0.1,
+                 "last_actor.pt": 0.05, "evals.csv": 0.1, "timing.json": 0.02,
+                 "learning_curve.png": 0.05, "final.json": 0.1,
                  "config.json": 0.05}
 STAGES = ("partial", "written", "renamed")
 
@@ -759,49 +762,69 @@ def flip_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
 
     d = out / "flips"
     d.mkdir(parents=True, exist_ok=True)
+    content = {name: runs.load(ref.run_dir / name) for name in (runs.CHECKPOINT, runs.BEST)}
     for k in range(n):
         name = runs.CHECKPOINT if rng.random() < 0.75 else runs.BEST
         data = (ref.run_dir / name).read_bytes()
-        head = len(runs.MAGIC) + 32
-        pos = int(rng.integers(head)) if rng.random() < 0.1 else int(rng.integers(len(data)))
+        pos = int(rng.integers(HEAD)) if rng.random() < 0.1 else int(rng.integers(len(data)))
         bit = int(rng.integers(8))
         bad = bytearray(data)
         bad[pos] ^= 1 << bit
-        yield load_trial("flips", d / name, bytes(bad), f"{name}: bit {bit} of byte {pos}")
+        yield load_trial("flips", d / name, bytes(bad), f"{name}: bit {bit} of byte {pos}",
+                         same_as=content[name])
         if k == n - 1:
             (d / name).unlink(missing_ok=True)
 
 
-def load_trial(section: str, path: Path, data: bytes, what: str) -> Trial:
-    """Write ``data`` to ``path`` and check that :func:`rt.deep.runs.load` refuses it."""
+#: The first bytes of a ``.pt`` file that flips and truncations aim at (the zip's first
+#: local header and the start of its first record's name).
+HEAD = 64
+
+
+def load_trial(section: str, path: Path, data: bytes, what: str,
+               same_as: dict | None = None) -> Trial:
+    """Write ``data`` to ``path`` and check that :func:`rt.deep.runs.load` refuses it, or,
+    with ``same_as``, loads exactly that content (:func:`rt.deep.runs.content_digest`)."""
     from rt.deep import runs
 
     path.write_bytes(data)
     cmd = f"python -c 'from rt.deep import runs; runs.load(\"{path}\")'"
     try:
-        runs.load(path)
+        loaded = runs.load(path)
     except runs.CheckpointError as e:
         msg = str(e)
         ok = str(path) in msg and "\n" not in msg
         return Trial(section, path.name, ok, what if ok else f"{what}: message {msg!r}", [cmd])
     except Exception as e:  # noqa: BLE001 - any other exception is a finding
         return Trial(section, path.name, False, f"{what}: {type(e).__name__}: {e}", [cmd])
-    return Trial(section, path.name, False, f"{what}: loaded without error", [cmd])
+    if same_as is not None and _same_content(loaded, same_as):
+        return Trial(section, path.name, True,
+                     f"{what}: loaded the same content (the byte holds none)", [cmd])
+    return Trial(section, path.name, False, f"{what}: loaded without error"
+                 + ("" if same_as is None else ", with other content"), [cmd])
+
+
+def _same_content(a: object, b: object) -> bool:
+    from rt.deep import runs
+
+    try:
+        return runs.content_digest(a) == runs.content_digest(b)
+    except TypeError:
+        return False
 
 
 def truncation_trials(n: int, rng: np.random.Generator, ref: Reference,
                       out: Path) -> Iterator[Trial]:
-    """``n`` truncations (0, 1, the header's edges, len - 1, then random lengths)."""
+    """``n`` truncations (0, 1, the zip's first header's edges, its end record, len - 1,
+    then random lengths)."""
     from rt.deep import runs
 
     d = out / "truncations"
     d.mkdir(parents=True, exist_ok=True)
-    head = len(runs.MAGIC) + 32
     for k in range(n):
         name = runs.CHECKPOINT if k % 4 != 3 else runs.BEST
         data = (ref.run_dir / name).read_bytes()
-        fixed = [0, len(data) - 1, 1, len(runs.MAGIC) - 1, len(runs.MAGIC), head - 1, head,
-                 head + 1]
+        fixed = [0, len(data) - 1, 1, 3, 4, 30, HEAD, len(data) - 22]
         cut = fixed[k] if k < len(fixed) else int(rng.integers(len(data)))
         yield load_trial("truncations", d / name, data[:cut],
                          f"{name} cut to {cut} of {len(data)} bytes")
@@ -818,10 +841,16 @@ def flip_end_to_end(rng: np.random.Generator, ref: Reference, out: Path) -> Tria
     ev = kill_once(train_argv(run_dir), {"at": "step", "after_step": step,
                                          "marker": str(marker)}, signal.SIGKILL, ref)
     path = run_dir / runs.CHECKPOINT
-    data = bytearray(path.read_bytes())
-    pos = int(rng.integers(len(data)))
-    data[pos] ^= 1 << int(rng.integers(8))
-    path.write_bytes(bytes(data))
+    clean = path.read_bytes()
+    for _ in range(100):  # a flip that damages content (some zip bytes hold none: flips)
+        data = bytearray(clean)
+        pos = int(rng.integers(len(data)))
+        data[pos] ^= 1 << int(rng.integers(8))
+        path.write_bytes(bytes(data))
+        try:
+            runs.load(path)
+        except runs.CheckpointError:
+            break
     resume = [*train_argv(run_dir), "--resume"]
     r = run_child(resume)
     errs = error_lines(r.stderr)

@@ -106,13 +106,31 @@ def test_fuzzed_options_and_mdps_are_refused(study):
     assert len({t.kind for t in mdps}) == len(faults._mutations())  # every defect tried
 
 
-def test_the_harness_catches_a_checkpoint_that_loads_silently(tmp_path, monkeypatch):
-    """The checks are not vacuous: with the checksum check off, flips go undetected."""
+def test_the_kills_can_target_every_file_a_run_writes():
+    """A file missing from WRITE_TARGETS made the kill draw raise KeyError (last_actor.pt)."""
     from rt.deep import runs
 
-    torch.save({"w": torch.zeros(100)}, tmp_path / "plain.pt")  # no checksum header
-    data = (tmp_path / "plain.pt").read_bytes()
-    t = faults.load_trial("flips", tmp_path / "checkpoint.pt", data, "unchanged")
+    assert set(faults.WRITE_TARGETS) == set(runs.RUN_FILES) - {runs.TB}
+
+
+def test_the_harness_catches_a_checkpoint_that_loads_silently(tmp_path, monkeypatch):
+    """The checks are not vacuous: with the digest check off, flips go undetected."""
+    from rt.deep import runs
+
+    truth = {"w": torch.arange(100, dtype=torch.float32)}
+    runs.save_atomic(truth, tmp_path / "good.pt")
+    data = bytearray((tmp_path / "good.pt").read_bytes())
+    pos = data.index(truth["w"].numpy().tobytes())  # a byte of the tensor
+    data[pos + 5] ^= 1
+    t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip",
+                          same_as=truth)
+    assert t.handled  # refused by the digest
+    monkeypatch.setattr(runs, "load", lambda path: {
+        k: v for k, v in torch.load(path, weights_only=True).items() if k != runs.DIGEST})
+    t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip",
+                          same_as=truth)
+    assert not t.handled and "other content" in t.detail
+    t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip")
     assert not t.handled and "loaded without error" in t.detail
     monkeypatch.setattr(runs, "load", lambda path: None)
     t = faults.load_trial("flips", tmp_path / "checkpoint.pt", b"garbage", "garbage")

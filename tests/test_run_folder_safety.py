@@ -131,19 +131,39 @@ def _copy(src: Path, dst: Path) -> Path:
 
 
 def test_every_single_byte_flip_of_a_checkpoint_is_detected(checkpointed, tmp_path):
-    """165 of 200 single-byte flips used to load without error."""
+    """165 of 200 single-byte flips used to load without error. Now each flip is refused,
+    or loads exactly the content written (a flip in zip bytes that hold none: CRC fields,
+    padding); and every flip in the bytes of a tensor is refused."""
+    import zipfile
+
     import numpy as np
 
     data = (checkpointed / runs.CHECKPOINT).read_bytes()
+    truth = runs.content_digest(runs.load(checkpointed / runs.CHECKPOINT))
+    z = zipfile.ZipFile(checkpointed / runs.CHECKPOINT)
+    biggest = max((i for i in z.infolist() if "/data/" in i.filename),
+                  key=lambda i: i.file_size)  # a storage of the replay buffer
+    head = biggest.header_offset  # the local header: 30 bytes, the name, an extra field
+    start = head + 30 + int.from_bytes(data[head + 26:head + 28], "little") \
+        + int.from_bytes(data[head + 28:head + 30], "little")
     rng = np.random.default_rng(0)
-    positions = rng.choice(len(data), size=60, replace=False)
+    positions = [*rng.choice(len(data), size=60, replace=False),
+                 *rng.integers(start, start + biggest.file_size, size=20)]
     bad = tmp_path / runs.CHECKPOINT
-    for pos in positions:
+    refused = 0
+    for k, pos in enumerate(positions):
         flipped = bytearray(data)
         flipped[pos] ^= 1 << int(rng.integers(8))
         bad.write_bytes(bytes(flipped))
-        with pytest.raises(runs.CheckpointError, match=str(bad)):
-            runs.load(bad)
+        try:
+            loaded = runs.load(bad)
+        except runs.CheckpointError as e:
+            assert str(bad) in str(e)
+            refused += 1
+            continue
+        assert k < 60, f"a flip of byte {pos} in a tensor's data loaded"
+        assert runs.content_digest(loaded) == truth, f"byte {pos}: other content loaded"
+    assert refused >= 40  # most bytes of a checkpoint are tensors' bytes
     bad.write_bytes(data)
     assert runs.load(bad)["step"] == 300
 
@@ -179,10 +199,43 @@ def test_a_damaged_config_json_is_named(checkpointed, tmp_path):
         train(small(tmp_path, resume=True))
 
 
-def test_files_from_before_checksums_still_load(tmp_path):
-    path = tmp_path / "old.pt"
-    torch.save({"step": 3, "w": torch.ones(2)}, path)  # a plain torch file (old runs)
-    assert runs.load(path)["step"] == 3
+def test_a_torch_file_without_the_digest_is_refused(tmp_path):
+    path = tmp_path / "plain.pt"
+    torch.save({"step": 3, "w": torch.ones(2)}, path)  # not written by rt.deep.runs
+    with pytest.raises(runs.CheckpointError, match=f"{path} holds no {runs.DIGEST}"):
+        runs.load(path)
+
+
+def test_files_of_the_first_format_still_load_checked(tmp_path):
+    """A committed ``best_actor.pt`` (MAGIC header + sha256 of the file) loads, and a flip in
+    it is refused."""
+    old = next(Path(__file__).parent.parent.glob("studies/results/testbed/*/best_actor.pt"))
+    data = old.read_bytes()
+    assert data.startswith(runs.MAGIC)
+    state = runs.load(old)
+    assert set(state) >= {"actor", "tweaker", "step", "return_mean"}
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 4
+    (tmp_path / runs.BEST).write_bytes(bytes(flipped))
+    with pytest.raises(runs.CheckpointError, match="is damaged"):
+        runs.load(tmp_path / runs.BEST)
+
+
+def test_standard_torch_load_opens_what_runs_write(checkpointed):
+    """``torch.load(weights_only=True)`` opens best_actor.pt and checkpoint.pt; the actor's
+    weights load into a fresh actor without rt's loader."""
+    from rt.deep.nets import Actor
+
+    raw = torch.load(checkpointed / runs.BEST, weights_only=True)
+    assert raw.pop(runs.DIGEST) == runs.content_digest(raw)
+    obs_dim = raw[runs.ENV]["obs_shape"][0]
+    act_dim = raw[runs.ENV]["action_shape"][0]
+    actor = Actor(obs_dim, act_dim, tuple(SMALL.get("hidden", (256, 256))))
+    actor.load_state_dict(raw["actor"])  # strict: every weight is there
+    ours = runs.load(checkpointed / runs.BEST)
+    assert all(torch.equal(ours["actor"][k], v) for k, v in raw["actor"].items())
+    ckpt = torch.load(checkpointed / runs.CHECKPOINT, weights_only=True)
+    assert ckpt["step"] == 300 and runs.DIGEST in ckpt
 
 
 def test_a_full_disk_names_the_file_and_leaves_no_temporary_file(tmp_path):

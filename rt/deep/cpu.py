@@ -134,7 +134,7 @@ def release_free_memory() -> bool:
 
     With :func:`tune_allocator`'s trim threshold glibc never does so by itself, so RSS keeps
     the high-water mark of every one-off peak: a checkpoint copies the stored transitions
-    about five times (state dict, ``torch.save`` bytes, the checksummed file image), and
+    about four times (state dict, ``torch.save`` bytes, the file written from them), and
     each checkpoint's peak stayed resident, ~250 B per stored transition on the testbed.
     Call this after such a peak; the hot path's blocks fault in again once. Returns True
     if it ran, False on a non-glibc libc (nothing tuned there, nothing to do).

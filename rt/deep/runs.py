@@ -26,9 +26,11 @@ Safety rules (tested in ``tests/test_run_folder_safety.py``):
   (:func:`prepare_fresh`); a run holds :class:`RunLock` for as long as it writes;
 * every file is written to a per-process temporary file and renamed over the old one
   (:func:`save_atomic`, :func:`write_text_atomic`): a kill leaves the old or the new file;
-* ``.pt`` files carry a sha256 of their content (:data:`MAGIC`, digest, torch payload),
-  checked by :func:`load`: a damaged file raises :class:`CheckpointError` naming the file and
-  the way out, never loads silently;
+* ``.pt`` files are plain ``torch.save`` files of a dict (``torch.load(path,
+  weights_only=True)`` opens them) that holds, under :data:`DIGEST`, the sha256 of the rest
+  of its content (:func:`content_digest`), checked by :func:`load`: a damaged file raises
+  :class:`CheckpointError` naming the file and the way out, never loads silently (files of
+  the first format, :data:`MAGIC` header, still load; docs/reliability.md "File format");
 * ``.pt`` payloads record the env they were written for (:data:`ENV`, :func:`env_record`:
   id, mode, observation and action shapes), checked by :func:`check_env_record` against the
   run's config when loaded (files written before the record are not checked);
@@ -78,8 +80,12 @@ TB = "tb"
 LOCK = ".lock"
 #: The files (and folder) that make a folder a run folder.
 RUN_FILES = (CONFIG, EVALS, FINAL, TIMING, CHECKPOINT, PREVIOUS, BEST, LAST, CURVE, TB)
-#: First bytes of a checksummed ``.pt`` file; a sha256 digest (32 bytes) follows, then the
-#: ``torch.save`` payload.
+#: Key of a ``.pt`` file's dict holding :func:`content_digest` of the rest of the dict.
+DIGEST = "content_sha256"
+#: First bytes of a ``.pt`` file of the first format (written until 2026-12-25; every
+#: committed ``best_actor.pt`` / ``last_actor.pt`` of studies/results): a sha256 digest of
+#: the rest of the file (32 bytes) follows, then the ``torch.save`` payload. :func:`load`
+#: reads them; nothing writes them.
 MAGIC = b"RTCKPT1\n"
 #: Key of a ``.pt`` payload (checkpoint, best / last actor) holding :func:`env_record`.
 ENV = "env"
@@ -613,20 +619,76 @@ def write_text_atomic(path: Path, text: str) -> Path:
     return write_bytes_atomic(path, text.encode())
 
 
-def save_atomic(obj: Any, path: Path, *, keep_previous: bool = False) -> Path:
-    """``torch.save(obj)`` with a sha256 checksum, written atomically to ``path``.
+def content_digest(obj: Any) -> str:
+    """sha256 (hex) of a ``.pt`` payload's content: every key, value, tensor dtype, shape and
+    byte, in order (dicts in insertion order, which ``torch.load`` keeps).
 
-    The file is :data:`MAGIC`, the 32-byte sha256 digest of the payload, then the payload
-    (``torch.save`` bytes). With ``keep_previous`` the file it replaces is kept as
-    :data:`PREVIOUS` beside it (a hard link, so ``path`` exists at every moment).
+    A value is one of: dict (keys of the types below), list, tuple, str, bytes, bool, int,
+    float (its exact ``float.hex``), None, ``torch.Tensor`` or ``np.ndarray``; anything else
+    raises ``TypeError`` naming its type. Two payloads with the same digest load to equal
+    content, whichever file bytes hold them.
+    """
+    h = hashlib.sha256()
+    _feed(h, obj)
+    return h.hexdigest()
+
+
+def _feed(h: Any, x: Any) -> None:
+    import torch
+
+    if isinstance(x, dict):
+        h.update(b"d%d;" % len(x))
+        for k, v in x.items():
+            _feed(h, k)
+            _feed(h, v)
+    elif isinstance(x, (list, tuple)):
+        h.update(b"%s%d;" % (b"l" if isinstance(x, list) else b"t", len(x)))
+        for v in x:
+            _feed(h, v)
+    elif isinstance(x, torch.Tensor):
+        t = x.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)};".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy())
+    elif isinstance(x, np.ndarray):
+        a = np.ascontiguousarray(x)
+        h.update(f"N{a.dtype.str}{a.shape};".encode())
+        h.update(a.reshape(-1).view(np.uint8))
+    elif isinstance(x, str):
+        b = x.encode("utf-8", "surrogatepass")
+        h.update(b"s%d;" % len(b) + b)
+    elif isinstance(x, bytes):
+        h.update(b"b%d;" % len(x) + x)
+    elif x is None or isinstance(x, bool):
+        h.update(b"%r;" % x)
+    elif isinstance(x, int):
+        h.update(b"i%d;" % x)
+    elif isinstance(x, float):
+        h.update(b"f" + float(x).hex().encode() + b";")
+    else:
+        raise TypeError(f"a .pt payload cannot hold a {type(x).__name__} ({x!r:.80}): "
+                        "only dicts, lists, tuples, str, bytes, numbers, None and tensors")
+
+
+def save_atomic(obj: dict, path: Path, *, keep_previous: bool = False) -> Path:
+    """``torch.save`` a dict with its :func:`content_digest`, written atomically to ``path``.
+
+    The file is a plain ``torch.save`` file of ``{**obj, DIGEST: content_digest(obj)}``:
+    ``torch.load(path, weights_only=True)`` opens it, and :func:`load` checks the digest.
+    With ``keep_previous`` the file it replaces is kept as :data:`PREVIOUS` beside it (a hard
+    link, so ``path`` exists at every moment).
     """
     import torch
 
     path = Path(path)
+    if not isinstance(obj, dict):
+        raise TypeError(f"save_atomic({path.name}): the payload must be a dict, not "
+                        f"{type(obj).__name__}")
+    if DIGEST in obj:
+        raise ValueError(f"save_atomic({path.name}): the payload has a key {DIGEST!r} already "
+                         "(pass the dict that runs.load returned, without it)")
     buf = io.BytesIO()
-    torch.save(obj, buf)
-    payload = buf.getbuffer()
-    data = MAGIC + hashlib.sha256(payload).digest() + bytes(payload)
+    torch.save({**obj, DIGEST: content_digest(obj)}, buf)
+    data = buf.getbuffer()
     prev = path.with_name(PREVIOUS)
     if keep_previous and path.exists() and not (prev.exists() and os.path.samefile(path, prev)):
         # (after a kill between these two steps both names are one file: nothing to keep)
@@ -651,11 +713,12 @@ def _way_out(path: Path) -> str:
 
 
 def load(path: Path) -> Any:
-    """Load a file written by :func:`save_atomic`, checking its sha256.
+    """Load a file written by :func:`save_atomic`, checking its :func:`content_digest`.
 
-    Files from before checksums (a plain ``torch.save`` zip) load unchecked. A missing,
-    empty, truncated, damaged or foreign file raises :class:`CheckpointError` naming it and
-    the way out.
+    Returns the dict that was saved (without :data:`DIGEST`). Files of the first format
+    (:data:`MAGIC` header and a sha256 of the file) load, checked by that sha256. A
+    missing, empty, truncated, damaged or foreign file (a ``torch.save`` file without the
+    digest included) raises :class:`CheckpointError` naming it and the way out.
     """
     import torch
 
@@ -665,25 +728,38 @@ def load(path: Path) -> Any:
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {path} does not exist") from None
     head = len(MAGIC) + 32
-    if data.startswith(MAGIC):
+    damaged = (f"{path} is damaged: its content ({len(data)} bytes) does not match its "
+               f"sha256 (truncated, or bytes changed on disk): {_way_out(path)}")
+    if data.startswith(MAGIC):  # the first format: the digest of the file's bytes
         if len(data) < head:
             raise CheckpointError(f"{path} is truncated ({len(data)} bytes): {_way_out(path)}")
         digest, payload = data[len(MAGIC):head], memoryview(data)[head:]
         if hashlib.sha256(payload).digest() != digest:
-            raise CheckpointError(
-                f"{path} is damaged: its content ({len(data)} bytes) does not match its sha256 "
-                f"(truncated, or bytes changed on disk): {_way_out(path)}")
-    elif data.startswith(b"PK\x03\x04"):  # written before checksums: a plain torch zip
+            raise CheckpointError(damaged)
+    elif data.startswith(b"PK\x03\x04"):  # a torch.save zip
         payload = memoryview(data)
     else:
         what = "empty" if not data else "not an rt checkpoint (unknown header)"
         raise CheckpointError(f"{path} is {what}: {_way_out(path)}")
     try:
-        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+        obj = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise CheckpointError(f"{path} cannot be read ({type(e).__name__}: {first[:200]}): "
                               f"{_way_out(path)}") from None
+    if data.startswith(MAGIC):
+        return obj
+    if not isinstance(obj, dict) or not isinstance(obj.get(DIGEST), str):
+        raise CheckpointError(f"{path} holds no {DIGEST} (a torch file not written by rt, or "
+                              f"damaged): {_way_out(path)}")
+    digest = obj.pop(DIGEST)
+    try:
+        ok = content_digest(obj) == digest
+    except TypeError:
+        ok = False
+    if not ok:
+        raise CheckpointError(damaged)
+    return obj
 
 
 def arrays_to_tensors(d: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
