@@ -18,12 +18,11 @@ from rt.cli import main as cli_main
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import TrainConfig, TweakerConfig
+from rt.deep.pairs import PAPER, PairSampler, draw_pairs
 from rt.deep.presets import PRESETS, get_preset, method_of, preset_argv
 from rt.deep.train import train
 from rt.deep.tweaker import (
     RewardTweaker,
-    draw_pairs,
-    pair_key,
     ranking_loss,
     reward_as_used,
     standardization,
@@ -112,6 +111,7 @@ def segments_mask(lengths, L=None):
 def test_paper_pairs_are_the_old_draw_bit_for_bit():
     mask = segments_mask([5, 3, 7, 1])
     got = draw_pairs(mask, 500, torch.Generator().manual_seed(3))
+    assert torch.equal(PAPER(mask, 500, torch.Generator().manual_seed(3)), got)
     valid = mask.reshape(-1).nonzero().squeeze(1)
     k = torch.randint(valid.numel(), (2, 500), generator=torch.Generator().manual_seed(3))
     flat = valid[k]
@@ -122,9 +122,7 @@ def test_paper_pairs_are_the_old_draw_bit_for_bit():
 
 def test_equal_length_pairs_join_suffixes_of_equal_length_and_cover_every_end():
     mask = segments_mask([6, 3, 9, 1, 4])
-    key, start_only = pair_key("equal-length", mask)
-    assert not start_only
-    p = draw_pairs(mask, 4000, torch.Generator().manual_seed(0), key=key)
+    p = PairSampler("equal-length")(mask, 4000, torch.Generator().manual_seed(0))
     lengths = mask.sum(1)
     assert torch.equal(lengths[p[:, 0]] - p[:, 1], lengths[p[:, 2]] - p[:, 3])
     assert bool(mask[p[:, 0], p[:, 1]].all() and mask[p[:, 2], p[:, 3]].all())
@@ -137,18 +135,22 @@ def test_same_time_pairs_start_at_the_same_remaining_time():
     g = torch.Generator().manual_seed(1)
     mask = segments_mask([5, 5, 3, 8])
     time = torch.randint(0, 4, mask.shape, generator=g).float() / 100
-    key, _ = pair_key("same-time", mask, time)
-    p = draw_pairs(mask, 3000, torch.Generator().manual_seed(2), key=key)
+    same_time = PairSampler("same-time")
+    p = same_time(mask, 3000, torch.Generator().manual_seed(2), time=time)
     assert torch.equal(time[p[:, 0], p[:, 1]], time[p[:, 2], p[:, 3]])
     with pytest.raises(ValueError, match="same-time"):
-        pair_key("same-time", mask)
+        same_time(mask, 10, torch.Generator())
+
+
+def test_an_unknown_pairing_is_refused_naming_the_option():
+    with pytest.raises(ValueError, match=r"tweak_pairing='diagonal', expected one of"):
+        PairSampler("diagonal")
 
 
 def test_start_pairs_compare_whole_segments():
     mask = segments_mask([5, 2, 7])
-    key, start_only = pair_key("start", mask)
-    p = draw_pairs(mask, 300, torch.Generator().manual_seed(0), start_only=start_only)
-    assert key is None and bool((p[:, 1] == 0).all() and (p[:, 3] == 0).all())
+    p = PairSampler("start")(mask, 300, torch.Generator().manual_seed(0))
+    assert bool((p[:, 1] == 0).all() and (p[:, 3] == 0).all())
     assert set(p[:, 0].tolist()) == {0, 1, 2}
 
 
@@ -160,8 +162,8 @@ def test_equal_length_pairing_removes_the_constant_baseline():
     reward = torch.where(mask, torch.randn(mask.shape, generator=g), 0.0)
     ones = mask.double()
     _, paper = ranking_loss(ones, reward, mask, 0.9, 2000, torch.Generator().manual_seed(1))
-    _, equal = ranking_loss(ones, reward, mask, 0.9, 2000, torch.Generator().manual_seed(1),
-                            pairing="equal-length")
+    pairs = PairSampler("equal-length")(mask, 2000, torch.Generator().manual_seed(1))
+    _, equal = ranking_loss(ones, reward, mask, 0.9, 2000, None, pairs=pairs)
     assert paper.equal_length_fraction < 0.5 and equal.equal_length_fraction == 1.0
     assert equal.accuracy == 0.0 and paper.accuracy > 0.3  # equal U: never strictly right
 

@@ -85,8 +85,8 @@ def test_help_texts_lose_their_docstring_markup():
 
     assert plain_text("``name`` of :data:`~rt.tabular.worlds.WORLDS` and") == \
         "name of WORLDS and"
-    assert plain_text("see :func:`rt.deep.tweaker.pair_key` and :py:class:`X`") == \
-        "see rt.deep.tweaker.pair_key and X"
+    assert plain_text("see :func:`rt.deep.pairs.draw_pairs` and :py:class:`X`") == \
+        "see rt.deep.pairs.draw_pairs and X"
     assert plain_text("two\n    lines") == "two lines"
 
 

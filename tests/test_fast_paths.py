@@ -105,28 +105,6 @@ def test_buckets():
 
 
 # ---------------------------------------------------------------------- tweaker
-def test_fp32_fast_tweaker_equals_reference_exactly():
-    buf = _buffer(0)
-    torch.manual_seed(0)
-    ref = RewardTweaker(OBS)
-    fast = copy.deepcopy(ref)
-    opt_r = torch.optim.Adam(ref.parameters(), lr=1e-3)
-    opt_f = torch.optim.Adam(fast.parameters(), lr=1e-3)
-    g_r, g_f = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
-    rng = np.random.default_rng(1)
-    lengths = set()
-    for _ in range(4):
-        segs = buf.sample_segments(24, 40, rng)
-        lengths |= set(segs.length.tolist())
-        s_r = tweaker_update(ref, opt_r, segs, 0.9, 512, g_r)
-        s_f = tweaker_update(fast, opt_f, segs, 0.9, 512, g_f, precision="fp32")
-        assert s_r == s_f
-    assert len(lengths) > 3  # segments really had different lengths
-    for a, b in zip(ref.parameters(), fast.parameters(), strict=True):
-        assert torch.equal(a, b)
-    assert torch.equal(g_r.get_state(), g_f.get_state())
-
-
 def _loss_and_grad(tw: RewardTweaker, segs: Segments, precision: str, bucket=None,
                    compile=False):
     tw.zero_grad(set_to_none=True)

@@ -140,6 +140,7 @@ def test_before_its_warmup_a_tweaked_td3_is_sb3s_td3():
 # ---------------------------------------------------------------------- (b) the tweaker
 def test_tweaker_updates_are_rts_ranking_steps_on_stored_segments(monkeypatch):
     import rt.deep.sb3 as sb3
+    from rt.deep.pairs import PairSampler
     from rt.deep.tweaker import evaluate_on_segments, ranking_loss
 
     tweak = _tweak(holdout_every=3, every=4)
@@ -170,10 +171,12 @@ def test_tweaker_updates_are_rts_ranking_steps_on_stored_segments(monkeypatch):
     obs, rew, ep = buf.observations[:n, 0], buf.rewards[:n, 0], buf.episode_ids[:n]
     for before, gen, segs, gamma, n_pairs, kw, st in calls[::10]:
         assert gamma == model.gamma and n_pairs == tweak.pairs
-        assert kw["pairing"] == tweak.pairing and kw["subsample"] == tweak.subsample
+        assert kw["sampler"] == PairSampler(tweak.pairing)
+        assert kw["subsample"] == tweak.subsample
         with torch.no_grad():
             loss, ref = ranking_loss(evaluate_on_segments(before, segs), segs.reward,
-                                     segs.mask, gamma, n_pairs, gen, pairing=kw["pairing"])
+                                     segs.mask, gamma, n_pairs, None,
+                                     pairs=kw["sampler"].draw(segs, n_pairs, gen))
         assert st.n_pairs == ref.n_pairs > 0
         assert st.loss == pytest.approx(float(loss), rel=1e-6)
         for i in range(segs.obs.shape[0]):  # consecutive stored steps of one train episode

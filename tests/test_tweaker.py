@@ -11,10 +11,10 @@ import torch
 import torch.nn.functional as F
 
 from rt.deep.buffer import EpisodeReplayBuffer, Segments
+from rt.deep.pairs import draw_pairs
 from rt.deep.tweaker import (
     RewardTweaker,
     discounted_suffix_sums,
-    draw_pairs,
     evaluate_on_segments,
     ranking_diagnostics,
     ranking_loss,

@@ -24,11 +24,13 @@ from rt.deep.config import PAIRINGS, TrainConfig, TweakerConfig
 from rt.deep.envs import PUDDLE_ID, make_env
 from rt.deep.load import load_run
 from rt.deep.nets import policy_action
+from rt.deep.pairs import PairSampler
 from rt.deep.td3 import TD3Agent
 from rt.deep.train import Trainer
 from rt.deep.tweaker import RewardTweaker, tweaker_update
 from rt.deep.wrappers import LearnedReward
 from tests.test_train import TINY, assert_same_params
+from tests.tweaker_reference import naive_ranking_loss
 
 torch.set_num_threads(1)
 
@@ -139,25 +141,35 @@ def time_buffer(seed: int = 0) -> EpisodeReplayBuffer:
 
 
 @pytest.mark.parametrize("pairing", PAIRINGS)
-def test_fused_update_equals_the_reference_for_every_pairing(pairing):
+def test_the_update_is_the_reference_step_for_every_pairing(pairing):
+    """tweaker_update with a pair sampler = one Adam step on eq. (loss) computed literally
+    (tests/tweaker_reference.py: per pair, Python loops) on the sampler's pairs, r~ taken
+    on every state of every segment (no sharing of distinct states)."""
     segs = time_buffer().sample_segments(24, 12, np.random.default_rng(1), relabel_time=False)
+    sampler = PairSampler(pairing)
     torch.manual_seed(0)
-    ref = RewardTweaker(3, (16, 16))
-    fused, paper = copy.deepcopy(ref), copy.deepcopy(ref)
+    tw = RewardTweaker(3, (16, 16))
+    ref, paper = copy.deepcopy(tw), copy.deepcopy(tw)
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2, weight_decay=1e-3)
-            for m in (ref, fused, paper)]
+            for m in (tw, ref, paper)]
     gens = [torch.Generator().manual_seed(5) for _ in range(3)]
     for _ in range(3):
-        a = tweaker_update(ref, opts[0], segs, 0.9, 256, gens[0], pairing=pairing)
-        b = tweaker_update(fused, opts[1], segs, 0.9, 256, gens[1], precision="fp32",
-                                pairing=pairing)
+        st = tweaker_update(tw, opts[0], segs, 0.9, 256, gens[0], sampler=sampler)
+        pairs = sampler.draw(segs, 256, gens[1])
+        r = torch.where(segs.mask, ref(segs.obs), 0.0)
+        loss = naive_ranking_loss(r, segs.reward, segs.mask, 0.9, pairs)
+        opts[1].zero_grad()
+        loss.backward()
+        opts[1].step()
+        assert st.loss == pytest.approx(float(loss), rel=1e-5)
         tweaker_update(paper, opts[2], segs, 0.9, 256, gens[2])
-        assert (a.loss, a.accuracy, a.n_pairs) == (b.loss, b.accuracy, b.n_pairs)
-    assert_same_params(ref.state_dict(), fused.state_dict())
+    for a, b in zip(tw.parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert torch.equal(gens[0].get_state(), gens[1].get_state())  # the same draws
     if pairing != "paper":  # the pairing matters: other pairs, other weights
-        assert not torch.equal(ref.net[0].weight, paper.net[0].weight)
+        assert not torch.equal(tw.net[0].weight, paper.net[0].weight)
     if pairing == "equal-length":
-        assert a.equal_length_fraction == 1.0
+        assert st.equal_length_fraction == 1.0
 
 
 def test_the_trainer_hands_the_update_its_options_and_own_generator(tmp_path, monkeypatch):
@@ -179,7 +191,7 @@ def test_the_trainer_hands_the_update_its_options_and_own_generator(tmp_path, mo
     assert len(calls) == (200 - 150) // TINY["tweak_every"]
     for _segs, gen, kw, wd in calls:
         assert gen is trainer.tweak_gen and gen is not trainer.gen
-        assert kw["pairing"] == "equal-length" and wd == 0.01
+        assert kw["sampler"] == PairSampler("equal-length") and wd == 0.01
     # true time labels: the states' stored remaining time, beyond max_len / T
     segs = calls[-1][0]
     assert float(segs.obs[..., -1][segs.mask].max()) > (TINY["tweak_max_len"] + 1) / trainer.T
@@ -423,7 +435,8 @@ def test_the_own_pairing_diagnostic_draws_nothing_from_the_training_streams(tmp_
         assert row["rank_accuracy_own"] == row["rank_accuracy"]
         return
     own = ranking_diagnostics(trainer.tweaker, segs, cfg.gamma, tw.pairs,
-                              trainer.diagnostics_generator(), pairing="same-time")
+                              trainer.diagnostics_generator(),
+                              sampler=PairSampler("same-time"))
     assert (row["rank_accuracy_own"], row["rank_accuracy_constant_own"]) == \
         (own.accuracy, own.constant_accuracy)
     assert row["rank_accuracy_own"] != row["rank_accuracy"]

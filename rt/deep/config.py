@@ -107,7 +107,7 @@ class TD3Config:
 # ----------------------------------------------------------------------------- r~
 #: Arithmetic of the tweaker's update (:func:`rt.deep.cpu.resolve_precision`).
 PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
-#: Which sub-trajectories a ranking pair may join (:func:`rt.deep.tweaker.pair_key`).
+#: Which sub-trajectories a ranking pair may join (:class:`rt.deep.pairs.PairSampler`).
 PAIRINGS: tuple[str, ...] = ("paper", "equal-length", "same-time", "start")
 #: How the critic target uses r~ (:func:`rt.deep.tweaker.reward_as_used`).
 COMBINES: tuple[str, ...] = ("replace", "add")

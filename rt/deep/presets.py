@@ -3,78 +3,22 @@
 A preset is a dict of flat option names (those of :meth:`rt.deep.config.TrainConfig.flat`,
 e.g. ``tweak_lr``) to values. ``rt deep train --preset NAME`` applies one before the options
 typed after it (which therefore override it); ``rt deep sweep --grid method=td3,rt`` makes
-presets an axis of a grid.
+presets an axis of a grid. :data:`PRESETS` lists the methods:
 
-* ``td3``: finite-horizon TD3 on the true reward r (the paper's baseline).
-* ``rt``: reward tweaking as in the paper (Sec. 4, Algorithm 1, appendix): r~ learned from
-  all-offset ranking pairs replaces r in the critic target after the warm-up.
-* ``rt-authors``: reward tweaking with the settings of the authors' code
-  (github.com/tesslerc/AdaptiveRewards, read at its HEAD; no code copied):
+* ``td3``: finite-horizon TD3 on the true reward r (the paper's baseline);
+* ``rt``: reward tweaking as in the paper (Sec. 4, Algorithm 1, appendix);
+* ``rt-authors``: reward tweaking with the settings of the authors' code;
+* ``alive-bonus``: TD3 on ``r + 1`` per step, the survival-bonus control;
+* ``constant-cost``: TD3 on a constant -1 per step in place of r, the time-cost control;
+* ``rt-calibrated``: same-time pairs on the true time labels, standardized r~, weight decay;
+* ``rt-calibrated-paper``: ``rt-calibrated`` with the paper's all-offset pairs.
 
-  - ``TD3.py``, ``TD3.__init__``: ``reward_optimizer = Adam(lr=1e-5, weight_decay=0.001)``
-    -> ``tweak_lr=1e-5``, ``tweak_weight_decay=1e-3``; ``RewardPredictor`` is
-    |s| -> 256 -> 256 -> 256 -> 1 ReLU (our default ``tweak_hidden``).
-  - ``TD3.py``, ``train``: a tweaker step every 4 TD3 iterations (``total_it % 4``, our
-    default ``tweak_every``); each step ``batch_size`` (256) pairs of two fresh segments,
-    compared at offsets ``i = j = 0`` only (the all-offsets loops are commented out) ->
-    ``tweak_pairing="start"``, ``tweak_pairs=256``, ``tweak_segments=512``; r~ replaces r
-    once ``total_it > 1000`` TD3 iterations -> ``tweak_warmup = 26_000`` (our default
-    ``start_steps`` 25,000 + 1,000; main.py starts learning at 10,000, we keep our TD3's
-    start so that the TD3 baseline is the same; change both together).
-  - ``utils.py``, ``sample_trajectory``: segments of up to ``max_length=100`` states
-    (our default ``tweak_max_len``), relabelled as if they ended the episode (``TD3.py``:
-    ``linspace(len - 1, 0) / max_steps``, our default ``tweak_time_labels="relabel"``).
-  - Not taken: segments of 10 or fewer states are rejected there (``min_length=10``; we
-    have no such option); the loss is summed over pairs, not averaged (Adam is nearly
-    invariant to that scale); ties count as a win of the second segment (we skip them);
-    r~ is trained on next states ``s_{t+1}`` but applied on ``s_t`` (we use ``s_t`` for
-    both, see :mod:`rt.deep.tweaker`).
-* ``alive-bonus``: the control of reward tweaking: finite-horizon TD3 on ``r + 1`` per step
-  (``alive_bonus=1.0``), no r~.  A learned r~ that only says "surviving is good" (a
-  constant r~ > 0 ranks longer all-offset suffixes higher) is a survival bonus; this run
-  tells such shaping from more.  1.0 is Hopper-v5's own ``healthy_reward`` (so the control
-  doubles the survival incentive there) and the magnitude of the testbed's per-step
-  reward (-1), i.e. a bonus of the reward's own scale, not a tuned value.
-* ``constant-cost``: the sharper control of a learned r~ that is a time cost: TD3 on a
-  constant reward -1 per step that *replaces* r (``reward_scale=0``, ``alive_bonus=-1``),
-  so the only thing left to learn is "end the episode soon". Where the paper's r~ is a
-  large negative constant plus little else (the testbed, docs/results.md), this run is what
-  it amounts to; the ``alive-bonus`` control adds its constant to r and keeps r's ranking of
-  states. (``--alive-bonus 1 --reward-scale 0`` is the survival-only analogue.)
-* ``rt-calibrated``: the calibrated method, chosen before the testbed studies from the
-  issue's diagnosis and one pilot seed: ``tweak_pairing="same-time"`` with
-  ``tweak_time_labels="true"``: pairs start at the same time step, so neither a constant r~
-  (equal start time, lengths equal unless a segment ended early -- by a fall, which
-  *should* rank lower) nor the time feature can win the ranking, and r~ is trained at the
-  remaining times it is applied at (no extrapolation beyond L / T);
-  ``tweak_standardize=True``: the critic's reward keeps r's batch mean and scale, so TD3's
-  settings tuned for r (learning rates, target noise, gamma's effective horizon) stay
-  valid whatever offset and scale the ranking loss leaves r~ (with equal-length pairs a
-  constant added to r~ moves both U's equally, so the loss does not determine r~'s mean at
-  all, and it rewards ever larger |U| differences, so r~'s scale drifts);
-  ``tweak_bound=0`` (standardization already fixes the scale; a bound would only clip its
-  tails) and ``replace`` (the paper's use of r~); ``tweak_weight_decay=1e-3`` (the
-  authors' value) against that drift. Mode ``finite`` only (same-time needs the time
-  feature). The preset is kept as it was run, so that the studies' rows stay what they
-  were; what the testbed ablations show of its parts is in ``docs/results.md``
-  ("Ablations"), not here.
-* ``rt-calibrated-paper``: ``rt-calibrated`` with the paper's all-offset pairs
-  (``--preset rt-calibrated --tweak-pairing paper``), the testbed's best-defended
-  calibration (``docs/results.md``, "Ablations", says on which cells it was chosen).
+A *size* preset (:data:`SIZES`: ``quick``, the testbed's settings with half its steps) says
+how much work, not which method, so it is no method of a study and :func:`method_of` does
+not see it; it composes with a method preset (``--preset quick --preset rt``).
 
-A *size* preset (:data:`SIZES`) says how much work, not which method, so it is no method of
-a study and :func:`method_of` does not see it; it composes with a method preset
-(``--preset quick --preset rt``, or ``--preset quick --tweak``):
-
-* ``quick``: the continuous puddle testbed's settings (the ``[train]`` table of
-  ``studies/testbed.toml``, their home; ``tests/test_presets.py`` checks that they agree)
-  with half its steps: 10k steps, 2k random ones, TD3 64-64 with batches of 128, a tweaker
-  64-64 on 64 segments of up to 50 states and 1024 pairs, r~ from step 4k, one evaluation
-  episode every 2k steps and 5 at the end. On ``rt/ContinuousPuddle-v0`` at gamma = 0.5 that
-  is 35-45 s a run on one core and already tells TD3 (in the puddle, -50, on 4 of the study's
-  first 5 seeds at step 10k) from reward tweaking (at the goal, -5 to -8, on all 5): the
-  README's quickstart. The paper's defaults (1M steps, 25k random, r~ from 50k) are the other
-  extreme.
+Where each setting comes from, why the controls are what they are, and what the presets
+gave: ``docs/methods.md``.
 """
 
 from __future__ import annotations
@@ -95,8 +39,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "constant-cost": {"tweak": False, "reward_scale": 0.0, "alive_bonus": -1.0},
     "rt-calibrated": {"tweak": True, "tweak_pairing": "same-time", "tweak_time_labels": "true",
                       "tweak_standardize": True, "tweak_weight_decay": 1e-3},
-    # the testbed's best-defended calibration (docs/results.md, "Ablations"): rt-calibrated
-    # with the paper's all-offset pairs, i.e. ``--preset rt-calibrated --tweak-pairing paper``
+    # ``--preset rt-calibrated --tweak-pairing paper``
     "rt-calibrated-paper": {"tweak": True, "tweak_time_labels": "true",
                             "tweak_standardize": True, "tweak_weight_decay": 1e-3},
 }

@@ -89,6 +89,7 @@ from torch import Tensor
 from rt.deep.buffer import EpisodeReplayBuffer, Segments
 from rt.deep.config import TweakerConfig
 from rt.deep.envs import RemainingTime
+from rt.deep.pairs import PairSampler
 from rt.deep.train import tweak_seeds
 from rt.deep.tweaker import (
     RankingStats,
@@ -377,6 +378,7 @@ class RewardTweakingMixin:
                                          bound=tw.bound).to(self.device)
         self.tweak_optimizer = torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr,
                                                 weight_decay=tw.weight_decay)
+        self.pairs = PairSampler(tw.pairing)  # the pairs of the ranking updates
         if self.tweak_rng is None:
             self.tweak_rng = np.random.default_rng(ss)
             self.tweak_gen = torch.Generator().manual_seed(pair_seed)
@@ -441,7 +443,7 @@ class RewardTweakingMixin:
                                    relabel_time=tw.time_labels == "relabel")
         st = tweaker_update(self.tweaker, self.tweak_optimizer, segs, float(self.gamma),
                             tw.pairs, self.tweak_gen, precision=tw.precision,
-                            compile=tw.compile, pairing=tw.pairing,
+                            compile=tw.compile, sampler=self.pairs,
                             subsample=tw.subsample)
         self.tweak_updates += 1
         self.tweak_rows += st.rows

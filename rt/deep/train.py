@@ -60,6 +60,7 @@ from rt.deep.evaluate import (
     final_evaluation,
 )
 from rt.deep.load import load_run, policy_file
+from rt.deep.pairs import PairSampler
 from rt.deep.td3 import TD3Agent
 from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used, tweaker_update
 
@@ -120,6 +121,7 @@ class Trainer:
         if self.frozen:
             self.tweaker, self.use = self._frozen_reward(cfg, run_dir)
             self.tweaker = self.tweaker.to(self.device)
+        self.pairs = PairSampler(tw.pairing)  # the pairs of the ranking updates
         self.tweak_opt = (torch.optim.Adam(self.tweaker.parameters(), lr=tw.lr,
                                            weight_decay=tw.weight_decay)
                           if cfg.tweak else None)  # the tweaker is trained only with --tweak
@@ -257,7 +259,7 @@ class Trainer:
                 relabel_time=tw.time_labels == "relabel")
             st = tweaker_update(self.tweaker, self.tweak_opt, segs, cfg.gamma, tw.pairs,
                                 self.tweak_gen, precision=tw.precision,
-                                compile=tw.compile, pairing=tw.pairing,
+                                compile=tw.compile, sampler=self.pairs,
                                 subsample=tw.subsample)
             self.last_rank = {"rank_loss": st.loss, "rank_accuracy": st.accuracy}
             self.tweak_rows += st.rows
@@ -341,9 +343,9 @@ class Trainer:
             return dict.fromkeys(HELDOUT_COLUMNS, math.nan)
         st = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs, self.tweak_gen)
         own = st  # the paper's pairing is the run's own
-        if tw.pairing != "paper":
+        if not self.pairs.is_paper:
             own = ranking_diagnostics(self.tweaker, segs, cfg.gamma, tw.pairs,
-                                      self.diagnostics_generator(), pairing=tw.pairing)
+                                      self.diagnostics_generator(), sampler=self.pairs)
         return {"rank_loss": st.loss, "rank_accuracy": st.accuracy,
                 "tie_fraction": st.tie_fraction, "return_correlation": st.return_correlation,
                 "rank_accuracy_constant": st.constant_accuracy,

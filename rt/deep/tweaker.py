@@ -21,8 +21,9 @@ non-tied pairs -- a Monte-Carlo estimate of eq. (diff objective).
 
 Calibration options (issue 14; each default is the paper's)
 -----------------------------------------------------------
-``pairing`` (:func:`pair_key`): which pairs ``(i, n), (j, m)`` are drawn -- all (paper),
-equal suffix lengths, the same start time, or whole segments (the authors' code);
+``pairing`` (:class:`rt.deep.pairs.PairSampler`): which pairs ``(i, n), (j, m)`` are drawn
+-- all (paper), equal suffix lengths, the same start time, or whole segments (the authors'
+code);
 ``bound`` (:class:`RewardTweaker`): ``r~ = B tanh(f / B)``; ``weight_decay``: the tweaker's
 Adam weight decay; ``time_labels`` (:meth:`rt.deep.buffer.EpisodeReplayBuffer.sample_segments`):
 the paper's relabelled remaining time or the stored one; ``standardize``, ``combine``,
@@ -62,15 +63,14 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from rt.deep.buffer import Segments
-from rt.deep.config import COMBINES, PAIRINGS, TweakerConfig
+from rt.deep.config import COMBINES
+from rt.deep.pairs import PAPER, PairSampler, draw_pairs
 
 __all__ = [
-    "TweakerConfig",
     "RewardTweaker",
     "RankingStats",
     "discounted_suffix_sums",
     "suffix_sums",
-    "draw_pairs",
     "ranking_loss",
     "tweaker_update",
     "ranking_diagnostics",
@@ -82,7 +82,6 @@ __all__ = [
     "forward_rows",
     "auto_bucket",
     "bucket_rows",
-    "pair_key",
     "standardization",
     "reward_as_used",
 ]
@@ -212,96 +211,6 @@ class RankingStats:
     rows: int = 0
 
 
-def draw_pairs(mask: Tensor, n_pairs: int, generator: torch.Generator, *,
-               key: Tensor | None = None, start_only: bool = False) -> Tensor:
-    """Draw ``n_pairs`` pairs ``((i, n), (j, m))`` of sub-trajectories.
-
-    Paper pairing (``key=None``, ``start_only=False``): each end is drawn independently and
-    uniformly among all valid (segment, offset) combinations ``{(i, n): mask[i, n]}`` (every
-    offset, not only 0), with replacement.  A pair may join two suffixes of the same
-    segment; a pair of identical ends is a tie.
-
-    ``start_only``: only offset 0 (whole segments), as in the authors' code (TD3.py,
-    ``train``: the offsets loop ``for i in [0]``).
-
-    ``key`` (N, L): restricted pairing (:func:`pair_key`).  The first end is drawn
-    uniformly among all valid ends, the second uniformly among the valid ends with the
-    same ``key`` value (exact equality; possibly the first end itself, a tie).  Every
-    sub-trajectory is thus the first end equally often, as in the paper pairing.
-
-    Parameters
-    ----------
-    mask : (N, L) bool.
-    n_pairs : number of pairs, >= 1.
-    generator : CPU ``torch.Generator`` (the draws are made on the CPU).
-    key : optional (N, L) values; pairs join ends of equal key only.
-    start_only : draw offsets 0 only.
-
-    Returns
-    -------
-    pairs : (n_pairs, 4) int64 on ``mask.device``, columns ``(i, n, j, m)``.
-    """
-    if n_pairs < 1:
-        raise ValueError(f"n_pairs must be >= 1, got {n_pairs}")
-    valid = mask.detach().reshape(-1).cpu().nonzero().squeeze(1)  # flat indices (M,)
-    L = mask.shape[1]
-    if start_only:
-        valid = valid[valid % L == 0]
-    if valid.numel() == 0:
-        raise ValueError("mask has no real steps: cannot draw ranking pairs")
-    if key is None:
-        k = torch.randint(valid.numel(), (2, n_pairs), generator=generator)
-        flat = valid[k]  # (2, n_pairs)
-    else:
-        if key.shape != mask.shape:
-            raise ValueError(f"key has shape {tuple(key.shape)}, expected {tuple(mask.shape)}")
-        kv = key.detach().reshape(-1).cpu()[valid]
-        order = torch.argsort(kv, stable=True)
-        _, counts = torch.unique_consecutive(kv[order], return_counts=True)
-        starts = torch.cumsum(counts, 0) - counts
-        group = torch.repeat_interleave(torch.arange(counts.numel()), counts)  # per sorted
-        first = torch.randint(valid.numel(), (n_pairs,), generator=generator)
-        g = group[first]
-        u = torch.rand(n_pairs, generator=generator, dtype=torch.float64)
-        second = starts[g] + torch.minimum((u * counts[g]).long(), counts[g] - 1)
-        flat = torch.stack([valid[order[first]], valid[order[second]]])
-    pairs = torch.stack([flat[0] // L, flat[0] % L, flat[1] // L, flat[1] % L], dim=1)
-    return pairs.to(mask.device)
-
-
-def pair_key(pairing: str, mask: Tensor, time: Tensor | None = None
-             ) -> tuple[Tensor | None, bool]:
-    """``(key, start_only)`` of :func:`draw_pairs` for ``pairing`` (``tweak_pairing``).
-
-    * ``"paper"``: ``(None, False)``, all (i, n, j, m) as eq. (loss) (today's pairs, bit for
-      bit).
-    * ``"equal-length"``: key = the suffix length ``length_i - n``: only suffixes of equal
-      length are compared, so a constant r~ cannot rank them (U grows with the length).
-    * ``"same-time"``: key = the remaining-time feature of the start state ``s_n`` of the
-      suffix (``time[i, n]``, the last observation component), i.e. the same time step t of
-      the episode.  With ``tweak_time_labels="relabel"`` that feature is
-      ``length_i - n`` over T, so same-time equals equal-length; with ``"true"`` it is the
-      stored ``(T - t) / T``: both suffixes start at the same t (their lengths may differ
-      where a segment ended early, by a termination or the newest data), so r~ cannot rank
-      them by the time feature either.
-    * ``"start"``: ``(None, True)``: whole segments only (offset 0), the authors' code.
-
-    ``time`` (N, L) is required for ``"same-time"``.
-    """
-    if pairing == "paper":
-        return None, False
-    if pairing == "start":
-        return None, True
-    if pairing == "equal-length":
-        lengths = mask.sum(dim=1)
-        return lengths[:, None] - torch.arange(mask.shape[1], device=mask.device), False
-    if pairing == "same-time":
-        if time is None:
-            raise ValueError("pairing='same-time' needs the remaining-time feature (time=...)")
-        return time, False
-    raise ValueError(f"pairing={pairing!r}, expected one of {PAIRINGS}")
-
-
 def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor,
                 len_a: Tensor | None = None, len_b: Tensor | None = None) -> RankingStats:
     """:class:`RankingStats` of drawn pairs; ``len_a``, ``len_b`` (P,) are the suffix lengths."""
@@ -348,8 +257,6 @@ def ranking_loss(
     generator: torch.Generator | None,
     *,
     pairs: Tensor | None = None,
-    pairing: str = "paper",
-    time: Tensor | None = None,
 ) -> tuple[Tensor, RankingStats]:
     """Ranking loss of eq. (loss) averaged over random pairs (eq. (diff objective)).
 
@@ -366,11 +273,11 @@ def ranking_loss(
     reward : (N, L) true rewards.
     mask : (N, L) bool, True on real steps (a prefix of each row).
     gamma : discount in [0, 1].
-    n_pairs : number of pairs drawn by :func:`draw_pairs` (ignored when ``pairs`` is given).
-    generator : CPU generator for :func:`draw_pairs` (may be None when ``pairs`` is given).
-    pairs : optional explicit (P, 4) int64 pairs ``(i, n, j, m)``.
-    pairing : which pairs are drawn (:func:`pair_key`; ``tweak_pairing``).
-    time : (N, L) remaining-time feature of the states (``pairing="same-time"``).
+    n_pairs : number of pairs of the paper's pairing drawn by
+        :func:`rt.deep.pairs.draw_pairs` (ignored when ``pairs`` is given).
+    generator : CPU generator of the draw (may be None when ``pairs`` is given).
+    pairs : optional explicit (P, 4) int64 pairs ``(i, n, j, m)``, e.g. drawn by a
+        :class:`rt.deep.pairs.PairSampler` of another pairing.
 
     Returns
     -------
@@ -384,8 +291,7 @@ def ranking_loss(
     if pairs is None:
         if generator is None:
             raise ValueError("generator is None: pass a torch.Generator or explicit pairs")
-        key, start_only = pair_key(pairing, mask, time)
-        pairs = draw_pairs(mask, n_pairs, generator, key=key, start_only=start_only)
+        pairs = draw_pairs(mask, n_pairs, generator)
     else:
         pairs = pairs.to(device=mask.device, dtype=torch.int64)
         if pairs.dim() != 2 or pairs.shape[1] != 4 or pairs.shape[0] < 1:
@@ -609,7 +515,7 @@ def tweaker_update(
     n_pairs: int,
     generator: torch.Generator,
     *,
-    pairing: str = "paper",
+    sampler: PairSampler = PAPER,
     subsample: int = 0,
     precision: str = "fp32",
     bucket: int | None = None,
@@ -623,8 +529,8 @@ def tweaker_update(
     the MLP runs (:func:`forward_rows`; the default fp32 is the reference; ``"auto"`` is
     bf16 on AMX CPUs); the pairs and the loss are the same in every precision (the loss and
     U in float32 from the bf16 r~). ``stats.rows`` counts the distinct rows evaluated.
-    ``pairing``: which pairs (:func:`pair_key`; ``"same-time"`` reads the last observation
-    component).
+    ``sampler``: which pairs (:class:`rt.deep.pairs.PairSampler`, built once from
+    ``tweak_pairing``; the paper's by default), drawn after the subsample.
     ``subsample`` m > 0: r~ on m states of each segment only, weighted so that every suffix
     sum stays unbiased (:func:`subsample_states`, drawn from ``generator`` before the pairs);
     0: every state (the paper; the same draws as before the option existed).
@@ -639,8 +545,8 @@ def tweaker_update(
     r_tilde = r_packed.new_zeros(keep.shape).masked_scatter(keep, r_packed)
     if weight is not None:
         r_tilde = r_tilde * weight[:, None]
-    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
-                               pairing=pairing, time=_time_of(segments, pairing))
+    loss, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, None,
+                               pairs=sampler.draw(segments, n_pairs, generator))
     if stats.n_pairs > 0:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -656,18 +562,14 @@ def ranking_diagnostics(
     n_pairs: int,
     generator: torch.Generator,
     *,
-    pairing: str = "paper",
+    sampler: PairSampler = PAPER,
 ) -> RankingStats:
-    """:class:`RankingStats` of ``tweaker`` on (held-out) ``segments``, without gradients."""
+    """:class:`RankingStats` of ``tweaker`` on (held-out) ``segments``, without gradients,
+    on ``n_pairs`` pairs of ``sampler`` (the paper's by default)."""
     r_tilde = evaluate_on_segments(tweaker, segments)
-    _, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, generator,
-                            pairing=pairing, time=_time_of(segments, pairing))
+    _, stats = ranking_loss(r_tilde, segments.reward, segments.mask, gamma, n_pairs, None,
+                            pairs=sampler.draw(segments, n_pairs, generator))
     return stats
-
-
-def _time_of(segments: Segments, pairing: str) -> Tensor | None:
-    """The remaining-time feature (last component) of the segments' states, for same-time."""
-    return segments.obs[..., -1] if pairing == "same-time" else None
 
 
 def standardization(r_tilde: Tensor, reward: Tensor) -> tuple[float, float]:
