@@ -1736,7 +1736,7 @@ def _labels_match_configs(d: Path) -> list[str]:
     from rt.config import flatten
     from rt.deep import runs
     from rt.deep.config import TrainConfig
-    from rt.deep.study import read_study_json
+    from rt.deep.planning import read_study_json
 
     problems = []
     for st in read_study_json(d / "study.json"):

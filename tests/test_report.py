@@ -233,7 +233,7 @@ def test_study_json_gives_method_and_lists_runs_not_started(tmp_path):
     cells = stats.cell_table(records.collect([study2]), REPS, 0)
     assert [(c.method, c.mean) for c in cells] == [("rt tweak_lr=0.0001", 10.0),
                                                    ("rt tweak_lr=1e-05", 1.0)]
-    from rt.deep.study import STUDY_FILE
+    from rt.deep.planning import STUDY_FILE
 
     assert records.STUDY == STUDY_FILE
     # a study entry that contradicts the run's config.json is refused, naming the run
@@ -822,7 +822,7 @@ def test_a_cell_that_pools_precisions_is_named_and_the_report_warns(tmp_path, ca
 def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, capsys):
     """A second sweep into the same --out with other fixed options (here lr) used to replace
     study.json: the report then showed only the second study's runs."""
-    from rt.deep import study
+    from rt.deep import planning
     from rt.deep.commands import sweep as sweep_cmd
 
     out = tmp_path / "o"
@@ -830,9 +830,9 @@ def test_two_studies_in_one_folder_are_both_reported_and_never_pooled(tmp_path, 
         cfg = sweep_cmd.Config(grid=(f"gamma={gamma}", "method=td3"), seeds=("0",),
                                out=str(out), train_args=f"--env Hopper-v5 --lr {lr}")
         s, out_ = sweep_cmd.load(cfg)
-        planned = study.plan(s, out_)
+        planned = planning.plan(s, out_)
         make_run(planned[0].run_dir, gamma=gamma, seed=0, lr=lr, last=best)
-        study.write_study(s, planned, out_, sweep_cmd.command_line(cfg))
+        planning.write_study(s, planned, out_, sweep_cmd.command_line(cfg))
     found = records.collect([out])
     assert sorted((r.method, r.gamma, r.status) for r in found) == [
         ("td3 lr=0.0003", 0.9, "finished"), ("td3 lr=0.001", 0.8, "finished")]

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rt.cli import main as cli_main
-from rt.deep import runs, study
+from rt.deep import engines, planning, runs, study
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -297,8 +297,8 @@ def test_study_json_is_the_contract_with_rt_deep_report(tmp_path):
     out = tmp_path / "o"
     cfg = config(out, grid=("gamma=0.9,0.5", "method=td3,rt"), seeds=("0-1",))
     s, out_ = sweep.load(cfg)
-    planned = study.plan(s, out_)
-    path = study.write_study(s, planned, out_, sweep.command_line(cfg))
+    planned = planning.plan(s, out_)
+    path = planning.write_study(s, planned, out_, sweep.command_line(cfg))
     data = json.loads(path.read_text())
     assert data["version"] == 1 and data["env"] == PUDDLE_ID
     assert data["axes"] == {"gamma": [0.9, 0.5], "method": ["td3", "rt"]}
@@ -323,8 +323,8 @@ def test_study_json_keeps_the_parts_of_a_study_run_part_by_part(tmp_path):
     for part, seeds in (("gamma=0.9", "0-1"), ("gamma=0.5", "0-1"), ("gamma=0.5", "1")):
         cfg = config(out, grid=(part, "method=td3,rt"), seeds=(seeds,))
         s, out_ = sweep.load(cfg)
-        study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
-    data = json.loads((out / study.STUDY_FILE).read_text())
+        planning.write_study(s, planning.plan(s, out_), out_, sweep.command_line(cfg))
+    data = json.loads((out / planning.STUDY_FILE).read_text())
     assert data["axes"] == {"gamma": [0.5, 0.9], "method": ["td3", "rt"]}
     assert sorted(r["name"] for r in data["runs"]) == sorted(
         f"{m}-g{g}-s{k}" for m in ("td3", "rt") for g in (0.9, 0.5) for k in (0, 1))
@@ -333,18 +333,18 @@ def test_study_json_keeps_the_parts_of_a_study_run_part_by_part(tmp_path):
     cfg = config(out, grid=("gamma=0.7", "method=td3"), seeds=("0",),
                  train_args=BASE.replace("600", "300"))
     s, out_ = sweep.load(cfg)
-    study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
-    data = json.loads((out / study.STUDY_FILE).read_text())
+    planning.write_study(s, planning.plan(s, out_), out_, sweep.command_line(cfg))
+    data = json.loads((out / planning.STUDY_FILE).read_text())
     assert data["version"] == 2 and len(data["studies"]) == 2
-    first, second = study.read_study_json(out / study.STUDY_FILE)
+    first, second = planning.read_study_json(out / planning.STUDY_FILE)
     assert len(first["runs"]) == 8 and first["fixed"]["total_steps"] == 600
     assert [r["name"] for r in second["runs"]] == ["td3-g0.7-s0"]
     assert second["fixed"]["total_steps"] == 300
     # the first study again, part by part: merged into its own entry, the second kept
     cfg = config(out, grid=("gamma=0.3", "method=td3"), seeds=("0",))
     s, out_ = sweep.load(cfg)
-    study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
-    first, second = study.read_study_json(out / study.STUDY_FILE)
+    planning.write_study(s, planning.plan(s, out_), out_, sweep.command_line(cfg))
+    first, second = planning.read_study_json(out / planning.STUDY_FILE)
     assert len(first["runs"]) == 9 and [r["name"] for r in second["runs"]] == ["td3-g0.7-s0"]
 
 
@@ -370,7 +370,7 @@ def test_a_damaged_study_json_is_named_by_the_sweep_and_the_report(tmp_path, pay
 
     out = tmp_path / "o"
     out.mkdir()
-    (out / study.STUDY_FILE).write_text(json.dumps(payload))
+    (out / planning.STUDY_FILE).write_text(json.dumps(payload))
     with pytest.raises(ValueError, match=match):
         sweep.plan(config(out))
     with pytest.raises(ValueError, match=match):
@@ -404,7 +404,7 @@ def test_seeds_are_parsed_in_linear_time_and_their_number_is_capped():
 
 def test_the_grid_size_is_checked_before_any_run_is_built(tmp_path, monkeypatch):
     built = []
-    monkeypatch.setattr(study, "_train_config", lambda argv: built.append(argv))
+    monkeypatch.setattr(planning, "_train_config", lambda argv: built.append(argv))
     big = ",".join(str(1e-4 * (i + 1)) for i in range(1000))
     with pytest.raises(ValueError, match=r"10000000 runs \(1000 lr x 1000 tau x 10 seeds\)"):
         sweep.plan(config(tmp_path / "o", grid=(f"lr={big}", f"tau={big}"), seeds=("0-9",)))
@@ -428,8 +428,8 @@ def test_a_restart_with_another_fixed_option_names_the_folder(tmp_path):
     out = tmp_path / "o"
     cfg = config(out)
     s, out_ = sweep.load(cfg)
-    planned = study.plan(s, out_)
-    study.write_study(s, planned, out_, sweep.command_line(cfg))
+    planned = planning.plan(s, out_)
+    planning.write_study(s, planned, out_, sweep.command_line(cfg))
     run_dir = planned[0].run_dir
     run_dir.mkdir(parents=True)
     runs.write_config(run_dir, planned[0].config)  # started, stopped before a checkpoint
@@ -456,7 +456,7 @@ def test_a_ray_address_that_does_not_answer_is_named_quickly(tmp_path):
     assert time.perf_counter() - t0 < 10
     assert not out.exists()
     with pytest.raises(ValueError, match="expected HOST:PORT"):
-        study.check_ray_address("head:port")
+        engines.check_ray_address("head:port")
 
 
 def test_a_cancelled_ray_task_stops_its_training_even_with_sigint_ignored(tmp_path,
@@ -478,13 +478,13 @@ def test_a_cancelled_ray_task_stops_its_training_even_with_sigint_ignored(tmp_pa
         started.append(subprocess.Popen([sys.executable, "-c", code]))
         return started[-1]
 
-    monkeypatch.setattr(study, "_start", fake_start)
+    monkeypatch.setattr(engines, "_start", fake_start)
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     timer = threading.Timer(1.5, _thread.interrupt_main)  # what ray.cancel does
     try:
         timer.start()
         with pytest.raises(KeyboardInterrupt):
-            study._ray_task(["--seed", "0"], str(tmp_path / "run"), str(tmp_path / "log"))
+            engines._ray_task(["--seed", "0"], str(tmp_path / "run"), str(tmp_path / "log"))
     finally:
         timer.cancel()
         signal.signal(signal.SIGINT, previous)

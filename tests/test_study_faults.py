@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from rt.cli import console_main
-from rt.deep import records, runs, study
+from rt.deep import engines, planning, records, runs
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -50,7 +50,7 @@ def test_a_gamma_too_large_for_a_float_in_study_json_is_named(tmp_path, capsys):
     out = tmp_path / "o"
     cfg = config(out)
     s, out_ = sweep.load(cfg)
-    path = study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    path = planning.write_study(s, planning.plan(s, out_), out_, sweep.command_line(cfg))
     path.write_text(path.read_text().replace('"gamma": 0.9,', '"gamma": 1' + "0" * 400 + ",",
                                              1))
     with pytest.raises(ValueError, match=r"study.json: runs\[0\]: 'gamma' is 1000.*expected "
@@ -139,10 +139,10 @@ def test_two_sweeps_writing_study_json_at_once_keep_both_studies(tmp_path, monke
                       ("second", config(out, grid=("gamma=0.8", "method=td3"),
                                         train_args=BASE + " --lr 0.001"))):
         s, out_ = sweep.load(cfg)
-        plans[name] = (s, study.plan(s, out_), out_, sweep.command_line(cfg))
-    study.write_study(*plans["first"])  # the first study is recorded ...
+        plans[name] = (s, planning.plan(s, out_), out_, sweep.command_line(cfg))
+    planning.write_study(*plans["first"])  # the first study is recorded ...
     reading, proceed = threading.Event(), threading.Event()
-    real = study.read_study_json
+    real = planning.read_study_json
 
     def slow_read(path):
         data = real(path)
@@ -151,10 +151,10 @@ def test_two_sweeps_writing_study_json_at_once_keep_both_studies(tmp_path, monke
             proceed.wait(timeout=2.0)  # the second sweep writes here, if it can
         return data
 
-    monkeypatch.setattr(study, "read_study_json", slow_read)
+    monkeypatch.setattr(planning, "read_study_json", slow_read)
     # ... and is swept again while the second study starts
-    first = threading.Thread(target=study.write_study, args=plans["first"], name="first")
-    second = threading.Thread(target=study.write_study, args=plans["second"], name="second")
+    first = threading.Thread(target=planning.write_study, args=plans["first"], name="first")
+    second = threading.Thread(target=planning.write_study, args=plans["second"], name="second")
     first.start()
     assert reading.wait(timeout=30)
     second.start()
@@ -162,7 +162,7 @@ def test_two_sweeps_writing_study_json_at_once_keep_both_studies(tmp_path, monke
     proceed.set()
     first.join(timeout=30)
     second.join(timeout=30)
-    listed = {r["name"] for st in real(out / study.STUDY_FILE) for r in st["runs"]}
+    listed = {r["name"] for st in real(out / planning.STUDY_FILE) for r in st["runs"]}
     assert listed == {"td3-g0.9-s3", "td3-g0.8-s3"}
 
 
@@ -173,22 +173,22 @@ def _colliding(out: Path) -> tuple[sweep.Config, sweep.Config]:
             config(out, grid=("gamma=0.9", "method=td3"), train_args=BASE + " --lr 0.001"))
 
 
-def _plan_and_write(cfg: sweep.Config) -> list[study.PlannedRun]:
+def _plan_and_write(cfg: sweep.Config) -> list[planning.PlannedRun]:
     s, out_ = sweep.load(cfg)
-    planned = study.plan(s, out_)
-    study.write_study(s, planned, out_, sweep.command_line(cfg))
+    planned = planning.plan(s, out_)
+    planning.write_study(s, planned, out_, sweep.command_line(cfg))
     return planned
 
 
 def _no_training(monkeypatch) -> list:
     started: list = []
-    monkeypatch.setattr(study, "_start", lambda argv, log: started.append(argv) or
+    monkeypatch.setattr(engines, "_start", lambda argv, log: started.append(argv) or
                         pytest.fail(f"a training was started: {argv}"))
     return started
 
 
 def _fixed_of(out: Path, name: str) -> dict:
-    [fixed] = [st["fixed"] for st in study.read_study_json(out / study.STUDY_FILE)
+    [fixed] = [st["fixed"] for st in planning.read_study_json(out / planning.STUDY_FILE)
                for r in st["runs"] if r["name"] == name]
     return fixed
 
@@ -202,17 +202,17 @@ def test_a_study_does_not_take_over_a_folder_another_sweep_is_training(tmp_path,
     out = tmp_path / "o"
     a, c = _colliding(out)
     [run_a] = _plan_and_write(a)
-    lock = study._lock(run_a.run_dir)  # A is training it
+    lock = engines._lock(run_a.run_dir)  # A is training it
     try:
         [run_c] = _plan_and_write(c)
         assert "lr" not in _fixed_of(out, run_a.name)  # still A's
         _no_training(monkeypatch)
-        failed, interrupted, skipped = study.run_local([run_c], out, 1)
+        failed, interrupted, skipped = engines.run_local([run_c], out, 1)
         assert skipped == [run_c.name] and not failed and not interrupted
     finally:
         lock.release()
     # A is done with it now (nothing trained here): C still does not train it
-    failed, interrupted, skipped = study.run_local([run_c], out, 1)
+    failed, interrupted, skipped = engines.run_local([run_c], out, 1)
     assert skipped == [run_c.name]
     assert "another study" in capsys.readouterr().out
     assert "lr" not in _fixed_of(out, run_a.name)
@@ -231,7 +231,7 @@ def test_a_run_taken_over_by_another_study_before_it_started_is_not_trained(tmp_
     _plan_and_write(c)
     assert _fixed_of(out, run_a.name).get("lr") == 0.001  # C's now
     _no_training(monkeypatch)
-    failed, interrupted, skipped = study.run_local([run_a], out, 1)
+    failed, interrupted, skipped = engines.run_local([run_a], out, 1)
     assert skipped == [run_a.name] and not failed
     assert "another study" in capsys.readouterr().out
 
@@ -248,7 +248,7 @@ def test_a_run_another_sweep_finished_meanwhile_is_not_started_again(tmp_path, m
     runs.write_config(r.run_dir, r.config)
     (r.run_dir / runs.FINAL).write_text("{}")
     _no_training(monkeypatch)
-    failed, interrupted, skipped = study.run_local([r], out, 1)
+    failed, interrupted, skipped = engines.run_local([r], out, 1)
     assert (failed, interrupted, skipped) == ([], False, [])
     assert "finished by another sweep" in capsys.readouterr().out
 
@@ -266,7 +266,7 @@ def test_wrong_types_in_study_json_records_are_named(tmp_path, key, value, match
     out = tmp_path / "o"
     cfg = config(out)
     s, out_ = sweep.load(cfg)
-    path = study.write_study(s, study.plan(s, out_), out_, sweep.command_line(cfg))
+    path = planning.write_study(s, planning.plan(s, out_), out_, sweep.command_line(cfg))
     data = json.loads(path.read_text())
     node = data
     for k in key[:-1]:
@@ -304,7 +304,7 @@ def test_the_closing_table_leaves_out_a_run_another_study_trained(tmp_path, monk
     c_run = sweep.plan(c)[0]
 
     def c_trains_it(planned, out_, jobs, **_):  # meanwhile C takes the folder over, trains it
-        study.write_study(sweep.load(c)[0], [c_run], out_, sweep.command_line(c))
+        planning.write_study(sweep.load(c)[0], [c_run], out_, sweep.command_line(c))
         c_run.run_dir.mkdir(parents=True, exist_ok=True)
         runs.write_config(c_run.run_dir, c_run.config)
         runs.write_evals(c_run.run_dir, [{"step": 600.0, "return_mean": -5.0}])
@@ -313,7 +313,7 @@ def test_the_closing_table_leaves_out_a_run_another_study_trained(tmp_path, monk
         return [], False, [c_run.name]
 
     shown: list = []
-    monkeypatch.setattr(study, "run_local", c_trains_it)
+    monkeypatch.setattr(engines, "run_local", c_trains_it)
     monkeypatch.setattr(compare, "run", lambda cfg: shown.append(cfg.runs) or 0)
     assert sweep.run(a) == 3
     assert shown == []  # nothing of A's finished: no table

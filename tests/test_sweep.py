@@ -193,14 +193,14 @@ def test_a_child_whose_sweep_died_before_its_prctl_does_not_train():
     import subprocess
     import sys
 
-    from rt.deep import study
+    from rt.deep import engines
 
     code = [sys.executable, "-c", "print('trained')"]
     ok = subprocess.run(code, capture_output=True, text=True,
-                        preexec_fn=functools.partial(study._die_with_parent, os.getpid()))
+                        preexec_fn=functools.partial(engines._die_with_parent, os.getpid()))
     assert (ok.returncode, ok.stdout) == (0, "trained\n")
     orphan = subprocess.run(code, capture_output=True, text=True,
-                            preexec_fn=functools.partial(study._die_with_parent, 2**22 + 7))
+                            preexec_fn=functools.partial(engines._die_with_parent, 2**22 + 7))
     assert (orphan.returncode, orphan.stdout) == (1, "")
 
 

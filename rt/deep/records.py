@@ -43,7 +43,7 @@ __all__ = ["STUDY", "RunRecord", "collect", "read_run", "read_scores", "SCORES_R
            "SCORES_OPTIONAL", "method_label", "method_key", "group_label", "mixed_precision",
            "pooled_precisions"]
 
-#: The study file of a sweep folder (``rt.deep.study.STUDY_FILE``, written by ``rt deep sweep``).
+#: The study file of a sweep folder (``rt.deep.planning.STUDY_FILE``, written by ``rt deep sweep``).
 STUDY = "study.json"
 NAN = float("nan")
 
@@ -296,11 +296,11 @@ def read_scores(path: str | Path) -> list[RunRecord]:
 
 def _from_study(study_dir: Path) -> list[RunRecord]:
     """The runs of every study recorded in ``study_dir/study.json``
-    (:func:`rt.deep.study.read_study_json`). Where the folder holds several studies whose
+    (:func:`rt.deep.planning.read_study_json`). Where the folder holds several studies whose
     fixed options differ, the options that differ become part of each run's method label
     (``td3 lr=0.001``), so that runs of different studies are never pooled; a line on
     stderr says which studies the report shows."""
-    from rt.deep.study import read_study_json
+    from rt.deep.planning import read_study_json
 
     path = study_dir / STUDY
     studies = read_study_json(path)

@@ -46,10 +46,10 @@ import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from rt.deep import runs, study
-from rt.deep.study import SWEEP_LOCK, PlannedRun, _die_with_parent, _lock  # noqa: F401 - re-exported
+from rt.deep import engines, planning, runs, study
+from rt.deep.planning import PlannedRun
 
-__all__ = ["Config", "PlannedRun", "command_line", "expand_argv", "plan", "run"]
+__all__ = ["Config", "command_line", "expand_argv", "plan", "run"]
 
 ENGINES = ("local", "ray")
 #: The default folder of a sweep without ``--out`` and without ``out`` in its study file.
@@ -186,13 +186,13 @@ def load(cfg: Config) -> tuple[study.Study, Path]:
 
 
 def plan(cfg: Config) -> list[PlannedRun]:
-    """The runs of ``cfg``'s grid in order, with their status (see :func:`rt.deep.study.plan`).
+    """The runs of ``cfg``'s grid in order, with their status (see :func:`rt.deep.planning.plan`).
 
     Raises ``ValueError`` for a bad axis, value, ``train_args`` or a folder that holds a run
     of another config; nothing is written.
     """
     s, out = load(cfg)
-    return study.plan(s, out)
+    return planning.plan(s, out)
 
 
 def run(cfg: Config) -> int:
@@ -203,7 +203,7 @@ def run(cfg: Config) -> int:
     closing table and figure show the finished runs only.
     """
     s, out = load(cfg)
-    planned = study.plan(s, out)
+    planned = planning.plan(s, out)
     todo = [r for r in planned if r.status != "done"]
     envs = ", ".join(dict.fromkeys(r.config.env for r in planned))
     where = f"{cfg.jobs} at a time" if cfg.engine == "local" else \
@@ -222,20 +222,20 @@ def run(cfg: Config) -> int:
     if cfg.engine == "ray":  # before anything is written
         import importlib.util
 
-        study.check_ray_address(cfg.ray_address)
+        engines.check_ray_address(cfg.ray_address)
         if importlib.util.find_spec("ray") is None:
             raise ValueError('engine=\'ray\' needs Ray: pip install "reward-tweaking[cluster]"')
-        started = study.ray_connect(cfg.ray_address, cfg.jobs)
+        started = engines.ray_connect(cfg.ray_address, cfg.jobs)
     try:
         (out / "logs").mkdir(parents=True, exist_ok=True)
-        study.write_study(s, planned, out, command_line(cfg))
+        planning.write_study(s, planned, out, command_line(cfg))
         if cfg.engine == "ray":
-            failed, interrupted, skipped = study.run_ray(
+            failed, interrupted, skipped = engines.run_ray(
                 planned, out, address=cfg.ray_address, max_retries=cfg.max_retries,
                 num_cpus=cfg.jobs, num_gpus=cfg.ray_gpus)
         else:
-            failed, interrupted, skipped = study.run_local(planned, out, cfg.jobs,
-                                                           stack_seeds=cfg.stack_seeds)
+            failed, interrupted, skipped = engines.run_local(planned, out, cfg.jobs,
+                                                             stack_seeds=cfg.stack_seeds)
     finally:
         if started:
             import ray
@@ -247,7 +247,7 @@ def run(cfg: Config) -> int:
         return 130
     # a skipped run that another study's sweep took over and finished is not this study's
     finished = [str(r.run_dir) for r in planned if (r.run_dir / runs.FINAL).exists()
-                and not (r.name in skipped and study._taken(r))]
+                and not (r.name in skipped and engines._taken(r))]
     unfinished = len(planned) - len(finished)
     if finished:
         from rt.deep.commands import compare
