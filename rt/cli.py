@@ -48,6 +48,8 @@ COMMANDS: dict[str, dict[str, tuple[str, str]]] = {
                    "the paper's table and figure of a study: IQM, 95% CIs, return vs gamma"),
         "compare": ("rt.deep.commands.compare", "learning curves and a table of run folders"),
         "eval": ("rt.deep.commands.eval", "roll out a run's best or last policy; --video"),
+        "migrate": ("rt.deep.commands.migrate",
+                    "rewrite run folders of earlier versions in place into the current layout"),
     },
     "": {
         "demo": ("rt.demo", "run the main job: tabular report and figures under results/"),

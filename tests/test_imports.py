@@ -185,7 +185,7 @@ def test_load_imports_neither_the_training_loop_nor_what_is_above_it():
 @pytest.mark.parametrize("module", [
     "rt.deep.config", "rt.deep.evaluate", "rt.deep.load", "rt.deep.presets",
     "rt.deep.commands.train", "rt.deep.commands.eval", "rt.deep.commands.sweep",
-    "rt.deep.commands.compare", "rt.deep.commands.report"])
+    "rt.deep.commands.compare", "rt.deep.commands.report", "rt.deep.commands.migrate"])
 def test_configs_and_command_modules_do_not_import_torch(module):
     """The configs are torch-free, and so is every deep command's module until it runs."""
     code = (f"import sys, {module}\n"
