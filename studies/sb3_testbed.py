@@ -11,7 +11,7 @@ Both use the testbed's settings (``studies/testbed.toml``, read here): 20k env s
 learning from step 2000 (SB3's ``learning_starts``; uniform random actions before, as
 rt's ``start_steps``), actor and critics 64-64 (``policy_kwargs.net_arch``), batch 128,
 ``train_freq=1``, one gradient step per env step; and rt's TD3 defaults
-(:class:`rt.deep.td3.TD3Config`) where SB3's differ: learning rate 3e-4 (SB3: 1e-3),
+(:class:`rt.deep.config.TD3Config`) where SB3's differ: learning rate 3e-4 (SB3: 1e-3),
 exploration noise N(0, 0.1) (SB3's TD3 has none by default), the finite horizon (the time
 limit ends the return: ``handle_timeout_termination=False``; SB3 bootstraps at timeouts),
 buffer of ``total_steps`` transitions; tau 0.005, policy delay 2, target noise 0.2 clipped

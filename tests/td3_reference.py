@@ -5,7 +5,8 @@ reward tweaking, Tessler & Mannor Algorithm 2: the critic target uses ``r~(s_t)`
 of ``r_t``): two ``nn.Sequential`` critics, ``loss.backward()`` and two
 ``torch.optim.Adam``.  Deliberately a second definition of the update: the tests compare
 :class:`rt.deep.td3.TD3Agent` against it, and :func:`legacy_checkpoint` builds the
-checkpoint layout that runs written before the change hold.  Not for production use.
+checkpoint layout that runs written before the change hold (``rt deep migrate`` converts it,
+:func:`rt.deep.commands.migrate.legacy_td3_state`).  Not for production use.
 """
 
 from __future__ import annotations

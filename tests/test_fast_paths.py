@@ -28,6 +28,7 @@ import torch
 
 from rt.deep import runs
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
+from rt.deep.commands.migrate import legacy_td3_state
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
 from rt.deep.envs import PUDDLE_ID
@@ -196,9 +197,10 @@ def _oracle(seed: int, hidden=(256, 256)) -> oracle.TD3Agent:
 
 
 def _from_oracle(ref: oracle.TD3Agent, **options) -> TD3Agent:
-    """A TD3Agent in the oracle's state, through the earlier checkpoint layout on disk."""
+    """A TD3Agent in the oracle's state, through the earlier checkpoint layout on disk
+    (converted as ``rt deep migrate`` does)."""
     agent = TD3Agent(OBS, ACT, TD3Config(hidden=ref.cfg.hidden, **options))
-    agent.set_state(_save_load(oracle.legacy_checkpoint(ref)))
+    agent.set_state(legacy_td3_state(_save_load(oracle.legacy_checkpoint(ref))))
     return agent
 
 
@@ -347,9 +349,11 @@ def test_set_state_names_what_is_missing_or_mismatched():
     bad = {"agent": {k: v for k, v in legacy["agent"].items() if k != "critic.q2.2.bias"},
            "agent_optim": legacy["agent_optim"]}
     with pytest.raises(ValueError, match="agent.critic.q2.2.bias"):
-        agent.set_state(bad)
+        legacy_td3_state(bad)
     with pytest.raises(ValueError, match="agent_optim"):
-        agent.set_state({"agent": legacy["agent"]})
+        legacy_td3_state({"agent": legacy["agent"]})
+    with pytest.raises(ValueError, match="missing key 'actor'"):
+        agent.set_state(legacy)  # the earlier layout itself: converted by rt deep migrate only
     with pytest.raises(ValueError, match="critic_target"):
         agent.set_state({k: v for k, v in before.items() if k != "critic_target"})
     wide = TD3Agent(OBS, ACT, TD3Config(hidden=(16, 32))).get_state()

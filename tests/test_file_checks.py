@@ -188,18 +188,6 @@ def test_committed_study_runs_without_the_record_load():
         assert run.config.env == PUDDLE_ID and run.final is not None
 
 
-def test_last_actor_written_from_an_old_checkpoint_records_the_config_env(tiny_run, tmp_path):
-    from rt.deep.load import write_last_actor
-
-    old = tmp_path / "old"
-    shutil.copytree(tiny_run, old)
-    (old / runs.LAST).unlink()
-    state = runs.load(old / runs.CHECKPOINT)
-    del state["env"]  # a checkpoint written before the record
-    runs.save_atomic(state, old / runs.CHECKPOINT)
-    assert runs.load(write_last_actor(old))["env"] == runs.load(tiny_run / runs.LAST)["env"]
-
-
 # ----------------------------------------------------------------------- 4. absurd counts
 HUGE = 4611686018427387904  # 2**62
 

@@ -207,28 +207,6 @@ def test_last_actor_file_equals_the_checkpoint(tweak_run, tmp_path):
         "return_mean"]
 
 
-def test_last_actor_written_from_the_checkpoint_of_an_older_run(tweak_run, tmp_path):
-    from rt.deep.load import write_last_actor
-
-    run_dir, _ = tweak_run
-    old = tmp_path / "old"
-    shutil.copytree(run_dir, old)
-    (old / runs.LAST).unlink()  # a run from before last_actor.pt
-    written = runs.load(write_last_actor(old))
-    now = runs.load(run_dir / runs.LAST)  # what the trainer itself wrote
-    assert written.keys() == now.keys()
-    for key in ("actor", "tweaker"):
-        assert all(torch.equal(written[key][k], now[key][k]) for k in now[key])
-    assert (written["step"], written["return_mean"], written["reward_affine"]) == \
-        (now["step"], now["return_mean"], now["reward_affine"])
-    with pytest.raises(runs.RunFolderError, match="exists already"):
-        write_last_actor(old)
-    (old / runs.LAST).unlink()
-    (old / runs.FINAL).unlink()
-    with pytest.raises(runs.RunFolderError, match="final.json"):
-        write_last_actor(old)
-
-
 def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     run_dir, _ = tweak_run
     for name, which in ((runs.BEST, "best"), (runs.CHECKPOINT, "last"), (runs.CONFIG, "best")):
@@ -241,24 +219,16 @@ def test_missing_or_old_files_are_named(tweak_run, tmp_path):
     d = tmp_path / "old"
     shutil.copytree(run_dir, d)
     old = runs.load(d / runs.BEST)
+    # files of earlier rt versions: named, with the one-off that converts them
     runs.save_atomic({k: old[k] for k in ("actor", "step", "return_mean")}, d / runs.BEST)
-    run = load_run(d)
-    assert run.reward is None and "no key 'tweaker'" in run.reward_note
-    with pytest.raises(ValueError, match="'tweaker'"):
-        LearnedReward(gym.make(PUDDLE_ID), run)
+    with pytest.raises(runs.RunFolderError, match=r"no key 'tweaker'.*rt deep migrate"):
+        load_run(d)
     runs.save_atomic({"step": 3}, d / runs.BEST)
     with pytest.raises(runs.RunFolderError, match="no key 'actor'"):
         load_run(d)
-    # a checkpoint of the two-critic agent before rt.deep.td3 (layout "agent": "actor.*")
-    (d / runs.LAST).unlink()  # a run from before last_actor.pt
+    (d / runs.LAST).unlink()
     state = runs.load(d / runs.CHECKPOINT)
-    td3 = state.pop("td3")
-    state["agent"] = {f"actor.{k}": v for k, v in td3["actor"].items()}
-    runs.save_atomic(state, d / runs.CHECKPOINT)
-    legacy, now = load_run(d, "last"), load_run(run_dir, "last")
-    obs = np.array([0.3, 0.2, 0.5], np.float32)
-    assert np.array_equal(legacy.policy.act(obs), now.policy.act(obs))
-    del state["agent"]
+    del state["td3"]
     runs.save_atomic(state, d / runs.CHECKPOINT)
     with pytest.raises(runs.RunFolderError, match="no key 'td3'"):
         load_run(d, "last")

@@ -5,7 +5,6 @@ lost and nothing silently wrong", items 1-5 and 8) and checks the fix. The rando
 fault-injection study is ``benchmarks/faults.py`` (summary in ``docs/reliability.md``).
 """
 
-import json
 import os
 import signal
 import subprocess
@@ -377,25 +376,18 @@ def test_resume_of_a_finished_run_does_not_evaluate_again(tmp_path, monkeypatch,
     assert "already finished" in capsys.readouterr().err
 
 
-def test_config_json_round_trips_and_old_flat_configs_resume(tmp_path):
+def test_config_json_round_trips_and_a_flat_config_names_the_migration(tmp_path):
     cfg = small(tmp_path, td3_precision="bf16", tweak_compile=False)
     run_dir = tmp_path / "r"
     run_dir.mkdir()
     runs.write_config(run_dir, cfg)
     saved = runs.read_config(run_dir)
     assert TrainConfig.from_saved(saved) == cfg
-    # the flat layout of earlier versions (td3_impl, one compile flag for both)
+    # the flat layout of earlier versions is rewritten by rt deep migrate (tests/test_migrate.py)
     from rt.config import flatten
 
-    old = {k: v for k, v in flatten(cfg).items() if k not in ("td3_compile", "tweak_compile",
-                                                               "overwrite")}
-    old.update(td3_impl="fused", compile=True)
-    json.dumps(old)
-    loaded = TrainConfig.from_saved(json.loads(json.dumps(old)))
-    assert loaded.td3.compile and loaded.tweaker.compile
-    assert loaded.replace(td3_compile=False, tweak_compile=False) == cfg
-    with pytest.raises(ValueError, match="no option 'nonsense'"):
-        TrainConfig.from_saved({**old, "nonsense": 1})
+    with pytest.raises(ValueError, match=r"no 'td3' section.*`rt deep migrate RUN`"):
+        TrainConfig.from_saved(flatten(cfg))
 
 
 def test_sigterm_during_the_final_evaluation_checkpoints_and_resumes(tmp_path, monkeypatch,

@@ -17,7 +17,8 @@ from gymnasium.wrappers import TimeLimit
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.envs import PUDDLE_ID, RemainingTime, bootstrap_mask
-from rt.deep.td3 import TD3Agent, policy_action
+from rt.deep.nets import policy_action
+from rt.deep.td3 import TD3Agent
 from rt.deep.train import train
 from tests.test_device import flat_state
 

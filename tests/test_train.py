@@ -474,7 +474,7 @@ def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
 
 def test_the_committed_runs_configs_still_load():
     """Every ``config.json`` of an ``rt deep train`` run kept under studies/results (nested
-    and older flat layouts) reads into today's TrainConfig and writes back unchanged."""
+    configs) reads into today's TrainConfig and writes back unchanged."""
     import json
     from pathlib import Path
 

@@ -375,20 +375,6 @@ def test_plain_td3_is_the_td3_of_before_issue_14(tmp_path, spy):
         [-0.08420109748840332, -0.3147565424442291, -0.7161384224891663], rel=1e-4)
 
 
-def test_a_checkpoint_from_before_the_tweaker_streams_still_loads(tmp_path):
-    cfg = TrainConfig.flat(**{**TINY, "total_steps": 200}, run_dir=str(tmp_path))
-    a = Trainer(cfg, tmp_path)
-    run_steps(a, 170)
-    old = a.state_dict()
-    for key in ("tweak_rng", "tweak_gen", "reward_affine"):
-        del old[key]
-    b = Trainer(cfg, tmp_path)
-    fresh = b.tweak_rng.bit_generator.state
-    b.load_state_dict(old)  # keeps its freshly seeded tweaker streams
-    assert b.tweak_rng.bit_generator.state == fresh and b.reward_affine is None
-    assert b.step == a.step and b.rng.bit_generator.state == a.rng.bit_generator.state
-
-
 @pytest.mark.parametrize("pairing", ["paper", "same-time"])
 def test_the_own_pairing_diagnostic_draws_nothing_from_the_training_streams(tmp_path, pairing):
     """``rank_accuracy_own`` is r~'s accuracy on held-out pairs of the run's own pairing

@@ -351,40 +351,37 @@ class TrainConfig:
 
     @classmethod
     def from_saved(cls, saved: dict) -> TrainConfig:
-        """The config of a ``config.json``: nested (this version) or flat (runs before the
-        nested configs; ``compile`` then meant both ``td3_compile`` and ``tweak_compile``,
-        and ``td3_impl`` chose between two equal TD3 updates, now one). Options missing from
-        the file count as their default; an unknown one raises ``ValueError`` naming it, and
-        so does a nested config missing one of its sections ``td3``, ``tweaker``, ``run``
-        (every nested config was written with all three) or holding one that is not an
-        object."""
+        """The config of a ``config.json``: nested, the sections ``td3``, ``tweaker``, ``run``
+        (the flat configs of earlier versions are rewritten by ``rt deep migrate``,
+        :mod:`rt.deep.commands.migrate`). Options missing from the file count as their
+        default; an unknown one raises ``ValueError`` naming it, and so does a config missing
+        one of the sections (every nested config was written with all three) or holding one
+        that is not an object."""
         if not isinstance(saved, dict):
             raise ValueError(f"saved config is {type(saved).__name__} {str(saved)[:60]!r}, "
                              "expected an object of options")
         sections = _SECTIONS
-        if any(name in saved for name in sections):  # nested: every section is written
-            for name in sections:
-                if name not in saved:
-                    raise ValueError(f"saved config has no {name!r} section (a nested config "
-                                     f"has the sections {', '.join(map(repr, sections))})")
-                if not isinstance(saved[name], dict):
-                    raise ValueError(f"saved config's {name!r} section is {saved[name]!r}, "
-                                     "expected an object of options")
-            flat, used = {}, set()
-            for leaf in leaves(cls):
-                d = saved
-                for name in leaf.path[:-1]:
-                    d = d.get(name, {})
-                if leaf.path[-1] in d:
-                    flat[leaf.flat] = d[leaf.path[-1]]
-                used.add(leaf.path[0])
-            unknown = set(saved) - used
-            if unknown:
-                raise ValueError(f"saved config has unknown option {sorted(unknown)[0]!r}")
-        else:  # the flat layout of earlier versions
-            flat = {k: v for k, v in saved.items() if k != "td3_impl"}
-            if "compile" in flat:
-                flat["td3_compile"] = flat["tweak_compile"] = flat.pop("compile")
+        for name in sections:
+            if name not in saved:
+                flat = not any(s in saved for s in sections)
+                raise ValueError(f"saved config has no {name!r} section (a nested config has "
+                                 f"the sections {', '.join(map(repr, sections))})"
+                                 + ("; a flat config of an earlier rt: `rt deep migrate RUN` "
+                                    "rewrites it" if flat else ""))
+            if not isinstance(saved[name], dict):
+                raise ValueError(f"saved config's {name!r} section is {saved[name]!r}, "
+                                 "expected an object of options")
+        flat, used = {}, set()
+        for leaf in leaves(cls):
+            d = saved
+            for name in leaf.path[:-1]:
+                d = d.get(name, {})
+            if leaf.path[-1] in d:
+                flat[leaf.flat] = d[leaf.path[-1]]
+            used.add(leaf.path[0])
+        unknown = set(saved) - used
+        if unknown:
+            raise ValueError(f"saved config has unknown option {sorted(unknown)[0]!r}")
         flat = {k: tuple(v) if isinstance(v, list) else v for k, v in flat.items()}
         return from_flat(cls, flat)
 

@@ -2,11 +2,12 @@
 
 * ``which="last"``: ``last_actor.pt`` of a finished run (the layout of ``best_actor.pt``,
   written at the end), else the networks of ``checkpoint.pt`` (``["td3"]["actor"]``,
-  ``["tweaker"]``; the legacy layout ``["agent"]["actor.*"]`` too) of a run that stopped or
-  finished before ``last_actor.pt`` existed;
+  ``["tweaker"]``) of a run that stopped;
 * ``which="best"``: ``best_actor.pt`` (``"actor"``, ``"tweaker"``: the r~ that was current
-  when the best evaluation was taken). A ``best_actor.pt`` written before it held
-  ``"tweaker"`` loads with ``reward=None`` and :attr:`Run.reward_note` saying so.
+  when the best evaluation was taken).
+* Folders of earlier versions of rt (flat ``config.json``, the two-critic agent's
+  checkpoint, policy files without ``"tweaker"``, no ``last_actor.pt``) are rewritten into
+  this layout by ``rt deep migrate`` (:mod:`rt.deep.commands.migrate`).
 * r~ as used (issue 14): the loaded r~ has the run's ``tweak_bound`` inside it, and
   :meth:`LearnedRewardFn.used` applies the run's ``tweak_standardize`` / ``tweak_combine``
   / ``tweak_beta`` exactly as the critic target did (the standardization with the stored
@@ -38,8 +39,7 @@ from rt.deep.runs import RunFolderError
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "policy_file", "with_time",
-           "write_last_actor"]
+__all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "policy_file", "with_time"]
 
 WHICH = ("best", "last")
 
@@ -251,7 +251,8 @@ class Run:
 
 def _key(d: object, key: str, path: Path):
     if not isinstance(d, dict) or key not in d:
-        raise RunFolderError(f"{path} has no key {key!r}: not a checkpoint of this run layout")
+        raise RunFolderError(f"{path} has no key {key!r}: not a checkpoint of this run layout "
+                             f"(one of an earlier rt: `rt deep migrate {path.parent}`)")
     return d[key]
 
 
@@ -303,56 +304,17 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     if not run_dir.is_dir():
         raise RunFolderError(f"{run_dir} is not a folder: not a run folder")
     cfg = saved_config(run_dir)
-    if which == "best":
-        file = run_dir / runs.BEST
-    else:  # a finished run's last_actor.pt, else the training checkpoint (a stopped run)
-        file = run_dir / runs.LAST
-        if not file.exists():
-            file = run_dir / runs.CHECKPOINT
-    if not file.exists():
-        raise RunFolderError(f"{file} does not exist: no {which!r} policy in {run_dir}"
-                             + (" (try which='last')" if which == "best" else
-                                f" (nor {runs.LAST})"))
+    file = _policy_path(run_dir, which)
     state = runs.load(file)
-    note = ""
     if file.name in (runs.BEST, runs.LAST):
-        actor_sd = _key(state, "actor", file)
-        if "tweaker" in state:
-            tweaker_sd = state["tweaker"]
-        else:
-            tweaker_sd = None
-            if cfg.tweak:
-                note = (f"{file} predates stored tweaker states (no key 'tweaker'): its r~ is "
-                        "unknown; load which='last' for the r~ of checkpoint.pt")
+        actor_sd, tweaker_sd = _key(state, "actor", file), _key(state, "tweaker", file)
         step = int(state.get("step", -1))
     else:
-        if "td3" in state:
-            actor_sd = _key(_key(state, "td3", file), "actor", file)
-        elif "agent" in state:  # the layout before rt.deep.td3 was one module
-            actor_sd = {k[len("actor."):]: v for k, v in state["agent"].items()
-                        if k.startswith("actor.")}
-            if not actor_sd:
-                raise RunFolderError(f"{file} has no key 'agent.actor.*'")
-        else:
-            raise RunFolderError(f"{file} has no key 'td3' (nor the legacy 'agent')")
-        tweaker_sd = state.get("tweaker")
-        step = int(_key(state, "step", file))
-    if cfg.tweak and tweaker_sd is None and not note:
+        actor_sd = _key(_key(state, "td3", file), "actor", file)
+        tweaker_sd, step = state.get("tweaker"), int(_key(state, "step", file))
+    if cfg.tweak and tweaker_sd is None:
         raise RunFolderError(f"{file}: the run tweaked (tweak=True) but its 'tweaker' is None")
-    #: the tweaker options of the r~ in the file: this run's, or for a run paid a frozen
-    #: r~ (--reward-from) those of the run it came from (its bound is part of the network)
-    use = cfg.tweaker if cfg.tweak else None
-    if not cfg.tweak:
-        note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
-        if cfg.reward_from:
-            use, why = ((None, f"{file} holds no r~ (no key 'tweaker')")
-                        if tweaker_sd is None else _source_options(cfg.reward_from))
-            if why:
-                note += (f"; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
-                         f"({cfg.reward_from_which!r}), but {why}")
-                use = None
-            else:
-                note = ""
+    use, note = _reward_options(cfg, tweaker_sd, file, run_dir)
 
     check_env(cfg.env)
     env = make_env(cfg.env, cfg.mode)
@@ -370,17 +332,50 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     actor.requires_grad_(False).eval()
     reward = None
     if use is not None and tweaker_sd is not None:
-        tw = use
-        tweaker = RewardTweaker(obs_dim, tw.hidden, bound=tw.bound)
+        tweaker = RewardTweaker(obs_dim, use.hidden, bound=use.bound)
         _load_into(tweaker, tweaker_sd, file, "tweaker")
         affine = state.get("reward_affine")
-        reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T, combine=tw.combine,
-                                 beta=tw.beta, standardize=tw.standardize,
+        reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T, combine=use.combine,
+                                 beta=use.beta, standardize=use.standardize,
                                  affine=None if affine is None else tuple(affine))
     evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
     final = runs.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
+
+
+def _policy_path(run_dir: Path, which: str) -> Path:
+    """The file :func:`load_run` reads: ``best_actor.pt``; or a finished run's
+    ``last_actor.pt``, else the training checkpoint (a stopped run). ``RunFolderError``
+    naming it where it does not exist."""
+    if which == "best":
+        file = run_dir / runs.BEST
+    else:
+        file = run_dir / runs.LAST
+        if not file.exists():
+            file = run_dir / runs.CHECKPOINT
+    if not file.exists():
+        raise RunFolderError(f"{file} does not exist: no {which!r} policy in {run_dir}"
+                             + (" (try which='last')" if which == "best" else
+                                f" (nor {runs.LAST})"))
+    return file
+
+
+def _reward_options(cfg: TrainConfig, tweaker_sd: dict | None, file: Path, run_dir: Path):
+    """The tweaker options of the r~ in ``file`` (this run's, or for a run paid a frozen r~,
+    ``--reward-from``, those of the run it came from: its bound is part of the network), and
+    :attr:`Run.reward_note`; None for the options where no r~ is loaded."""
+    if cfg.tweak:
+        return cfg.tweaker, ""
+    note = f"the run did not learn r~ (tweak=False in {run_dir / runs.CONFIG})"
+    if not cfg.reward_from:
+        return None, note
+    use, why = ((None, f"{file} holds no r~ (no key 'tweaker')")
+                if tweaker_sd is None else _source_options(cfg.reward_from))
+    if why:
+        return None, (f"{note}; it was paid the frozen r~ of reward_from={cfg.reward_from!r} "
+                      f"({cfg.reward_from_which!r}), but {why}")
+    return use, ""
 
 
 def _source_options(source: str):
@@ -401,59 +396,10 @@ def _source_options(source: str):
 def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float,
                 reward_affine: tuple[float, float] | None, *, env: dict) -> dict:
     """The payload of ``best_actor.pt`` / ``last_actor.pt`` (written by
-    :class:`rt.deep.train.Trainer` and :func:`write_last_actor`, read by :func:`load_run`):
+    :class:`rt.deep.train.Trainer` and ``rt deep migrate``, read by :func:`load_run`):
     actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
     ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
     against the run's config when loaded)."""
     return {"actor": actor, "tweaker": tweaker, "step": int(step),
             "return_mean": float(return_mean), "reward_affine": reward_affine,
             runs.ENV: dict(env)}
-
-
-
-def write_last_actor(path: str | Path) -> Path:
-    """Write ``last_actor.pt`` of a run that finished before runs wrote it, from its
-    ``checkpoint.pt`` (the last policy, the r~ of then, the step, the last evaluation's
-    return, ``reward_affine`` and the env record: the layout of ``best_actor.pt``), so that
-    the run can be kept and reused without its checkpoint. Returns the file.
-
-    The env record (:func:`rt.deep.runs.env_record`) is the checkpoint's; a checkpoint
-    written before checkpoints recorded it gets that of the run's ``config.json``.
-
-    Raises
-    ------
-    RunFolderError
-        The run has not finished (no ``final.json``), ``last_actor.pt`` exists already, or
-        the checkpoint is missing or of the layout before ``rt.deep.td3`` (key ``td3``).
-    """
-    run_dir = Path(path)
-    target, ckpt = run_dir / runs.LAST, run_dir / runs.CHECKPOINT
-    if not (run_dir / runs.FINAL).exists():
-        raise RunFolderError(f"{run_dir} has no {runs.FINAL}: its last policy is not final")
-    if target.exists():
-        raise RunFolderError(f"{target} exists already")
-    if not ckpt.exists():
-        raise RunFolderError(f"{ckpt} does not exist: nothing to write {runs.LAST} from")
-    state = runs.load(ckpt)
-    evals = _key(state, "evals", ckpt)
-    payload = policy_file(_key(_key(state, "td3", ckpt), "actor", ckpt), state.get("tweaker"),
-                          _key(state, "step", ckpt),
-                          evals[-1]["return_mean"] if evals else float("nan"),
-                          state.get("reward_affine"), env=_env_of(run_dir, state, ckpt))
-    return runs.save_atomic(payload, target)
-
-
-def _env_of(run_dir: Path, state: dict, ckpt: Path) -> dict:
-    """The env record of ``state`` (``checkpoint.pt`` of ``run_dir``), checked against the
-    run's ``config.json``; for a checkpoint without one, the record of the config."""
-    from rt.deep.envs import make_env
-
-    cfg = saved_config(run_dir)
-    check_env(cfg.env)
-    env = make_env(cfg.env, cfg.mode)
-    try:
-        expected = runs.env_record(cfg.env, cfg.mode, env)
-    finally:
-        env.close()
-    runs.check_env_record(state, ckpt, expected, run_dir / runs.CONFIG)
-    return dict(state.get(runs.ENV) or expected)

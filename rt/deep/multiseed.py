@@ -46,16 +46,9 @@ from rt.deep.config import RUN_ONLY, TrainConfig
 from rt.deep.cpu import setup_cpu
 from rt.deep.device import resolve_device
 from rt.deep.evaluate import _Stopped, check_env, final_evaluation
+from rt.deep.session import after_step, finish_run, open_run, open_writer, signals_as_flag
 from rt.deep.td3 import Adam, TD3Agent
-from rt.deep.train import (
-    Trainer,
-    _signals_as_flag,
-    after_step,
-    budget_warnings,
-    finish_run,
-    open_run,
-    open_writer,
-)
+from rt.deep.train import Trainer, budget_warnings
 
 __all__ = ["SEED_FIELD", "StackedTD3", "check_stackable", "seed_run_dirs", "seeds_command",
            "stacked_step", "train_seeds"]
@@ -356,7 +349,7 @@ def train_seeds(cfgs: Sequence[TrainConfig], *, seeds_text: str = "",
                    disable=not cfg0.run.progress, unit="step", dynamic_ncols=True,
                    smoothing=0.05, desc=f"{len(active)} seeds")
         t0, s0 = time.perf_counter(), active[0].step
-        with _signals_as_flag() as stop:
+        with signals_as_flag() as stop:
             while active[0].step < cfg0.total_steps:
                 if stop_at is not None and active[0].step >= stop_at:
                     bar.close()

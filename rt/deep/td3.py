@@ -54,10 +54,9 @@ from torch.nn import functional as F
 
 from rt.deep.config import TD3Config
 from rt.deep.device import resolve_device
-from rt.deep.nets import Actor, TwinCritic, mlp, policy_action
+from rt.deep.nets import Actor, TwinCritic, policy_action
 
-__all__ = ["COMPILE_OPTIONS", "Actor", "Adam", "TD3Agent", "TD3Config", "TwinCritic", "mlp",
-           "policy_action"]
+__all__ = ["COMPILE_OPTIONS", "Adam", "TD3Agent"]
 
 #: Inductor options of the compiled step (see module docstring).
 COMPILE_OPTIONS = {"cpp_wrapper": True}
@@ -357,14 +356,10 @@ class TD3Agent:
     @torch.no_grad()
     def set_state(self, d: dict) -> None:
         """Load :meth:`get_state`'s dict in place (a compiled step stays valid); tensors on
-        any device are copied onto the agent's.
-
-        Also accepts the checkpoint layout of the earlier two-critic agent
-        (``{"agent": ..., "agent_optim": {"actor_opt": ..., "critic_opt": ...}}``, see
-        :func:`_from_legacy`).  Raises ``ValueError`` naming a missing or mismatched key.
+        any device are copied onto the agent's.  Raises ``ValueError`` naming a missing or
+        mismatched key (a checkpoint of the earlier two-critic agent, ``"agent"`` /
+        ``"agent_optim"``, is converted by ``rt deep migrate``, :mod:`rt.deep.commands.migrate`).
         """
-        if "agent" in d or "agent_optim" in d:
-            d = _from_legacy(d)
         for n in (*_NETS, *_OPTS):
             if n not in d:
                 raise ValueError(f"agent state: missing key {n!r}")
@@ -378,76 +373,3 @@ class TD3Agent:
         for n in _OPTS:
             getattr(self, n).set_state(d[n])
 
-
-def _from_legacy(d: dict) -> dict:
-    """The earlier checkpoint layout -> :meth:`TD3Agent.get_state`'s.
-
-    ``d["agent"]``: the ``nn.Module.state_dict()`` of the earlier agent (``actor.*``,
-    ``actor_target.*``, ``critic.q1.<i>.weight`` (out, in) / ``.bias`` (out,), the same for
-    ``critic.q2`` and ``critic_target``); ``d["agent_optim"]``: ``{"actor_opt",
-    "critic_opt"}``, ``torch.optim.Adam`` state dicts whose parameter order is the actor's
-    layers, resp. ``Q_1``'s layers then ``Q_2``'s (empty ``state`` before the first step).
-    """
-    for key in ("agent", "agent_optim"):
-        if key not in d:
-            raise ValueError(f"legacy agent checkpoint: missing key {key!r}")
-    sd, optim = d["agent"], d["agent_optim"]
-
-    def take(prefix: str) -> dict:
-        out = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
-        if not out:
-            raise ValueError(f"legacy agent checkpoint: no keys 'agent.{prefix}*'")
-        return out
-
-    def layers(prefix: str) -> list[tuple[Tensor, Tensor]]:
-        sub = take(prefix)
-        idx = sorted({int(k.split(".")[0]) for k in sub})
-        for i in idx:
-            for p in ("weight", "bias"):
-                if f"{i}.{p}" not in sub:
-                    raise ValueError("legacy agent checkpoint: missing key "
-                                     f"'agent.{prefix}{i}.{p}'")
-        return [(sub[f"{i}.weight"], sub[f"{i}.bias"]) for i in idx]
-
-    def stacked(prefix: str) -> dict:
-        q1, q2 = layers(prefix + "q1."), layers(prefix + "q2.")
-        if len(q1) != len(q2):
-            raise ValueError(f"legacy agent checkpoint: {prefix}q1 and {prefix}q2 differ in depth")
-        out = {}
-        for i, ((w1, b1), (w2, b2)) in enumerate(zip(q1, q2, strict=True)):
-            out[f"weights.{i}"] = torch.stack([w1, w2])
-            out[f"biases.{i}"] = torch.stack([b1, b2])
-        return out
-
-    new: dict = {"actor": take("actor."), "actor_target": take("actor_target."),
-                 "critic": stacked("critic."), "critic_target": stacked("critic_target.")}
-    for name, net in (("actor_opt", "actor"), ("critic_opt", "critic")):
-        if name not in optim:
-            raise ValueError(f"legacy agent checkpoint: missing key 'agent_optim.{name}'")
-        state = optim[name].get("state", {})
-        if not state:  # before the first update: zero moments, step 0
-            zeros = {k: torch.zeros_like(v) for k, v in new[net].items()}
-            new[name] = {"step": 0, "exp_avg": zeros,
-                         "exp_avg_sq": {k: z.clone() for k, z in zeros.items()}}
-            continue
-        n = 2 * len(layers("actor.net.")) if net == "actor" else 4 * len(layers("critic.q1."))
-        if sorted(state) != list(range(n)):
-            raise ValueError(f"legacy agent checkpoint: agent_optim.{name} has state for "
-                             f"parameters {sorted(state)}, expected 0..{n - 1}")
-        steps = {float(s["step"]) for s in state.values()}
-        if len(steps) != 1:
-            raise ValueError(f"legacy agent checkpoint: agent_optim.{name} step counts {steps}")
-        moments = {}
-        for key in ("exp_avg", "exp_avg_sq"):
-            ts = [state[i][key] for i in range(n)]  # parameter order: (W, b) per layer
-            if net == "actor":
-                moments[key] = dict(zip(new["actor"], ts, strict=True))
-            else:  # [Q_1 W, b, ..., Q_2 W, b, ...] -> stacked, named as the TwinCritic's
-                h = n // 2
-                moments[key] = {}
-                for i in range(h // 2):
-                    w1, b1, w2, b2 = ts[2 * i], ts[2 * i + 1], ts[h + 2 * i], ts[h + 2 * i + 1]
-                    moments[key][f"weights.{i}"] = torch.stack([w1, w2])
-                    moments[key][f"biases.{i}"] = torch.stack([b1, b2])
-        new[name] = {"step": int(steps.pop()), **moments}
-    return new

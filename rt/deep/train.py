@@ -16,7 +16,8 @@ One environment, our own loop (explicit terminated / truncated, no vector autore
 The options are :class:`rt.deep.config.TrainConfig` (torch-free: read and checked without this
 module); the evaluation episodes, their reset seeds and the final re-evaluation are
 :mod:`rt.deep.evaluate`; the run folder's files :mod:`rt.deep.runs`, the layout of
-``best_actor.pt`` / ``last_actor.pt`` :func:`rt.deep.load.policy_file`.
+``best_actor.pt`` / ``last_actor.pt`` :func:`rt.deep.load.policy_file`; the folder around the
+loop (opened, logged, finished; signals) :mod:`rt.deep.session`.
 
 Determinism: every random draw of TD3 comes from the run's numpy Generator ``rng``
 (actions, exploration noise, batches, env reset seeds) or from one ``torch.Generator``
@@ -34,19 +35,16 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from rt.config import flatten
 from rt.deep import runs
 from rt.deep.buffer import EpisodeReplayBuffer
-from rt.deep.config import RUN_ONLY, TrainConfig, TweakerConfig
+from rt.deep.config import TrainConfig, TweakerConfig
 from rt.deep.cpu import release_free_memory, setup_cpu
 from rt.deep.device import resolve_device
 from rt.deep.envs import bootstrap_mask, make_env, time_limit
@@ -60,6 +58,7 @@ from rt.deep.evaluate import (
     final_evaluation,
 )
 from rt.deep.load import load_run, policy_file
+from rt.deep.session import after_step, finish_run, open_run, open_writer, signals_as_flag
 from rt.deep.td3 import TD3Agent
 from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used, tweaker_update
 
@@ -157,8 +156,9 @@ class Trainer:
     def _frozen_reward(self, cfg: TrainConfig, run_dir: Path
                        ) -> tuple[RewardTweaker, TweakerConfig]:
         """The frozen r~ and the options it is used with: on a resume, those the run started
-        with, from its own checkpoint (``frozen_use`` and ``tweaker``); else, or for a
-        checkpoint written before they were stored, from ``cfg.reward_from``."""
+        with, from its own checkpoint (``frozen_use`` and ``tweaker``); else (a fresh run, or
+        a checkpoint of a run without a frozen r~, which the resume check then refuses),
+        from ``cfg.reward_from``."""
         ckpt = Path(run_dir) / runs.CHECKPOINT
         if cfg.run.resume and ckpt.exists():
             self.resume_state = runs.load(ckpt)
@@ -412,14 +412,11 @@ class Trainer:
 
     def load_state_dict(self, d: dict) -> None:
         self.step, self.n_updates, self.episodes = d["step"], d["n_updates"], d["episodes"]
-        self.tweak_rows = int(d.get("tweak_rows", 0))  # (0 in checkpoints before it)
-        self.train_seconds = float(d.get("train_seconds", math.nan))  # (nan: not recorded)
+        self.tweak_rows = int(d["tweak_rows"])
+        self.train_seconds = float(d["train_seconds"])
         self._clock = time.perf_counter()
-        self.recent_episodes = [(float(r), int(n)) for r, n in d.get("recent_episodes", [])]
-        if "td3" in d:
-            self.agent.set_state(d["td3"])
-        else:  # a checkpoint of the two-critic TD3 before rt.deep.td3 was one module
-            self.agent.set_state({"agent": d["agent"], "agent_optim": d["agent_optim"]})
+        self.recent_episodes = [(float(r), int(n)) for r, n in d["recent_episodes"]]
+        self.agent.set_state(d["td3"])
         if self.tweaker is not None:  # a frozen r~ too: the one this run started with
             self.tweaker.load_state_dict(d["tweaker"])
         if self.tweak_opt is not None:
@@ -428,10 +425,9 @@ class Trainer:
         self.rng.bit_generator.state = d["rng"]
         torch.set_rng_state(d["torch_rng"])
         self.gen.set_state(d["gen"])
-        if "tweak_rng" in d:  # checkpoints before issue 14 had one stream: keep fresh ones
-            self.tweak_rng.bit_generator.state = d["tweak_rng"]
-            self.tweak_gen.set_state(d["tweak_gen"])
-        self.reward_affine = d.get("reward_affine")
+        self.tweak_rng.bit_generator.state = d["tweak_rng"]
+        self.tweak_gen.set_state(d["tweak_gen"])
+        self.reward_affine = d["reward_affine"]
         self.ep_seed = int(d["ep_seed"])
         self.ep_actions = list(d["ep_actions"].numpy())
         self.evals, self.best = list(d["evals"]), float(d["best"])
@@ -451,11 +447,6 @@ class Trainer:
 def _cpu_copy(v: torch.Tensor) -> torch.Tensor:
     """A CPU copy of ``v`` (files written from a GPU run load anywhere; on the CPU, a clone)."""
     return v.detach().to("cpu", copy=True)
-
-
-def _hparam_table(cfg: TrainConfig) -> str:
-    rows = "\n".join(f"|{k}|{v}|" for k, v in flatten(cfg).items())
-    return "|param|value|\n|-|-|\n" + rows
 
 
 def budget_warnings(cfg: TrainConfig) -> list[str]:
@@ -504,7 +495,7 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
         bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not cfg.run.progress,
                    unit="step", dynamic_ncols=True, smoothing=0.05)
         t0, s0 = time.perf_counter(), trainer.step
-        with _signals_as_flag() as stop:
+        with signals_as_flag() as stop:
             while trainer.step < cfg.total_steps:
                 if stop_at is not None and trainer.step >= stop_at:
                     bar.close()
@@ -527,75 +518,6 @@ def train(cfg: TrainConfig, *, stop_at: int | None = None) -> Path:
                 return run_dir
         finish_run(trainer, writer, final)
     return run_dir
-
-
-def open_run(trainer: Trainer, cfg: TrainConfig, run_dir: Path) -> bool:
-    """The run folder's start, under its lock: a resume checks the folder and loads the
-    checkpoint (rows of ``evals.csv`` written after it are dropped); a fresh run prepares the
-    folder and writes ``config.json``. Returns True if the run had already finished (nothing
-    to do)."""
-    runs.remove_stale_temporaries(run_dir)
-    if not cfg.run.resume:
-        runs.prepare_fresh(run_dir, cfg.run.overwrite)
-        runs.write_config(run_dir, cfg)
-        return False
-    runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
-    if (run_dir / runs.FINAL).exists():
-        print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
-        return True
-    if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
-        prev = run_dir / runs.PREVIOUS
-        raise runs.CheckpointError(
-            f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
-            f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
-            "--resume again; --overwrite would delete it and start afresh")
-    if not (run_dir / runs.CHECKPOINT).exists():
-        raise runs.CheckpointError(
-            f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
-            "first checkpoint, or it was deleted): start it afresh with --overwrite")
-    trainer.eval_seeding = runs.read_eval_seeding(run_dir)
-    state, trainer.resume_state = trainer.resume_state, None
-    trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
-    runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
-    warning = runs.record_resume(run_dir, trainer.step, cfg)
-    if warning:
-        print(f"[rt] warning: {warning}", file=sys.stderr)
-    return False
-
-
-def open_writer(trainer: Trainer, cfg: TrainConfig, run_dir: Path):
-    """The run's TensorBoard writer (events after the resumed step purged) and the title of
-    its learning-curve plot."""
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(run_dir / runs.TB), purge_step=trainer.step or None)
-    if not cfg.run.resume:
-        writer.add_text("hyperparameters", _hparam_table(cfg))
-    tag = " +RT" if cfg.tweak else (" +frozen r~" if cfg.reward_from else "")
-    return writer, f"{cfg.env} gamma={cfg.gamma} {cfg.mode}{tag}"
-
-
-def finish_run(trainer: Trainer, writer, final: dict) -> None:
-    """The end of a finished run: the last checkpoint, ``last_actor.pt``, ``final.json``
-    (written last: its presence means "finished") and ``timing.json``."""
-    run_dir = trainer.run_dir
-    trainer.save_checkpoint()
-    # the last policy and r~ without the replay buffer: a finished run can be used (and
-    # kept, e.g. in git) without checkpoint.pt
-    runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
-                     run_dir / runs.LAST)
-    if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
-        final["tweak_rows"] = trainer.tweak_rows
-    runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
-    seconds = trainer.elapsed()  # nan for a run resumed from a checkpoint before the field
-    if math.isfinite(seconds):  # apart from final.json, which stays a function of the seed
-        runs.write_json(run_dir / runs.TIMING, {
-            "train_seconds": seconds, "steps": trainer.step,
-            "steps_per_second": trainer.step / max(seconds, 1e-9),
-            "seeds_in_process": trainer.seeds_in_process})
-    writer.add_scalar("final/best_mean", final["best"]["mean"], trainer.step)
-    writer.add_scalar("final/last_mean", final["last"]["mean"], trainer.step)
-    writer.close()
 
 
 def _frozen_tweaker(cfg: TrainConfig, obs_dim: int) -> tuple[RewardTweaker, TweakerConfig]:
@@ -633,9 +555,6 @@ def finished(run_dir: Path) -> bool:
 
 #: Training episodes averaged in TensorBoard's rollout/ep_rew_mean (SB3's window).
 RECENT = 100
-#: Columns of an evaluation row that are training diagnostics (the last TD3 / tweaker
-#: update), logged under TensorBoard's ``train/``; the others under ``eval/``.
-TRAIN_SCALARS = frozenset({"critic_loss", "q1", "tweak_loss", "episodes"})
 
 
 def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, title: str,
@@ -648,40 +567,3 @@ def _train_step(trainer: Trainer, cfg: TrainConfig, run_dir: Path, writer, bar, 
     after_step(trainer, writer, bar, title, t0, s0)
 
 
-def after_step(trainer: Trainer, writer, bar, title: str, t0: float, s0: int) -> None:
-    """What follows an environment step of the loop: evaluate / checkpoint when due."""
-    cfg, run_dir = trainer.cfg, trainer.run_dir
-    if trainer.step % cfg.run.eval_every == 0 or trainer.step == cfg.total_steps:
-        row = trainer.evaluate_now()
-        runs.write_evals(run_dir, trainer.evals)
-        runs.plot_learning_curve(run_dir, trainer.evals, title)
-        sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
-        for k, v in row.items():
-            if k != "step" and not math.isnan(v):
-                writer.add_scalar(f"{'train' if k in TRAIN_SCALARS else 'eval'}/{k}", v,
-                                  trainer.step)
-        if trainer.recent_episodes:
-            rets, lens = zip(*trainer.recent_episodes, strict=True)
-            writer.add_scalar("rollout/ep_rew_mean", float(np.mean(rets)), trainer.step)
-            writer.add_scalar("rollout/ep_len_mean", float(np.mean(lens)), trainer.step)
-        writer.add_scalar("charts/steps_per_second", sps, trainer.step)
-        bar.set_postfix(ret=f"{row['return_mean']:.1f}", best=f"{trainer.best:.1f}")
-    if trainer.step % cfg.run.checkpoint_every == 0:
-        trainer.save_checkpoint()
-
-
-@contextlib.contextmanager
-def _signals_as_flag():
-    """While training, SIGTERM and SIGINT append their number to the yielded list instead of
-    killing the process; the loop then writes a checkpoint and returns (main thread only)."""
-    caught: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield caught
-        return
-    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
-                for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield caught
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
