@@ -64,7 +64,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from sb3_td3_hopper import MISSING  # noqa: E402  (benchmarks/, this script's folder)
 
-from rt.deep import runs  # noqa: E402
+from rt.deep import run_files  # noqa: E402
 from rt.deep.buffer import Segments  # noqa: E402
 from rt.deep.config import TD3Config, TrainConfig  # noqa: E402
 from rt.deep.cpu import has_amx_bf16, resolve_precision, tune_allocator  # noqa: E402
@@ -401,7 +401,7 @@ def bench_budget(steps: int, learning_starts: int, seed: int, points: list[str],
           "12-256-256-256-1; tweaker FLOPs per env step = states evaluated per update x "
           "6 sum(in x out) / every ==")
     gf = matmul_gflops()
-    print(f"cpu: {runs.cpu_model()}; plain fp32 matmul {gf:.0f} GFLOP/s (one thread)")
+    print(f"cpu: {run_files.cpu_model()}; plain fp32 matmul {gf:.0f} GFLOP/s (one thread)")
     runners: dict[str, object] = {"TD3 alone": _TrainerRunner(_make_trainer(
         steps, learning_starts, seed, tweak=False))}
     for text in ["4/0", *points]:
@@ -470,7 +470,7 @@ def bench_seeds(steps: int, learning_starts: int, seed: int, ks: list[int],
           f"{learning_starts} random + {WARM} untimed learning steps ({rounds} interleaved "
           "rounds); K single runs on one core share it, so their summed steps/s is one "
           "run's ==")
-    print(f"cpu: {runs.cpu_model()}")
+    print(f"cpu: {run_files.cpu_model()}")
     print(f"{'networks':<34}{'K':>4}{'single steps/s':>16}{'K-seed steps/s':>16}"
           f"{'ratio':>8}")
     for env, hidden, batch in ((PUDDLE_ID, (64, 64), 128), ("Hopper-v5", (256, 256), 256)):
@@ -614,7 +614,7 @@ def main() -> int:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)}, expected >= 1")
     torch.set_num_threads(1)
     print(f"torch {torch.__version__}, python {platform.python_version()}, "
-          f"{runs.cpu_model()}, threads {torch.get_num_threads()}, "
+          f"{run_files.cpu_model()}, threads {torch.get_num_threads()}, "
           f"AMX bf16: {has_amx_bf16()}, load average {os.getloadavg()}")
     if "tweaker" in args.parts:
         bench_tweaker(args.segments, 100, 12, args.repeat)

@@ -29,9 +29,9 @@ Sections (counts are options; ``--seed`` fixes every draw):
 ``flips`` (``--flips``)
     Single-bit flips at random offsets (a tenth of them in the first 64 bytes: the zip's
     first header) of the reference's ``checkpoint.pt`` and ``best_actor.pt``; each must
-    make :func:`rt.deep.runs.load` raise :class:`rt.deep.runs.CheckpointError` naming the
-    file, or load exactly the reference's content (a flip in bytes of the zip that hold no
-    content: its CRC fields, padding, the serialization id). Once end to end: ``--resume``
+    make :func:`rt.deep.checkpoints.load` raise :class:`rt.deep.checkpoints.CheckpointError`
+    naming the file, or load exactly the reference's content (a flip in bytes of the zip that
+    hold no content: its CRC fields, padding, the serialization id). Once end to end: ``--resume``
     on a flipped checkpoint of an unfinished run must exit 2 with one ``rt: error:`` line
     naming the way out (``mv checkpoint.prev.pt checkpoint.pt``), and following it must
     finish identically; or, where the flip held no content, finish identically at once.
@@ -170,7 +170,7 @@ import json, os, sys, time
 from pathlib import Path
 spec = json.loads(sys.argv[1])
 argv = sys.argv[2:]
-import rt.deep.runs as runs
+import rt.deep.atomic as atomic
 import rt.deep.train as train_mod
 state = {"step": 0, "done": False}
 
@@ -236,7 +236,7 @@ def hooked_open(file, mode="r", *a, **k):
             and is_tmp_of(file, target) and armed()):
         return Half(f, file)
     return f
-runs.open = hooked_open
+atomic.open = hooked_open
 
 real_replace = os.replace
 def hooked_replace(src, dst, *a, **k):
@@ -250,12 +250,12 @@ def hooked_replace(src, dst, *a, **k):
 os.replace = hooked_replace
 
 if spec.get("log"):
-    real_wba = runs.write_bytes_atomic
+    real_wba = atomic.write_bytes_atomic
     def logged(path, data, **kw):
         with real_open(spec["log"], "a") as f:
             f.write(json.dumps([Path(path).name, len(data), state["step"]]) + "\n")
         return real_wba(path, data, **kw)
-    runs.write_bytes_atomic = logged
+    atomic.write_bytes_atomic = logged
 
 from rt.cli import console_main
 raise SystemExit(console_main(argv))
@@ -459,7 +459,7 @@ def _timeless(state: dict) -> dict:
 
 
 def _compare(run_dir: Path, ref: Reference) -> str | None:
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     run_dir = Path(run_dir)
     if not (run_dir / runs.FINAL).exists():
@@ -468,9 +468,9 @@ def _compare(run_dir: Path, ref: Reference) -> str | None:
         return "evals.csv differs from the reference"
     if (run_dir / runs.FINAL).read_bytes() != ref.final:
         return "final.json differs from the reference"
-    d = same(_timeless(runs.load(run_dir / runs.CHECKPOINT)), _timeless(ref.state),
+    d = same(_timeless(checkpoints.load(run_dir / runs.CHECKPOINT)), _timeless(ref.state),
              "checkpoint")
-    d = d or same(runs.load(run_dir / runs.BEST), ref.best, "best_actor")
+    d = d or same(checkpoints.load(run_dir / runs.BEST), ref.best, "best_actor")
     if d:
         return f"final state differs: {d}"
     left = tmp_files(run_dir)
@@ -482,7 +482,7 @@ def _compare(run_dir: Path, ref: Reference) -> str | None:
 # ------------------------------------------------------------------------------ reference
 def make_reference(out: Path) -> Reference:
     """Run the tiny run uninterrupted (through the wrapper, logging its writes)."""
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     run_dir = out / "reference"
     log = out / "reference-writes.jsonl"
@@ -497,8 +497,9 @@ def make_reference(out: Path) -> Reference:
         raise RuntimeError(f"the reference run failed (exit {r.returncode}):\n{r.stderr}")
     writes = [tuple(json.loads(line)) for line in log.read_text().splitlines()]
     return Reference(run_dir, (run_dir / runs.EVALS).read_bytes(),
-                     (run_dir / runs.FINAL).read_bytes(), runs.load(run_dir / runs.CHECKPOINT),
-                     runs.load(run_dir / runs.BEST), wall, writes, shown(rt_command(argv)),
+                     (run_dir / runs.FINAL).read_bytes(),
+                     checkpoints.load(run_dir / runs.CHECKPOINT),
+                     checkpoints.load(run_dir / runs.BEST), wall, writes, shown(rt_command(argv)),
                      sources)
 
 
@@ -609,11 +610,11 @@ def draw_sigterm_spec(rng: np.random.Generator, ref: Reference, first_step: int,
 
 def checkpoint_step(run_dir: Path) -> int:
     """The step of ``run_dir``'s checkpoint (0 if none or unreadable)."""
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     try:
-        return int(runs.load(Path(run_dir) / runs.CHECKPOINT)["step"])
-    except (runs.CheckpointError, KeyError):
+        return int(checkpoints.load(Path(run_dir) / runs.CHECKPOINT)["step"])
+    except (checkpoints.CheckpointError, KeyError):
         return 0
 
 
@@ -758,11 +759,11 @@ def sigterm_problems(ev: dict, j: int) -> list[str]:
 # ------------------------------------------------------------------------------ corruption
 def flip_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> Iterator[Trial]:
     """``n`` single-bit flips of the reference's checkpoint.pt / best_actor.pt."""
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     d = out / "flips"
     d.mkdir(parents=True, exist_ok=True)
-    content = {name: runs.load(ref.run_dir / name) for name in (runs.CHECKPOINT, runs.BEST)}
+    content = {name: checkpoints.load(ref.run_dir / name) for name in (runs.CHECKPOINT, runs.BEST)}
     for k in range(n):
         name = runs.CHECKPOINT if rng.random() < 0.75 else runs.BEST
         data = (ref.run_dir / name).read_bytes()
@@ -783,15 +784,15 @@ HEAD = 64
 
 def load_trial(section: str, path: Path, data: bytes, what: str,
                same_as: dict | None = None) -> Trial:
-    """Write ``data`` to ``path`` and check that :func:`rt.deep.runs.load` refuses it, or,
-    with ``same_as``, loads exactly that content (:func:`rt.deep.runs.content_digest`)."""
-    from rt.deep import runs
+    """Write ``data`` to ``path`` and check that :func:`rt.deep.checkpoints.load` refuses it, or,
+    with ``same_as``, loads exactly that content (:func:`rt.deep.checkpoints.content_digest`)."""
+    from rt.deep import checkpoints
 
     path.write_bytes(data)
-    cmd = f"python -c 'from rt.deep import runs; runs.load(\"{path}\")'"
+    cmd = f"python -c 'from rt.deep import runs; checkpoints.load(\"{path}\")'"
     try:
-        loaded = runs.load(path)
-    except runs.CheckpointError as e:
+        loaded = checkpoints.load(path)
+    except checkpoints.CheckpointError as e:
         msg = str(e)
         ok = str(path) in msg and "\n" not in msg
         return Trial(section, path.name, ok, what if ok else f"{what}: message {msg!r}", [cmd])
@@ -805,10 +806,10 @@ def load_trial(section: str, path: Path, data: bytes, what: str,
 
 
 def _same_content(a: object, b: object) -> bool:
-    from rt.deep import runs
+    from rt.deep import checkpoints
 
     try:
-        return runs.content_digest(a) == runs.content_digest(b)
+        return checkpoints.content_digest(a) == checkpoints.content_digest(b)
     except TypeError:
         return False
 
@@ -833,7 +834,7 @@ def truncation_trials(n: int, rng: np.random.Generator, ref: Reference,
 
 def flip_end_to_end(rng: np.random.Generator, ref: Reference, out: Path) -> Trial:
     """``--resume`` on a flipped checkpoint of an unfinished run, then the way out it names."""
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     run_dir = out / "flips" / "end-to-end"
     marker = out / "flips" / "end-to-end.marker"
@@ -848,8 +849,8 @@ def flip_end_to_end(rng: np.random.Generator, ref: Reference, out: Path) -> Tria
         data[pos] ^= 1 << int(rng.integers(8))
         path.write_bytes(bytes(data))
         try:
-            runs.load(path)
-        except runs.CheckpointError:
+            checkpoints.load(path)
+        except checkpoints.CheckpointError:
             break
     resume = [*train_argv(run_dir), "--resume"]
     r = run_child(resume)
@@ -881,7 +882,7 @@ def text_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
     nothing a result depends on, False when the file reads without error but with other
     values (silently wrong).
     """
-    from rt.deep import runs
+    from rt.deep import run_files, runs
     from rt.deep.config import TrainConfig
 
     d = out / "text"
@@ -898,8 +899,8 @@ def text_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
         what = f"{name}: bit {bit} of byte {pos}"
         try:
             if name == runs.CONFIG:
-                runs.check_resumable(d, cfg, ignore=("run_dir", "resume", "overwrite",
-                                                     "progress"))
+                run_files.check_resumable(d, cfg, ignore=("run_dir", "resume", "overwrite",
+                                                          "progress"))
                 payload = json.loads((d / name).read_text())
                 orig = json.loads((ref.run_dir / name).read_text())
                 changed = [k for k in payload if payload[k] != orig.get(k)]
@@ -908,13 +909,13 @@ def text_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
                 ok = "config" not in changed
                 kind = "accepted (metadata)" if changed else "accepted (no change)"
             elif name == runs.EVALS:
-                rows = runs.read_evals(d)
-                ref_rows = runs.read_evals(ref.run_dir)
+                rows = run_files.read_evals(d)
+                ref_rows = run_files.read_evals(ref.run_dir)
                 ok = same(rows, ref_rows) is None
                 outcome = "reads the same" if ok else "reads without error, other values"
                 kind = "same" if ok else "silently wrong"
             else:
-                ok = runs.read_json(d / name) == runs.read_json(ref.run_dir / name)
+                ok = run_files.read_json(d / name) == run_files.read_json(ref.run_dir / name)
                 outcome = "reads the same" if ok else "reads without error, other values"
                 kind = "same" if ok else "silently wrong"
         except ValueError as e:
@@ -928,7 +929,7 @@ def text_trials(n: int, rng: np.random.Generator, ref: Reference, out: Path) -> 
 # ------------------------------------------------------------------------------ full disk
 def disk_trial(i: int, rng: np.random.Generator, ref: Reference, out: Path) -> Trial:
     """A run under ``ulimit -f K``, then the recovery without the limit."""
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     ckpts = [size for name, size, _ in ref.writes if name == runs.CHECKPOINT]
     first, last = min(ckpts), max(ckpts)
@@ -958,8 +959,8 @@ def disk_trial(i: int, rng: np.random.Generator, ref: Reference, out: Path) -> T
     step = None
     if (run_dir / runs.CHECKPOINT).exists():
         try:
-            step = int(runs.load(run_dir / runs.CHECKPOINT)["step"])
-        except runs.CheckpointError as e:
+            step = int(checkpoints.load(run_dir / runs.CHECKPOINT)["step"])
+        except checkpoints.CheckpointError as e:
             problems.append(f"the previous checkpoint does not load: {e}")
     if not problems:
         argv2, how = recover(run_dir)
@@ -1734,7 +1735,7 @@ def _labels_match_configs(d: Path) -> list[str]:
     """Every run that ``d/study.json`` lists and that has a ``config.json``: its config
     must hold its study's fixed options (else the record is silently wrong)."""
     from rt.config import flatten
-    from rt.deep import runs
+    from rt.deep import run_files, runs
     from rt.deep.config import TrainConfig
     from rt.deep.study import read_study_json
 
@@ -1744,7 +1745,7 @@ def _labels_match_configs(d: Path) -> list[str]:
             run_dir = d / r["run_dir"]
             if not (run_dir / runs.CONFIG).exists():
                 continue
-            got = flatten(TrainConfig.from_saved(runs.read_config(run_dir)))
+            got = flatten(TrainConfig.from_saved(run_files.read_config(run_dir)))
             for k, v in st.get("fixed", {}).items():
                 have = list(got[k]) if isinstance(got.get(k), tuple) else got.get(k)
                 if have != v:
@@ -2714,7 +2715,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None,
     import torch
     from tqdm import tqdm
 
-    from rt.deep.runs import cpu_model
+    from rt.deep.run_files import cpu_model
 
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="rt-faults-"))

@@ -51,7 +51,7 @@ import psutil
 
 import rt.deep.train as train_module
 from rt.config import MAX_STEPS, add_dataclass_args, from_namespace
-from rt.deep import runs
+from rt.deep import run_files
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.commands.train import expand_argv
 from rt.deep.config import TrainConfig
@@ -161,9 +161,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{(s.rss - s.buffer) / 2**20:12.1f} {s.evals:6d} {s.full_collections:5d} "
                   f"{s.seconds:8.0f}", flush=True)
 
-    print(f"cpu: {runs.cpu_model()}  ({psutil.cpu_count()} logical CPUs)")
+    print(f"cpu: {run_files.cpu_model()}  ({psutil.cpu_count()} logical CPUs)")
     print(f"python {platform.python_version()}, libc {' '.join(platform.libc_ver())}, "
-          f"torch {runs.versions().get('torch', '?')}")
+          f"torch {run_files.versions().get('torch', '?')}")
     print(f"run: {cfg.command(run_dir)}  (stops at step {ns.steps})")
     print(f"start: rss {proc.memory_info().rss / 2**20:.1f} MiB, buffer capacity "
           f"{min(cfg.buffer_size, cfg.total_steps)} transitions")

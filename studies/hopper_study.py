@@ -60,7 +60,7 @@ def gather(folders: list[str], step: int) -> list[dict]:
     """One row per finished run: method, seed, source (the folder name of the run whose
     frozen r~ it was paid, ``""`` if none), steps, its final.json's best and last, its
     evaluation rows, the evaluation at ``step``, the precision it computed in
-    (:func:`rt.deep.runs.resolved_precision`) and the record itself (``"record"``, of
+    (:func:`rt.deep.run_files.resolved_precision`) and the record itself (``"record"``, of
     :func:`rt.deep.records.collect`). ``ValueError`` if a method has a seed twice for one
     source (the same run given twice under two folders)."""
     out, seen = [], set()

@@ -160,7 +160,7 @@ def _versions() -> dict:
 
 def run_one(cell: str, seed: int, out: Path, s: dict) -> float:
     """Train and evaluate one run into ``out/<cell>-s<seed>``; returns its seconds."""
-    from rt.deep.runs import write_json
+    from rt.deep.run_files import write_json
 
     d = run_dir(cell, seed, out)
     d.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ import argparse
 import math
 from pathlib import Path
 
-from rt.deep import records, runs
+from rt.deep import records, run_files, runs
 
 #: environment steps at which the table reads the evaluation return
 BUDGETS = (100_000, 200_000, 300_000, 500_000, 700_000, 1_000_000)
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="the pilot's study folder")
     args = parser.parse_args(argv)
-    print(f"CPU: {runs.cpu_model()}")
+    print(f"CPU: {run_files.cpu_model()}")
     print(table(args.folder))
     return 0
 

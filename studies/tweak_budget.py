@@ -66,7 +66,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rt.config import flatten
-from rt.deep import records, runs
+from rt.deep import records, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS, make_env
 from rt.deep.figures import figure_legend
@@ -177,7 +177,7 @@ def steps_per_second(run_dir: Path) -> float:
     path = Path(run_dir) / runs.TIMING
     if not path.exists():
         return math.nan
-    timing = runs.read_json(path)
+    timing = run_files.read_json(path)
     return float(timing["steps_per_second"]) * int(timing.get("seeds_in_process", 1))
 
 

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from rt.cli import main as cli_main
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import TrainConfig, TweakerConfig
 from rt.deep.presets import PRESETS, get_preset, method_of, preset_argv
@@ -89,17 +89,17 @@ def test_help_lists_every_new_option_with_its_paper_default(capsys):
 def test_an_old_config_without_the_new_options_loads_as_their_defaults(tmp_path):
     cfg = TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r"))
     (tmp_path / "r").mkdir()
-    runs.write_config(tmp_path / "r", cfg)
+    run_files.write_config(tmp_path / "r", cfg)
     payload = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
     for name in NEW_TWEAK:
         del payload["config"]["tweaker"][name]
     del payload["config"]["alive_bonus"], payload["config"]["reward_scale"]
     assert TrainConfig.from_saved(payload["config"]) == cfg
-    runs.check_resumable(tmp_path / "r", cfg)  # an old run folder still resumes
+    run_files.check_resumable(tmp_path / "r", cfg)  # an old run folder still resumes
     changed = cfg.replace(tweak_pairing="same-time")
     with pytest.raises(ValueError, match="tweak_pairing: saved 'paper' vs now 'same-time'"):
         (tmp_path / "r" / runs.CONFIG).write_text(json.dumps(payload))
-        runs.check_resumable(tmp_path / "r", changed)
+        run_files.check_resumable(tmp_path / "r", changed)
 
 
 # ---------------------------------------------------------------------- pairings

@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from rt.cli import main
-from rt.deep import figures, runs
+from rt.deep import figures, run_files, runs
 from rt.deep.commands import compare
 from rt.deep.config import TrainConfig
 
@@ -20,7 +20,7 @@ def _fake_run(path, returns, final=None, length=None):
     if length is not None:  # evals.csv of this version: length and distance logged
         for row in rows:
             row.update(episode_length=length, forward_distance=length / 100)
-    runs.write_evals(path, rows)
+    run_files.write_evals(path, rows)
     if final is not None:
         (path / runs.FINAL).write_text(json.dumps({"best": {"mean": final[0]},
                                                    "last": {"mean": final[1]}}))
@@ -68,10 +68,10 @@ def test_compare_shows_length_and_distance_of_the_last_evaluation(tmp_path, caps
     """Issue 14: the table has the last evaluation's episode length and forward distance;
     blank where the column is absent (older evals.csv) or NaN (env without a position)."""
     _fake_run(tmp_path / "a-s0", [1, 2, 3], final=(10, 8))
-    rows = runs.read_evals(tmp_path / "a-s0")
+    rows = run_files.read_evals(tmp_path / "a-s0")
     for i, row in enumerate(rows):  # the last row's values must be shown, not the first's
         row.update(episode_length=100.0 * (i + 1), forward_distance=0.5 * (i + 1))
-    runs.write_evals(tmp_path / "a-s0", rows)
+    run_files.write_evals(tmp_path / "a-s0", rows)
     _fake_run(tmp_path / "n-s0", [1, 2], length=float("nan"))  # blank in evals.csv
     _fake_run(tmp_path / "old-s0", [4, 5])  # no such columns at all
     assert main(["deep", "compare", "--runs", *(str(tmp_path / n) for n in
@@ -91,7 +91,7 @@ def test_compare_rejects_folders_without_evals(tmp_path):
     with pytest.raises(ValueError, match="is neither a run folder"):
         main(["deep", "compare", "--runs", str(tmp_path)])
     (tmp_path / "r").mkdir()
-    runs.write_config(tmp_path / "r", TrainConfig.flat(gamma=0.9))  # not evaluated yet
+    run_files.write_config(tmp_path / "r", TrainConfig.flat(gamma=0.9))  # not evaluated yet
     with pytest.raises(ValueError, match="has no evals.csv"):
         main(["deep", "compare", "--runs", str(tmp_path / "r")])
 

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, runs
 from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
@@ -443,10 +443,11 @@ def test_bf16_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
     full = train(TrainConfig.flat(**base, run_dir=str(tmp_path / "full")))
     cfg = TrainConfig.flat(**base, run_dir=str(tmp_path / "killed"))
     train(cfg, stop_at=380)
-    assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 250
+    assert checkpoints.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 250
     resumed = train(TrainConfig.flat(**base, run_dir=str(tmp_path / "killed"), resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
-    a, b = runs.load(full / runs.CHECKPOINT)["td3"], runs.load(resumed / runs.CHECKPOINT)["td3"]
+    a = checkpoints.load(full / runs.CHECKPOINT)["td3"]
+    b = checkpoints.load(resumed / runs.CHECKPOINT)["td3"]
     _assert_states_close(b, a, exact=True)
     n_updates = TINY["total_steps"] - TINY["start_steps"]
     assert a["critic_opt"]["step"] == n_updates

@@ -115,24 +115,24 @@ def test_the_kills_can_target_every_file_a_run_writes():
 
 def test_the_harness_catches_a_checkpoint_that_loads_silently(tmp_path, monkeypatch):
     """The checks are not vacuous: with the digest check off, flips go undetected."""
-    from rt.deep import runs
+    from rt.deep import checkpoints
 
     truth = {"w": torch.arange(100, dtype=torch.float32)}
-    runs.save_atomic(truth, tmp_path / "good.pt")
+    checkpoints.save_atomic(truth, tmp_path / "good.pt")
     data = bytearray((tmp_path / "good.pt").read_bytes())
     pos = data.index(truth["w"].numpy().tobytes())  # a byte of the tensor
     data[pos + 5] ^= 1
     t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip",
                           same_as=truth)
     assert t.handled  # refused by the digest
-    monkeypatch.setattr(runs, "load", lambda path: {
-        k: v for k, v in torch.load(path, weights_only=True).items() if k != runs.DIGEST})
+    monkeypatch.setattr(checkpoints, "load", lambda path: {
+        k: v for k, v in torch.load(path, weights_only=True).items() if k != checkpoints.DIGEST})
     t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip",
                           same_as=truth)
     assert not t.handled and "other content" in t.detail
     t = faults.load_trial("flips", tmp_path / "checkpoint.pt", bytes(data), "flip")
     assert not t.handled and "loaded without error" in t.detail
-    monkeypatch.setattr(runs, "load", lambda path: None)
+    monkeypatch.setattr(checkpoints, "load", lambda path: None)
     t = faults.load_trial("flips", tmp_path / "checkpoint.pt", b"garbage", "garbage")
     assert not t.handled
 

@@ -1,6 +1,6 @@
 """Strict reading of a run folder's files, and refused absurd counts.
 
-* ``final.json`` (:func:`rt.deep.runs.read_final`, read by ``rt deep report``, ``compare``,
+* ``final.json`` (:func:`rt.deep.run_files.read_final`, read by ``rt deep report``, ``compare``,
   ``train``, ``load_run``): a boolean is not a number, an integer too large for a float is
   named with its value, and a NaN mean of a re-evaluation (``episodes`` >= 1) is refused;
   the record of a run trained with ``final_episodes=0`` (NaN means, no episodes) is a
@@ -27,7 +27,7 @@ import torch
 from rt.cli import console_main
 from rt.cli import main as cli_main
 from rt.config import MAX_EPISODES, MAX_SEED
-from rt.deep import load_run, records, runs
+from rt.deep import checkpoints, load_run, records, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ABSORBING_ID, PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.train import train
@@ -99,8 +99,8 @@ def test_final_episodes_zero_is_a_finished_run_without_a_score(tmp_path, capsys)
     root = tmp_path / "study"
     make_run(root / "a", gamma=0.9, seed=0, best=1.0)
     noscore = make_run(root / "b", gamma=0.9, seed=1, final_episodes=0)
-    runs.write_json(noscore / runs.FINAL, {"best": {"mean": math.nan},
-                                           "last": {"mean": math.nan}})
+    run_files.write_json(noscore / runs.FINAL, {"best": {"mean": math.nan},
+                                                "last": {"mean": math.nan}})
     unfinished = make_run(root / "c", gamma=0.9, seed=2)
     by_name = {r.path.name: r for r in records.collect([root])}
     assert by_name["b"].status == "no final score" and by_name["b"].final is not None
@@ -132,9 +132,9 @@ def test_an_integer_too_large_for_a_float_is_named_with_its_value(tmp_path):
 def test_pt_files_record_env_and_shapes_and_a_changed_config_is_refused(tiny_run, tmp_path,
                                                                        capsys):
     for name in (runs.BEST, runs.LAST, runs.CHECKPOINT):
-        assert runs.load(tiny_run / name)["env"] == {
+        assert checkpoints.load(tiny_run / name)["env"] == {
             "id": PUDDLE_ID, "mode": "finite", "obs_shape": [3], "action_shape": [2]}, name
-    assert runs.load(tiny_run / runs.CHECKPOINT)["best_state"]["env"]["id"] == PUDDLE_ID
+    assert checkpoints.load(tiny_run / runs.CHECKPOINT)["best_state"]["env"]["id"] == PUDDLE_ID
     edited = tmp_path / "edited"
     shutil.copytree(tiny_run, edited)
     payload = json.loads((edited / runs.CONFIG).read_text())
@@ -164,15 +164,15 @@ def test_pt_files_without_the_record_still_load(tiny_run, tmp_path):
     old = tmp_path / "old"
     shutil.copytree(tiny_run, old)
     for name in (runs.BEST, runs.LAST):
-        state = runs.load(old / name)
+        state = checkpoints.load(old / name)
         del state["env"]
-        runs.save_atomic(state, old / name)
+        checkpoints.save_atomic(state, old / name)
     payload = json.loads((old / runs.CONFIG).read_text())
     payload["config"]["env"] = PUDDLE_ABSORBING_ID
     (old / runs.CONFIG).write_text(json.dumps(payload))
     assert load_run(old).config.env == PUDDLE_ABSORBING_ID  # nothing to check against
-    runs.save_atomic({**runs.load(old / runs.BEST), "env": "rt/ContinuousPuddle-v0"},
-                     old / runs.BEST)
+    checkpoints.save_atomic({**checkpoints.load(old / runs.BEST), "env": "rt/ContinuousPuddle-v0"},
+                            old / runs.BEST)
     with pytest.raises(runs.RunFolderError, match=r"best_actor\.pt: 'env' is "
                                                   r"'rt/ContinuousPuddle-v0', expected"):
         load_run(old)
@@ -182,7 +182,7 @@ def test_committed_study_runs_without_the_record_load():
     run_dir = ROOT / "studies/results/testbed/ContinuousPuddle-v0-rt-calibrated-g0.3-s0"
     if not (run_dir / runs.BEST).exists():
         pytest.skip(f"{run_dir} is not in this checkout")
-    assert "env" not in runs.load(run_dir / runs.BEST)
+    assert "env" not in checkpoints.load(run_dir / runs.BEST)
     for which in ("best", "last"):
         run = load_run(run_dir, which)
         assert run.config.env == PUDDLE_ID and run.final is not None
@@ -194,10 +194,11 @@ def test_last_actor_written_from_an_old_checkpoint_records_the_config_env(tiny_r
     old = tmp_path / "old"
     shutil.copytree(tiny_run, old)
     (old / runs.LAST).unlink()
-    state = runs.load(old / runs.CHECKPOINT)
+    state = checkpoints.load(old / runs.CHECKPOINT)
     del state["env"]  # a checkpoint written before the record
-    runs.save_atomic(state, old / runs.CHECKPOINT)
-    assert runs.load(write_last_actor(old))["env"] == runs.load(tiny_run / runs.LAST)["env"]
+    checkpoints.save_atomic(state, old / runs.CHECKPOINT)
+    assert checkpoints.load(write_last_actor(old))["env"] == \
+        checkpoints.load(tiny_run / runs.LAST)["env"]
 
 
 # ----------------------------------------------------------------------- 4. absurd counts

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from rt.cli import main as cli_main
-from rt.deep import load_run, runs
+from rt.deep import checkpoints, load_run, run_files, runs
 from rt.deep.commands.eval import check_video, evaluate_run
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, make_env
@@ -38,7 +38,7 @@ def tweak_run(tmp_path_factory):
     run_dir = train(cfg)
     (base / "scratch").mkdir()
     trainer = Trainer(cfg.replace(run_dir=str(base / "scratch")), base / "scratch")
-    trainer.load_state_dict(runs.load(run_dir / runs.CHECKPOINT))
+    trainer.load_state_dict(checkpoints.load(run_dir / runs.CHECKPOINT))
     return run_dir, trainer
 
 
@@ -79,8 +79,8 @@ def test_last_policy_is_the_trainers_actor(tweak_run):
     run_dir, trainer = tweak_run
     run = load_run(run_dir, "last")
     assert run.step == trainer.step == TINY["total_steps"] and run.which == "last"
-    assert run.config == TrainConfig.from_saved(runs.read_config(run_dir))
-    rows = runs.read_evals(run_dir)
+    assert run.config == TrainConfig.from_saved(run_files.read_config(run_dir))
+    rows = run_files.read_evals(run_dir)
     assert [r.keys() for r in run.evals] == [r.keys() for r in rows]
     for got, row in zip(run.evals, rows, strict=True):
         np.testing.assert_array_equal(list(got.values()), list(row.values()))  # NaN == NaN
@@ -203,8 +203,8 @@ def test_last_actor_file_equals_the_checkpoint(tweak_run, tmp_path):
     assert np.array_equal(a.reward(aug), b.reward(aug))
     r = np.linspace(-1, 0, len(aug)).astype(np.float32)
     assert np.array_equal(a.reward.used(aug, None, r), b.reward.used(aug, None, r))
-    assert runs.load(only_last / runs.LAST)["return_mean"] == runs.read_evals(run_dir)[-1][
-        "return_mean"]
+    assert checkpoints.load(only_last / runs.LAST)["return_mean"] == \
+        run_files.read_evals(run_dir)[-1]["return_mean"]
 
 
 def test_last_actor_written_from_the_checkpoint_of_an_older_run(tweak_run, tmp_path):
@@ -214,8 +214,8 @@ def test_last_actor_written_from_the_checkpoint_of_an_older_run(tweak_run, tmp_p
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     (old / runs.LAST).unlink()  # a run from before last_actor.pt
-    written = runs.load(write_last_actor(old))
-    now = runs.load(run_dir / runs.LAST)  # what the trainer itself wrote
+    written = checkpoints.load(write_last_actor(old))
+    now = checkpoints.load(run_dir / runs.LAST)  # what the trainer itself wrote
     assert written.keys() == now.keys()
     for key in ("actor", "tweaker"):
         assert all(torch.equal(written[key][k], now[key][k]) for k in now[key])
@@ -240,26 +240,26 @@ def test_missing_or_old_files_are_named(tweak_run, tmp_path):
             load_run(d, which)
     d = tmp_path / "old"
     shutil.copytree(run_dir, d)
-    old = runs.load(d / runs.BEST)
-    runs.save_atomic({k: old[k] for k in ("actor", "step", "return_mean")}, d / runs.BEST)
+    old = checkpoints.load(d / runs.BEST)
+    checkpoints.save_atomic({k: old[k] for k in ("actor", "step", "return_mean")}, d / runs.BEST)
     run = load_run(d)
     assert run.reward is None and "no key 'tweaker'" in run.reward_note
     with pytest.raises(ValueError, match="'tweaker'"):
         LearnedReward(gym.make(PUDDLE_ID), run)
-    runs.save_atomic({"step": 3}, d / runs.BEST)
+    checkpoints.save_atomic({"step": 3}, d / runs.BEST)
     with pytest.raises(runs.RunFolderError, match="no key 'actor'"):
         load_run(d)
     # a checkpoint of the two-critic agent before rt.deep.td3 (layout "agent": "actor.*")
     (d / runs.LAST).unlink()  # a run from before last_actor.pt
-    state = runs.load(d / runs.CHECKPOINT)
+    state = checkpoints.load(d / runs.CHECKPOINT)
     td3 = state.pop("td3")
     state["agent"] = {f"actor.{k}": v for k, v in td3["actor"].items()}
-    runs.save_atomic(state, d / runs.CHECKPOINT)
+    checkpoints.save_atomic(state, d / runs.CHECKPOINT)
     legacy, now = load_run(d, "last"), load_run(run_dir, "last")
     obs = np.array([0.3, 0.2, 0.5], np.float32)
     assert np.array_equal(legacy.policy.act(obs), now.policy.act(obs))
     del state["agent"]
-    runs.save_atomic(state, d / runs.CHECKPOINT)
+    checkpoints.save_atomic(state, d / runs.CHECKPOINT)
     with pytest.raises(runs.RunFolderError, match="no key 'td3'"):
         load_run(d, "last")
 

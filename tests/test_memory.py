@@ -28,7 +28,7 @@ from pathlib import Path
 
 import pytest
 
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.cpu import _libc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,7 +50,7 @@ def test_the_learning_curve_frees_its_figure_without_waiting_for_the_collector(t
     gc.disable()  # as between two of CPython's (rare) full collections in a training process
     try:
         for _ in range(3):
-            runs.plot_learning_curve(tmp_path, rows, "title")
+            run_files.plot_learning_curve(tmp_path, rows, "title")
         left = _live_figures() - before
     finally:
         gc.enable()

@@ -13,7 +13,7 @@ import time
 import pytest
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.buffer import Batch
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.multiseed import StackedTD3, check_stackable, seed_run_dirs, train_seeds
@@ -92,10 +92,10 @@ def test_a_k_seed_run_is_reproducible_and_writes_single_run_folders(full, tmp_pa
     for pa, pb, seed in zip(a, b, (0, 1, 2), strict=True):
         assert (pa / runs.EVALS).read_text() == (pb / runs.EVALS).read_text()
         assert (pa / runs.FINAL).read_text() == (pb / runs.FINAL).read_text()
-        saved = runs.read_config(pa)
+        saved = run_files.read_config(pa)
         assert TrainConfig.from_saved(saved) == TrainConfig.flat(
             **TINY, seed=seed, run_dir=str(root / "a" / f"x-s{seed}"))  # a single run's
-        runs.load(pa / runs.CHECKPOINT)  # checksummed, loadable
+        checkpoints.load(pa / runs.CHECKPOINT)  # checksummed, loadable
         assert not (pa / runs.LOCK).exists()
     # the seeds are different runs, not one run three times
     assert len({(p / runs.EVALS).read_text() for p in a}) == 3
@@ -111,8 +111,8 @@ def test_k_seed_runs_follow_single_runs_until_rounding_separates_them(tmp_path):
         single = TrainConfig.flat(**{**TINY, "checkpoint_every": cut}, seed=c.seed,
                                   run_dir=str(tmp_path / f"single-{c.seed}"))
         train(single, stop_at=cut + 1)
-        mine = runs.load(tmp_path / "k" / f"x-s{c.seed}" / runs.CHECKPOINT)
-        ref = runs.load(tmp_path / f"single-{c.seed}" / runs.CHECKPOINT)
+        mine = checkpoints.load(tmp_path / "k" / f"x-s{c.seed}" / runs.CHECKPOINT)
+        ref = checkpoints.load(tmp_path / f"single-{c.seed}" / runs.CHECKPOINT)
         assert mine["step"] == ref["step"] == cut
         assert torch.equal(mine["buffer"]["obs"][:TINY["start_steps"]],
                            ref["buffer"]["obs"][:TINY["start_steps"]])
@@ -130,7 +130,7 @@ def test_resume_gives_the_uninterrupted_k_seed_run_even_when_seeds_were_saved_ap
     train_seeds(cfgs, stop_at=500)  # checkpoints at 150, 300, 450
     s0 = tmp_path / "cut" / "x-s0"
     os.replace(s0 / runs.PREVIOUS, s0 / runs.CHECKPOINT)  # seed 0 back at 300
-    assert runs.load(s0 / runs.CHECKPOINT)["step"] == 300
+    assert checkpoints.load(s0 / runs.CHECKPOINT)["step"] == 300
     resumed = train_seeds([c.replace(resume=True) for c in cfgs])
     for pf, pr in zip(uninterrupted, resumed, strict=True):
         assert (pr / runs.EVALS).read_text() == (pf / runs.EVALS).read_text()
@@ -153,7 +153,7 @@ def test_resume_after_kill_9_of_the_process(full, tmp_path):
     ckpts = [tmp_path / "kill" / f"x-s{s}" / runs.CHECKPOINT for s in (0, 1, 2)]
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if all(p.exists() and runs.load(p)["step"] >= 300 for p in ckpts):
+        if all(p.exists() and checkpoints.load(p)["step"] >= 300 for p in ckpts):
             break
         time.sleep(0.2)
     assert proc.poll() is None, "the run ended before the kill"
@@ -218,14 +218,14 @@ def test_the_stacked_testbed_cells_agree_with_single_runs_in_distribution():
         last = {}
         for study in ("testbed", "testbed-stacked"):
             folders = [root / study / f"ContinuousPuddle-v0-{method}-g0.5-s{s}" for s in range(10)]
-            last[study] = [runs.read_final(f / runs.FINAL)["last"]["mean"] for f in folders]
+            last[study] = [run_files.read_final(f / runs.FINAL)["last"]["mean"] for f in folders]
         (_, lo1, hi1), (_, lo2, hi2) = (iqm_ci(last[s], reps=5000, seed=0)
                                         for s in ("testbed", "testbed-stacked"))
         assert lo1 <= hi2 and lo2 <= hi1, (method, last)
         a, b = last["testbed"], last["testbed-stacked"]
         if a != b:
             assert mannwhitneyu(a, b, alternative="two-sided").pvalue > 0.05, (method, last)
-        single, stacked = (TrainConfig.from_saved(runs.read_config(
+        single, stacked = (TrainConfig.from_saved(run_files.read_config(
             root / study / f"ContinuousPuddle-v0-{method}-g0.5-s0")).replace(run_dir="")
             for study in ("testbed", "testbed-stacked"))
         assert single == stacked  # the same runs, but for how they were computed

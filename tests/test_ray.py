@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -73,7 +73,7 @@ def test_ray_engine_equals_local_engine_and_resumes_a_preempted_run(ray_instance
               if ln.startswith("# ")]
     assert len(starts) == 2 and starts[1].endswith("--resume")  # retried, resumed
     # the same study.json (bar the command), run folders relative to the study's
-    ray_study, local_study = (runs.read_json(d / "study.json") for d in (remote, local))
+    ray_study, local_study = (run_files.read_json(d / "study.json") for d in (remote, local))
     assert ray_study["runs"] == local_study["runs"] and ray_study["runs"][1]["run_dir"] == NAMES[1]
     assert "--engine=ray" in ray_study["command"]
     # run again: everything is done, nothing is submitted

@@ -22,7 +22,7 @@ import scipy.stats
 from rliable import metrics
 
 from rt.cli import main
-from rt.deep import figures, records, runs, stats, tables
+from rt.deep import figures, records, run_files, runs, stats, tables
 from rt.deep.config import TrainConfig
 from rt.deep.records import RunRecord
 
@@ -42,8 +42,8 @@ def make_run(path: Path, *, gamma: float, seed: int, tweak: bool = False, env: s
     cfg = TrainConfig.flat(env=env, gamma=gamma, seed=seed, tweak=tweak, **options)
     (path / runs.CONFIG).write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
     rets = list(returns) if returns is not None else [0.0] * len(steps)
-    runs.write_evals(path, [{"step": float(s), "return_mean": float(r), "return_std": 0.0}
-                            for s, r in zip(steps, rets, strict=True)])
+    run_files.write_evals(path, [{"step": float(s), "return_mean": float(r), "return_std": 0.0}
+                                 for s, r in zip(steps, rets, strict=True)])
     if best is not None or last is not None:
         b = {"mean": 2 * last if best is None else best, "std": 1.0, "episodes": 100,
              "step": 3000}

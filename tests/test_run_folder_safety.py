@@ -18,7 +18,7 @@ import torch
 
 from rt.cli import console_main
 from rt.cli import main as cli_main
-from rt.deep import runs
+from rt.deep import atomic, checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.train import train
 from tests.test_train import TINY
@@ -53,7 +53,7 @@ def test_overwrite_replaces_a_finished_run(tmp_path):
     old = (run_dir / runs.EVALS).read_text()
     train(small(tmp_path, seed=2, overwrite=True))
     assert (run_dir / runs.EVALS).read_text() != old
-    assert runs.read_config(run_dir)["seed"] == 2
+    assert run_files.read_config(run_dir)["seed"] == 2
     with pytest.raises(ValueError, match="resume=True and overwrite=True"):
         small(tmp_path, resume=True, overwrite=True)
 
@@ -106,8 +106,8 @@ def test_lock_is_held_during_training_and_released_after(tmp_path, monkeypatch):
 
 def test_temporary_files_are_private_to_a_process(tmp_path):
     """Two writers used to share checkpoint.pt.tmp."""
-    code = "from pathlib import Path; from rt.deep import runs; import sys; " \
-           "print(runs._tmp_path(Path(sys.argv[1])))"
+    code = "from pathlib import Path; from rt.deep import atomic; import sys; " \
+           "print(atomic.temporary_path(Path(sys.argv[1])))"
     out = {subprocess.run([sys.executable, "-c", code, str(tmp_path / "checkpoint.pt")],
                           capture_output=True, text=True, check=True).stdout for _ in range(2)}
     assert len(out) == 2
@@ -139,7 +139,7 @@ def test_every_single_byte_flip_of_a_checkpoint_is_detected(checkpointed, tmp_pa
     import numpy as np
 
     data = (checkpointed / runs.CHECKPOINT).read_bytes()
-    truth = runs.content_digest(runs.load(checkpointed / runs.CHECKPOINT))
+    truth = checkpoints.content_digest(checkpoints.load(checkpointed / runs.CHECKPOINT))
     z = zipfile.ZipFile(checkpointed / runs.CHECKPOINT)
     biggest = max((i for i in z.infolist() if "/data/" in i.filename),
                   key=lambda i: i.file_size)  # a storage of the replay buffer
@@ -156,16 +156,16 @@ def test_every_single_byte_flip_of_a_checkpoint_is_detected(checkpointed, tmp_pa
         flipped[pos] ^= 1 << int(rng.integers(8))
         bad.write_bytes(bytes(flipped))
         try:
-            loaded = runs.load(bad)
-        except runs.CheckpointError as e:
+            loaded = checkpoints.load(bad)
+        except checkpoints.CheckpointError as e:
             assert str(bad) in str(e)
             refused += 1
             continue
         assert k < 60, f"a flip of byte {pos} in a tensor's data loaded"
-        assert runs.content_digest(loaded) == truth, f"byte {pos}: other content loaded"
+        assert checkpoints.content_digest(loaded) == truth, f"byte {pos}: other content loaded"
     assert refused >= 40  # most bytes of a checkpoint are tensors' bytes
     bad.write_bytes(data)
-    assert runs.load(bad)["step"] == 300
+    assert checkpoints.load(bad)["step"] == 300
 
 
 @pytest.mark.parametrize("damage", ["empty", "truncated", "foreign", "torch-pickle"])
@@ -181,13 +181,13 @@ def test_damaged_checkpoints_name_the_file_and_the_way_out(checkpointed, tmp_pat
         path.write_bytes(b"hello, I am a text file\n" * 10)
     else:  # looks like a plain (pre-checksum) torch zip, but is not one
         path.write_bytes(b"PK\x03\x04" + data[100:300])
-    with pytest.raises(runs.CheckpointError) as e:
+    with pytest.raises(checkpoints.CheckpointError) as e:
         train(small(tmp_path, resume=True))
     msg = str(e.value)
     assert str(path) in msg and "\n" not in msg
     assert f"mv {run_dir / runs.PREVIOUS} {path}" in msg  # the way out
     os.replace(run_dir / runs.PREVIOUS, path)  # ... and it works
-    assert runs.load(path)["step"] == 200
+    assert checkpoints.load(path)["step"] == 200
     train(small(tmp_path, resume=True))
     assert (run_dir / runs.FINAL).exists()
 
@@ -201,9 +201,9 @@ def test_a_damaged_config_json_is_named(checkpointed, tmp_path):
 
 def test_a_torch_file_without_the_digest_is_refused(tmp_path):
     path = tmp_path / "plain.pt"
-    torch.save({"step": 3, "w": torch.ones(2)}, path)  # not written by rt.deep.runs
-    with pytest.raises(runs.CheckpointError, match=f"{path} holds no {runs.DIGEST}"):
-        runs.load(path)
+    torch.save({"step": 3, "w": torch.ones(2)}, path)  # not written by rt.deep.checkpoints
+    with pytest.raises(checkpoints.CheckpointError, match=f"{path} holds no {checkpoints.DIGEST}"):
+        checkpoints.load(path)
 
 
 def test_files_of_the_first_format_still_load_checked(tmp_path):
@@ -211,14 +211,14 @@ def test_files_of_the_first_format_still_load_checked(tmp_path):
     it is refused."""
     old = next(Path(__file__).parent.parent.glob("studies/results/testbed/*/best_actor.pt"))
     data = old.read_bytes()
-    assert data.startswith(runs.MAGIC)
-    state = runs.load(old)
+    assert data.startswith(checkpoints.MAGIC)
+    state = checkpoints.load(old)
     assert set(state) >= {"actor", "tweaker", "step", "return_mean"}
     flipped = bytearray(data)
     flipped[len(data) // 2] ^= 4
     (tmp_path / runs.BEST).write_bytes(bytes(flipped))
-    with pytest.raises(runs.CheckpointError, match="is damaged"):
-        runs.load(tmp_path / runs.BEST)
+    with pytest.raises(checkpoints.CheckpointError, match="is damaged"):
+        checkpoints.load(tmp_path / runs.BEST)
 
 
 def test_standard_torch_load_opens_what_runs_write(checkpointed):
@@ -227,15 +227,15 @@ def test_standard_torch_load_opens_what_runs_write(checkpointed):
     from rt.deep.nets import Actor
 
     raw = torch.load(checkpointed / runs.BEST, weights_only=True)
-    assert raw.pop(runs.DIGEST) == runs.content_digest(raw)
-    obs_dim = raw[runs.ENV]["obs_shape"][0]
-    act_dim = raw[runs.ENV]["action_shape"][0]
+    assert raw.pop(checkpoints.DIGEST) == checkpoints.content_digest(raw)
+    obs_dim = raw[checkpoints.ENV]["obs_shape"][0]
+    act_dim = raw[checkpoints.ENV]["action_shape"][0]
     actor = Actor(obs_dim, act_dim, tuple(SMALL.get("hidden", (256, 256))))
     actor.load_state_dict(raw["actor"])  # strict: every weight is there
-    ours = runs.load(checkpointed / runs.BEST)
+    ours = checkpoints.load(checkpointed / runs.BEST)
     assert all(torch.equal(ours["actor"][k], v) for k, v in raw["actor"].items())
     ckpt = torch.load(checkpointed / runs.CHECKPOINT, weights_only=True)
-    assert ckpt["step"] == 300 and runs.DIGEST in ckpt
+    assert ckpt["step"] == 300 and checkpoints.DIGEST in ckpt
 
 
 def test_a_full_disk_names_the_file_and_leaves_no_temporary_file(tmp_path):
@@ -243,16 +243,16 @@ def test_a_full_disk_names_the_file_and_leaves_no_temporary_file(tmp_path):
     script = textwrap.dedent(f"""
         import resource, torch
         from pathlib import Path
-        from rt.deep import runs
+        from rt.deep import checkpoints, runs
         p = Path({str(tmp_path / runs.CHECKPOINT)!r})
-        runs.save_atomic({{"w": torch.zeros(10)}}, p)
+        checkpoints.save_atomic({{"w": torch.zeros(10)}}, p)
         resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))  # as ulimit -f
         try:
-            runs.save_atomic({{"w": torch.zeros(1_000_000)}}, p, keep_previous=True)
+            checkpoints.save_atomic({{"w": torch.zeros(1_000_000)}}, p, keep_previous=True)
         except OSError as e:
             print("OSError:", e)
         print(sorted(x.name for x in p.parent.iterdir()))
-        print(runs.load(p)["w"].shape)
+        print(checkpoints.load(p)["w"].shape)
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          cwd=ROOT, check=True).stdout
@@ -281,7 +281,7 @@ def test_sigterm_exits_0_and_prints_a_resume_command_that_works(tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
-    step = runs.load(run_dir / runs.CHECKPOINT)["step"]
+    step = checkpoints.load(run_dir / runs.CHECKPOINT)["step"]
     assert 0 < step < 200_000
     resume = next(line.strip() for line in err.splitlines() if line.strip().startswith("rt deep"))
     assert resume.endswith("--resume") and f"--run-dir {run_dir}" in resume
@@ -295,7 +295,7 @@ def test_sigterm_exits_0_and_prints_a_resume_command_that_works(tmp_path):
     parser = build_parser()
     add_dataclass_args(_subparser_for(parser, words), TrainConfig)
     cfg = from_namespace(TrainConfig, parser.parse_args(words))
-    runs.check_resumable(run_dir, cfg, ignore=("run_dir", "resume", "overwrite", "progress"))
+    run_files.check_resumable(run_dir, cfg, ignore=("run_dir", "resume", "overwrite", "progress"))
 
 
 # ---------------------------------------------------------------- 5. options
@@ -381,8 +381,8 @@ def test_config_json_round_trips_and_old_flat_configs_resume(tmp_path):
     cfg = small(tmp_path, td3_precision="bf16", tweak_compile=False)
     run_dir = tmp_path / "r"
     run_dir.mkdir()
-    runs.write_config(run_dir, cfg)
-    saved = runs.read_config(run_dir)
+    run_files.write_config(run_dir, cfg)
+    saved = run_files.read_config(run_dir)
     assert TrainConfig.from_saved(saved) == cfg
     # the flat layout of earlier versions (td3_impl, one compile flag for both)
     from rt.config import flatten
@@ -413,7 +413,7 @@ def test_sigterm_during_the_final_evaluation_checkpoints_and_resumes(tmp_path, m
     monkeypatch.setattr(train_mod, "final_evaluation", sigterm_then_evaluate)
     run_dir = train(small(tmp_path, "term"))
     assert not (run_dir / runs.FINAL).exists()
-    assert runs.load(run_dir / runs.CHECKPOINT)["step"] == SMALL["total_steps"]
+    assert checkpoints.load(run_dir / runs.CHECKPOINT)["step"] == SMALL["total_steps"]
     assert "continue with:" in capsys.readouterr().err
     monkeypatch.setattr(train_mod, "final_evaluation", real)
     train(small(tmp_path, "term", resume=True))
@@ -425,26 +425,26 @@ def test_a_kill_between_link_and_rename_leaves_no_temporary_file(tmp_path):
     """Both names on one file (a kill after the hard link): the next save used to leave
     .checkpoint.prev.pt.<pid>.tmp behind."""
     path, prev = tmp_path / runs.CHECKPOINT, tmp_path / runs.PREVIOUS
-    runs.save_atomic({"step": 1}, path)
+    checkpoints.save_atomic({"step": 1}, path)
     os.link(path, prev)  # the state a kill between os.link and the write leaves
-    runs.save_atomic({"step": 2}, path, keep_previous=True)
+    checkpoints.save_atomic({"step": 2}, path, keep_previous=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([runs.CHECKPOINT, runs.PREVIOUS])
-    assert runs.load(path)["step"] == 2 and runs.load(prev)["step"] == 1
+    assert checkpoints.load(path)["step"] == 2 and checkpoints.load(prev)["step"] == 1
 
 
 def test_a_damaged_evals_csv_is_named(tmp_path):
-    runs.write_evals(tmp_path, [{"step": 1.0, "return_mean": 2.0}])
+    run_files.write_evals(tmp_path, [{"step": 1.0, "return_mean": 2.0}])
     (tmp_path / runs.EVALS).write_text("step,return_mean\r\n1.0,2.x\r\n")
     with pytest.raises(runs.RunFolderError, match="evals.csv is damaged: line 2, column "
                                                   "'return_mean' holds '2.x'"):
-        runs.read_evals(tmp_path)
+        run_files.read_evals(tmp_path)
 
 
 def test_os_errors_are_one_line_without_errno(tmp_path, monkeypatch, capsys):
     def full_disk(*a, **k):
         raise OSError(28, f"could not write {tmp_path}/x (1.0 MB): no space left on the device")
 
-    monkeypatch.setattr(runs, "write_bytes_atomic", full_disk)
+    monkeypatch.setattr(atomic, "write_bytes_atomic", full_disk)
     rc = console_main(["deep", "train", *small(tmp_path).command().split()[3:],
                        "--run-dir", str(tmp_path / "r")])
     err = capsys.readouterr().err
@@ -455,7 +455,7 @@ def test_os_errors_are_one_line_without_errno(tmp_path, monkeypatch, capsys):
 def test_resume_without_a_checkpoint_names_the_way_out(tmp_path):
     run_dir = tmp_path / "r"
     train(small(tmp_path), stop_at=50)  # before the first checkpoint
-    with pytest.raises(runs.CheckpointError, match="start it afresh with --overwrite"):
+    with pytest.raises(checkpoints.CheckpointError, match="start it afresh with --overwrite"):
         train(small(tmp_path, resume=True))
     assert not (run_dir / runs.CHECKPOINT).exists()
 
@@ -465,13 +465,14 @@ def test_evals_csv_writes_counts_as_integers(tmp_path):
     a file written before reads back the same."""
     rows = [{"step": 10000.0, "return_mean": 2.5, "episodes": 7.0, "q1": 1.0},
             {"step": 20000, "return_mean": 3.0, "episodes": 9, "q1": float("nan")}]
-    runs.write_evals(tmp_path, rows)
+    run_files.write_evals(tmp_path, rows)
     text = (tmp_path / runs.EVALS).read_text()
     assert text == "step,return_mean,episodes,q1\n10000,2.5,7,1.0\n20000,3.0,9,\n"
     old = tmp_path / "old"
     old.mkdir()
     (old / runs.EVALS).write_text("step,return_mean,episodes\r\n10000.0,2.5,7.0\r\n")
-    assert runs.read_evals(old)[0]["step"] == runs.read_evals(tmp_path)[0]["step"] == 10000.0
+    assert run_files.read_evals(old)[0]["step"] == \
+        run_files.read_evals(tmp_path)[0]["step"] == 10000.0
 
 
 def test_a_released_lock_leaves_no_file_and_still_excludes_while_held(tmp_path):

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rt.cli import main as cli_main
-from rt.deep import runs, study
+from rt.deep import run_files, runs, study
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -383,7 +383,7 @@ def test_plan_refuses_a_run_with_only_the_previous_checkpoint(tmp_path):
     out = tmp_path / "o"
     [first, _] = sweep.plan(config(out))
     first.run_dir.mkdir(parents=True)
-    runs.write_config(first.run_dir, first.config)
+    run_files.write_config(first.run_dir, first.config)
     (first.run_dir / runs.PREVIOUS).write_bytes(b"a checkpoint")
     with pytest.raises(ValueError, match=r"checkpoint.prev.pt but no checkpoint.pt.*`mv "):
         sweep.plan(config(out))
@@ -432,7 +432,7 @@ def test_a_restart_with_another_fixed_option_names_the_folder(tmp_path):
     study.write_study(s, planned, out_, sweep.command_line(cfg))
     run_dir = planned[0].run_dir
     run_dir.mkdir(parents=True)
-    runs.write_config(run_dir, planned[0].config)  # started, stopped before a checkpoint
+    run_files.write_config(run_dir, planned[0].config)  # started, stopped before a checkpoint
     [first, _] = sweep.plan(cfg)
     assert first.status == "new" and first.argv[-1] == "--overwrite"  # nothing to continue
     with pytest.raises(ValueError, match=r"td3-g0.9-s3 belongs to the study.*fixed "

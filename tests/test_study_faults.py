@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from rt.cli import console_main
-from rt.deep import records, runs, study
+from rt.deep import records, run_files, runs, study
 from rt.deep.commands import sweep
 from rt.deep.envs import PUDDLE_ID
 
@@ -119,12 +119,12 @@ def test_a_damaged_evals_csv_is_named_not_read_as_nan(tmp_path, data, match):
     from its learning curves without a word) or to fail without the file's name."""
     (tmp_path / runs.EVALS).write_bytes(data)
     with pytest.raises(runs.RunFolderError, match=rf"{tmp_path / runs.EVALS}.*{match}"):
-        runs.read_evals(tmp_path)
+        run_files.read_evals(tmp_path)
 
 
 def test_blank_optional_evals_columns_still_read(tmp_path):
     (tmp_path / runs.EVALS).write_text(GOOD)
-    rows = runs.read_evals(tmp_path)
+    rows = run_files.read_evals(tmp_path)
     assert [r["return_mean"] for r in rows] == [-100.0, -99.0]
     assert all(r["forward_distance"] != r["forward_distance"] for r in rows)  # NaN: blank
 
@@ -245,7 +245,7 @@ def test_a_run_another_sweep_finished_meanwhile_is_not_started_again(tmp_path, m
     cfg = config(out, grid=("gamma=0.9", "method=td3"))
     [r] = _plan_and_write(cfg)
     r.run_dir.mkdir(parents=True, exist_ok=True)
-    runs.write_config(r.run_dir, r.config)
+    run_files.write_config(r.run_dir, r.config)
     (r.run_dir / runs.FINAL).write_text("{}")
     _no_training(monkeypatch)
     failed, interrupted, skipped = study.run_local([r], out, 1)
@@ -306,8 +306,8 @@ def test_the_closing_table_leaves_out_a_run_another_study_trained(tmp_path, monk
     def c_trains_it(planned, out_, jobs, **_):  # meanwhile C takes the folder over, trains it
         study.write_study(sweep.load(c)[0], [c_run], out_, sweep.command_line(c))
         c_run.run_dir.mkdir(parents=True, exist_ok=True)
-        runs.write_config(c_run.run_dir, c_run.config)
-        runs.write_evals(c_run.run_dir, [{"step": 600.0, "return_mean": -5.0}])
+        run_files.write_config(c_run.run_dir, c_run.config)
+        run_files.write_evals(c_run.run_dir, [{"step": 600.0, "return_mean": -5.0}])
         (c_run.run_dir / runs.FINAL).write_text('{"best": {"mean": -5.0}, "last": '
                                                 '{"mean": -5.0}}')
         return [], False, [c_run.name]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.stats import iqm_ci
@@ -36,11 +36,11 @@ def fake_run(folder: Path, seed: int, last: float, length: float, returns: list[
     """A finished run folder with a given final "last" evaluation and evaluation returns."""
     d = folder / f"run-{opts.get('alive_bonus', 0)}-s{seed}"
     d.mkdir(parents=True)
-    runs.write_config(d, TrainConfig.flat(env=env, gamma=0.5, seed=seed, tweak=False, **opts))
-    runs.write_evals(d, [{"step": 2000.0 * (i + 1), "return_mean": r}
-                         for i, r in enumerate(returns)])
-    runs.write_json(d / runs.FINAL, {"best": {"mean": max(returns)},
-                                     "last": {"mean": last, "length": length}})
+    run_files.write_config(d, TrainConfig.flat(env=env, gamma=0.5, seed=seed, tweak=False, **opts))
+    run_files.write_evals(d, [{"step": 2000.0 * (i + 1), "return_mean": r}
+                              for i, r in enumerate(returns)])
+    run_files.write_json(d / runs.FINAL, {"best": {"mean": max(returns)},
+                                          "last": {"mean": last, "length": length}})
     return d
 
 
@@ -90,10 +90,10 @@ def test_study_tables_warn_when_a_cell_pools_precisions(tmp_path, capsys):
     assert f"> warning: {line}" in capsys.readouterr().out
     for seed, prec in ((0, "fp32"), (1, "bf16")):
         d = fake_run(tmp_path / "hop", seed, -5.0, 8, [-5.0], td3_precision=prec)
-        runs.write_json(d / runs.FINAL, {"best": {"mean": -5.0, "std": 0.0, "length": 8.0,
-                                                  "distance": 0.0, "step": 2000},
-                                         "last": {"mean": -5.0, "std": 0.0, "length": 8.0,
-                                                  "distance": 0.0}})
+        run_files.write_json(d / runs.FINAL, {"best": {"mean": -5.0, "std": 0.0, "length": 8.0,
+                                                       "distance": 0.0, "step": 2000},
+                                              "last": {"mean": -5.0, "std": 0.0, "length": 8.0,
+                                                       "distance": 0.0}})
     rows = hs.gather([str(tmp_path / "hop")], 2000)
     (line,) = hs.mixed_precision(rows)
     assert line.startswith("td3 pools runs of different precisions") and "seeds 1: " in line
@@ -120,13 +120,13 @@ def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
     def run(name, seed, length, distance, **opts):
         d = tmp_path / "study" / name
         d.mkdir(parents=True)
-        runs.write_config(d, TrainConfig.flat(env=PUDDLE_ID, gamma=0.5, seed=seed, tweak=False,
-                                              total_steps=4000, **opts))
-        runs.write_evals(d, [{"step": 2000.0, "return_mean": -50.0, "episode_length": 100.0,
-                              "forward_distance": 0.0},
-                             {"step": 4000.0, "return_mean": -9.0 - seed,
-                              "episode_length": 7.0, "forward_distance": 1.5}])
-        runs.write_json(d / runs.FINAL, {
+        run_files.write_config(d, TrainConfig.flat(env=PUDDLE_ID, gamma=0.5, seed=seed, tweak=False,
+                                                   total_steps=4000, **opts))
+        run_files.write_evals(d, [{"step": 2000.0, "return_mean": -50.0, "episode_length": 100.0,
+                                   "forward_distance": 0.0},
+                                  {"step": 4000.0, "return_mean": -9.0 - seed,
+                                   "episode_length": 7.0, "forward_distance": 1.5}])
+        run_files.write_json(d / runs.FINAL, {
             "best": {"mean": -5.0, "std": 0.5, "length": 6.0, "distance": 2.5, "step": 4000},
             "last": {"mean": -6.0 - seed, "std": 0.0, "length": length,
                      "distance": distance}})
@@ -322,15 +322,15 @@ def _budget_run(folder: Path, env: str, method: str, every: int, subsample: int,
     cfg = TrainConfig.flat(**get_preset(method), env=env, gamma=0.5, seed=seed,
                            total_steps=20_000, hidden=(16, 16), tweak_every=every,
                            tweak_subsample=subsample)
-    runs.write_config(d, cfg)
-    runs.write_evals(d, [{"step": 20_000.0, "return_mean": last, "rank_accuracy": accuracy,
-                          "rank_accuracy_constant": 0.8}])
-    runs.write_json(d / runs.FINAL, {"best": {"mean": last}, "tweak_rows": rows,
-                                     "last": {"mean": last, "length": length}})
+    run_files.write_config(d, cfg)
+    run_files.write_evals(d, [{"step": 20_000.0, "return_mean": last, "rank_accuracy": accuracy,
+                               "rank_accuracy_constant": 0.8}])
+    run_files.write_json(d / runs.FINAL, {"best": {"mean": last}, "tweak_rows": rows,
+                                          "last": {"mean": last, "length": length}})
     if steps_per_second is not None:
-        runs.write_json(d / runs.TIMING, {"train_seconds": 20_000 / steps_per_second,
-                                          "steps": 20_000,
-                                          "steps_per_second": steps_per_second})
+        run_files.write_json(d / runs.TIMING, {"train_seconds": 20_000 / steps_per_second,
+                                               "steps": 20_000,
+                                               "steps_per_second": steps_per_second})
     net = RewardTweaker(3)  # r~(s) = x_sign * relu(relu(relu(x))) = x_sign * x for x > 0
     with torch.no_grad():
         for layer in net.net[::2]:
@@ -340,9 +340,9 @@ def _budget_run(folder: Path, env: str, method: str, every: int, subsample: int,
         net.net[-1].weight[0, 0] = x_sign
     e = make_env(env, "finite")
     payload = policy_file(Actor(3, 2, (16, 16)).state_dict(), net.state_dict(), 20_000, last,
-                          None, env=runs.env_record(env, "finite", e))
+                          None, env=checkpoints.env_record(env, "finite", e))
     e.close()
-    runs.save_atomic(payload, d / runs.LAST)
+    checkpoints.save_atomic(payload, d / runs.LAST)
     return d
 
 

@@ -10,7 +10,7 @@ import json
 import pytest
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.commands import sweep
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
@@ -177,7 +177,7 @@ def test_training_children_die_with_the_sweep(tmp_path):
     else:
         os.kill(child, signal.SIGKILL)
         pytest.fail("the training child outlived the killed sweep")
-    assert runs.load(run_dir / runs.CHECKPOINT)["step"] > 0  # it checkpointed
+    assert checkpoints.load(run_dir / runs.CHECKPOINT)["step"] > 0  # it checkpointed
     # the restarted sweep resumes it (the same folder, the same config)
     cfg = sweep.Config(grid=("gamma=0.9", "method=td3"), seeds=("1",), out=str(out),
                        train_args=args + " --total-steps 10000000")
@@ -219,7 +219,7 @@ def test_stack_seeds_trains_each_cell_in_one_process_into_single_run_folders(tmp
     plan = sweep.plan(config(out, seeds=("3-4",)))
     assert [r.status for r in plan] == ["done"] * 4
     for r in plan:
-        saved = TrainConfig.from_saved(runs.read_config(r.run_dir))
+        saved = TrainConfig.from_saved(run_files.read_config(r.run_dir))
         assert saved == r.config.replace(run_dir=str(r.run_dir))  # a single run's config
         assert not (r.run_dir / runs.LOCK).exists()
         assert not (r.run_dir / ".sweep.lock").exists()
@@ -248,12 +248,12 @@ def test_a_frozen_r_tilde_study_is_a_sweep_axis(swept, tmp_path, capsys):
     assert names == ["frozen-last-g0.9-from-rt-r3-s0", "frozen-last-g0.9-from-rt-r3-s2"]
     src = swept / "rt-g0.9-s3"
     for name, seed in zip(names, (0, 2), strict=True):
-        c = TrainConfig.from_saved(runs.read_config(out / name))
+        c = TrainConfig.from_saved(run_files.read_config(out / name))
         assert (c.tweak, c.reward_from, c.reward_from_which, c.seed) == \
             (False, str(src), "last", seed)
         assert method_of(flatten(c)) == "frozen-last"
-        frozen = runs.load(out / name / runs.LAST)["tweaker"]  # the r~ it was paid
-        want = runs.load(src / runs.LAST)["tweaker"]
+        frozen = checkpoints.load(out / name / runs.LAST)["tweaker"]  # the r~ it was paid
+        want = checkpoints.load(src / runs.LAST)["tweaker"]
         assert frozen.keys() == want.keys() and all(torch.equal(frozen[k], want[k])
                                                     for k in want)
         obs = np.zeros((3, 2), np.float32)

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from rt.cli import main as cli_main
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
 from rt.deep.train import Trainer, train
@@ -25,7 +25,7 @@ TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=600, start_steps=150, hidden=(
 
 
 def final_params(run_dir):
-    state = runs.load(run_dir / runs.CHECKPOINT)
+    state = checkpoints.load(run_dir / runs.CHECKPOINT)
     return state["step"], state["td3"], state["tweaker"]
 
 
@@ -60,7 +60,7 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
     assert set(config["versions"]) >= {"gymnasium", "mujoco", "torch", "rt"}
     assert config["machine"]["auto_precision"] in ("fp32", "bf16")
     assert isinstance(config["machine"]["cpu"], str)
-    rows = runs.read_evals(run_dir)
+    rows = run_files.read_evals(run_dir)
     assert [r["step"] for r in rows] == [150.0, 300.0]
     for r in rows:  # the ranking diagnostics are there and are numbers in range
         assert 0.0 <= r["rank_accuracy"] <= 1.0 and 0.0 <= r["tie_fraction"] <= 1.0
@@ -81,7 +81,7 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
     assert final["best"]["step"] in (150, 300)
     for name in ("best", "last"):  # Hopper reports x_position: a forward distance
         assert 1 <= final[name]["length"] <= 1000 and math.isfinite(final[name]["distance"])
-    state = runs.load(run_dir / runs.CHECKPOINT)
+    state = checkpoints.load(run_dir / runs.CHECKPOINT)
     assert state["step"] == 300
     # Hopper observation 11 + time feature; the buffer holds every transition.
     assert state["buffer"]["obs"].shape == (300, 12)
@@ -108,8 +108,8 @@ def test_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
     # "Kill" 150 steps after the checkpoint at step 300: mid-episode, after the evaluation
     # row of step 400 was written; resume must drop that row and redo steps 300..450.
     train(cfg, stop_at=450)
-    assert runs.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 300
-    assert [r["step"] for r in runs.read_evals(tmp_path / "killed")] == [200.0, 400.0]
+    assert checkpoints.load(tmp_path / "killed" / runs.CHECKPOINT)["step"] == 300
+    assert [r["step"] for r in run_files.read_evals(tmp_path / "killed")] == [200.0, 400.0]
     resumed = train(cfg.replace(resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
     assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
@@ -129,8 +129,8 @@ def test_resume_records_its_machine_and_warns_when_auto_precision_resolves_other
     train(cfg, stop_at=310)
     first = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
     other = "bf16" if first["machine"]["auto_precision"] == "fp32" else "fp32"
-    real = runs.machine
-    monkeypatch.setattr(runs, "machine", lambda: {**real(), "auto_precision": other})
+    real = run_files.machine
+    monkeypatch.setattr(run_files, "machine", lambda: {**real(), "auto_precision": other})
     capsys.readouterr()
     train(cfg.replace(resume=True), stop_at=310)  # already past 310: resumes, stops at once
     saved = json.loads((tmp_path / "r" / runs.CONFIG).read_text())
@@ -140,7 +140,7 @@ def test_resume_records_its_machine_and_warns_when_auto_precision_resolves_other
     err = capsys.readouterr().err
     assert f"tweak_precision='auto' resolved to {first['machine']['auto_precision']}" in err
     assert f"resolves to {other} here" in err
-    monkeypatch.setattr(runs, "machine", real)
+    monkeypatch.setattr(run_files, "machine", real)
     train(cfg.replace(resume=True, tweak_precision="auto"))  # last ran with `other`: warns again
     assert "resolved to " + other in capsys.readouterr().err
 
@@ -191,20 +191,20 @@ def test_refuses_to_overwrite_a_run(tmp_path):
 def test_resume_check_treats_options_missing_from_an_old_config_as_defaults(tmp_path):
     import json
 
-    from rt.deep import runs
+    from rt.deep import run_files, runs
 
     cfg = TrainConfig.flat(**TINY, seed=0, run_dir=str(tmp_path / "r"))
     run_dir = tmp_path / "r"
     run_dir.mkdir()
-    runs.write_config(run_dir, cfg)
+    run_files.write_config(run_dir, cfg)
     payload = json.loads((run_dir / runs.CONFIG).read_text())
     del payload["config"]["td3"]["precision"]  # as if written before the option existed
     (run_dir / runs.CONFIG).write_text(json.dumps(payload))
-    runs.check_resumable(run_dir, cfg)  # the default "fp32" is what the old run used
+    run_files.check_resumable(run_dir, cfg)  # the default "fp32" is what the old run used
     changed = TrainConfig.flat(**{**TINY, "td3_precision": "bf16"}, seed=0,
                                run_dir=str(run_dir))
     with pytest.raises(ValueError, match="td3_precision: saved 'fp32' vs now 'bf16'"):
-        runs.check_resumable(run_dir, changed)
+        run_files.check_resumable(run_dir, changed)
 
 
 def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypatch, capsys):
@@ -225,7 +225,7 @@ def test_sigterm_writes_a_checkpoint_and_resume_loses_nothing(tmp_path, monkeypa
     monkeypatch.setattr(train_mod.Trainer, "env_step", env_step_then_sigterm_at_437)
     before = signal.getsignal(signal.SIGTERM)
     train(cfg)  # returns instead of dying; the last periodic checkpoint was at step 300
-    assert runs.load(tmp_path / "term" / runs.CHECKPOINT)["step"] == 437
+    assert checkpoints.load(tmp_path / "term" / runs.CHECKPOINT)["step"] == 437
     assert not (tmp_path / "term" / runs.FINAL).exists()
     assert "stopped by signal 15 at step 437" in capsys.readouterr().err
     assert signal.getsignal(signal.SIGTERM) is before  # handler restored
@@ -277,15 +277,15 @@ def test_the_critic_gets_r_tilde_after_the_warmup_and_r_before(tmp_path, monkeyp
 
 def test_best_actor_file_holds_the_tweaker_of_its_time(tmp_path):
     run_dir = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "r")))
-    best = runs.load(run_dir / runs.BEST)
+    best = checkpoints.load(run_dir / runs.BEST)
     assert set(best) == {"actor", "tweaker", "step", "return_mean", "reward_affine", "env"}
     assert best["env"] == {"id": TINY["env"], "mode": "finite", "obs_shape": [3],
                            "action_shape": [2]}  # checked against config.json by load_run
     assert best["reward_affine"] is None  # no standardization in the paper's r~
     assert best["tweaker"] is not None and best["tweaker"].keys() == \
-        runs.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
+        checkpoints.load(run_dir / runs.CHECKPOINT)["tweaker"].keys()
     plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))
-    assert runs.load(plain / runs.BEST)["tweaker"] is None
+    assert checkpoints.load(plain / runs.BEST)["tweaker"] is None
 
 
 def test_evaluation_logs_length_and_leaves_distance_blank_without_a_position(tmp_path):
@@ -313,8 +313,8 @@ def test_reward_from_trains_a_fresh_agent_on_a_frozen_r_tilde(tmp_path, td3_rewa
     with torch.no_grad():
         assert torch.equal(seen[0][1], frozen(seen[0][0]))
         assert torch.equal(seen[-1][1], frozen(seen[-1][0]))  # never updated
-    assert_same_params(runs.load(full / runs.CHECKPOINT)["tweaker"], frozen.state_dict())
-    rows = runs.read_evals(full)
+    assert_same_params(checkpoints.load(full / runs.CHECKPOINT)["tweaker"], frozen.state_dict())
+    rows = run_files.read_evals(full)
     assert all(math.isfinite(r["r_tilde_mean"]) for r in rows if r["step"] > 150)
     cut = cfg.replace(run_dir=str(tmp_path / "cut"))
     train(cut, stop_at=350)  # checkpoint at 300
@@ -400,23 +400,23 @@ def test_a_run_keeps_its_evaluation_seeding_when_resumed(tmp_path, monkeypatch):
     monkeypatch.setattr(train_mod, "eval_seeds", recorded)
     monkeypatch.setattr(evaluate, "eval_seeds", recorded)
     opts = {**TINY, "tweak": False, "total_steps": 400}
-    monkeypatch.setattr(runs, "EVAL_SEEDING", 1)
+    monkeypatch.setattr(run_files, "EVAL_SEEDING", 1)
     full = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "full")))
     cut = TrainConfig.flat(**opts, run_dir=str(tmp_path / "cut"))
     train(cut, stop_at=350)
     payload = json.loads((tmp_path / "cut" / runs.CONFIG).read_text())
     payload.pop("eval_seeding")  # as the configs written before the key existed
     (tmp_path / "cut" / runs.CONFIG).write_text(json.dumps(payload))
-    monkeypatch.setattr(runs, "EVAL_SEEDING", 2)
+    monkeypatch.setattr(run_files, "EVAL_SEEDING", 2)
     schemes.clear()
     train(cut.replace(resume=True))
     assert schemes and set(schemes) == {1}  # the evaluations after the resume, the final one
     assert (tmp_path / "cut" / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
     assert (tmp_path / "cut" / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
-    assert runs.read_eval_seeding(full) == 1
+    assert run_files.read_eval_seeding(full) == 1
     schemes.clear()
     fresh = train(TrainConfig.flat(**opts, run_dir=str(tmp_path / "fresh")))
-    assert runs.read_eval_seeding(fresh) == 2 and set(schemes) == {2}
+    assert run_files.read_eval_seeding(fresh) == 2 and set(schemes) == {2}
 
 
 def test_a_run_too_short_for_its_budget_says_so(tmp_path, capsys):
@@ -453,11 +453,11 @@ def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
     evaluates fewer) and timing.json's seconds, summed over a kill and a resume, beside a
     final.json that stays the uninterrupted run's."""
     full = train(TrainConfig.flat(**TINY, run_dir=str(tmp_path / "full")))
-    rows = runs.read_final(full / runs.FINAL)["tweak_rows"]
+    rows = run_files.read_final(full / runs.FINAL)["tweak_rows"]
     sub = train(TrainConfig.flat(**TINY, tweak_subsample=2, run_dir=str(tmp_path / "sub")))
-    assert 0 < runs.read_final(sub / runs.FINAL)["tweak_rows"] < rows
+    assert 0 < run_files.read_final(sub / runs.FINAL)["tweak_rows"] < rows
     plain = train(TrainConfig.flat(**{**TINY, "tweak": False}, run_dir=str(tmp_path / "p")))
-    assert "tweak_rows" not in runs.read_final(plain / runs.FINAL)
+    assert "tweak_rows" not in run_files.read_final(plain / runs.FINAL)
     timing = json.loads((full / runs.TIMING).read_text())
     assert timing["steps"] == TINY["total_steps"] and timing["train_seconds"] > 0
     assert timing["seeds_in_process"] == 1
@@ -465,11 +465,11 @@ def test_a_finished_run_records_its_tweaker_compute_and_its_time(tmp_path):
         timing["steps"] / timing["train_seconds"])
     cfg = TrainConfig.flat(**TINY, run_dir=str(tmp_path / "killed"))
     train(cfg, stop_at=450)
-    before = runs.load(tmp_path / "killed" / runs.CHECKPOINT)["train_seconds"]
+    before = checkpoints.load(tmp_path / "killed" / runs.CHECKPOINT)["train_seconds"]
     assert before > 0 and not (tmp_path / "killed" / runs.TIMING).exists()
     resumed = train(cfg.replace(resume=True))
     assert json.loads((resumed / runs.TIMING).read_text())["train_seconds"] > before
-    assert runs.read_final(resumed / runs.FINAL)["tweak_rows"] == rows
+    assert run_files.read_final(resumed / runs.FINAL)["tweak_rows"] == rows
 
 
 def test_the_committed_runs_configs_still_load():
@@ -486,5 +486,5 @@ def test_the_committed_runs_configs_still_load():
     if not files:
         pytest.skip("no committed runs here")
     for f in files:
-        cfg = TrainConfig.from_saved(runs.read_config(f.parent))
+        cfg = TrainConfig.from_saved(run_files.read_config(f.parent))
         assert TrainConfig.flat(**flatten(cfg)) == cfg, f

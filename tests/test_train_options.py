@@ -45,19 +45,19 @@ def test_options_without_effect_are_not_compared_on_resume(tmp_path):
     """A run without r~ does not depend on the tweak_* options: a study that sets
     tweak_compile for every run accepts a finished TD3 run made without it; any option that
     does act still has to match."""
-    from rt.deep import runs
+    from rt.deep import run_files
     from rt.deep.config import TrainConfig
 
     cfg = TrainConfig.flat(env="rt/ContinuousPuddle-v0", tweak=False, run_dir=str(tmp_path))
     tmp_path.mkdir(exist_ok=True)
-    runs.write_config(tmp_path, cfg)
-    runs.check_resumable(tmp_path, cfg.replace(tweak_compile=True, tweak_lr=1e-5))
+    run_files.write_config(tmp_path, cfg)
+    run_files.check_resumable(tmp_path, cfg.replace(tweak_compile=True, tweak_lr=1e-5))
     with pytest.raises(ValueError, match="lr"):
-        runs.check_resumable(tmp_path, cfg.replace(lr=1e-4))
+        run_files.check_resumable(tmp_path, cfg.replace(lr=1e-4))
     tweaking = cfg.replace(tweak=True)
-    runs.write_config(tmp_path, tweaking)
+    run_files.write_config(tmp_path, tweaking)
     with pytest.raises(ValueError, match="tweak_lr"):
-        runs.check_resumable(tmp_path, tweaking.replace(tweak_lr=1e-5))
+        run_files.check_resumable(tmp_path, tweaking.replace(tweak_lr=1e-5))
 
 
 def test_reward_from_which_last_uses_the_r_tilde_at_the_end_of_the_source_run(tmp_path,
@@ -67,13 +67,13 @@ def test_reward_from_which_last_uses_the_r_tilde_at_the_end_of_the_source_run(tm
     from rt.deep.train import train
 
     src_cfg = TrainConfig.flat(**FAST, run_dir=str(tmp_path / "src"))
-    from rt.deep import runs
+    from rt.deep import checkpoints, runs
 
     source = train(src_cfg)
     # make the best checkpoint's r~ differ from the last one (here they may coincide)
-    best_file = runs.load(source / runs.BEST)
+    best_file = checkpoints.load(source / runs.BEST)
     best_file["tweaker"] = {k: 2 * v for k, v in best_file["tweaker"].items()}
-    runs.save_atomic(best_file, source / runs.BEST)
+    checkpoints.save_atomic(best_file, source / runs.BEST)
     last = load_run(source, "last").reward.tweaker
     best = load_run(source, "best").reward.tweaker
     seen = td3_rewards

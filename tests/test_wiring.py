@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import PAIRINGS, TrainConfig, TweakerConfig
 from rt.deep.envs import PUDDLE_ID, make_env
@@ -255,7 +255,7 @@ def test_loaded_reward_and_wrapper_pay_what_the_critic_got(tmp_path, spy, mode):
                            run_dir=str(tmp_path))
     trainer = holder["trainer"] = Trainer(cfg, tmp_path)
     run_steps(trainer, 320)
-    runs.write_config(tmp_path, cfg)
+    run_files.write_config(tmp_path, cfg)
     trainer.save_checkpoint()
     fn = load_run(tmp_path, "last").reward
     _, batch, got, _, _ = seen[-1]  # the last TD3 batch and the reward the critic got
@@ -331,10 +331,10 @@ def test_a_calibrated_run_resumes_bit_for_bit(tmp_path):
     resumed = train(cfg.replace(resume=True))
     assert (resumed / runs.EVALS).read_text() == (full / runs.EVALS).read_text()
     assert (resumed / runs.FINAL).read_text() == (full / runs.FINAL).read_text()
-    a, b = runs.load(full / runs.CHECKPOINT), runs.load(resumed / runs.CHECKPOINT)
+    a, b = checkpoints.load(full / runs.CHECKPOINT), checkpoints.load(resumed / runs.CHECKPOINT)
     assert_same_params(a["tweaker"], b["tweaker"])
     assert a["reward_affine"] == b["reward_affine"] and a["reward_affine"] is not None
-    assert runs.load(full / runs.BEST)["reward_affine"] is not None
+    assert checkpoints.load(full / runs.BEST)["reward_affine"] is not None
 
 
 def test_reward_from_uses_the_frozen_r_tilde_as_its_run_did(tmp_path, spy):
@@ -366,7 +366,7 @@ def test_plain_td3_is_the_td3_of_before_issue_14(tmp_path, spy):
     cfg = TrainConfig.flat(**{**TINY, "tweak": False, "total_steps": 400, "eval_every": 100},
                            seed=0, run_dir=str(tmp_path / "p"))
     holder["trainer"] = Trainer(cfg, tmp_path / "scratch")
-    rows = runs.read_evals(train(cfg))
+    rows = run_files.read_evals(train(cfg))
     assert len(seen) == 250 and all(reward is None for _, _, reward, _, _ in seen)
     assert [r["return_mean"] for r in rows] == [-100.0] * 4
     assert [r["critic_loss"] for r in rows[1:]] == pytest.approx(

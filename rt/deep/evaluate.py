@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 
 if TYPE_CHECKING:
     from rt.deep.nets import Actor
@@ -140,7 +140,7 @@ EVAL_SLOTS = 2**20
 
 
 def eval_seeds(seed: int, n: int, final: bool = False,
-               scheme: int = runs.EVAL_SEEDING) -> list[int]:
+               scheme: int = run_files.EVAL_SEEDING) -> list[int]:
     """Reset seeds of the evaluation episodes: fixed per run; the final re-evaluation uses
     fresh ones (the best checkpoint was chosen on the training-time ones).
 
@@ -182,7 +182,7 @@ def final_evaluation(trainer: Any, stop: list[int] | None = None) -> dict:
                        scheme=trainer.eval_seeding)
     if cfg.run.final_episodes == 0:
         return {"best": {"mean": math.nan}, "last": {"mean": math.nan}}
-    best_state = runs.load(trainer.run_dir / runs.BEST)
+    best_state = checkpoints.load(trainer.run_dir / runs.BEST)
     best_actor = copy.deepcopy(trainer.agent.actor)
     best_actor.load_state_dict(best_state["actor"])
     for name, actor in (("best", best_actor), ("last", trainer.agent.actor)):

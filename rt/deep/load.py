@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.evaluate import ActionScale, check_env
 from rt.deep.runs import RunFolderError
@@ -268,7 +268,7 @@ def saved_config(run_dir: Path):
     """The :class:`rt.deep.config.TrainConfig` of ``run_dir/config.json``;
     :class:`RunFolderError` naming the file for one that cannot be read."""
     try:
-        return TrainConfig.from_saved(runs.read_config(run_dir))
+        return TrainConfig.from_saved(run_files.read_config(run_dir))
     except (TypeError, ValueError) as e:
         if isinstance(e, RunFolderError):
             raise
@@ -290,7 +290,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     RunFolderError
         Naming the missing or damaged file, or the missing key; or naming the file and both
         values where the file was written for another env, mode or shapes than the run's
-        ``config.json`` gives (:func:`rt.deep.runs.check_env_record`; files written before
+        ``config.json`` gives (:func:`rt.deep.checkpoints.check_env_record`; files written before
         they recorded their env are not checked).
     """
     from rt.deep.envs import make_env, time_limit
@@ -313,7 +313,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         raise RunFolderError(f"{file} does not exist: no {which!r} policy in {run_dir}"
                              + (" (try which='last')" if which == "best" else
                                 f" (nor {runs.LAST})"))
-    state = runs.load(file)
+    state = checkpoints.load(file)
     note = ""
     if file.name in (runs.BEST, runs.LAST):
         actor_sd = _key(state, "actor", file)
@@ -361,10 +361,10 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         act_dim = int(np.prod(env.action_space.shape))
         T = time_limit(env) if cfg.mode == "finite" else None
         scale = ActionScale(env.action_space)
-        expected = runs.env_record(cfg.env, cfg.mode, env)
+        expected = checkpoints.env_record(cfg.env, cfg.mode, env)
     finally:
         env.close()
-    runs.check_env_record(state, file, expected, run_dir / runs.CONFIG)
+    checkpoints.check_env_record(state, file, expected, run_dir / runs.CONFIG)
     actor = Actor(obs_dim, act_dim, cfg.td3.hidden)
     _load_into(actor, actor_sd, file, "actor")
     actor.requires_grad_(False).eval()
@@ -377,8 +377,8 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T, combine=tw.combine,
                                  beta=tw.beta, standardize=tw.standardize,
                                  affine=None if affine is None else tuple(affine))
-    evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
-    final = runs.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
+    evals = run_files.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
+    final = run_files.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
 
@@ -393,7 +393,7 @@ def _source_options(source: str):
                       "bound/combine/beta/standardize are in that file): run from the folder "
                       "the run was trained from")
     try:
-        return TrainConfig.from_saved(runs.read_config(src)).tweaker, ""
+        return TrainConfig.from_saved(run_files.read_config(src)).tweaker, ""
     except (TypeError, ValueError) as e:
         return None, f"{src / runs.CONFIG} cannot be read ({e})"
 
@@ -403,11 +403,11 @@ def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float
     """The payload of ``best_actor.pt`` / ``last_actor.pt`` (written by
     :class:`rt.deep.train.Trainer` and :func:`write_last_actor`, read by :func:`load_run`):
     actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
-    ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
+    ``env`` (:func:`rt.deep.checkpoints.env_record`: the env the actor was trained on, checked
     against the run's config when loaded)."""
     return {"actor": actor, "tweaker": tweaker, "step": int(step),
             "return_mean": float(return_mean), "reward_affine": reward_affine,
-            runs.ENV: dict(env)}
+            checkpoints.ENV: dict(env)}
 
 
 
@@ -417,7 +417,7 @@ def write_last_actor(path: str | Path) -> Path:
     return, ``reward_affine`` and the env record: the layout of ``best_actor.pt``), so that
     the run can be kept and reused without its checkpoint. Returns the file.
 
-    The env record (:func:`rt.deep.runs.env_record`) is the checkpoint's; a checkpoint
+    The env record (:func:`rt.deep.checkpoints.env_record`) is the checkpoint's; a checkpoint
     written before checkpoints recorded it gets that of the run's ``config.json``.
 
     Raises
@@ -434,13 +434,13 @@ def write_last_actor(path: str | Path) -> Path:
         raise RunFolderError(f"{target} exists already")
     if not ckpt.exists():
         raise RunFolderError(f"{ckpt} does not exist: nothing to write {runs.LAST} from")
-    state = runs.load(ckpt)
+    state = checkpoints.load(ckpt)
     evals = _key(state, "evals", ckpt)
     payload = policy_file(_key(_key(state, "td3", ckpt), "actor", ckpt), state.get("tweaker"),
                           _key(state, "step", ckpt),
                           evals[-1]["return_mean"] if evals else float("nan"),
                           state.get("reward_affine"), env=_env_of(run_dir, state, ckpt))
-    return runs.save_atomic(payload, target)
+    return checkpoints.save_atomic(payload, target)
 
 
 def _env_of(run_dir: Path, state: dict, ckpt: Path) -> dict:
@@ -452,8 +452,8 @@ def _env_of(run_dir: Path, state: dict, ckpt: Path) -> dict:
     check_env(cfg.env)
     env = make_env(cfg.env, cfg.mode)
     try:
-        expected = runs.env_record(cfg.env, cfg.mode, env)
+        expected = checkpoints.env_record(cfg.env, cfg.mode, env)
     finally:
         env.close()
-    runs.check_env_record(state, ckpt, expected, run_dir / runs.CONFIG)
-    return dict(state.get(runs.ENV) or expected)
+    checkpoints.check_env_record(state, ckpt, expected, run_dir / runs.CONFIG)
+    return dict(state.get(checkpoints.ENV) or expected)

@@ -41,7 +41,7 @@ import torch
 from torch import Tensor
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import RUN_ONLY, TrainConfig
 from rt.deep.cpu import setup_cpu
 from rt.deep.device import resolve_device
@@ -304,15 +304,15 @@ def _align_steps(trainers: list[Trainer]) -> None:
         if t.step == low:
             continue
         prev = t.run_dir / runs.PREVIOUS
-        state = runs.load(prev) if prev.exists() else None
+        state = checkpoints.load(prev) if prev.exists() else None
         if state is None or state["step"] != low:
-            raise runs.CheckpointError(
+            raise checkpoints.CheckpointError(
                 f"seed {t.cfg.seed} ({t.run_dir}) is at step {t.step}, the other seeds at "
                 f"{low}, and it has no checkpoint of step {low}: resume it singly (rt deep "
                 "train --resume --run-dir ...) to the others' next checkpoint, or the others "
                 "to its step")
         t.load_state_dict(state)
-        runs.write_evals(t.run_dir, t.evals)
+        run_files.write_evals(t.run_dir, t.evals)
 
 
 def train_seeds(cfgs: Sequence[TrainConfig], *, seeds_text: str = "",

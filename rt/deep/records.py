@@ -17,9 +17,10 @@ The one reader of finished and unfinished runs for everything that reports on th
   different precisions (``auto`` resolves to bf16 with AMX, fp32 without, so a study run on
   two kinds of machine, or a run resumed on another, can mix them; :attr:`RunRecord.precision`).
 
-The files themselves are read by :mod:`rt.deep.runs` (strictly: :func:`rt.deep.runs.read_final`,
-:func:`rt.deep.runs.read_evals`, :func:`rt.deep.runs.read_config`); this module decides what
-a folder is and what its run is.
+The files themselves are read by :mod:`rt.deep.run_files` (strictly:
+:func:`rt.deep.run_files.read_final`, :func:`rt.deep.run_files.read_evals`,
+:func:`rt.deep.run_files.read_config`; the layout is :mod:`rt.deep.runs`); this module decides
+what a folder is and what its run is.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from rt.deep import runs
+from rt.deep import run_files, runs
 
 __all__ = ["STUDY", "RunRecord", "collect", "read_run", "read_scores", "SCORES_REQUIRED",
            "SCORES_OPTIONAL", "method_label", "method_key", "group_label", "mixed_precision",
@@ -73,7 +74,7 @@ class RunRecord:
     evals: tuple[dict[str, float], ...] = ()
     study: str = ""
     line: int = 0
-    #: the arithmetic it computed in (:func:`rt.deep.runs.resolved_precision`; "" if unknown)
+    #: the arithmetic it computed in (:func:`rt.deep.run_files.resolved_precision`; "" if unknown)
     precision: str = ""
     #: for an agent trained on another run's frozen r~ (``reward_from``), that run's folder
     #: name: agents of different sources are different samples even where their seeds agree
@@ -371,14 +372,14 @@ def _read_run_files(run_dir: Path) -> tuple[dict[str, Any] | None, tuple[dict[st
     if (run_dir / runs.FINAL).exists():
         # strict: no booleans, no integers past a float, NaN only without episodes (the
         # record of final_episodes=0); RunFolderError naming the file and the key
-        final = runs.read_final(run_dir / runs.FINAL)
-    evals = tuple(runs.read_evals(run_dir)) if (run_dir / runs.EVALS).exists() else ()
+        final = run_files.read_final(run_dir / runs.FINAL)
+    evals = tuple(run_files.read_evals(run_dir)) if (run_dir / runs.EVALS).exists() else ()
     return final, evals
 
 
 def read_run(run_dir: str | Path, *, bare: bool = False) -> RunRecord:
     """The record of one run folder: its saved config, ``final.json`` and ``evals.csv``
-    (strictly, :mod:`rt.deep.runs`), the method :func:`rt.deep.presets.describe` of its
+    (strictly, :mod:`rt.deep.run_files`), the method :func:`rt.deep.presets.describe` of its
     config, the precision it computed in and, for an agent on a frozen r~, its source.
 
     ``bare``: a folder with ``evals.csv`` and no ``config.json`` is read too (see
@@ -407,7 +408,7 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
         seed = re.search(r"-s(\d+)$", run_dir.name)
         return RunRecord(run_dir, "", group_label(run_dir), NAN,
                          int(seed.group(1)) if seed else 0, _status(final), final, evals)
-    saved = runs.read_config(run_dir)  # RunFolderError (a ValueError) naming the file
+    saved = run_files.read_config(run_dir)  # RunFolderError (a ValueError) naming the file
     try:
         cfg = TrainConfig.from_saved(saved)
     except (ValueError, TypeError, AttributeError) as e:
@@ -426,7 +427,7 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
     source = flat.get("reward_from") or ""
     return RunRecord(run_dir, cfg.env, method, float(cfg.gamma), int(cfg.seed), _status(final),
                      final, evals, study,
-                     precision=runs.resolved_precision(cfg, runs.read_machines(run_dir)),
+                     precision=run_files.resolved_precision(cfg, run_files.read_machines(run_dir)),
                      source=Path(source).name if source else "", config=cfg)
 
 

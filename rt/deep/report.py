@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rt.deep import figures, runs, stats, tables
+from rt.deep import atomic, figures, stats, tables
 from rt.deep.records import RunRecord, mixed_precision
 
 __all__ = ["Settings", "write_report", "publish"]
@@ -212,7 +212,7 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
                         ("poi.csv", tables.poi_csv_text(pois, command)),
                         ("paper_table.csv", tables.paper_csv_text(cells, command)),
                         ("report.tex", tables.latex_text(cells, pois, command))):
-        written.append(runs.write_text_atomic(out / fname, text))
+        written.append(atomic.write_text_atomic(out / fname, text))
     draws: list[tuple[str, Callable[[], Any]]] = []
     if gamma_fig is not None:
         draws.append((name["return_vs_gamma"], lambda: gamma_fig))

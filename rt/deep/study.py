@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from rt.config import Leaf, add_dataclass_args, flatten, from_namespace, leaves
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.config import RUN_ONLY, TrainConfig
 
 __all__ = ["METHOD", "PlannedRun", "Study", "check_ray_address", "load_study_file", "make_study",
@@ -532,7 +532,7 @@ def _source_index(source: Path) -> list[tuple[Path, dict[str, Any]]]:
     """``(run folder, flat config)`` of every run folder of ``source`` (with a config)."""
     out = []
     for d in sorted(p for p in source.iterdir() if (p / runs.CONFIG).is_file()):
-        out.append((d, flatten(TrainConfig.from_saved(runs.read_config(d)))))
+        out.append((d, flatten(TrainConfig.from_saved(run_files.read_config(d)))))
     return out
 
 
@@ -582,7 +582,7 @@ def _status(run_dir: Path, cfg: TrainConfig) -> str:
     config (it names the folder and the differing options)."""
     if (run_dir / runs.CONFIG).exists():
         try:
-            runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+            run_files.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
         except ValueError as e:
             detail = str(e).split("config differs ", 1)[-1]
             what = "finished" if (run_dir / runs.FINAL).exists() else "started"
@@ -833,7 +833,7 @@ def read_study_json(path: str | Path) -> list[dict[str, Any]]:
     anything else (``[]``, ``null``, a run without a name, a gamma that is not a number...).
     """
     path = Path(path)
-    data = runs.read_json(path)  # RunFolderError (a ValueError) for a file that is not JSON
+    data = run_files.read_json(path)  # RunFolderError (a ValueError) for a file that is not JSON
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object (a study), got "
                          f"{type(data).__name__} {str(data)[:60]}")
@@ -991,10 +991,10 @@ def _write_study(study: Study, planned: list[PlannedRun], out: Path, command: st
     if not merged and payload["runs"]:
         kept_studies.append(payload)
     if len(kept_studies) == 1:
-        return runs.write_json(path, kept_studies[0])  # version 1: one study
+        return run_files.write_json(path, kept_studies[0])  # version 1: one study
     for entry in kept_studies:
         entry.pop("version", None)
-    return runs.write_json(path, {"version": 2, "studies": kept_studies})
+    return run_files.write_json(path, {"version": 2, "studies": kept_studies})
 
 
 # ---------------------------------------------------------------------------- engines
@@ -1091,7 +1091,7 @@ def _start(argv: Sequence[str], log_path: Path) -> subprocess.Popen:
 def final_line(run_dir: Path) -> str:
     """``last ..., best ...`` of a finished run, or why there is none."""
     try:
-        final = runs.read_json(run_dir / runs.FINAL)
+        final = run_files.read_json(run_dir / runs.FINAL)
         return f"last {final['last']['mean']:.1f}, best {final['best']['mean']:.1f}"
     except (OSError, KeyError, ValueError, TypeError):
         return f"stopped before the end (no {runs.FINAL}; run the sweep again to continue)"

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import atomic, checkpoints, run_files, runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import RUN_ONLY, TrainConfig, TweakerConfig
 from rt.deep.cpu import release_free_memory, setup_cpu
@@ -116,7 +116,7 @@ class Trainer:
         #: come from there, not from the source run, which may have changed or moved)
         self.resume_state: dict | None = None
         #: the run's evaluation seeding scheme (:func:`eval_seeds`; a resume reads the run's)
-        self.eval_seeding = runs.EVAL_SEEDING
+        self.eval_seeding = run_files.EVAL_SEEDING
         if self.frozen:
             self.tweaker, self.use = self._frozen_reward(cfg, run_dir)
             self.tweaker = self.tweaker.to(self.device)
@@ -161,7 +161,7 @@ class Trainer:
         checkpoint written before they were stored, from ``cfg.reward_from``."""
         ckpt = Path(run_dir) / runs.CHECKPOINT
         if cfg.run.resume and ckpt.exists():
-            self.resume_state = runs.load(ckpt)
+            self.resume_state = checkpoints.load(ckpt)
             use = self.resume_state.get("frozen_use")
             if use is not None:
                 tw = TweakerConfig(**{k: tuple(v) if isinstance(v, list) else v
@@ -301,7 +301,7 @@ class Trainer:
             # tweaking), so that a run's best policy and its reward can be used together;
             # reward_affine: the standardization of r~ on the last TD3 batch (None if unused)
             self.best_state = self.policy_state(self.best)
-            runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
+            checkpoints.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
 
     def policy_state(self, return_mean: float) -> dict:
@@ -316,9 +316,9 @@ class Trainer:
             self.step, return_mean, self.reward_affine, env=self.env_record())
 
     def env_record(self) -> dict:
-        """:func:`rt.deep.runs.env_record` of this run (env id, mode, the shapes of the
+        """:func:`rt.deep.checkpoints.env_record` of this run (env id, mode, the shapes of the
         observations and actions its networks see): recorded in every ``.pt`` file."""
-        return runs.env_record(self.cfg.env, self.cfg.mode, self.env)
+        return checkpoints.env_record(self.cfg.env, self.cfg.mode, self.env)
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
@@ -395,7 +395,7 @@ class Trainer:
             "tweaker": None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
             "tweak_opt": None if self.tweak_opt is None else self.tweak_opt.state_dict(),
-            "buffer": runs.arrays_to_tensors(self.buffer.state_dict()),
+            "buffer": checkpoints.arrays_to_tensors(self.buffer.state_dict()),
             "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "gen": self.gen.get_state(),
             "tweak_rng": self.tweak_rng.bit_generator.state,
@@ -407,7 +407,7 @@ class Trainer:
             "last_td3": self.last_td3, "last_rank": self.last_rank,
             # how the frozen r~ of --reward-from is used: a resume needs no source run
             "frozen_use": dataclasses.asdict(self.use) if self.frozen else None,
-            runs.ENV: self.env_record(),
+            checkpoints.ENV: self.env_record(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -424,7 +424,7 @@ class Trainer:
             self.tweaker.load_state_dict(d["tweaker"])
         if self.tweak_opt is not None:
             self.tweak_opt.load_state_dict(d["tweak_opt"])
-        self.buffer.load_state_dict(runs.tensors_to_arrays(d["buffer"]))
+        self.buffer.load_state_dict(checkpoints.tensors_to_arrays(d["buffer"]))
         self.rng.bit_generator.state = d["rng"]
         torch.set_rng_state(d["torch_rng"])
         self.gen.set_state(d["gen"])
@@ -437,13 +437,13 @@ class Trainer:
         self.evals, self.best = list(d["evals"]), float(d["best"])
         self.best_state = d["best_state"]
         if self.best_state is not None:  # undo a best_actor.pt written after the checkpoint
-            runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
+            checkpoints.save_atomic(self.best_state, self.run_dir / runs.BEST)
         self.last_td3, self.last_rank = dict(d["last_td3"]), dict(d["last_rank"])
         self._replay_episode()
 
     def save_checkpoint(self) -> Path:
-        path = runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
-                                keep_previous=True)
+        path = checkpoints.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
+                                       keep_previous=True)
         release_free_memory()  # the copies of the state, ~5x the buffer: not kept in RSS
         return path
 
@@ -534,30 +534,30 @@ def open_run(trainer: Trainer, cfg: TrainConfig, run_dir: Path) -> bool:
     checkpoint (rows of ``evals.csv`` written after it are dropped); a fresh run prepares the
     folder and writes ``config.json``. Returns True if the run had already finished (nothing
     to do)."""
-    runs.remove_stale_temporaries(run_dir)
+    atomic.remove_stale_temporaries(run_dir)
     if not cfg.run.resume:
         runs.prepare_fresh(run_dir, cfg.run.overwrite)
-        runs.write_config(run_dir, cfg)
+        run_files.write_config(run_dir, cfg)
         return False
-    runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+    run_files.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
     if (run_dir / runs.FINAL).exists():
         print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
         return True
     if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
         prev = run_dir / runs.PREVIOUS
-        raise runs.CheckpointError(
+        raise checkpoints.CheckpointError(
             f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
             f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
             "--resume again; --overwrite would delete it and start afresh")
     if not (run_dir / runs.CHECKPOINT).exists():
-        raise runs.CheckpointError(
+        raise checkpoints.CheckpointError(
             f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
             "first checkpoint, or it was deleted): start it afresh with --overwrite")
-    trainer.eval_seeding = runs.read_eval_seeding(run_dir)
+    trainer.eval_seeding = run_files.read_eval_seeding(run_dir)
     state, trainer.resume_state = trainer.resume_state, None
-    trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
-    runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
-    warning = runs.record_resume(run_dir, trainer.step, cfg)
+    trainer.load_state_dict(state or checkpoints.load(run_dir / runs.CHECKPOINT))
+    run_files.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
+    warning = run_files.record_resume(run_dir, trainer.step, cfg)
     if warning:
         print(f"[rt] warning: {warning}", file=sys.stderr)
     return False
@@ -582,14 +582,14 @@ def finish_run(trainer: Trainer, writer, final: dict) -> None:
     trainer.save_checkpoint()
     # the last policy and r~ without the replay buffer: a finished run can be used (and
     # kept, e.g. in git) without checkpoint.pt
-    runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
-                     run_dir / runs.LAST)
+    checkpoints.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
+                            run_dir / runs.LAST)
     if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
         final["tweak_rows"] = trainer.tweak_rows
-    runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
+    run_files.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
     seconds = trainer.elapsed()  # nan for a run resumed from a checkpoint before the field
     if math.isfinite(seconds):  # apart from final.json, which stays a function of the seed
-        runs.write_json(run_dir / runs.TIMING, {
+        run_files.write_json(run_dir / runs.TIMING, {
             "train_seconds": seconds, "steps": trainer.step,
             "steps_per_second": trainer.step / max(seconds, 1e-9),
             "seeds_in_process": trainer.seeds_in_process})
@@ -653,8 +653,8 @@ def after_step(trainer: Trainer, writer, bar, title: str, t0: float, s0: int) ->
     cfg, run_dir = trainer.cfg, trainer.run_dir
     if trainer.step % cfg.run.eval_every == 0 or trainer.step == cfg.total_steps:
         row = trainer.evaluate_now()
-        runs.write_evals(run_dir, trainer.evals)
-        runs.plot_learning_curve(run_dir, trainer.evals, title)
+        run_files.write_evals(run_dir, trainer.evals)
+        run_files.plot_learning_curve(run_dir, trainer.evals, title)
         sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
         for k, v in row.items():
             if k != "step" and not math.isnan(v):

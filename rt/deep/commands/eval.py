@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 from rt.config import MAX_EPISODES, MAX_SEED, check_int
-from rt.deep import runs
+from rt.deep import run_files
 from rt.deep.load import WHICH, Run, load_run
 
 __all__ = ["Config", "evaluate_run", "run"]
@@ -156,7 +156,7 @@ def run(cfg: Config) -> int:
         _prepare_video(cfg.run)
     loaded = load_run(cfg.run, cfg.which)
     seed = loaded.config.seed if cfg.seed == -1 else cfg.seed
-    scheme = runs.read_eval_seeding(loaded.path)  # the run's own (1 for older runs)
+    scheme = run_files.read_eval_seeding(loaded.path)  # the run's own (1 for older runs)
     seeds = eval_seeds(seed, cfg.episodes, final=True, scheme=scheme)
     out = evaluate_run(loaded, seeds, cfg.video)
     dist = "" if math.isnan(out["distance"]) else f"{out['distance']:.4f}"

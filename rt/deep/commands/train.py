@@ -16,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.presets import PRESETS, SIZES
 
@@ -140,7 +140,7 @@ def run(cfg: Config) -> int:
         if not finished(run_dir):
             print("stopped before the end (checkpoint written); see the resume command above")
             continue
-        final = runs.read_final(run_dir / runs.FINAL)
+        final = run_files.read_final(run_dir / runs.FINAL)
         for name in ("best", "last"):
             f = final[name]
             print(f"{name:>4} policy: {f['mean']:.2f} +- {f.get('std', float('nan')):.2f} "
