@@ -234,65 +234,86 @@ def read_scores(path: str | Path) -> list[RunRecord]:
     if not numbered:
         raise ValueError(f"{path}: no header line (expected the columns "
                          f"{', '.join(SCORES_REQUIRED)})")
-    head_no, head_line = numbered[0]
-    header = [h.strip() for h in next(csv.reader([head_line]))]
-    for col in SCORES_REQUIRED:
-        if col not in header:
-            raise ValueError(f"{path}, line {head_no} (header): no column {col!r} (required: "
-                             f"{', '.join(SCORES_REQUIRED)})")
-    for col in header:
-        if col not in SCORES_REQUIRED + SCORES_OPTIONAL or header.count(col) > 1:
-            why = "twice" if header.count(col) > 1 else "unknown"
-            raise ValueError(f"{path}, line {head_no} (header): column {col!r} {why} "
-                             f"(columns: {', '.join(SCORES_REQUIRED + SCORES_OPTIONAL)})")
+    header = _scores_header(path, *numbered[0])
     out: list[RunRecord] = []
     first: dict[tuple[str, str, float, int], int] = {}
     for no, line in numbered[1:]:
-        values = [v.strip() for v in next(csv.reader([line]))]
-        if len(values) != len(header):
-            raise ValueError(f"{path}, line {no}: {len(values)} values, the header has "
-                             f"{len(header)} columns ({', '.join(header)})")
-        row = dict(zip(header, values, strict=True))
-
-        def where(col: str, row=row, no=no) -> str:
-            return f"{path}, line {no}, column {col!r}"
-
-        for col in SCORES_REQUIRED:
-            if row[col] == "":
-                raise ValueError(f"{where(col)}: empty (required)")
-        nums: dict[str, float] = {}
-        for col in ("gamma", "seed", "last", *SCORES_OPTIONAL):
-            if row.get(col, "") == "":
-                continue
-            try:
-                v = float(row[col])
-            except ValueError:
-                raise ValueError(f"{where(col)}: {row[col]!r} is not a number") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{where(col)}: {row[col]!r}, expected a finite number")
-            if col in ("seed", "steps") and not v.is_integer():
-                raise ValueError(f"{where(col)}: {row[col]!r} is not an integer")
-            nums[col] = v
-        if not 0.0 < nums["gamma"] <= 1.0:
-            raise ValueError(f"{where('gamma')}: {row['gamma']!r}, expected 0 < gamma <= 1")
+        row, nums = _scores_row(path, no, line, header)
         key = (row["env"], row["method"], nums["gamma"], int(nums["seed"]))
         if key in first:
             raise ValueError(f"{path}, line {no}, columns env, method, gamma, seed: "
                              f"{key[0]} {key[1]} gamma={key[2]:g} seed={key[3]} again "
                              f"(first on line {first[key]})")
         first[key] = no
-        last = {"mean": nums["last"]}
-        last.update({k: nums[k] for k in ("length", "distance") if k in nums})
-        best = {"mean": nums.get("best", NAN)}
-        best.update({k[5:]: nums[k] for k in ("best_length", "best_distance") if k in nums})
-        final: dict[str, Any] = {"best": best, "last": last}
-        if "steps" in nums:
-            final["steps"] = int(nums["steps"])
-        out.append(RunRecord(path, key[0], key[1], key[2], key[3], "finished", final,
-                             line=no))
+        out.append(RunRecord(path, key[0], key[1], key[2], key[3], "finished",
+                             _scores_final(nums), line=no))
     if not out:
         raise ValueError(f"{path}: a header but no rows")
     return out
+
+
+def _scores_header(path: Path, no: int, line: str) -> list[str]:
+    """The columns of a scores file's header line (line ``no``), checked: every required
+    column there, none unknown or twice."""
+    header = [h.strip() for h in next(csv.reader([line]))]
+    for col in SCORES_REQUIRED:
+        if col not in header:
+            raise ValueError(f"{path}, line {no} (header): no column {col!r} (required: "
+                             f"{', '.join(SCORES_REQUIRED)})")
+    for col in header:
+        if col not in SCORES_REQUIRED + SCORES_OPTIONAL or header.count(col) > 1:
+            why = "twice" if header.count(col) > 1 else "unknown"
+            raise ValueError(f"{path}, line {no} (header): column {col!r} {why} "
+                             f"(columns: {', '.join(SCORES_REQUIRED + SCORES_OPTIONAL)})")
+    return header
+
+
+def _scores_row(path: Path, no: int, line: str, header: Sequence[str]
+                ) -> tuple[dict[str, str], dict[str, float]]:
+    """Row ``no`` of a scores file: ``(values by column, its numbers)``, checked (a value per
+    column, the required ones not empty, numbers finite, ``seed`` / ``steps`` integers,
+    ``gamma`` in (0, 1]); a blank optional number is left out."""
+    values = [v.strip() for v in next(csv.reader([line]))]
+    if len(values) != len(header):
+        raise ValueError(f"{path}, line {no}: {len(values)} values, the header has "
+                         f"{len(header)} columns ({', '.join(header)})")
+    row = dict(zip(header, values, strict=True))
+
+    def where(col: str) -> str:
+        return f"{path}, line {no}, column {col!r}"
+
+    for col in SCORES_REQUIRED:
+        if row[col] == "":
+            raise ValueError(f"{where(col)}: empty (required)")
+    nums: dict[str, float] = {}
+    for col in ("gamma", "seed", "last", *SCORES_OPTIONAL):
+        if row.get(col, "") == "":
+            continue
+        try:
+            v = float(row[col])
+        except ValueError:
+            raise ValueError(f"{where(col)}: {row[col]!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{where(col)}: {row[col]!r}, expected a finite number")
+        if col in ("seed", "steps") and not v.is_integer():
+            raise ValueError(f"{where(col)}: {row[col]!r} is not an integer")
+        nums[col] = v
+    if not 0.0 < nums["gamma"] <= 1.0:
+        raise ValueError(f"{where('gamma')}: {row['gamma']!r}, expected 0 < gamma <= 1")
+    return row, nums
+
+
+def _scores_final(nums: dict[str, float]) -> dict[str, Any]:
+    """The ``final`` of a scores file's row (as ``final.json`` holds it: ``best`` and ``last``
+    with their ``mean`` and, where recorded, ``length`` / ``distance``; ``steps``)."""
+    last = {"mean": nums["last"]}
+    last.update({k: nums[k] for k in ("length", "distance") if k in nums})
+    best = {"mean": nums.get("best", NAN)}
+    best.update({k[5:]: nums[k] for k in ("best_length", "best_distance") if k in nums})
+    final: dict[str, Any] = {"best": best, "last": last}
+    if "steps" in nums:
+        final["steps"] = int(nums["steps"])
+    return final
 
 
 def _from_study(study_dir: Path) -> list[RunRecord]:

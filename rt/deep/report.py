@@ -105,6 +105,10 @@ def _notes(cells: Sequence[stats.Cell], s: Settings) -> dict[str, str]:
     }
 
 
+#: The figures of a report (each written as ``<name>.<Settings.format>``).
+FIGURES = ("return_vs_gamma", "learning_curves", "performance_profiles")
+
+
 def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
                  ) -> tuple[list[Path], str]:
     """Compute and write the report of ``records`` into ``out``.
@@ -129,41 +133,81 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
     pois = stats.poi_table(cells, s.baseline, s.bootstrap, s.seed)
     main_md, best_md, poi_md = tables.markdown_tables(cells, pois)
     paper_md = tables.paper_markdown(cells)
-    notes = _notes(cells, s)
-    finished = [r for r in records if r.finished]
-    unfinished = [r for r in records if not r.finished]
-    from_scores = [r for r in records if r.line]
-    with_curves = [r for r in records if len(r.evals)]
-    name = {k: f"{k}.{s.format}" for k in ("return_vs_gamma", "learning_curves",
-                                           "performance_profiles")}
+    with_curves = any(len(r.evals) for r in records)
+    name = {k: f"{k}.{s.format}" for k in FIGURES}
     color = figures.colors({r.method for r in records})  # one colour per method, every figure
     gamma_fig = figures.plot_return_vs_gamma(cells, color, s.reference)
-    scores_note = ""
-    if from_scores:
-        steps = sorted({r.final["steps"] for r in from_scores if "steps" in r.final})
-        scores_note = (
-            f" {len(from_scores)} of the runs come from scores files ({', '.join(s.scores)}): "
+    md = _tables_md(records, cells, s, main_md, best_md, paper_md,
+                    poi_md if pois else "(no pairs of methods)")
+    md += _figures_md(records, cells, s, name, gamma_fig is not None, with_curves)
+    written = []
+    for fname, text in (("report.md", "\n".join(md)),
+                        ("report.csv", tables.csv_text(cells, command)),
+                        ("poi.csv", tables.poi_csv_text(pois, command)),
+                        ("paper_table.csv", tables.paper_csv_text(cells, command)),
+                        ("report.tex", tables.latex_text(cells, pois, command))):
+        written.append(atomic.write_text_atomic(out / fname, text))
+    draws: list[tuple[str, Callable[[], Any]]] = []
+    if gamma_fig is not None:
+        draws.append((name["return_vs_gamma"], lambda: gamma_fig))
+    if with_curves:
+        draws.append((name["learning_curves"], lambda: figures.plot_learning_curves(
+            records, s.curve_bootstrap, s.seed, color=color)))
+    draws.append((name["performance_profiles"], lambda: figures.plot_performance_profiles(
+        cells, s.curve_bootstrap, s.seed, color)))
+    for fname, draw in draws:
+        written.append(figures.save(draw(), out / fname, command, s.format))
+    shown = [main_md, "", f"{tables.BEST_LABEL}:", best_md, "",
+             poi_md if pois else "(no pairs of methods for a probability of improvement)", "",
+             paper_md]
+    shown += _left_out(records, name, gamma_fig is not None, with_curves)
+    shown += ["", *(f"wrote {p}" for p in written)]
+    return written, "\n".join(shown)
+
+
+def _scores_note(from_scores: Sequence[RunRecord], s: Settings) -> str:
+    """The sentence of ``report.md``'s inputs line on the runs read from scores files."""
+    if not from_scores:
+        return ""
+    steps = sorted({r.final["steps"] for r in from_scores if "steps" in r.final})
+    return (f" {len(from_scores)} of the runs come from scores files ({', '.join(s.scores)}): "
             "their final numbers as recorded there (last, and best, length, distance where "
             "given), **no learning curves** (a scores file has no evaluations)"
             + (f"; environment steps per run: {', '.join(map(str, steps))}" if steps else "")
             + ".")
-    md = [f"<!-- regenerate with: {command} -->", "# Reward tweaking: final scores", "",
+
+
+def _tables_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Settings,
+               main_md: str, best_md: str, paper_md: str, poi_md: str) -> list[str]:
+    """``report.md`` up to its figures: the inputs, the tables with their notes and the
+    unfinished runs."""
+    notes = _notes(cells, s)
+    finished = [r for r in records if r.finished]
+    unfinished = [r for r in records if not r.finished]
+    md = [f"<!-- regenerate with: {s.command} -->", "# Reward tweaking: final scores", "",
           f"Inputs: {s.inputs}: {len(records)} runs, {len(finished)} finished, "
           f"{len(unfinished)} unfinished, not started or without a final score (excluded from "
-          "the final-score statistics)." + scores_note, "",
+          "the final-score statistics)." + _scores_note([r for r in records if r.line], s), "",
           "## The last policy (the headline)", "", main_md, "", notes["last"], "",
           f"## The {tables.BEST_LABEL}", "", best_md, "", notes["best"], "",
           "## The paper's layout", "", paper_md, "", notes["paper"], "",
-          "## Probability of improvement (last policies)", "",
-          poi_md if pois else "(no pairs of methods)", "", notes["poi"], ""]
+          "## Probability of improvement (last policies)", "", poi_md, "", notes["poi"], ""]
     if unfinished:
         md += ["## Unfinished runs (not in the statistics above)", "",
                tables.md_table(("run", "status", "env", "method", "γ", "seed", "last eval step"),
                                ([str(r.path), r.status, r.env, r.method, f"{r.gamma:g}",
                                  str(r.seed), str(int(r.steps.max())) if r.steps.size else ""]
                                 for r in unfinished)), ""]
-    md += ["## Figures", ""]
-    if gamma_fig is not None:
+    return md
+
+
+def _figures_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Settings,
+                name: dict[str, str], gamma_fig: bool, with_curves: bool) -> list[str]:
+    """``report.md``'s figures section: each figure (``name``: their file names) with its
+    caption, or why it was not written."""
+    command, from_scores = s.command, any(r.line for r in records)
+    md = ["## Figures", ""]
+    if gamma_fig:
         md += [f"![return vs gamma]({name['return_vs_gamma']})", "",
                f"*{name['return_vs_gamma']}*: the last policy's final score against γ, one "
                "panel per env with at least 2 γ, one colour per method: mean over finished "
@@ -206,31 +250,22 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
            + ("other envs' are raw returns. " if len(norm) < len({c.env for c in cells if c.n})
               else "")
            + f"Regenerate with `{command}`.", ""]
-    written = []
-    for fname, text in (("report.md", "\n".join(md)),
-                        ("report.csv", tables.csv_text(cells, command)),
-                        ("poi.csv", tables.poi_csv_text(pois, command)),
-                        ("paper_table.csv", tables.paper_csv_text(cells, command)),
-                        ("report.tex", tables.latex_text(cells, pois, command))):
-        written.append(atomic.write_text_atomic(out / fname, text))
-    draws: list[tuple[str, Callable[[], Any]]] = []
-    if gamma_fig is not None:
-        draws.append((name["return_vs_gamma"], lambda: gamma_fig))
-    if with_curves:
-        draws.append((name["learning_curves"], lambda: figures.plot_learning_curves(
-            records, s.curve_bootstrap, s.seed, color=color)))
-    draws.append((name["performance_profiles"], lambda: figures.plot_performance_profiles(
-        cells, s.curve_bootstrap, s.seed, color)))
-    for fname, draw in draws:
-        written.append(figures.save(draw(), out / fname, command, s.format))
-    shown = [main_md, "", f"{tables.BEST_LABEL}:", best_md, "",
-             poi_md if pois else "(no pairs of methods for a probability of improvement)", "",
-             paper_md]
+    return md
+
+
+def _left_out(records: Sequence[RunRecord], name: dict[str, str], gamma_fig: bool,
+              with_curves: bool) -> list[str]:
+    """The lines of the printed text after the tables: what the report could not show (runs
+    of scores files, a missing figure, runs without a final score) and the warnings of
+    :func:`rt.deep.records.mixed_precision`."""
+    from_scores = [r for r in records if r.line]
+    unfinished = [r for r in records if not r.finished]
+    shown = []
     if from_scores:
         shown.append(f"\n{len(from_scores)} run(s) from scores files: final numbers only, no "
                      "learning curves"
                      + ("" if with_curves else f" ({name['learning_curves']} not written)"))
-    if gamma_fig is None:
+    if not gamma_fig:
         shown.append(f"\nno {name['return_vs_gamma']}: every env has one gamma")
     if unfinished:
         # each with its status: a run trained with final_episodes=0 ("no final score") is
@@ -239,8 +274,7 @@ def write_report(records: Sequence[RunRecord], out: str | Path, s: Settings
                      "final scores: " + ", ".join(f"{r.path.name} ({r.status})"
                                                  for r in unfinished))
     shown += [f"\nwarning: {line}" for line in mixed_precision(records)]
-    shown += ["", *(f"wrote {p}" for p in written)]
-    return written, "\n".join(shown)
+    return shown
 
 
 def publish(parts: Sequence[str], *, command: str, warnings: Sequence[str] = (),
