@@ -24,7 +24,7 @@ import pytest
 import torch
 
 from rt.cli import main as cli_main
-from rt.deep import load_run, runs
+from rt.deep import checkpoints, load_run, run_files, runs
 from rt.deep.commands.migrate import MigrationError, flat_config, migrate
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, make_env, time_limit
@@ -89,7 +89,7 @@ def test_an_old_run_folder_is_rewritten_and_loads_as_the_old_files_said(old, cap
     assert [p.name for p in migrate(old)] == [runs.BEST, runs.CHECKPOINT, runs.CONFIG,
                                               runs.LAST]
     # the config: the old converter's (compile -> both, td3_impl dropped), now nested
-    cfg = TrainConfig.from_saved(runs.read_config(old))
+    cfg = TrainConfig.from_saved(run_files.read_config(old))
     assert cfg == TrainConfig.flat(**OLD_OPTIONS)
     assert cfg == flat_config(json.loads((OLD / runs.CONFIG).read_text())["config"])
     # the policies: those of the old files' actor weights
@@ -106,7 +106,7 @@ def test_an_old_run_folder_is_rewritten_and_loads_as_the_old_files_said(old, cap
             assert np.array_equal(run.policy.act(o, int(k)), mine.act(o, int(k)))
     # the checkpoint loads into today's Trainer (the two-critic agent's layout converted)
     trainer = Trainer(cfg.replace(resume=True), old)
-    trainer.load_state_dict(runs.load(old / runs.CHECKPOINT))
+    trainer.load_state_dict(checkpoints.load(old / runs.CHECKPOINT))
     assert trainer.step == 600 and [r["step"] for r in trainer.evals] == [300.0, 600.0]
     got = trainer.agent.get_state()["actor"]
     assert all(torch.equal(got[k], last_sd[k]) for k in last_sd)
@@ -169,11 +169,11 @@ def test_last_actor_is_written_from_the_checkpoint_of_a_run_finished_before_it(c
     d = tmp_path / "run"
     shutil.copytree(current, d)
     (d / runs.LAST).unlink()
-    state = runs.load(d / runs.CHECKPOINT)
+    state = checkpoints.load(d / runs.CHECKPOINT)
     del state["env"]  # a checkpoint written before the record
-    runs.save_atomic(state, d / runs.CHECKPOINT)
+    checkpoints.save_atomic(state, d / runs.CHECKPOINT)
     assert [p.name for p in migrate(d)] == [runs.LAST]
-    written, now = runs.load(d / runs.LAST), runs.load(current / runs.LAST)
+    written, now = checkpoints.load(d / runs.LAST), checkpoints.load(current / runs.LAST)
     assert written.keys() == now.keys() and written["env"] == now["env"]
     for key in ("actor", "tweaker"):
         assert all(torch.equal(written[key][k], now[key][k]) for k in now[key])
@@ -188,7 +188,7 @@ def test_a_checkpoint_from_before_the_tweaker_streams_gets_fresh_ones(tmp_path):
     """What the trainer did with such a checkpoint (keep its freshly seeded streams)."""
     cfg = TrainConfig.flat(**{**TINY, "total_steps": 200}, run_dir=str(tmp_path))
     a = Trainer(cfg, tmp_path)
-    runs.write_config(tmp_path, cfg)
+    run_files.write_config(tmp_path, cfg)
     for _ in range(170):
         a.env_step()
         a.learn()
@@ -197,11 +197,11 @@ def test_a_checkpoint_from_before_the_tweaker_streams_gets_fresh_ones(tmp_path):
     for key in ("tweak_rng", "tweak_gen", "reward_affine", "tweak_rows", "train_seconds",
                 "recent_episodes", "frozen_use"):
         del old[key]
-    runs.save_atomic(old, tmp_path / runs.CHECKPOINT)
+    checkpoints.save_atomic(old, tmp_path / runs.CHECKPOINT)
     assert [p.name for p in migrate(tmp_path)] == [runs.CHECKPOINT]
     b = Trainer(cfg, tmp_path)
     fresh = b.tweak_rng.bit_generator.state, b.tweak_gen.get_state()
-    b.load_state_dict(runs.load(tmp_path / runs.CHECKPOINT))
+    b.load_state_dict(checkpoints.load(tmp_path / runs.CHECKPOINT))
     assert b.tweak_rng.bit_generator.state == fresh[0]
     assert torch.equal(b.tweak_gen.get_state(), fresh[1]) and b.reward_affine is None
     assert b.step == a.step and b.rng.bit_generator.state == a.rng.bit_generator.state

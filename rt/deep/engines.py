@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.planning import (
     STUDY_FILE,
@@ -134,7 +134,7 @@ def _start(argv: Sequence[str], log_path: Path) -> subprocess.Popen:
 def final_line(run_dir: Path) -> str:
     """``last ..., best ...`` of a finished run, or why there is none."""
     try:
-        final = runs.read_json(run_dir / runs.FINAL)
+        final = run_files.read_json(run_dir / runs.FINAL)
         return f"last {final['last']['mean']:.1f}, best {final['best']['mean']:.1f}"
     except (OSError, KeyError, ValueError, TypeError):
         return f"stopped before the end (no {runs.FINAL}; run the sweep again to continue)"

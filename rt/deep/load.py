@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.evaluate import ActionScale, check_env
 from rt.deep.runs import RunFolderError
@@ -269,7 +269,7 @@ def saved_config(run_dir: Path):
     """The :class:`rt.deep.config.TrainConfig` of ``run_dir/config.json``;
     :class:`RunFolderError` naming the file for one that cannot be read."""
     try:
-        return TrainConfig.from_saved(runs.read_config(run_dir))
+        return TrainConfig.from_saved(run_files.read_config(run_dir))
     except (TypeError, ValueError) as e:
         if isinstance(e, RunFolderError):
             raise
@@ -291,7 +291,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
     RunFolderError
         Naming the missing or damaged file, or the missing key; or naming the file and both
         values where the file was written for another env, mode or shapes than the run's
-        ``config.json`` gives (:func:`rt.deep.runs.check_env_record`; files written before
+        ``config.json`` gives (:func:`rt.deep.checkpoints.check_env_record`; files written before
         they recorded their env are not checked).
     """
     from rt.deep.envs import make_env, time_limit
@@ -305,7 +305,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         raise RunFolderError(f"{run_dir} is not a folder: not a run folder")
     cfg = saved_config(run_dir)
     file = _policy_path(run_dir, which)
-    state = runs.load(file)
+    state = checkpoints.load(file)
     if file.name in (runs.BEST, runs.LAST):
         actor_sd, tweaker_sd = _key(state, "actor", file), _key(state, "tweaker", file)
         step = int(state.get("step", -1))
@@ -323,10 +323,10 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         act_dim = int(np.prod(env.action_space.shape))
         T = time_limit(env) if cfg.mode == "finite" else None
         scale = ActionScale(env.action_space)
-        expected = runs.env_record(cfg.env, cfg.mode, env)
+        expected = checkpoints.env_record(cfg.env, cfg.mode, env)
     finally:
         env.close()
-    runs.check_env_record(state, file, expected, run_dir / runs.CONFIG)
+    checkpoints.check_env_record(state, file, expected, run_dir / runs.CONFIG)
     actor = Actor(obs_dim, act_dim, cfg.td3.hidden)
     _load_into(actor, actor_sd, file, "actor")
     actor.requires_grad_(False).eval()
@@ -338,8 +338,8 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         reward = LearnedRewardFn(tweaker.requires_grad_(False).eval(), T, combine=use.combine,
                                  beta=use.beta, standardize=use.standardize,
                                  affine=None if affine is None else tuple(affine))
-    evals = runs.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
-    final = runs.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
+    evals = run_files.read_evals(run_dir) if (run_dir / runs.EVALS).exists() else []
+    final = run_files.read_final(run_dir / runs.FINAL) if (run_dir / runs.FINAL).exists() else None
     return Run(config=cfg, path=run_dir, which=which, step=step, evals=evals, final=final,
                policy=Policy(actor, scale, T), reward=reward, reward_note=note)
 
@@ -388,7 +388,7 @@ def _source_options(source: str):
                       "bound/combine/beta/standardize are in that file): run from the folder "
                       "the run was trained from")
     try:
-        return TrainConfig.from_saved(runs.read_config(src)).tweaker, ""
+        return TrainConfig.from_saved(run_files.read_config(src)).tweaker, ""
     except (TypeError, ValueError) as e:
         return None, f"{src / runs.CONFIG} cannot be read ({e})"
 
@@ -398,8 +398,8 @@ def policy_file(actor: dict, tweaker: dict | None, step: int, return_mean: float
     """The payload of ``best_actor.pt`` / ``last_actor.pt`` (written by
     :class:`rt.deep.train.Trainer` and ``rt deep migrate``, read by :func:`load_run`):
     actor and r~ state dicts, step, evaluation return, ``reward_affine`` and
-    ``env`` (:func:`rt.deep.runs.env_record`: the env the actor was trained on, checked
+    ``env`` (:func:`rt.deep.checkpoints.env_record`: the env the actor was trained on, checked
     against the run's config when loaded)."""
     return {"actor": actor, "tweaker": tweaker, "step": int(step),
             "return_mean": float(return_mean), "reward_affine": reward_affine,
-            runs.ENV: dict(env)}
+            checkpoints.ENV: dict(env)}

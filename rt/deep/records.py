@@ -17,9 +17,10 @@ The one reader of finished and unfinished runs for everything that reports on th
   different precisions (``auto`` resolves to bf16 with AMX, fp32 without, so a study run on
   two kinds of machine, or a run resumed on another, can mix them; :attr:`RunRecord.precision`).
 
-The files themselves are read by :mod:`rt.deep.runs` (strictly: :func:`rt.deep.runs.read_final`,
-:func:`rt.deep.runs.read_evals`, :func:`rt.deep.runs.read_config`); this module decides what
-a folder is and what its run is.
+The files themselves are read by :mod:`rt.deep.run_files` (strictly:
+:func:`rt.deep.run_files.read_final`, :func:`rt.deep.run_files.read_evals`,
+:func:`rt.deep.run_files.read_config`; the layout is :mod:`rt.deep.runs`); this module decides
+what a folder is and what its run is.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from rt.deep import runs
+from rt.deep import run_files, runs
 
 __all__ = ["STUDY", "RunRecord", "collect", "read_run", "read_scores", "SCORES_REQUIRED",
            "SCORES_OPTIONAL", "method_label", "method_key", "group_label", "mixed_precision",
@@ -73,7 +74,7 @@ class RunRecord:
     evals: tuple[dict[str, float], ...] = ()
     study: str = ""
     line: int = 0
-    #: the arithmetic it computed in (:func:`rt.deep.runs.resolved_precision`; "" if unknown)
+    #: the arithmetic it computed in (:func:`rt.deep.run_files.resolved_precision`; "" if unknown)
     precision: str = ""
     #: for an agent trained on another run's frozen r~ (``reward_from``), that run's folder
     #: name: agents of different sources are different samples even where their seeds agree
@@ -233,65 +234,86 @@ def read_scores(path: str | Path) -> list[RunRecord]:
     if not numbered:
         raise ValueError(f"{path}: no header line (expected the columns "
                          f"{', '.join(SCORES_REQUIRED)})")
-    head_no, head_line = numbered[0]
-    header = [h.strip() for h in next(csv.reader([head_line]))]
-    for col in SCORES_REQUIRED:
-        if col not in header:
-            raise ValueError(f"{path}, line {head_no} (header): no column {col!r} (required: "
-                             f"{', '.join(SCORES_REQUIRED)})")
-    for col in header:
-        if col not in SCORES_REQUIRED + SCORES_OPTIONAL or header.count(col) > 1:
-            why = "twice" if header.count(col) > 1 else "unknown"
-            raise ValueError(f"{path}, line {head_no} (header): column {col!r} {why} "
-                             f"(columns: {', '.join(SCORES_REQUIRED + SCORES_OPTIONAL)})")
+    header = _scores_header(path, *numbered[0])
     out: list[RunRecord] = []
     first: dict[tuple[str, str, float, int], int] = {}
     for no, line in numbered[1:]:
-        values = [v.strip() for v in next(csv.reader([line]))]
-        if len(values) != len(header):
-            raise ValueError(f"{path}, line {no}: {len(values)} values, the header has "
-                             f"{len(header)} columns ({', '.join(header)})")
-        row = dict(zip(header, values, strict=True))
-
-        def where(col: str, row=row, no=no) -> str:
-            return f"{path}, line {no}, column {col!r}"
-
-        for col in SCORES_REQUIRED:
-            if row[col] == "":
-                raise ValueError(f"{where(col)}: empty (required)")
-        nums: dict[str, float] = {}
-        for col in ("gamma", "seed", "last", *SCORES_OPTIONAL):
-            if row.get(col, "") == "":
-                continue
-            try:
-                v = float(row[col])
-            except ValueError:
-                raise ValueError(f"{where(col)}: {row[col]!r} is not a number") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{where(col)}: {row[col]!r}, expected a finite number")
-            if col in ("seed", "steps") and not v.is_integer():
-                raise ValueError(f"{where(col)}: {row[col]!r} is not an integer")
-            nums[col] = v
-        if not 0.0 < nums["gamma"] <= 1.0:
-            raise ValueError(f"{where('gamma')}: {row['gamma']!r}, expected 0 < gamma <= 1")
+        row, nums = _scores_row(path, no, line, header)
         key = (row["env"], row["method"], nums["gamma"], int(nums["seed"]))
         if key in first:
             raise ValueError(f"{path}, line {no}, columns env, method, gamma, seed: "
                              f"{key[0]} {key[1]} gamma={key[2]:g} seed={key[3]} again "
                              f"(first on line {first[key]})")
         first[key] = no
-        last = {"mean": nums["last"]}
-        last.update({k: nums[k] for k in ("length", "distance") if k in nums})
-        best = {"mean": nums.get("best", NAN)}
-        best.update({k[5:]: nums[k] for k in ("best_length", "best_distance") if k in nums})
-        final: dict[str, Any] = {"best": best, "last": last}
-        if "steps" in nums:
-            final["steps"] = int(nums["steps"])
-        out.append(RunRecord(path, key[0], key[1], key[2], key[3], "finished", final,
-                             line=no))
+        out.append(RunRecord(path, key[0], key[1], key[2], key[3], "finished",
+                             _scores_final(nums), line=no))
     if not out:
         raise ValueError(f"{path}: a header but no rows")
     return out
+
+
+def _scores_header(path: Path, no: int, line: str) -> list[str]:
+    """The columns of a scores file's header line (line ``no``), checked: every required
+    column there, none unknown or twice."""
+    header = [h.strip() for h in next(csv.reader([line]))]
+    for col in SCORES_REQUIRED:
+        if col not in header:
+            raise ValueError(f"{path}, line {no} (header): no column {col!r} (required: "
+                             f"{', '.join(SCORES_REQUIRED)})")
+    for col in header:
+        if col not in SCORES_REQUIRED + SCORES_OPTIONAL or header.count(col) > 1:
+            why = "twice" if header.count(col) > 1 else "unknown"
+            raise ValueError(f"{path}, line {no} (header): column {col!r} {why} "
+                             f"(columns: {', '.join(SCORES_REQUIRED + SCORES_OPTIONAL)})")
+    return header
+
+
+def _scores_row(path: Path, no: int, line: str, header: Sequence[str]
+                ) -> tuple[dict[str, str], dict[str, float]]:
+    """Row ``no`` of a scores file: ``(values by column, its numbers)``, checked (a value per
+    column, the required ones not empty, numbers finite, ``seed`` / ``steps`` integers,
+    ``gamma`` in (0, 1]); a blank optional number is left out."""
+    values = [v.strip() for v in next(csv.reader([line]))]
+    if len(values) != len(header):
+        raise ValueError(f"{path}, line {no}: {len(values)} values, the header has "
+                         f"{len(header)} columns ({', '.join(header)})")
+    row = dict(zip(header, values, strict=True))
+
+    def where(col: str) -> str:
+        return f"{path}, line {no}, column {col!r}"
+
+    for col in SCORES_REQUIRED:
+        if row[col] == "":
+            raise ValueError(f"{where(col)}: empty (required)")
+    nums: dict[str, float] = {}
+    for col in ("gamma", "seed", "last", *SCORES_OPTIONAL):
+        if row.get(col, "") == "":
+            continue
+        try:
+            v = float(row[col])
+        except ValueError:
+            raise ValueError(f"{where(col)}: {row[col]!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{where(col)}: {row[col]!r}, expected a finite number")
+        if col in ("seed", "steps") and not v.is_integer():
+            raise ValueError(f"{where(col)}: {row[col]!r} is not an integer")
+        nums[col] = v
+    if not 0.0 < nums["gamma"] <= 1.0:
+        raise ValueError(f"{where('gamma')}: {row['gamma']!r}, expected 0 < gamma <= 1")
+    return row, nums
+
+
+def _scores_final(nums: dict[str, float]) -> dict[str, Any]:
+    """The ``final`` of a scores file's row (as ``final.json`` holds it: ``best`` and ``last``
+    with their ``mean`` and, where recorded, ``length`` / ``distance``; ``steps``)."""
+    last = {"mean": nums["last"]}
+    last.update({k: nums[k] for k in ("length", "distance") if k in nums})
+    best = {"mean": nums.get("best", NAN)}
+    best.update({k[5:]: nums[k] for k in ("best_length", "best_distance") if k in nums})
+    final: dict[str, Any] = {"best": best, "last": last}
+    if "steps" in nums:
+        final["steps"] = int(nums["steps"])
+    return final
 
 
 def _from_study(study_dir: Path) -> list[RunRecord]:
@@ -371,14 +393,14 @@ def _read_run_files(run_dir: Path) -> tuple[dict[str, Any] | None, tuple[dict[st
     if (run_dir / runs.FINAL).exists():
         # strict: no booleans, no integers past a float, NaN only without episodes (the
         # record of final_episodes=0); RunFolderError naming the file and the key
-        final = runs.read_final(run_dir / runs.FINAL)
-    evals = tuple(runs.read_evals(run_dir)) if (run_dir / runs.EVALS).exists() else ()
+        final = run_files.read_final(run_dir / runs.FINAL)
+    evals = tuple(run_files.read_evals(run_dir)) if (run_dir / runs.EVALS).exists() else ()
     return final, evals
 
 
 def read_run(run_dir: str | Path, *, bare: bool = False) -> RunRecord:
     """The record of one run folder: its saved config, ``final.json`` and ``evals.csv``
-    (strictly, :mod:`rt.deep.runs`), the method :func:`rt.deep.presets.describe` of its
+    (strictly, :mod:`rt.deep.run_files`), the method :func:`rt.deep.presets.describe` of its
     config, the precision it computed in and, for an agent on a frozen r~, its source.
 
     ``bare``: a folder with ``evals.csv`` and no ``config.json`` is read too (see
@@ -407,7 +429,7 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
         seed = re.search(r"-s(\d+)$", run_dir.name)
         return RunRecord(run_dir, "", group_label(run_dir), NAN,
                          int(seed.group(1)) if seed else 0, _status(final), final, evals)
-    saved = runs.read_config(run_dir)  # RunFolderError (a ValueError) naming the file
+    saved = run_files.read_config(run_dir)  # RunFolderError (a ValueError) naming the file
     try:
         cfg = TrainConfig.from_saved(saved)
     except (ValueError, TypeError, AttributeError) as e:
@@ -426,7 +448,7 @@ def _from_run(run_dir: Path, meta: dict[str, Any] | None = None, study: str = ""
     source = flat.get("reward_from") or ""
     return RunRecord(run_dir, cfg.env, method, float(cfg.gamma), int(cfg.seed), _status(final),
                      final, evals, study,
-                     precision=runs.resolved_precision(cfg, runs.read_machines(run_dir)),
+                     precision=run_files.resolved_precision(cfg, run_files.read_machines(run_dir)),
                      source=Path(source).name if source else "", config=cfg)
 
 

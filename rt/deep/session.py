@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rt.config import flatten
-from rt.deep import runs
+from rt.deep import atomic, checkpoints, run_files, runs
 from rt.deep.config import RUN_ONLY, TrainConfig
 
 if TYPE_CHECKING:
@@ -45,30 +45,30 @@ def open_run(trainer: Trainer, cfg: TrainConfig, run_dir: Path) -> bool:
     checkpoint (rows of ``evals.csv`` written after it are dropped); a fresh run prepares the
     folder and writes ``config.json``. Returns True if the run had already finished (nothing
     to do)."""
-    runs.remove_stale_temporaries(run_dir)
+    atomic.remove_stale_temporaries(run_dir)
     if not cfg.run.resume:
         runs.prepare_fresh(run_dir, cfg.run.overwrite)
-        runs.write_config(run_dir, cfg)
+        run_files.write_config(run_dir, cfg)
         return False
-    runs.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
+    run_files.check_resumable(run_dir, cfg, ignore=RUN_ONLY)
     if (run_dir / runs.FINAL).exists():
         print(f"[rt] {run_dir} already finished; nothing to resume", file=sys.stderr)
         return True
     if not (run_dir / runs.CHECKPOINT).exists() and (run_dir / runs.PREVIOUS).exists():
         prev = run_dir / runs.PREVIOUS
-        raise runs.CheckpointError(
+        raise checkpoints.CheckpointError(
             f"--resume: no {runs.CHECKPOINT} in {run_dir}, but {prev} is there (one "
             f"checkpoint interval older): `mv {prev} {run_dir / runs.CHECKPOINT}` and "
             "--resume again; --overwrite would delete it and start afresh")
     if not (run_dir / runs.CHECKPOINT).exists():
-        raise runs.CheckpointError(
+        raise checkpoints.CheckpointError(
             f"--resume: no {runs.CHECKPOINT} in {run_dir} (the run stopped before its "
             "first checkpoint, or it was deleted): start it afresh with --overwrite")
-    trainer.eval_seeding = runs.read_eval_seeding(run_dir)
+    trainer.eval_seeding = run_files.read_eval_seeding(run_dir)
     state, trainer.resume_state = trainer.resume_state, None
-    trainer.load_state_dict(state or runs.load(run_dir / runs.CHECKPOINT))
-    runs.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
-    warning = runs.record_resume(run_dir, trainer.step, cfg)
+    trainer.load_state_dict(state or checkpoints.load(run_dir / runs.CHECKPOINT))
+    run_files.write_evals(run_dir, trainer.evals)  # drop rows written after the checkpoint
+    warning = run_files.record_resume(run_dir, trainer.step, cfg)
     if warning:
         print(f"[rt] warning: {warning}", file=sys.stderr)
     return False
@@ -93,14 +93,14 @@ def finish_run(trainer: Trainer, writer, final: dict) -> None:
     trainer.save_checkpoint()
     # the last policy and r~ without the replay buffer: a finished run can be used (and
     # kept, e.g. in git) without checkpoint.pt
-    runs.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
+    checkpoints.save_atomic(trainer.policy_state(trainer.evals[-1]["return_mean"]),
                      run_dir / runs.LAST)
     if trainer.tweak_opt is not None:  # the tweaker's compute (rt.deep.tweaker.flops_per_row)
         final["tweak_rows"] = trainer.tweak_rows
-    runs.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
+    run_files.write_json(run_dir / runs.FINAL, final)  # last: its presence means "finished"
     seconds = trainer.elapsed()  # nan for a run resumed from a migrated checkpoint of before it
     if math.isfinite(seconds):  # apart from final.json, which stays a function of the seed
-        runs.write_json(run_dir / runs.TIMING, {
+        run_files.write_json(run_dir / runs.TIMING, {
             "train_seconds": seconds, "steps": trainer.step,
             "steps_per_second": trainer.step / max(seconds, 1e-9),
             "seeds_in_process": trainer.seeds_in_process})
@@ -119,8 +119,8 @@ def after_step(trainer: Trainer, writer, bar, title: str, t0: float, s0: int) ->
     cfg, run_dir = trainer.cfg, trainer.run_dir
     if trainer.step % cfg.run.eval_every == 0 or trainer.step == cfg.total_steps:
         row = trainer.evaluate_now()
-        runs.write_evals(run_dir, trainer.evals)
-        runs.plot_learning_curve(run_dir, trainer.evals, title)
+        run_files.write_evals(run_dir, trainer.evals)
+        run_files.plot_learning_curve(run_dir, trainer.evals, title)
         sps = (trainer.step - s0) / max(time.perf_counter() - t0, 1e-9)
         for k, v in row.items():
             if k != "step" and not math.isnan(v):

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rt.deep import runs
+from rt.deep import checkpoints, run_files, runs
 from rt.deep.buffer import EpisodeReplayBuffer
 from rt.deep.config import TrainConfig, TweakerConfig
 from rt.deep.cpu import release_free_memory, setup_cpu
@@ -116,7 +116,7 @@ class Trainer:
         #: come from there, not from the source run, which may have changed or moved)
         self.resume_state: dict | None = None
         #: the run's evaluation seeding scheme (:func:`eval_seeds`; a resume reads the run's)
-        self.eval_seeding = runs.EVAL_SEEDING
+        self.eval_seeding = run_files.EVAL_SEEDING
         if self.frozen:
             self.tweaker, self.use = self._frozen_reward(cfg, run_dir)
             self.tweaker = self.tweaker.to(self.device)
@@ -163,7 +163,7 @@ class Trainer:
         from ``cfg.reward_from``."""
         ckpt = Path(run_dir) / runs.CHECKPOINT
         if cfg.run.resume and ckpt.exists():
-            self.resume_state = runs.load(ckpt)
+            self.resume_state = checkpoints.load(ckpt)
             use = self.resume_state.get("frozen_use")
             if use is not None:
                 tw = TweakerConfig(**{k: tuple(v) if isinstance(v, list) else v
@@ -303,7 +303,7 @@ class Trainer:
             # tweaking), so that a run's best policy and its reward can be used together;
             # reward_affine: the standardization of r~ on the last TD3 batch (None if unused)
             self.best_state = self.policy_state(self.best)
-            runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
+            checkpoints.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
 
     def policy_state(self, return_mean: float) -> dict:
@@ -318,9 +318,9 @@ class Trainer:
             self.step, return_mean, self.reward_affine, env=self.env_record())
 
     def env_record(self) -> dict:
-        """:func:`rt.deep.runs.env_record` of this run (env id, mode, the shapes of the
+        """:func:`rt.deep.checkpoints.env_record` of this run (env id, mode, the shapes of the
         observations and actions its networks see): recorded in every ``.pt`` file."""
-        return runs.env_record(self.cfg.env, self.cfg.mode, self.env)
+        return checkpoints.env_record(self.cfg.env, self.cfg.mode, self.env)
 
     def heldout_diagnostics(self) -> dict[str, float]:
         """Ranking diagnostics of r~ on segments of held-out episodes (NaN before any).
@@ -397,7 +397,7 @@ class Trainer:
             "tweaker": None if self.tweaker is None else
             {k: _cpu_copy(v) for k, v in self.tweaker.state_dict().items()},
             "tweak_opt": None if self.tweak_opt is None else self.tweak_opt.state_dict(),
-            "buffer": runs.arrays_to_tensors(self.buffer.state_dict()),
+            "buffer": checkpoints.arrays_to_tensors(self.buffer.state_dict()),
             "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "gen": self.gen.get_state(),
             "tweak_rng": self.tweak_rng.bit_generator.state,
@@ -409,7 +409,7 @@ class Trainer:
             "last_td3": self.last_td3, "last_rank": self.last_rank,
             # how the frozen r~ of --reward-from is used: a resume needs no source run
             "frozen_use": dataclasses.asdict(self.use) if self.frozen else None,
-            runs.ENV: self.env_record(),
+            checkpoints.ENV: self.env_record(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -423,7 +423,7 @@ class Trainer:
             self.tweaker.load_state_dict(d["tweaker"])
         if self.tweak_opt is not None:
             self.tweak_opt.load_state_dict(d["tweak_opt"])
-        self.buffer.load_state_dict(runs.tensors_to_arrays(d["buffer"]))
+        self.buffer.load_state_dict(checkpoints.tensors_to_arrays(d["buffer"]))
         self.rng.bit_generator.state = d["rng"]
         torch.set_rng_state(d["torch_rng"])
         self.gen.set_state(d["gen"])
@@ -435,12 +435,12 @@ class Trainer:
         self.evals, self.best = list(d["evals"]), float(d["best"])
         self.best_state = d["best_state"]
         if self.best_state is not None:  # undo a best_actor.pt written after the checkpoint
-            runs.save_atomic(self.best_state, self.run_dir / runs.BEST)
+            checkpoints.save_atomic(self.best_state, self.run_dir / runs.BEST)
         self.last_td3, self.last_rank = dict(d["last_td3"]), dict(d["last_rank"])
         self._replay_episode()
 
     def save_checkpoint(self) -> Path:
-        path = runs.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
+        path = checkpoints.save_atomic(self.state_dict(), self.run_dir / runs.CHECKPOINT,
                                 keep_previous=True)
         release_free_memory()  # the copies of the state, ~5x the buffer: not kept in RSS
         return path

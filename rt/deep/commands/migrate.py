@@ -19,14 +19,14 @@ What it converts (the loaders kept no branch for these; this module holds the co
   written from its checkpoint (the last policy, its r~, step, the last evaluation's return,
   ``reward_affine``);
 * a ``.pt`` file of the format before the digest (a plain ``torch.save`` file) is rewritten
-  in the current one (:func:`rt.deep.runs.save_atomic`); a rewritten file gets the env
+  in the current one (:func:`rt.deep.checkpoints.save_atomic`); a rewritten file gets the env
   record of the run's config where it has none.
 
 Every file is converted in memory first: a folder with one file that cannot be converted
 (a tweaking run's policy without its r~, an option this rt does not know, a damaged file)
 is refused with one line naming the file, and nothing of it is written. Each file is
 replaced atomically; a file already in the current layout is left as it is (files of the
-first ``.pt`` format, with the :data:`rt.deep.runs.MAGIC` header, and files without an env
+first ``.pt`` format, with the :data:`rt.deep.checkpoints.MAGIC` header, and files without an env
 record load as they are), so a current folder is not changed. ``--dry-run`` prints what
 would be rewritten.
 """
@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rt.config import from_flat
-from rt.deep import runs
+from rt.deep import atomic, checkpoints, runs
 from rt.deep.commands.report import expand_argv  # RUN ... -> --runs RUN ...
 from rt.deep.config import _SECTIONS, TrainConfig
 
@@ -119,9 +119,9 @@ def migrate(path: str | Path, *, dry_run: bool = False) -> list[Path]:
     if not dry_run:
         for file, content in sorted(plan.items(), key=lambda kv: kv[0] == run_dir / runs.CONFIG):
             if isinstance(content, str):
-                runs.write_text_atomic(file, content)
+                atomic.write_text_atomic(file, content)
             else:
-                runs.save_atomic(content, file)
+                checkpoints.save_atomic(content, file)
     return sorted(plan)
 
 
@@ -159,7 +159,7 @@ def _read_json(path: Path) -> Any:
 
 def _read_pt(path: Path) -> tuple[dict, bool]:
     """The payload of ``path`` and whether its format is one to rewrite (a plain
-    ``torch.save`` file of the versions before the digest); files :func:`rt.deep.runs.load`
+    ``torch.save`` file of the versions before the digest); files :func:`rt.deep.checkpoints.load`
     reads are read by it (checked)."""
     import torch
 
@@ -170,12 +170,12 @@ def _read_pt(path: Path) -> tuple[dict, bool]:
             obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
             raise MigrationError(f"{path} cannot be read ({type(e).__name__})") from None
-        old = not (isinstance(obj, dict) and runs.DIGEST in obj)
+        old = not (isinstance(obj, dict) and checkpoints.DIGEST in obj)
     if old:
         state = obj
     else:
         try:
-            state = runs.load(path)
+            state = checkpoints.load(path)
         except runs.RunFolderError as e:
             raise MigrationError(str(e).splitlines()[0]) from None
     if not isinstance(state, dict):
@@ -252,11 +252,11 @@ def _last_actor(checkpoint: dict) -> dict:
     evals = checkpoint["evals"]
     return policy_file(checkpoint["td3"]["actor"], checkpoint.get("tweaker"),
                        checkpoint["step"], evals[-1]["return_mean"] if evals else math.nan,
-                       checkpoint.get("reward_affine"), env=checkpoint.get(runs.ENV) or {})
+                       checkpoint.get("reward_affine"), env=checkpoint.get(checkpoints.ENV) or {})
 
 
 class _EnvRecord:
-    """The env record (:func:`rt.deep.runs.env_record`) of a run's config, made once, and
+    """The env record (:func:`rt.deep.checkpoints.env_record`) of a run's config, made once, and
     given to a rewritten file without one (its own is checked against it)."""
 
     def __init__(self, cfg: TrainConfig) -> None:
@@ -270,13 +270,13 @@ class _EnvRecord:
             check_env(self.cfg.env)
             env = make_env(self.cfg.env, self.cfg.mode)
             try:
-                self.record = runs.env_record(self.cfg.env, self.cfg.mode, env)
+                self.record = checkpoints.env_record(self.cfg.env, self.cfg.mode, env)
             finally:
                 env.close()
-        if not state.get(runs.ENV):
-            state[runs.ENV] = dict(self.record)
+        if not state.get(checkpoints.ENV):
+            state[checkpoints.ENV] = dict(self.record)
         try:
-            runs.check_env_record(state, path, self.record, path.parent / runs.CONFIG)
+            checkpoints.check_env_record(state, path, self.record, path.parent / runs.CONFIG)
         except runs.RunFolderError as e:
             raise MigrationError(str(e)) from None
         return state
