@@ -532,7 +532,8 @@ def bench_distinct(repeat: int, sizes: tuple[int, ...] = (4000, 12000, 20000)) -
     3-256-256-256-1) on testbed-shaped buffers (episodes of T = 100 states, so every segment
     is a suffix of its episode) of ``sizes`` states, as between a testbed run's warm-up
     (4k) and its end (20k): r~ on every occurrence of a state against r~ once per distinct
-    state (``rt.deep.tweaker.unique_states``), in one process, interleaved."""
+    state (``rt.deep.rows.unique_states``), in one process, interleaved."""
+    from rt.deep import rows as rows_mod
     from rt.deep import tweaker as twm
     from rt.deep.buffer import EpisodeReplayBuffer
 
@@ -540,7 +541,7 @@ def bench_distinct(repeat: int, sizes: tuple[int, ...] = (4000, 12000, 20000)) -
           f"of {repeat}; rows = states r~ is evaluated on)")
     print(f"{'buffer':>8} {'per occurrence':>16} {'rows':>7} {'distinct':>10} {'rows':>7} "
           f"{'speed-up':>9}")
-    real = twm.unique_states
+    real = rows_mod.unique_states
     for size in sizes:
         buf = EpisodeReplayBuffer(3, 2, max(sizes), time_feature=True, time_limit=100)
         rng = np.random.default_rng(0)
@@ -560,7 +561,7 @@ def bench_distinct(repeat: int, sizes: tuple[int, ...] = (4000, 12000, 20000)) -
         try:
             for i, sg in enumerate([segs[0], *segs]):  # the first: warm-up, not timed
                 for distinct in (False, True):
-                    twm.unique_states = real if distinct else (lambda p: (p, None))
+                    rows_mod.unique_states = real if distinct else (lambda p: (p, None))
                     net, opt, gen = nets[distinct]
                     t0 = time.perf_counter()
                     st = twm.tweaker_update(net, opt, sg, 0.5, 4096, gen)
@@ -568,7 +569,7 @@ def bench_distinct(repeat: int, sizes: tuple[int, ...] = (4000, 12000, 20000)) -
                         times[distinct].append(time.perf_counter() - t0)
                         rows[distinct] = rows.get(distinct, 0) + st.rows / repeat
         finally:
-            twm.unique_states = real
+            rows_mod.unique_states = real
         a, b = (1e3 * float(np.median(times[k])) for k in (False, True))
         print(f"{size:>8} {a:>14.0f} ms {rows[False]:>7.0f} {b:>8.0f} ms {rows[True]:>7.0f} "
               f"{a / b:>8.2f}x")

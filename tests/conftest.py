@@ -1,4 +1,5 @@
-"""Shared pytest / hypothesis settings: deterministic, CI-sized property tests."""
+"""Shared pytest / hypothesis settings (deterministic, CI-sized property tests) and the one
+tiny training run of the deep tests (:data:`TINY`, the fixture ``tiny_run``)."""
 
 import os
 
@@ -33,3 +34,24 @@ def td3_rewards(monkeypatch):
 
     monkeypatch.setattr(TD3Agent, "update", update)
     return seen
+
+
+#: The tiny continuous-puddle run the deep tests share (16-unit networks, learning from step
+#: 150, r~ from step 300, an evaluation every 200 of its 600 steps): tests that need another
+#: size change it with ``{**TINY, ...}``.
+TINY = dict(env="rt/ContinuousPuddle-v0", gamma=0.9, total_steps=600, start_steps=150,
+            hidden=(16, 16), batch_size=32, eval_every=200, eval_episodes=2,
+            final_episodes=2, tweak=True, tweak_every=4, tweak_segments=8, tweak_max_len=10,
+            tweak_pairs=64, tweak_hidden=(16,), tweak_warmup=300, checkpoint_every=300,
+            progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A finished :data:`TINY` run with tweaking, seed 1 (config, evals, best and last
+    actor, checkpoint): trained once per test session; copy it before changing it."""
+    from rt.deep.config import TrainConfig
+    from rt.deep.train import train
+
+    base = tmp_path_factory.mktemp("tiny")
+    return train(TrainConfig.flat(**TINY, seed=1, run_dir=str(base / "run")))

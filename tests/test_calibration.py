@@ -27,7 +27,7 @@ from rt.deep.tweaker import (
     reward_as_used,
     standardization,
 )
-from tests.test_train import TINY
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 

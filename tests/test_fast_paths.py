@@ -31,19 +31,18 @@ from rt.deep.buffer import Batch, EpisodeReplayBuffer, Segments
 from rt.deep.commands.migrate import legacy_td3_state
 from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.cpu import has_amx_bf16, resolve_precision, setup_cpu, tune_allocator
-from rt.deep.envs import PUDDLE_ID
 from rt.deep.nets import TwinCritic, stacked_mlp
+from rt.deep.rows import auto_bucket, bucket_rows
 from rt.deep.td3 import TD3Agent
 from rt.deep.train import train
 from rt.deep.tweaker import (
     RewardTweaker,
-    auto_bucket,
-    bucket_rows,
     evaluate_on_segments,
     ranking_loss,
     tweaker_update,
 )
 from tests import td3_reference as oracle
+from tests.conftest import TINY
 
 pytestmark = pytest.mark.deep
 
@@ -412,16 +411,14 @@ def test_bf16_td3_close_to_fp32(compile):
 
 
 # ---------------------------------------------------------------------- wired into training
-TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=500, start_steps=150, hidden=(16, 16),
-            batch_size=32, eval_every=200, eval_episodes=2, final_episodes=2, tweak=True,
-            tweak_every=4, tweak_segments=8, tweak_max_len=10, tweak_pairs=64,
-            tweak_hidden=(16,), tweak_warmup=250, checkpoint_every=250, progress=False)
+#: :data:`tests.conftest.TINY` with 500 steps, r~ from 250 and a checkpoint at 250.
+RUN = {**TINY, "total_steps": 500, "tweak_warmup": 250, "checkpoint_every": 250}
 
 
 def test_bf16_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
     """Checkpoints hold the whole TD3 state (``TD3Agent.get_state``): kill after the
     step-250 checkpoint, resume, end with the uninterrupted run's numbers bit for bit."""
-    base = dict(TINY, seed=2, td3_precision="bf16")
+    base = dict(RUN, seed=2, td3_precision="bf16")
     full = train(TrainConfig.flat(**base, run_dir=str(tmp_path / "full")))
     cfg = TrainConfig.flat(**base, run_dir=str(tmp_path / "killed"))
     train(cfg, stop_at=380)
@@ -431,7 +428,7 @@ def test_bf16_resume_after_kill_gives_the_uninterrupted_numbers(tmp_path):
     a = checkpoints.load(full / runs.CHECKPOINT)["td3"]
     b = checkpoints.load(resumed / runs.CHECKPOINT)["td3"]
     _assert_states_close(b, a, exact=True)
-    n_updates = TINY["total_steps"] - TINY["start_steps"]
+    n_updates = RUN["total_steps"] - RUN["start_steps"]
     assert a["critic_opt"]["step"] == n_updates
     assert a["actor_opt"]["step"] == n_updates // 2
 

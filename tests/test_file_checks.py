@@ -31,18 +31,11 @@ from rt.deep import checkpoints, load_run, records, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ABSORBING_ID, PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.train import train
+from tests.conftest import TINY
 from tests.test_report import make_run
-from tests.test_train import TINY
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    """A finished TINY continuous-puddle run with tweaking (best, last, checkpoint)."""
-    base = tmp_path_factory.mktemp("checks")
-    return train(TrainConfig.flat(**TINY, seed=1, run_dir=str(base / "run")))
 
 
 def _set_final(run_dir: Path, text: str) -> None:

@@ -25,17 +25,17 @@ from rt.deep.load import with_time
 from rt.deep.nets import policy_action
 from rt.deep.train import Trainer, train
 from rt.deep.wrappers import LearnedReward
-from tests.test_train import TINY
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
-def tweak_run(tmp_path_factory):
+def tweak_run(tiny_run, tmp_path_factory):
     """(run folder, Trainer holding the run's last state, rebuilt from checkpoint.pt)."""
     base = tmp_path_factory.mktemp("load")
-    cfg = TrainConfig.flat(**TINY, seed=1, run_dir=str(base / "run"))
-    run_dir = train(cfg)
+    run_dir = tiny_run
+    cfg = TrainConfig.flat(**TINY, seed=1, run_dir=str(run_dir))
     (base / "scratch").mkdir()
     trainer = Trainer(cfg.replace(run_dir=str(base / "scratch")), base / "scratch")
     trainer.load_state_dict(checkpoints.load(run_dir / runs.CHECKPOINT))

@@ -32,7 +32,7 @@ from rt.deep.evaluate import ActionScale
 from rt.deep.load import Policy
 from rt.deep.nets import Actor
 from rt.deep.train import Trainer, train
-from tests.test_train import TINY
+from tests.conftest import TINY
 
 OLD = Path(__file__).resolve().parent / "data" / "run_112cbb3"
 

@@ -19,17 +19,16 @@ from rt.deep.config import TD3Config, TrainConfig
 from rt.deep.multiseed import StackedTD3, check_stackable, seed_run_dirs, train_seeds
 from rt.deep.td3 import TD3Agent
 from rt.deep.train import train
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 
-TINY = dict(env="rt/ContinuousPuddle-v0", gamma=0.9, total_steps=600, start_steps=150,
-            hidden=(16, 16), batch_size=32, eval_every=200, eval_episodes=2, final_episodes=2,
-            tweak=True, tweak_every=4, tweak_segments=8, tweak_max_len=10, tweak_pairs=64,
-            tweak_hidden=(16,), tweak_warmup=300, checkpoint_every=150, progress=False)
+#: :data:`tests.conftest.RUN`, checkpointed every 150 steps.
+RUN = {**TINY, "checkpoint_every": 150}
 
 
 def seed_cfgs(tmp_path, name, seeds=(0, 1, 2), **changes):
-    return [TrainConfig.flat(**{**TINY, **changes}, seed=s,
+    return [TrainConfig.flat(**{**RUN, **changes}, seed=s,
                              run_dir=str(tmp_path / name / "x-s{seed}")) for s in seeds]
 
 
@@ -94,7 +93,7 @@ def test_a_k_seed_run_is_reproducible_and_writes_single_run_folders(full, tmp_pa
         assert (pa / runs.FINAL).read_text() == (pb / runs.FINAL).read_text()
         saved = run_files.read_config(pa)
         assert TrainConfig.from_saved(saved) == TrainConfig.flat(
-            **TINY, seed=seed, run_dir=str(root / "a" / f"x-s{seed}"))  # a single run's
+            **RUN, seed=seed, run_dir=str(root / "a" / f"x-s{seed}"))  # a single run's
         checkpoints.load(pa / runs.CHECKPOINT)  # checksummed, loadable
         assert not (pa / runs.LOCK).exists()
     # the seeds are different runs, not one run three times
@@ -104,18 +103,18 @@ def test_a_k_seed_run_is_reproducible_and_writes_single_run_folders(full, tmp_pa
 def test_k_seed_runs_follow_single_runs_until_rounding_separates_them(tmp_path):
     """Same draws, same initial weights: before learning the runs are identical (random
     actions from the same rng); 20 updates later the parameters agree to float rounding."""
-    cut = TINY["start_steps"] + 20
+    cut = RUN["start_steps"] + 20
     cfgs = seed_cfgs(tmp_path, "k", seeds=(3, 4), checkpoint_every=cut)
     train_seeds(cfgs, stop_at=cut + 1)
     for c in cfgs:
-        single = TrainConfig.flat(**{**TINY, "checkpoint_every": cut}, seed=c.seed,
+        single = TrainConfig.flat(**{**RUN, "checkpoint_every": cut}, seed=c.seed,
                                   run_dir=str(tmp_path / f"single-{c.seed}"))
         train(single, stop_at=cut + 1)
         mine = checkpoints.load(tmp_path / "k" / f"x-s{c.seed}" / runs.CHECKPOINT)
         ref = checkpoints.load(tmp_path / f"single-{c.seed}" / runs.CHECKPOINT)
         assert mine["step"] == ref["step"] == cut
-        assert torch.equal(mine["buffer"]["obs"][:TINY["start_steps"]],
-                           ref["buffer"]["obs"][:TINY["start_steps"]])
+        assert torch.equal(mine["buffer"]["obs"][:RUN["start_steps"]],
+                           ref["buffer"]["obs"][:RUN["start_steps"]])
         for net in ("actor", "critic"):
             for key, v in ref["td3"][net].items():
                 torch.testing.assert_close(mine["td3"][net][key], v, rtol=1e-4, atol=1e-5)
@@ -140,7 +139,7 @@ def test_resume_gives_the_uninterrupted_k_seed_run_even_when_seeds_were_saved_ap
 def test_resume_after_kill_9_of_the_process(full, tmp_path):
     _, uninterrupted = full
     argv = [sys.executable, "-m", "rt.cli", "deep", "train"]
-    for k, v in TINY.items():
+    for k, v in RUN.items():
         flag = "--" + k.replace("_", "-")
         if isinstance(v, bool):
             argv.append(flag if v else "--no-" + flag[2:])
@@ -166,7 +165,7 @@ def test_resume_after_kill_9_of_the_process(full, tmp_path):
         pr = tmp_path / "kill" / f"x-s{s}"
         assert (pr / runs.FINAL).read_text() == (pf / runs.FINAL).read_text()
         timing = json.loads((pr / runs.TIMING).read_text())
-        assert timing["steps"] == TINY["total_steps"] and timing["seeds_in_process"] == 3
+        assert timing["steps"] == RUN["total_steps"] and timing["seeds_in_process"] == 3
 
 
 @pytest.mark.parametrize("change, match", [

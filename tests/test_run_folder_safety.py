@@ -20,7 +20,7 @@ from rt.cli import main as cli_main
 from rt.deep import atomic, checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.train import train
-from tests.test_train import TINY
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 
@@ -201,8 +201,10 @@ def test_a_damaged_config_json_is_named(checkpointed, tmp_path):
 def test_a_torch_file_without_the_digest_is_refused(tmp_path):
     path = tmp_path / "plain.pt"
     torch.save({"step": 3, "w": torch.ones(2)}, path)  # not written by rt.deep.checkpoints
-    with pytest.raises(checkpoints.CheckpointError, match=f"{path} holds no {checkpoints.DIGEST}"):
+    with pytest.raises(checkpoints.CheckpointError,
+                       match=f"{path} holds no {checkpoints.DIGEST}") as e:
         checkpoints.load(path)
+    assert f"rt deep migrate {tmp_path}" in str(e.value)  # the way for an old run folder
 
 
 def test_files_of_the_first_format_still_load_checked(tmp_path):

@@ -17,7 +17,7 @@ from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.stats import iqm_ci
-from tests.test_train import TINY
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 STUDIES = Path(__file__).resolve().parents[1] / "studies"

@@ -15,12 +15,15 @@ from rt.deep.commands import sweep
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
 from rt.deep.train import train
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 
-TINY = dict(start_steps=100, hidden=(16, 16), batch_size=32, eval_every=200, eval_episodes=2,
-            final_episodes=2, tweak_every=4, tweak_segments=8, tweak_max_len=10,
-            tweak_pairs=64, tweak_hidden=(16,), tweak_warmup=200, checkpoint_every=200)
+#: :data:`tests.conftest.TINY` less what a sweep sets (env, gamma, steps, method), from
+#: step 100 on; the same as TRAIN_ARGS.
+RUN = {**{k: v for k, v in TINY.items() if k not in ("env", "gamma", "total_steps", "tweak",
+                                                    "progress")},
+       "start_steps": 100, "tweak_warmup": 200, "checkpoint_every": 200}
 TRAIN_ARGS = (f"--env {PUDDLE_ID} --total-steps 400 --start-steps 100 --hidden 16 16 "
               "--batch-size 32 --eval-every 200 --eval-episodes 2 --final-episodes 2 "
               "--tweak-every 4 --tweak-segments 8 --tweak-max-len 10 --tweak-pairs 64 "
@@ -57,7 +60,7 @@ def test_sweep_runs_equal_direct_train_runs(swept, tmp_path, capsys):
     # (the td3 run equals the Ray engine's in tests/test_ray.py)
     direct = train(TrainConfig.flat(env=PUDDLE_ID, gamma=0.9, seed=3, tweak=True,
                                     total_steps=400, progress=False,
-                                    run_dir=str(tmp_path / "rt"), **TINY))
+                                    run_dir=str(tmp_path / "rt"), **RUN))
     assert (swept / "rt-g0.9-s3" / runs.EVALS).read_text() == (direct / runs.EVALS).read_text()
     assert (swept / "rt-g0.9-s3" / runs.FINAL).read_text() == (direct / runs.FINAL).read_text()
     for name, tweak in (("rt-g0.9-s3", True), ("td3-g0.9-s3", False)):

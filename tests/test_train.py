@@ -13,15 +13,11 @@ import torch
 from rt.cli import main as cli_main
 from rt.deep import checkpoints, run_files, runs
 from rt.deep.config import TrainConfig
-from rt.deep.envs import PUDDLE_ID
 from rt.deep.train import Trainer, train
+from tests.conftest import TINY
 
 torch.set_num_threads(1)
 
-TINY = dict(env=PUDDLE_ID, gamma=0.9, total_steps=600, start_steps=150, hidden=(16, 16),
-            batch_size=32, eval_every=200, eval_episodes=2, final_episodes=2, tweak=True,
-            tweak_every=4, tweak_segments=8, tweak_max_len=10, tweak_pairs=64,
-            tweak_hidden=(16,), tweak_warmup=300, checkpoint_every=300, progress=False)
 
 
 def final_params(run_dir):

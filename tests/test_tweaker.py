@@ -367,9 +367,9 @@ def test_shared_states_are_evaluated_once_with_the_same_loss_and_gradient(monkey
     """Segments that share states (suffixes of one episode, as on the testbeds): r~ runs on
     the distinct states only (``stats.rows``), and the update equals the per-occurrence
     computation to rounding (the gathered rows' gradients are summed)."""
-    from rt.deep import tweaker as tw_mod
+    from rt.deep import rows as rows_mod
 
-    unique_states = tw_mod.unique_states  # (patched out below for the reference)
+    unique_states = rows_mod.unique_states  # (patched out below for the reference)
     torch.manual_seed(0)
     episode = torch.randn(12, 3)  # one episode of 12 states; segments are its suffixes
     starts = [0, 3, 3, 7, 0, 10]
@@ -385,7 +385,7 @@ def test_shared_states_are_evaluated_once_with_the_same_loss_and_gradient(monkey
     results = []
     for dedupe in (True, False):
         if not dedupe:
-            monkeypatch.setattr(tw_mod, "unique_states", lambda packed: (packed, None))
+            monkeypatch.setattr(rows_mod, "unique_states", lambda packed: (packed, None))
         torch.manual_seed(1)
         net = RewardTweaker(3, (16, 16))
         opt = torch.optim.SGD(net.parameters(), lr=0.1)
@@ -404,7 +404,7 @@ def test_shared_states_are_evaluated_once_with_the_same_loss_and_gradient(monkey
     packed = torch.cat([rows, rows[[1, 3]]])
     states, inverse = unique_states(packed)
     assert states.shape == (5, 3) and torch.equal(states[inverse], packed)
-    monkeypatch.setattr(tw_mod, "_row_keys", lambda p: torch.zeros(len(p), dtype=torch.int64))
+    monkeypatch.setattr(rows_mod, "_row_keys", lambda p: torch.zeros(len(p), dtype=torch.int64))
     for x in (packed, rows):
         states, inverse = unique_states(x)
         assert torch.equal(x if inverse is None else states[inverse], x)

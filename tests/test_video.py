@@ -21,6 +21,7 @@ from rt.deep import video
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS, PUDDLE_TRAP_ID, ContinuousPuddleEnv
 from rt.deep.train import train
+from tests.conftest import TINY
 
 pytestmark = pytest.mark.deep
 torch.set_num_threads(1)
@@ -28,9 +29,10 @@ torch.set_num_threads(1)
 imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the video extra is not installed")
 
 #: A run that only has to exist: no r~, one evaluation, one final episode.
-TINY = dict(gamma=0.9, total_steps=200, start_steps=100, hidden=(16, 16), batch_size=32,
-            eval_every=200, eval_episodes=1, final_episodes=1, tweak=False,
-            checkpoint_every=200, progress=False)
+#: :data:`tests.conftest.TINY` without r~, 200 steps, one evaluation, one final episode.
+RUN = {**{k: v for k, v in TINY.items() if k != "env" and not k.startswith("tweak")},
+       "tweak": False, "total_steps": 200, "start_steps": 100, "eval_episodes": 1,
+       "final_episodes": 1, "checkpoint_every": 200}
 
 
 def decode(path) -> tuple[tuple[int, int], list[np.ndarray]]:
@@ -117,7 +119,7 @@ def test_mujoco_gl_is_the_first_headless_backend_that_renders(monkeypatch):
 
 # ---------------------------------------------------------------- rt deep eval --video
 def test_rt_deep_eval_video_of_the_testbed(tmp_path, capsys):
-    run_dir = train(TrainConfig.flat(**TINY, env=PUDDLE_IDS[0], seed=0,
+    run_dir = train(TrainConfig.flat(**RUN, env=PUDDLE_IDS[0], seed=0,
                                      run_dir=str(tmp_path / "run")))
     out_dir = tmp_path / "videos"
     assert console_main(["deep", "eval", "--run", str(run_dir), "--episodes", "2",
@@ -149,7 +151,7 @@ def test_rt_deep_eval_video_of_hopper(tmp_path):
         errors[backend] = why
     else:
         pytest.skip(video.GLChoice(None, "none", errors).reason())
-    run_dir = train(TrainConfig.flat(**TINY, env="Hopper-v5", seed=0,
+    run_dir = train(TrainConfig.flat(**RUN, env="Hopper-v5", seed=0,
                                      run_dir=str(tmp_path / "hop")))
     env = {k: v for k, v in os.environ.items()
            if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}

@@ -29,7 +29,8 @@ from rt.deep.td3 import TD3Agent
 from rt.deep.train import Trainer
 from rt.deep.tweaker import RewardTweaker, tweaker_update
 from rt.deep.wrappers import LearnedReward
-from tests.test_train import TINY, assert_same_params
+from tests.conftest import TINY
+from tests.test_train import assert_same_params
 from tests.tweaker_reference import naive_ranking_loss
 
 torch.set_num_threads(1)

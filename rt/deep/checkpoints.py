@@ -171,8 +171,9 @@ def load(path: Path) -> Any:
     if data.startswith(MAGIC):
         return obj
     if not isinstance(obj, dict) or not isinstance(obj.get(DIGEST), str):
-        raise CheckpointError(f"{path} holds no {DIGEST} (a torch file not written by rt, or "
-                              f"damaged): {_way_out(path)}")
+        raise CheckpointError(f"{path} holds no {DIGEST}: a torch file not written by rt, "
+                              "one of a run folder from before checksums (`rt deep migrate "
+                              f"{path.parent}` rewrites it), or damaged: {_way_out(path)}")
     digest = obj.pop(DIGEST)
     try:
         ok = content_digest(obj) == digest
