@@ -162,7 +162,7 @@ def test_the_update_is_the_reference_step_for_every_pairing(pairing):
         opts[1].zero_grad()
         loss.backward()
         opts[1].step()
-        assert st.loss == pytest.approx(float(loss), rel=1e-5)
+        assert st.loss == pytest.approx(float(loss.detach()), rel=1e-5)
         tweaker_update(paper, opts[2], segs, 0.9, 256, gens[2])
     for a, b in zip(tw.parameters(), ref.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
