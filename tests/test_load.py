@@ -21,7 +21,7 @@ from rt.deep.commands.eval import check_video, evaluate_run
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, make_env
 from rt.deep.evaluate import eval_seeds, evaluate
-from rt.deep.load import with_time
+from rt.deep.load import Policy, with_time
 from rt.deep.nets import policy_action
 from rt.deep.train import Trainer, train
 from rt.deep.wrappers import LearnedReward
@@ -103,6 +103,29 @@ def test_last_policy_is_the_trainers_actor(tweak_run):
                                atol=1e-6)
     with pytest.raises(ValueError, match=r"make_env\(id, 'finite'\), or use Policy.act"):
         run.policy.predict(raw[0])
+
+
+def test_a_saved_policy_loads_back_acting_bit_for_bit(tweak_run, tmp_path):
+    """Policy.save writes a plain torch file (torch.load opens it); Policy.load gives the
+    same actions on a batch and one at a time; other files and damage are refused."""
+    run_dir, _ = tweak_run
+    policy = load_run(run_dir, which="last").policy
+    path = policy.save(tmp_path / "policy.pt")
+    raw = torch.load(path, weights_only=True)
+    assert raw["kind"] == Policy.__module__ + ".Policy" and raw["T"] == policy.T
+    assert set(raw["actor"]) == set(policy.actor.state_dict())
+    again = Policy.load(path)
+    env = make_env(PUDDLE_ID, "finite")
+    obs = np.stack([env.observation_space.sample() for _ in range(16)]).astype(np.float32)
+    np.testing.assert_array_equal(again.predict(obs)[0], policy.predict(obs)[0])
+    np.testing.assert_array_equal(again.act(obs[0]), policy.act(obs[0]))
+    with pytest.raises(checkpoints.CheckpointError, match="holds no policy written by"):
+        Policy.load(run_dir / runs.LAST)  # a run folder's file: load_run reads it
+    data = bytearray(path.read_bytes())
+    data[-200] ^= 1
+    (tmp_path / "bad.pt").write_bytes(bytes(data))
+    with pytest.raises(checkpoints.CheckpointError, match="bad.pt"):
+        Policy.load(tmp_path / "bad.pt")
 
 
 def test_reward_is_the_trainers_tweaker(tweak_run):

@@ -58,6 +58,14 @@ class ActionScale:
             raise ValueError(f"action space {space} must be bounded")
         self.mid, self.half = (high + low) / 2, (high - low) / 2
 
+    @classmethod
+    def from_affine(cls, mid: np.ndarray, half: np.ndarray) -> ActionScale:
+        """The map ``a -> mid + half a`` itself (as :meth:`rt.deep.load.Policy.load` stores
+        it), without a space."""
+        scale = cls.__new__(cls)
+        scale.mid, scale.half = np.asarray(mid, np.float64), np.asarray(half, np.float64)
+        return scale
+
     def __call__(self, a: np.ndarray) -> np.ndarray:
         return (self.mid + self.half * a).astype(np.float32)
 

@@ -92,6 +92,10 @@ def _network_input(obs: np.ndarray, t, T: int | None, in_dim: int, what: str) ->
     raise ValueError(f"{what}: observation of size {d}, expected {expect}")
 
 
+#: ``"kind"`` of a file written by :meth:`Policy.save`.
+POLICY_KIND = "rt.deep.load.Policy"
+
+
 @dataclass
 class Policy:
     """The deterministic actor of a run, in the env's action units.
@@ -152,6 +156,46 @@ class Policy:
         with torch.inference_mode():
             a = self.actor(torch.from_numpy(np.ascontiguousarray(x))).numpy()
         return self.scale(a), state
+
+    def save(self, path: str | Path) -> Path:
+        """Write the policy to ``path`` (atomically): a plain torch file, so that
+        ``torch.load(path, weights_only=True)`` opens it, of the actor's state dict
+        (``"actor"``), its input and hidden widths, the action map (``"action_mid"``,
+        ``"action_half"``: ``mid + half a``) and ``"T"`` (None in mode ``"infinite"``), with
+        rt's content digest (:func:`rt.deep.checkpoints.save_atomic`). :meth:`load` reads it
+        back, acting bit for bit as this policy. Returns the path."""
+        import torch
+
+        linear = [m for m in self.actor.net if isinstance(m, torch.nn.Linear)]
+        payload = {"kind": POLICY_KIND,
+                   "actor": {k: v.detach().cpu().clone() for k, v in
+                             self.actor.state_dict().items()},
+                   "obs_dim": self.obs_dim, "hidden": [m.out_features for m in linear[:-1]],
+                   "act_dim": linear[-1].out_features,
+                   "action_mid": torch.from_numpy(np.array(self.scale.mid, np.float64)),
+                   "action_half": torch.from_numpy(np.array(self.scale.half, np.float64)),
+                   "T": self.T}
+        return checkpoints.save_atomic(payload, Path(path))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Policy:
+        """The policy :meth:`save` wrote to ``path`` (its digest checked);
+        :class:`rt.deep.checkpoints.CheckpointError` naming the file if it is damaged or
+        holds no policy (a run folder's ``best_actor.pt`` is read by :func:`load_run`)."""
+        from rt.deep.nets import Actor
+
+        path = Path(path)
+        state = checkpoints.load(path)
+        if not isinstance(state, dict) or state.get("kind") != POLICY_KIND:
+            raise checkpoints.CheckpointError(
+                f"{path} holds no policy written by Policy.save (kind "
+                f"{state.get('kind') if isinstance(state, dict) else None!r}); a run "
+                "folder's policy is loaded with rt.deep.load.load_run(folder)")
+        actor = Actor(int(state["obs_dim"]), int(state["act_dim"]), tuple(state["hidden"]))
+        _load_into(actor, state["actor"], path, "actor")
+        scale = ActionScale.from_affine(state["action_mid"].numpy(),
+                                        state["action_half"].numpy())
+        return cls(actor.requires_grad_(False).eval(), scale, state["T"])
 
 
 @dataclass
