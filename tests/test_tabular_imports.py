@@ -56,3 +56,22 @@ def test_the_proposition_lp_is_independent_of_maxmargin():
     res = _python("import rt.tabular.counterexample, sys; "
                   "assert 'rt.tabular.maxmargin' not in sys.modules")
     assert res.returncode == 0, res.stderr
+
+
+def test_the_tabular_commands_help_does_not_import_cvxpy():
+    """cvxpy (about 0.7 s to import) is loaded on first use (rt.tabular.lazy): `rt tabular
+    CMD --help` and building the commands' configs never execute it; a solve does."""
+    code = ("import sys, contextlib, io\n"
+            "from rt.cli import main\n"
+            "for cmd in ('tweak', 'existence', 'theory', 'tweak-study', 'tweak-random'):\n"
+            "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+            "        main(['tabular', cmd, '--help'])\n"
+            "import types\n"
+            "m = sys.modules.get('cvxpy')  # type() does not execute a lazy module\n"
+            "print('executed' if type(m) is types.ModuleType else 'not executed')\n"
+            "import rt.tabular.maxmargin as mm\n"
+            "mm.cp.Variable(2)\n"
+            "print(type(sys.modules['cvxpy']) is types.ModuleType)\n")
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["not", "executed", "True"]

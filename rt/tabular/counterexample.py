@@ -45,11 +45,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 
 from rt.tabular.highs import quiet_highs
+from rt.tabular.lazy import lazy_import
 from rt.tabular.mdp import check_gamma
+
+cp = lazy_import("cvxpy")  # imported on first use (rt.tabular.lazy)
 
 STATES: tuple[str, ...] = ("A", "B", "C", "D", "E")
 #: r(s) for s in STATES; r(A) = 0 is our choice (it cancels).

@@ -80,11 +80,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
 from rt.tabular.highs import quiet_highs
+from rt.tabular.lazy import lazy_import
 from rt.tabular.maxmargin import _check_status, _solve
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import (
@@ -96,6 +96,8 @@ from rt.tabular.solve import (
     tie_tolerance,
     total_reward_of_gamma_optimal,
 )
+
+cp = lazy_import("cvxpy")  # imported on first use (rt.tabular.lazy)
 
 States = Literal["reachable", "all"]
 Form = Literal["state", "state_action", "time"]

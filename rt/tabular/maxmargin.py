@@ -58,15 +58,17 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 import scipy.optimize
 import scipy.sparse as sp
 from scipy.special import expit
 
 from rt.tabular.highs import quiet_highs
+from rt.tabular.lazy import lazy_import
 from rt.tabular.mdp import _finite_or_raise, check_finite, check_gamma, real_array
 from rt.tabular.trajectories import Pairs, Trajectories, discounted_utility, pair_differences
+
+cp = lazy_import("cvxpy")  # imported on first use (rt.tabular.lazy)
 
 Norm = Literal["linf", "l2", "l2_qp"]
 Parametrization = Literal["auto", "r", "u"]

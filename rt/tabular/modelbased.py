@@ -28,10 +28,10 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 
 from rt.tabular.highs import quiet_highs
+from rt.tabular.lazy import lazy_import
 from rt.tabular.maxmargin import (
     MaxMarginError,
     r_to_u,
@@ -40,6 +40,8 @@ from rt.tabular.maxmargin import (
 )
 from rt.tabular.mdp import MDP, check_gamma
 from rt.tabular.solve import backward_induction, optimal_action_mask
+
+cp = lazy_import("cvxpy")  # imported on first use (rt.tabular.lazy)
 
 RewardForm = Literal["time_state", "state", "time_state_action"]
 
