@@ -7,6 +7,7 @@ file runs in well under a minute on one core.
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -70,6 +71,8 @@ def test_hopper_smoke_run_writes_the_run_folder(tmp_path):
         # r~ on the last TD3 batch, beside the true reward
         assert r["r_tilde_min"] <= r["r_tilde_mean"] <= r["r_tilde_max"]
         assert r["r_tilde_std"] >= 0 and -1 <= r["r_tilde_r_correlation"] <= 1
+        # ... and on the evaluation episodes, against Hopper's forward velocity
+        assert -1 <= r["r_tilde_velocity_correlation"] <= 1
     assert (run_dir / runs.CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / runs.TB).iterdir())
     final = json.loads((run_dir / runs.FINAL).read_text())
@@ -484,3 +487,60 @@ def test_the_committed_runs_configs_still_load():
     for f in files:
         cfg = TrainConfig.from_saved(run_files.read_config(f.parent))
         assert TrainConfig.flat(**flatten(cfg)) == cfg, f
+
+
+def test_r_tilde_against_the_forward_velocity_of_the_evaluation_steps():
+    """evaluate_episodes(reward=...) correlates r~(s_t) with info["x_velocity"] of the step
+    from s_t, over every step; the episodes themselves are unchanged by it."""
+    import gymnasium as gym
+
+    from rt.deep.evaluate import ActionScale, evaluate_episodes
+    from rt.deep.nets import Actor
+
+    class Walker(gym.Env):
+        """x_velocity = 2 * obs[0] of the state the step starts from."""
+
+        observation_space = gym.spaces.Box(-1.0, 1.0, (2,))
+        action_space = gym.spaces.Box(-1.0, 1.0, (1,))
+
+        def reset(self, seed=None, options=None):
+            super().reset(seed=seed)
+            self.s, self.t = self.np_random.uniform(-1, 1, 2).astype(np.float32), 0
+            return self.s, {}
+
+        def step(self, a):
+            v, self.t = 2.0 * float(self.s[0]), self.t + 1
+            self.s = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+            return self.s, v, False, self.t >= 20, {"x_velocity": v}
+
+    env = Walker()
+    torch.manual_seed(0)
+    actor, scale = Actor(2, 1, (8,)), ActionScale(env.action_space)
+    plain = evaluate_episodes(actor, env, scale, [1, 2, 3])
+    assert math.isnan(plain.velocity_correlation)
+    ahead = evaluate_episodes(actor, env, scale, [1, 2, 3], reward=lambda s: s[:, 0])
+    back = evaluate_episodes(actor, env, scale, [1, 2, 3], reward=lambda s: -3 * s[:, 0] + 1)
+    other = evaluate_episodes(actor, env, scale, [1, 2, 3], reward=lambda s: s[:, 1])
+    assert ahead.velocity_correlation == pytest.approx(1.0)
+    assert back.velocity_correlation == pytest.approx(-1.0)
+    assert abs(other.velocity_correlation) < 0.3  # the other coordinate: unrelated
+    np.testing.assert_array_equal(ahead.returns, plain.returns)
+    # an env without the velocity (the testbed): NaN, not a number made up
+    from rt.deep.envs import PUDDLE_ID, make_env
+
+    puddle = make_env(PUDDLE_ID, "finite")
+    actor3 = Actor(3, 2, (8,))
+    ep = evaluate_episodes(actor3, puddle, ActionScale(puddle.action_space), [0],
+                           reward=lambda s: s[:, 0])
+    assert math.isnan(ep.velocity_correlation)
+
+
+def test_evals_csv_of_a_resumed_run_keeps_rows_from_before_a_column(tmp_path):
+    """A run resumed with a newer version writes rows with a column its old rows lack: the
+    old rows leave it blank (read as NaN), the file stays readable."""
+    rows = [{"step": 100.0, "return_mean": -5.0},
+            {"step": 200.0, "return_mean": -4.0, "r_tilde_velocity_correlation": 0.5}]
+    run_files.write_evals(tmp_path, rows)
+    back = run_files.read_evals(tmp_path)
+    assert math.isnan(back[0]["r_tilde_velocity_correlation"])
+    assert back[1]["r_tilde_velocity_correlation"] == 0.5

@@ -20,7 +20,9 @@ torch nor gymnasium (the functions that need them import them).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -89,12 +91,17 @@ class EpisodeStats:
 
     ``distances``: final minus initial ``info["x_position"]`` (MuJoCo locomotion envs),
     NaN where the env reports no position; ``speeds``: distance / (length * ``env.dt``).
+    ``velocity_correlation``: with a ``reward`` given to :func:`evaluate_episodes`, the
+    Pearson correlation of ``r~(s_t)`` with the forward velocity ``info["x_velocity"]`` of
+    the step from ``s_t``, pooled over every step of the episodes (a scalar; NaN without a
+    reward, where the env reports no velocity, or where either is constant).
     """
 
     returns: np.ndarray
     lengths: np.ndarray
     distances: np.ndarray
     speeds: np.ndarray
+    velocity_correlation: float = math.nan
 
 
 class _Stopped(Exception):
@@ -113,8 +120,16 @@ def evaluate(actor: Actor, env, scale: ActionScale, seeds: list[int],
 
 
 def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
-                      stop: list[int] | None = None) -> EpisodeStats:
-    """:func:`evaluate` with episode lengths and forward distances (:class:`EpisodeStats`)."""
+                      stop: list[int] | None = None, *,
+                      reward: Callable[[np.ndarray], np.ndarray] | None = None
+                      ) -> EpisodeStats:
+    """:func:`evaluate` with episode lengths and forward distances (:class:`EpisodeStats`).
+
+    ``reward``: r~ of a batch of observations ``(n, d) -> (n,)`` (the run's tweaker); given,
+    the states and the forward velocities of the steps are kept and
+    ``velocity_correlation`` is computed. It draws no random numbers, so it changes no
+    episode.
+    """
     from rt.deep.nets import policy_action
 
     n = len(seeds)
@@ -122,6 +137,8 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
     dt = float(getattr(env.unwrapped, "dt", math.nan))
     device = next(actor.parameters()).device
     device = None if device.type == "cpu" else device  # None: policy_action's CPU path
+    states: list[np.ndarray] = []
+    velocities: list[float] = []
     for i, s in enumerate(seeds):
         if stop:
             raise _Stopped
@@ -130,7 +147,11 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
         total, done, length = 0.0, False, 0
         while not done:
             a = policy_action(actor, obs, device)
+            before = obs
             obs, r, terminated, truncated, info = env.step(scale(a))
+            if reward is not None and "x_velocity" in info:
+                states.append(np.asarray(before, np.float32))
+                velocities.append(float(info["x_velocity"]))
             total += float(r)
             length += 1
             done = terminated or truncated
@@ -139,7 +160,19 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
         if x0 is not None and x1 is not None:
             out.distances[i] = float(x1) - float(x0)
             out.speeds[i] = out.distances[i] / (length * dt)
+    if states:
+        corr = _pearson(np.asarray(reward(np.stack(states)), np.float64), np.asarray(velocities))
+        out = dataclasses.replace(out, velocity_correlation=corr)
     return out
+
+
+def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of ``a`` and ``b`` (n,); NaN if either is constant or n < 2."""
+    if a.size < 2:
+        return math.nan
+    a, b = a - a.mean(), b - b.mean()
+    denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return float((a * b).sum()) / denom if denom > 0 else math.nan
 
 
 #: Episodes per evaluation purpose that seeding scheme 2 of :func:`eval_seeds` can number

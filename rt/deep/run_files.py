@@ -195,13 +195,13 @@ def write_evals(run_dir: Path, rows: list[dict[str, float]]) -> Path:
     path = run_dir / EVALS
     if not rows:
         return path
-    fields = list(rows[0].keys())
+    fields = list(dict.fromkeys(k for row in rows for k in row))  # every row's, in order
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
     w.writeheader()
-    for row in rows:
-        w.writerow({k: _fmt_count(row[k]) if k in EVALS_COUNTS else _fmt(row[k])
-                    for k in fields})
+    for row in rows:  # a row from before a column existed (a resumed run) leaves it blank
+        w.writerow({k: "" if k not in row else _fmt_count(row[k]) if k in EVALS_COUNTS
+                    else _fmt(row[k]) for k in fields})
     atomic.write_text_atomic(path, buf.getvalue())
     return path
 

@@ -10,7 +10,10 @@ Layout of a run directory::
                          held-out ranking accuracy beside a constant r~'s and on equal-length
                          pairs (and both on the run's own tweak_pairing), r~ mean / std /
                          min / max on the TD3 batch, its correlation with r, the tweaker
-                         loss (rt.deep.train.HELDOUT/REWARD_COLUMNS)
+                         loss (rt.deep.train.HELDOUT/REWARD_COLUMNS), and the correlation
+                         of r~(s_t) with the forward velocity of the evaluation episodes'
+                         steps (r_tilde_velocity_correlation; blank where the env reports
+                         none; rows from before the column, in a resumed run, blank too)
     learning_curve.png   mean +- std of the evaluation return against env steps
     final.json           re-evaluation of the best and of the last policy (the run finished)
     checkpoint.pt        latest full training state (networks, optimizers, buffer, RNGs)

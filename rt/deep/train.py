@@ -282,7 +282,8 @@ class Trainer:
         cfg = self.cfg
         ep = evaluate_episodes(self.agent.actor, self.eval_env, self.scale,
                                eval_seeds(cfg.seed, cfg.run.eval_episodes,
-                                          scheme=self.eval_seeding))
+                                          scheme=self.eval_seeding),
+                               reward=None if self.tweaker is None else self._r_tilde_of)
         returns = ep.returns
         row = {"step": float(self.step), "return_mean": float(returns.mean()),
                "return_std": float(returns.std()), "return_min": float(returns.min()),
@@ -296,6 +297,7 @@ class Trainer:
             row.update(self.heldout_diagnostics())
         if self.tweaker is not None:
             row.update(self.reward_diagnostics())
+            row["r_tilde_velocity_correlation"] = ep.velocity_correlation
         self.evals.append(row)
         if row["return_mean"] > self.best:
             self.best = row["return_mean"]
@@ -305,6 +307,12 @@ class Trainer:
             self.best_state = self.policy_state(self.best)
             checkpoints.save_atomic(self.best_state, self.run_dir / runs.BEST)
         return row
+
+    @torch.no_grad()
+    def _r_tilde_of(self, obs: np.ndarray) -> np.ndarray:
+        """r~ of evaluation states ``(n, d)`` (float32 numpy) -> ``(n,)``."""
+        x = torch.from_numpy(np.ascontiguousarray(obs, np.float32)).to(self.device)
+        return self.tweaker(x).cpu().numpy()
 
     def policy_state(self, return_mean: float) -> dict:
         """The layout of ``best_actor.pt`` and ``last_actor.pt``: CPU copies of the actor and
