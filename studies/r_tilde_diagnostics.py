@@ -5,8 +5,9 @@ For every finished tweaking run of the given folders (optionally only of ``--env
 r's mean and the mean of the critic's reward, r~ as used), the held-out ranking accuracy of
 r~ beside the accuracy of the best constant r~ on the same pairs, r~'s accuracy on
 equal-length pairs only (where a constant cannot help), both accuracies on the run's own
-pairing (``tweak_pairing``), and, on the continuous puddles, the correlation of the last r~
-with progress (the x coordinate) over the box.
+pairing (``tweak_pairing``), on MuJoCo the correlation of r~(s_t) with the forward velocity
+of the evaluation episodes' steps, and, on the continuous puddles, the correlation of the
+last r~ with progress (the x coordinate) over the box.
 Median [min, max] over seeds, one table per (env, gamma). ``studies/testbed_study.py`` uses
 the same table. The Hopper table of ``docs/results.md``::
 
@@ -32,6 +33,8 @@ from rt.deep.records import RunRecord
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
                ("used_mean", "mean critic reward on the batch (r~ as used)"),
                ("r_tilde_r_correlation", "corr(r~, r) on the batch"),
+               ("r_tilde_velocity_correlation",
+                "corr(r~(s_t), forward velocity) over the evaluation steps"),
                ("rank_accuracy", "held-out accuracy (paper's all-offset pairs)"),
                ("rank_accuracy_constant", "same pairs, best constant r~"),
                ("rank_accuracy_equal_length", "equal-length pairs only"),
