@@ -107,6 +107,43 @@ def test_a_size_and_a_method_preset_compose(monkeypatch):
         cmd.Config(preset="rt")
 
 
+def test_the_budget_presets_cost_the_fraction_they_are_named_by(monkeypatch):
+    """``tweak-1/k``: the tweaker FLOPs per env step are 1/k of the paper budget's on
+    segments of the full 100 states (rows per update / ``tweak_every``), the budgets are the
+    budget study's points (studies/tweak_budget.sh), they compose with a method preset and
+    are no method of their own."""
+    from fractions import Fraction
+    from pathlib import Path
+
+    import rt.deep.commands.train as cmd
+    from rt.cli import main
+    from rt.deep.config import TrainConfig
+    from rt.deep.presets import BUDGETS, SIZES
+
+    def per_step(opts):
+        tw = TrainConfig.flat(tweak=True, **opts).tweaker
+        rows = tw.max_len if tw.subsample == 0 else min(tw.subsample, tw.max_len)
+        return Fraction(tw.segments * rows, tw.every)
+
+    paper = per_step(BUDGETS["tweak-paper"])
+    assert paper == per_step({})  # the paper's budget is the default
+    for name, opts in BUDGETS.items():
+        assert SIZES[name] == opts and name not in PRESETS
+        if name != "tweak-paper":
+            assert per_step(opts) / paper == Fraction(1, int(name.split("/")[1])), name
+        assert method_of({"tweak": True, **opts}) == "rt"
+    script = Path(__file__).resolve().parents[1] / "studies" / "tweak_budget.sh"
+    if script.exists():
+        text = script.read_text()
+        for opts in BUDGETS.values():
+            assert f'"{opts["tweak_every"]} {opts["tweak_subsample"]}"' in text
+    seen = {}
+    monkeypatch.setattr(cmd, "run", lambda cfg: seen.setdefault("cfg", cfg) and 0)
+    main(["deep", "train", "--preset", "rt-calibrated-paper", "--preset", "tweak-1/10"])
+    tw = seen["cfg"].tweaker
+    assert (tw.every, tw.subsample, tw.standardize) == (4, 10, True)
+
+
 def test_an_unknown_preset_names_the_closest_one():
     from rt.deep.commands.train import expand_argv
 

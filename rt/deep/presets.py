@@ -13,9 +13,15 @@ presets an axis of a grid. :data:`PRESETS` lists the methods:
 * ``rt-calibrated``: same-time pairs on the true time labels, standardized r~, weight decay;
 * ``rt-calibrated-paper``: ``rt-calibrated`` with the paper's all-offset pairs.
 
-A *size* preset (:data:`SIZES`: ``quick``, the testbed's settings with half its steps) says
-how much work, not which method, so it is no method of a study and :func:`method_of` does
-not see it; it composes with a method preset (``--preset quick --preset rt``).
+A *size* preset (:data:`SIZES`) says how much work, not which method, so it is no method
+of a study and :func:`method_of` does not see it; it composes with a method preset
+(``--preset quick --preset rt``):
+
+* ``quick``: the testbed's settings with half its steps;
+* ``tweak-paper``, ``tweak-1/4``, ``tweak-1/10``, ``tweak-1/30``: the tweaker budgets of
+  the budget study (:data:`BUDGETS`, ``docs/results.md`` "Tweaker budget"): an update
+  every ``tweak_every`` steps on ``tweak_subsample`` states of each segment; the fraction is
+  the tweaker FLOPs per env step against the paper's, on segments of the full 100 states.
 
 Where each setting comes from, why the controls are what they are, and what the presets
 gave: ``docs/methods.md``.
@@ -25,7 +31,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PRESETS", "SIZES", "describe", "get_preset", "method_of", "preset_argv",
+__all__ = ["BUDGETS", "PRESETS", "SIZES", "describe", "get_preset", "method_of", "preset_argv",
            "preset_options"]
 
 #: name -> flat ``rt deep train`` options (see the module docstring).
@@ -45,6 +51,19 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+#: The tweaker budgets (``--preset tweak-1/10``; size presets): name -> ``tweak_every`` and
+#: ``tweak_subsample``. The fraction is nominal: the tweaker FLOPs per env step against the
+#: paper's budget (an update every 4 steps on every state) on segments of the full 100 states
+#: (Hopper late in a run, docs/benchmarks.md: 1/3.95, 1/9.8, 1/30.1 measured). Where segments
+#: share states (the testbeds) r~ is evaluated once per distinct state and the real ratios
+#: are smaller (the paper's budget costs about 4x the 1/30 point there).
+BUDGETS: dict[str, dict[str, Any]] = {
+    "tweak-paper": {"tweak_every": 4, "tweak_subsample": 0},
+    "tweak-1/4": {"tweak_every": 4, "tweak_subsample": 25},
+    "tweak-1/10": {"tweak_every": 4, "tweak_subsample": 10},
+    "tweak-1/30": {"tweak_every": 12, "tweak_subsample": 10},
+}
+
 #: name -> flat ``rt deep train`` options of a run's size, not of its method (see the module
 #: docstring): ``--preset`` takes them, a study's ``method`` axis does not.
 SIZES: dict[str, dict[str, Any]] = {
@@ -52,6 +71,7 @@ SIZES: dict[str, dict[str, Any]] = {
               "eval_episodes": 1, "final_episodes": 5, "hidden": (64, 64), "batch_size": 128,
               "tweak_hidden": (64, 64), "tweak_segments": 64, "tweak_max_len": 50,
               "tweak_pairs": 1024, "tweak_warmup": 4000, "checkpoint_every": 100_000},
+    **BUDGETS,
 }
 
 

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 from rt.deep import run_files, runs
 from rt.deep.config import TrainConfig
-from rt.deep.presets import PRESETS, SIZES
+from rt.deep.presets import BUDGETS, PRESETS, SIZES
 
 #: Options of ``rt deep train`` that a ``--config`` file may not set, and why.
 NOT_IN_FILE = {"config": "a config file does not name another one",
@@ -37,8 +37,10 @@ class Config(TrainConfig):
     preset: str = field(default="", metadata={"help": (
         "apply a named method or size where this option stands (options after it override "
         "it; it may be given more than once, e.g. --preset quick --preset rt): the methods "
-        f"{', '.join(PRESETS)} and the size {', '.join(SIZES)} (the continuous puddle "
-        "testbed's settings, 10k steps; the defaults are the paper's 1M-step ones); see "
+        f"{', '.join(PRESETS)}; the size quick (the continuous puddle testbed's settings, 10k "
+        "steps; the defaults are the paper's 1M-step ones); the tweaker budgets "
+        f"{', '.join(BUDGETS)} (tweak_every and tweak_subsample: the tweaker's FLOPs per "
+        "step as a fraction of the paper's, docs/results.md 'Tweaker budget'); see "
         "rt.deep.presets"),
         "choices": (*PRESETS, *SIZES), "metavar": "NAME"})
     config: str = field(default="", metadata={"help": (
