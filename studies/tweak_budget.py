@@ -3,7 +3,8 @@
 Reads the finished runs of ``studies/tweak-budget.toml`` (run by ``studies/tweak_budget.sh``:
 the three continuous puddle testbeds of :mod:`rt.deep.envs`, methods ``rt`` and
 ``rt-calibrated-paper``, gamma 0.5, seeds 0-9, at the budget points ``tweak_every`` x
-``tweak_subsample`` = 12 x 10, 4 x 10, 4 x 25 and 4 x all states, the paper's) and writes, as
+``tweak_subsample`` = 12 x 10, 4 x 10, 4 x 25 and 4 x all states, the paper's, and the
+paper's budget with a narrower MLP, ``tweak_hidden`` 64-64 and 128-128) and writes, as
 Markdown on stdout and, with ``--out DIR``, as ``DIR/tweak_budget.md`` and
 ``DIR/tweak_budget.png``:
 
@@ -104,8 +105,14 @@ PAPER = budget_of(TrainConfig())
 #: a test checks they agree): what a complete study holds.
 ENVS: tuple[str, ...] = PUDDLE_IDS
 METHODS: tuple[str, ...] = ("rt", "rt-calibrated-paper")
-POINTS: tuple[Budget, ...] = tuple(PAPER._replace(every=e, subsample=m)
-                                   for e, m in ((12, 10), (4, 10), (4, 25), (4, 0)))
+#: The first four points thin the data the paper's MLP sees (every, subsample); the two
+#: width points, added on 2026-12-25 after the 1/30 point had failed on the base env (the
+#: rule of :func:`choose` unchanged), keep every update and every state and narrow the MLP:
+#: 64-64 is the testbed study's own tweaker width (studies/testbed.toml), at which rt
+#: reached the goal on 10/10 seeds at gamma 0.5, known before this study.
+POINTS: tuple[Budget, ...] = (
+    *(PAPER._replace(every=e, subsample=m) for e, m in ((12, 10), (4, 10), (4, 25), (4, 0))),
+    *(PAPER._replace(hidden=h) for h in ((64, 64), (128, 128))))
 SEEDS = 10
 #: held-out accuracy within this of the paper point's (1 point)
 ACCURACY_WITHIN = 0.01

@@ -253,13 +253,19 @@ def test_tweak_budget_flops_per_step_by_hand_and_the_study_grid():
     assert tuple(study["grid"]["env"]) == tb.ENVS
     assert tuple(study["grid"]["method"]) == tb.METHODS
     assert study["seeds"] == f"0-{tb.SEEDS - 1}"
-    loop = re.search(r"for point in ((?:\"\d+ \d+\" ?)+)",
+    loop = re.search(r"all=\(((?:\"[\dx ]+\" ?)+)\)",
                      (STUDIES / "tweak_budget.sh").read_text()).group(1)
-    points = [tuple(map(int, p.split())) for p in re.findall(r"\"([^\"]+)\"", loop)]
+    points = []
+    for p in re.findall(r"\"([^\"]+)\"", loop):
+        every, sub, *width = p.split()
+        hidden = tuple(map(int, width[0].split("x"))) if width else tb.PAPER.hidden
+        points.append((int(every), int(sub), hidden))
     # the same points (the script runs them in its own order: 1/30 and the paper's first)
-    assert sorted((b.every, b.subsample) for b in tb.POINTS) == sorted(points)
+    assert sorted((b.every, b.subsample, b.hidden) for b in tb.POINTS) == sorted(points)
     assert len(points) == len(set(points))
-    assert [tb.nominal_ratio(b) for b in tb.POINTS] == pytest.approx([1 / 30, 1 / 10, 1 / 4, 1])
+    # 64-64: 6 (3*64 + 64*64 + 64) = 26112 FLOPs a row; 128-128: 6 * 16896 = 101376
+    assert [tb.nominal_ratio(b) for b in tb.POINTS] == pytest.approx(
+        [1 / 30, 1 / 10, 1 / 4, 1, 26_112 / 792_576, 101_376 / 792_576])
     assert tb.nominal_ratio(tb.PAPER._replace(segments=128, hidden=(256,))) == \
         pytest.approx(0.5 * (6 * (3 * 256 + 256)) / 792_576)
 
@@ -274,36 +280,51 @@ def test_tweak_budget_selection_rule_on_synthetic_cells():
     """The cheapest point equal to the paper's everywhere is chosen: one 2 points less
     accurate in one cell is not, nor one whose IQM leaves the paper's CI (or the paper's
     IQM its CI); a cell short of seeds leaves it undecided ("none yet") and is named."""
+    import functools
+
     tb = script("tweak_budget")
     p12, p4, p25 = tb.POINTS[:3]
+    w64 = tb.POINTS[4]
+    # the four data points (the width points, cheaper than 1/10, are judged below)
+    choose = functools.partial(tb.choose, budgets=tb.POINTS[:4])
     cells = {(env, m, b): _cell(tb) for env in tb.ENVS for m in tb.METHODS
              for b in (tb.PAPER, p12, p4, p25)}
     trap = (PUDDLE_TRAP_ID, "rt-calibrated-paper")
     cells[(*trap, p12)] = _cell(tb, accuracy=0.93)   # 2 points lower: not the same r~
     cells[(*trap, p4)] = _cell(tb, accuracy=0.941)   # 0.9 points lower: within 1 point
-    sel = tb.choose(cells)
+    sel = choose(cells)
     assert sel.chosen == p4 and sel.missing == ()
     assert [(b, v) for b, v, _ in sel.verdicts] == [(p12, "fails"), (p4, "chosen")]
     (why,) = sel.verdicts[0][2]
     assert why.startswith("ContinuousPuddleTrap-v0 rt-calibrated-paper: median held-out "
                           "accuracy 0.930, -2.0 points")
     cells[(*trap, p4)] = _cell(tb, iqm=-3.5, lo=-3.9, hi=-3.0)  # IQM outside [-6, -4]
-    assert tb.choose(cells).chosen == p25
+    assert choose(cells).chosen == p25
     assert tb.differences(_cell(tb, iqm=-4.5, lo=-4.6, hi=-4.4), _cell(tb)) == \
         ["the paper's IQM -5.0 outside its CI [-4.6, -4.4]"]
     assert tb.differences(_cell(tb, iqm=-4.0, accuracy=0.96), _cell(tb)) == []  # closed
     assert len(tb.differences(_cell(tb, accuracy=0.97), _cell(tb))) == 1  # 2 points more
     cells[(*trap, p4)] = _cell(tb, accuracy=0.941)
     cells[(PUDDLE_ID, "rt", p4)] = _cell(tb, n=9)   # a seed short: undecided
-    sel = tb.choose(cells)
+    sel = choose(cells)
     assert sel.chosen is None
     assert [(b, v) for b, v, _ in sel.verdicts] == [(p12, "fails"), (p4, "undecided")]
     assert sel.missing == ((p4, PUDDLE_ID, "rt", 9),)
     del cells[(PUDDLE_ID, "rt", tb.PAPER)]           # the paper point missing: 0 seeds
-    assert tb.choose(cells).missing[-1] == (tb.PAPER, PUDDLE_ID, "rt", 0)
-    text = tb.selection_text(tb.choose(cells))
+    assert choose(cells).missing[-1] == (tb.PAPER, PUDDLE_ID, "rt", 0)
+    text = tb.selection_text(choose(cells))
     assert "Chosen: **none yet**." in text and "ContinuousPuddle-v0 rt 9/10" in text
-    assert tb.choose({}).chosen is None and len(tb.choose({}).missing) == 4 * 3 * 2
+    assert choose({}).chosen is None and len(choose({}).missing) == 4 * 3 * 2
+    # with the width points: 64-64, the cheapest, is undecided without its cells, so
+    # nothing dearer is chosen; once its cells equal the paper's it is chosen
+    cells[(PUDDLE_ID, "rt", tb.PAPER)] = _cell(tb)
+    cells[(PUDDLE_ID, "rt", p4)] = _cell(tb, accuracy=0.941)
+    assert choose(cells).chosen == p4
+    sel = tb.choose(cells)
+    assert sel.chosen is None and sel.verdicts[0][:2] == (w64, "undecided")
+    cells.update({(env, m, w64): _cell(tb) for env in tb.ENVS for m in tb.METHODS})
+    assert tb.choose(cells).chosen == w64
+    assert len(tb.choose({}).missing) == len(tb.POINTS) * 3 * 2
 
 
 def _budget_run(folder: Path, env: str, method: str, every: int, subsample: int, seed: int,
