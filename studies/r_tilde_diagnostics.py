@@ -29,6 +29,7 @@ from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS
 from rt.deep.presets import describe
 from rt.deep.records import RunRecord
+from rt.deep.stats import pearson
 
 DIAGNOSTICS = (("r_tilde_mean", "mean r~ on the batch"), ("r_mean", "mean r on the batch"),
                ("used_mean", "mean critic reward on the batch (r~ as used)"),
@@ -47,7 +48,7 @@ def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
     """Correlation of the run's last r~ with the x coordinate (progress towards the goal, the
     right wall) over an n x n grid of the testbed's box at time step ``t``: a reward that pays
     progress (shaping) correlates positively; a survival bonus or a constant cost does not
-    depend on x at all."""
+    depend on x at all. NaN where r~ is constant over the grid."""
     from rt.deep.load import load_run
 
     fn = load_run(run_dir, "last").reward
@@ -55,7 +56,7 @@ def x_correlation(run_dir: Path, t: int = 10, n: int = 33) -> float:
     xx, yy = np.meshgrid(u, u, indexing="ij")
     obs = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.float32)
     r = np.asarray(fn(obs, np.full(len(obs), t)), float)
-    return float(np.corrcoef(r, obs[:, 0])[0, 1]) if r.std() > 0 else math.nan
+    return pearson(r, obs[:, 0])
 
 
 def used_mean(row: dict[str, float], cfg: TrainConfig) -> float:

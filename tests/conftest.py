@@ -44,6 +44,9 @@ TINY = dict(env="rt/ContinuousPuddle-v0", gamma=0.9, total_steps=600, start_step
             final_episodes=2, tweak=True, tweak_every=4, tweak_segments=8, tweak_max_len=10,
             tweak_pairs=64, tweak_hidden=(16,), tweak_warmup=300, checkpoint_every=300,
             progress=False)
+#: :data:`TINY` less what a sweep sets itself (env, gamma, steps, method) and ``progress``.
+TINY_UNSWEPT = {k: v for k, v in TINY.items()
+                if k not in ("env", "gamma", "total_steps", "tweak", "progress")}
 
 
 @pytest.fixture(scope="session")

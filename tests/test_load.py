@@ -7,6 +7,7 @@ the run's checkpoint by :class:`rt.deep.train.Trainer`.
 
 import copy
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from rt.deep import checkpoints, load_run, run_files, runs
 from rt.deep.commands.eval import check_video, evaluate_run
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, make_env
-from rt.deep.evaluate import eval_seeds, evaluate
+from rt.deep.evaluate import ActionScale, eval_seeds, evaluate
 from rt.deep.load import Policy, with_time
 from rt.deep.nets import policy_action
 from rt.deep.train import Trainer, train
@@ -114,6 +115,7 @@ def test_a_saved_policy_loads_back_acting_bit_for_bit(tweak_run, tmp_path):
     raw = torch.load(path, weights_only=True)
     assert raw["kind"] == Policy.__module__ + ".Policy" and raw["T"] == policy.T
     assert set(raw["actor"]) == set(policy.actor.state_dict())
+    assert (raw["hidden"], raw["act_dim"]) == (list(TINY["hidden"]), 2)
     again = Policy.load(path)
     env = make_env(PUDDLE_ID, "finite")
     obs = np.stack([env.observation_space.sample() for _ in range(16)]).astype(np.float32)
@@ -126,6 +128,26 @@ def test_a_saved_policy_loads_back_acting_bit_for_bit(tweak_run, tmp_path):
     (tmp_path / "bad.pt").write_bytes(bytes(data))
     with pytest.raises(checkpoints.CheckpointError, match="bad.pt"):
         Policy.load(tmp_path / "bad.pt")
+
+
+def test_action_scale_maps_the_box_and_names_bad_input():
+    space = gym.spaces.Box(np.float32([-2.0, 0.0]), np.float32([2.0, 1.0]))
+    scale = ActionScale.from_space(space)
+    np.testing.assert_array_equal(scale.mid, [0.0, 0.5])
+    np.testing.assert_array_equal(scale.half, [2.0, 0.5])
+    np.testing.assert_array_equal(scale(np.array([-1.0, 1.0])), np.float32([-2.0, 1.0]))
+    again = ActionScale(scale.mid, scale.half)
+    np.testing.assert_array_equal(again(np.array([0.5, -0.5])), scale(np.array([0.5, -0.5])))
+    with pytest.raises(ValueError, match="half must be finite and > 0"):
+        ActionScale([0.0, 0.0], [1.0, 0.0])
+    with pytest.raises(ValueError, match="mid must be finite"):
+        ActionScale([math.nan, 0.0], [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"same shape, got mid \(2,\) and half \(3,\)"):
+        ActionScale([0.0, 0.0], [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="must be bounded"):
+        ActionScale.from_space(gym.spaces.Box(-np.inf, np.inf, (2,)))
+    with pytest.raises(ValueError, match="high > low"):
+        ActionScale.from_space(gym.spaces.Box(np.float32([0.0, -1.0]), np.float32([0.0, 1.0])))
 
 
 def test_reward_is_the_trainers_tweaker(tweak_run):
@@ -293,13 +315,12 @@ def test_video_without_a_renderer_is_a_clear_error():
 
 
 def test_eval_reports_the_forward_distance_where_the_env_has_x(capsys):
-    from rt.deep.evaluate import ActionScale
     from rt.deep.load import Policy, Run
     from rt.deep.nets import Actor
 
     torch.manual_seed(0)
     env = make_env("Hopper-v5", "finite")
-    policy = Policy(Actor(12, 3, (16,)), ActionScale(env.action_space), T=1000)
+    policy = Policy(Actor(12, 3, (16,)), ActionScale.from_space(env.action_space), T=1000)
     run = Run(config=TrainConfig.flat(env="Hopper-v5"), path=Path("hopper-by-hand"), which="last",
               step=0, evals=[], final=None, policy=policy, reward=None)
     out = evaluate_run(run, [7, 8])

@@ -58,7 +58,7 @@ def _old_policy(actor_sd: dict) -> Policy:
     env = make_env(PUDDLE_ID, "finite")
     actor = Actor(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), (32, 32))
     actor.load_state_dict(actor_sd)
-    policy = Policy(actor.requires_grad_(False).eval(), ActionScale(env.action_space),
+    policy = Policy(actor.requires_grad_(False).eval(), ActionScale.from_space(env.action_space),
                     time_limit(env))
     env.close()
     return policy

@@ -175,6 +175,30 @@ def test_one_seed_gives_no_interval():
     assert all(math.isnan(v) for v in stats.iqm_ci([], REPS, 0))
 
 
+def test_pearson_agrees_with_corrcoef():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=500)
+    b = 0.5 * a + rng.normal(size=500)
+    assert stats.pearson(a, b) == pytest.approx(np.corrcoef(a, b)[0, 1], rel=1e-12)
+    assert stats.pearson(b, a) == stats.pearson(a, b)
+    assert stats.pearson(a, -2.0 * a + 7.0) == pytest.approx(-1.0, abs=1e-15)
+    c = np.random.default_rng(4).normal(size=20)  # unclipped, 3c + 1 gives 1 + 2e-16
+    assert stats.pearson(c, 3.0 * c + 1.0) == 1.0
+    assert isinstance(stats.pearson(a.astype(np.float32), b), float)
+
+
+def test_pearson_is_nan_for_a_constant_side_or_fewer_than_two_points():
+    ramp = np.arange(1000.0)
+    # np.full(1000, 0.1) minus its rounded mean is not all zeros: still constant, so NaN
+    for a, b in [(np.full(1000, 0.1), ramp), (ramp, np.full(1000, -1.0)), ([5.0], [1.0]),
+                 ([], []), ([1.0, 2.0, math.nan], [1.0, 2.0, 3.0])]:
+        assert math.isnan(stats.pearson(a, b)), (a, b)
+    with pytest.raises(ValueError, match="same n"):
+        stats.pearson(ramp, ramp[:-1])
+    with pytest.raises(ValueError, match=r"\(n,\)"):
+        stats.pearson(ramp.reshape(10, 100), ramp.reshape(10, 100))
+
+
 def test_learning_curve_averages_the_seeds_that_reached_each_step(tmp_path):
     a = make_run(tmp_path / "a", gamma=0.9, seed=0, steps=(0, 100, 200, 300),
                  returns=(0, 10, 20, 30))

@@ -15,15 +15,12 @@ from rt.deep.commands import sweep
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID
 from rt.deep.train import train
-from tests.conftest import TINY
+from tests.conftest import TINY_UNSWEPT
 
 torch.set_num_threads(1)
 
-#: :data:`tests.conftest.TINY` less what a sweep sets (env, gamma, steps, method), from
-#: step 100 on; the same as TRAIN_ARGS.
-RUN = {**{k: v for k, v in TINY.items() if k not in ("env", "gamma", "total_steps", "tweak",
-                                                    "progress")},
-       "start_steps": 100, "tweak_warmup": 200, "checkpoint_every": 200}
+#: :data:`tests.conftest.TINY_UNSWEPT`, learning from step 100 on; the same as TRAIN_ARGS.
+RUN = {**TINY_UNSWEPT, "start_steps": 100, "tweak_warmup": 200, "checkpoint_every": 200}
 TRAIN_ARGS = (f"--env {PUDDLE_ID} --total-steps 400 --start-steps 100 --hidden 16 16 "
               "--batch-size 32 --eval-every 200 --eval-episodes 2 --final-episodes 2 "
               "--tweak-every 4 --tweak-segments 8 --tweak-max-len 10 --tweak-pairs 64 "

@@ -515,7 +515,7 @@ def test_r_tilde_against_the_forward_velocity_of_the_evaluation_steps():
 
     env = Walker()
     torch.manual_seed(0)
-    actor, scale = Actor(2, 1, (8,)), ActionScale(env.action_space)
+    actor, scale = Actor(2, 1, (8,)), ActionScale.from_space(env.action_space)
     plain = evaluate_episodes(actor, env, scale, [1, 2, 3])
     assert math.isnan(plain.velocity_correlation)
     ahead = evaluate_episodes(actor, env, scale, [1, 2, 3], reward=lambda s: s[:, 0])
@@ -530,7 +530,7 @@ def test_r_tilde_against_the_forward_velocity_of_the_evaluation_steps():
 
     puddle = make_env(PUDDLE_ID, "finite")
     actor3 = Actor(3, 2, (8,))
-    ep = evaluate_episodes(actor3, puddle, ActionScale(puddle.action_space), [0],
+    ep = evaluate_episodes(actor3, puddle, ActionScale.from_space(puddle.action_space), [0],
                            reward=lambda s: s[:, 0])
     assert math.isnan(ep.velocity_correlation)
 

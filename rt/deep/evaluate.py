@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rt.deep import checkpoints, run_files, runs
+from rt.deep.stats import pearson
 
 if TYPE_CHECKING:
     from rt.deep.nets import Actor
@@ -52,21 +53,41 @@ def check_env(env_id: str) -> None:
 
 
 class ActionScale:
-    """Map the agent's [-1, 1]^k to the env's Box ``[low, high]`` (affine)."""
+    """The affine map ``a -> mid + half a`` from the agent's [-1, 1]^k to the env's action
+    box ``[low, high] = [mid - half, mid + half]``.
 
-    def __init__(self, space) -> None:
+    :meth:`from_space` builds it from a gymnasium ``Box`` (training,
+    :func:`rt.deep.load.load_run`), :meth:`rt.deep.load.Policy.load` from the stored ``mid``
+    and ``half``; ``ValueError`` naming the field for bad input.
+
+    Parameters
+    ----------
+    mid : (k,) centre of the box (the action space's shape), finite.
+    half : (k,) half-widths of the box, the same shape as ``mid``, finite and > 0.
+    """
+
+    def __init__(self, mid: np.ndarray, half: np.ndarray) -> None:
+        mid, half = np.asarray(mid, np.float64), np.asarray(half, np.float64)
+        if mid.shape != half.shape:
+            raise ValueError(f"ActionScale: mid and half must have the same shape, got "
+                             f"mid {mid.shape} and half {half.shape}")
+        if not np.all(np.isfinite(mid)):
+            raise ValueError(f"ActionScale: mid must be finite, got {mid}")
+        if not (np.all(np.isfinite(half)) and np.all(half > 0)):
+            raise ValueError(f"ActionScale: half must be finite and > 0, got {half}")
+        self.mid, self.half = mid, half
+
+    @classmethod
+    def from_space(cls, space) -> ActionScale:
+        """The map onto the gymnasium ``Box`` ``space`` (``mid = (high + low) / 2``,
+        ``half = (high - low) / 2``); ``ValueError`` naming the space unless its bounds are
+        finite with ``high > low``."""
         low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
             raise ValueError(f"action space {space} must be bounded")
-        self.mid, self.half = (high + low) / 2, (high - low) / 2
-
-    @classmethod
-    def from_affine(cls, mid: np.ndarray, half: np.ndarray) -> ActionScale:
-        """The map ``a -> mid + half a`` itself (as :meth:`rt.deep.load.Policy.load` stores
-        it), without a space."""
-        scale = cls.__new__(cls)
-        scale.mid, scale.half = np.asarray(mid, np.float64), np.asarray(half, np.float64)
-        return scale
+        if not np.all(high > low):
+            raise ValueError(f"action space {space} must have high > low in every dimension")
+        return cls((high + low) / 2, (high - low) / 2)
 
     def __call__(self, a: np.ndarray) -> np.ndarray:
         return (self.mid + self.half * a).astype(np.float32)
@@ -161,18 +182,9 @@ def evaluate_episodes(actor: Actor, env, scale: ActionScale, seeds: list[int],
             out.distances[i] = float(x1) - float(x0)
             out.speeds[i] = out.distances[i] / (length * dt)
     if states:
-        corr = _pearson(np.asarray(reward(np.stack(states)), np.float64), np.asarray(velocities))
+        corr = pearson(np.asarray(reward(np.stack(states))), np.asarray(velocities))
         out = dataclasses.replace(out, velocity_correlation=corr)
     return out
-
-
-def _pearson(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson correlation of ``a`` and ``b`` (n,); NaN if either is constant or n < 2."""
-    if a.size < 2:
-        return math.nan
-    a, b = a - a.mean(), b - b.mean()
-    denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
-    return float((a * b).sum()) / denom if denom > 0 else math.nan
 
 
 #: Episodes per evaluation purpose that seeding scheme 2 of :func:`eval_seeds` can number

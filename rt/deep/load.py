@@ -39,6 +39,8 @@ from rt.deep.runs import RunFolderError
 if TYPE_CHECKING:
     import torch
 
+    from rt.deep.nets import Actor
+
 __all__ = ["LearnedRewardFn", "Policy", "Run", "load_run", "policy_file", "with_time"]
 
 WHICH = ("best", "last")
@@ -107,7 +109,7 @@ class Policy:
     T : time limit in mode ``"finite"``, else None.
     """
 
-    actor: torch.nn.Module
+    actor: Actor
     scale: object
     T: int | None
 
@@ -166,12 +168,11 @@ class Policy:
         back, acting bit for bit as this policy. Returns the path."""
         import torch
 
-        linear = [m for m in self.actor.net if isinstance(m, torch.nn.Linear)]
         payload = {"kind": POLICY_KIND,
                    "actor": {k: v.detach().cpu().clone() for k, v in
                              self.actor.state_dict().items()},
-                   "obs_dim": self.obs_dim, "hidden": [m.out_features for m in linear[:-1]],
-                   "act_dim": linear[-1].out_features,
+                   "obs_dim": self.obs_dim, "hidden": list(self.actor.hidden),
+                   "act_dim": self.actor.act_dim,
                    "action_mid": torch.from_numpy(np.array(self.scale.mid, np.float64)),
                    "action_half": torch.from_numpy(np.array(self.scale.half, np.float64)),
                    "T": self.T}
@@ -193,8 +194,7 @@ class Policy:
                 "folder's policy is loaded with rt.deep.load.load_run(folder)")
         actor = Actor(int(state["obs_dim"]), int(state["act_dim"]), tuple(state["hidden"]))
         _load_into(actor, state["actor"], path, "actor")
-        scale = ActionScale.from_affine(state["action_mid"].numpy(),
-                                        state["action_half"].numpy())
+        scale = ActionScale(state["action_mid"].numpy(), state["action_half"].numpy())
         return cls(actor.requires_grad_(False).eval(), scale, state["T"])
 
 
@@ -366,7 +366,7 @@ def load_run(path: str | Path, which: str = "best") -> Run:
         obs_dim = int(np.prod(env.observation_space.shape))
         act_dim = int(np.prod(env.action_space.shape))
         T = time_limit(env) if cfg.mode == "finite" else None
-        scale = ActionScale(env.action_space)
+        scale = ActionScale.from_space(env.action_space)
         expected = checkpoints.env_record(cfg.env, cfg.mode, env)
     finally:
         env.close()

@@ -38,10 +38,19 @@ def mlp(sizes: tuple[int, ...], out_act: nn.Module | None = None) -> nn.Sequenti
 
 
 class Actor(nn.Module):
-    """Deterministic policy ``pi(s) in [-1, 1]^k``; ``obs: (B, d) -> (B, k)``."""
+    """Deterministic policy ``pi(s) in [-1, 1]^k``; ``obs: (B, d) -> (B, k)``.
+
+    Attributes
+    ----------
+    act_dim : ``k``.
+    hidden : the hidden widths, ``d -> hidden... -> k`` (what :meth:`rt.deep.load.Policy.save`
+        stores to rebuild the network).
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
         super().__init__()
+        self.act_dim = int(act_dim)
+        self.hidden: tuple[int, ...] = tuple(int(h) for h in hidden)
         self.net = mlp((obs_dim, *hidden, act_dim), nn.Tanh())
 
     def forward(self, obs: Tensor) -> Tensor:

@@ -34,6 +34,11 @@ training with IQM curves over steps. Pure functions on arrays, plus :func:`cell_
   ``random_state`` argument does not make it reproducible) and needs ``arch``, which does not
   import with pandas 3. Every CI uses the same bootstrap seed, so a cell's interval depends only
   on its own scores and the seed.
+
+:func:`pearson`, the correlation of two paired samples, is the one every r~ diagnostic of a
+run uses: discounted sums of r~ against returns (:mod:`rt.deep.tweaker`), r~ against r on
+a TD3 batch (:mod:`rt.deep.train`), r~(s_t) against the forward velocity
+(:mod:`rt.deep.evaluate`).
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ import numpy as np
 
 from rt.deep.records import RunRecord, method_key
 
-__all__ = ["DDOF", "t_eff", "iqm_ci", "mean_ci", "probability_of_improvement",
+__all__ = ["DDOF", "t_eff", "pearson", "iqm_ci", "mean_ci", "probability_of_improvement",
            "performance_profile", "curve", "Cell", "cell_table", "Poi", "poi_table"]
 
 #: Delta degrees of freedom of the "± std" over seeds (1: the sample standard deviation).
@@ -60,6 +65,40 @@ def t_eff(gamma: float | np.ndarray) -> float | np.ndarray:
     with np.errstate(divide="ignore"):
         out = 1.0 / (1.0 - np.asarray(gamma, dtype=float))
     return float(out) if out.ndim == 0 else out
+
+
+def pearson(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float]) -> float:
+    """Pearson correlation coefficient of two paired samples.
+
+    ``sum (a_i - mean a)(b_i - mean b) / sqrt(sum (a_i - mean a)^2 sum (b_i - mean b)^2)``,
+    computed in float64.
+
+    Parameters
+    ----------
+    a, b : (n,) paired samples (array-like, converted to float64).
+
+    Returns
+    -------
+    float
+        The correlation, clipped to [-1, 1] against rounding (as ``numpy.corrcoef``); NaN
+        when ``n < 2``, when either side is constant (every value equal, tested exactly, so
+        that the rounding of the mean of equal values gives no spurious number) or when
+        either side holds a NaN.
+
+    Raises
+    ------
+    ValueError
+        If ``a`` and ``b`` are not 1-D of the same length.
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.ndim != 1 or a.shape != b.shape:
+        raise ValueError(f"pearson: a and b must be (n,) of the same n, got shapes {a.shape} "
+                         f"and {b.shape}")
+    if a.size < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return NAN
+    a, b = a - a.mean(), b - b.mean()
+    denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return float(np.clip(float((a * b).sum()) / denom, -1.0, 1.0)) if denom > 0 else NAN
 
 
 def _bootstrap(data: tuple[np.ndarray, ...], statistic: Callable[..., np.ndarray], reps: int,

@@ -60,6 +60,7 @@ from rt.deep.evaluate import (
 from rt.deep.load import load_run, policy_file
 from rt.deep.pairs import PairSampler
 from rt.deep.session import after_step, finish_run, open_run, open_writer, signals_as_flag
+from rt.deep.stats import pearson
 from rt.deep.td3 import TD3Agent
 from rt.deep.tweaker import RewardTweaker, ranking_diagnostics, reward_as_used, tweaker_update
 
@@ -96,7 +97,7 @@ class Trainer:
         self.eval_env = make_env(cfg.env, cfg.mode)
         check_spaces(cfg.env, self.env)
         self.T = time_limit(self.env)
-        self.scale = ActionScale(self.env.action_space)
+        self.scale = ActionScale.from_space(self.env.action_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.act_dim = int(np.prod(self.env.action_space.shape))
         self.device = resolve_device(cfg.run.device)
@@ -379,13 +380,10 @@ class Trainer:
             return dict.fromkeys(REWARD_COLUMNS, math.nan)
         rt_ = self.tweaker(batch.obs).double()
         r = batch.reward.double()
-        rc, tc = r - r.mean(), rt_ - rt_.mean()
-        denom = float(torch.sqrt((rc * rc).sum() * (tc * tc).sum()))
         return {"r_tilde_mean": float(rt_.mean()), "r_tilde_std": float(rt_.std(unbiased=False)),
                 "r_tilde_min": float(rt_.min()), "r_tilde_max": float(rt_.max()),
                 "r_mean": float(r.mean()),
-                "r_tilde_r_correlation": float((rc * tc).sum()) / denom if denom > 0
-                else math.nan,
+                "r_tilde_r_correlation": pearson(rt_.cpu().numpy(), r.cpu().numpy()),
                 "tweak_loss": self.last_rank.get("rank_loss", math.nan)}
 
     # ------------------------------------------------------------------ checkpoints

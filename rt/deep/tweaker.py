@@ -49,6 +49,7 @@ from rt.deep.buffer import Segments
 from rt.deep.config import COMBINES
 from rt.deep.pairs import PAPER, PairSampler, draw_pairs
 from rt.deep.rows import evaluate_states, forward_rows
+from rt.deep.stats import pearson
 
 __all__ = [
     "RewardTweaker",
@@ -167,8 +168,8 @@ class RankingStats:
     accuracy : fraction of non-tied pairs with ``U_win > U_lose`` (NaN when there are none).
     tie_fraction : fraction of drawn pairs with ``R_i == R_j`` (skipped).
     n_pairs : number of non-tied pairs that entered the loss.
-    return_correlation : Pearson correlation of ``U`` and ``R`` over both ends of all drawn
-        pairs (NaN when either is constant).
+    return_correlation : Pearson correlation (:func:`rt.deep.stats.pearson`) of ``U`` and
+        ``R`` over both ends of all drawn pairs (NaN when either is constant).
     constant_accuracy : on the same non-tied pairs, the accuracy of the best *constant* r~
         (``U`` grows with the suffix length for ``r~ = +1``, shrinks for ``-1``; equal lengths
         count as wrong): the baseline that ``accuracy`` must beat to show r~ ranks by more
@@ -210,11 +211,8 @@ def _stats_from(U_a: Tensor, U_b: Tensor, R_a: Tensor, R_b: Tensor, loss: Tensor
             eq_frac = float(equal.double().mean())
             if bool(equal.any()):
                 eq_acc = float((margin[untied][equal] > 0).double().mean())
-        U = torch.cat([U_a, U_b]).to(torch.float64)
-        R = torch.cat([R_a, R_b])
-        Uc, Rc = U - U.mean(), R - R.mean()
-        denom = torch.sqrt((Uc * Uc).sum() * (Rc * Rc).sum())
-        corr = float((Uc * Rc).sum() / denom) if float(denom) > 0 else math.nan
+        corr = pearson(torch.cat([U_a, U_b]).to(torch.float64).cpu().numpy(),
+                       torch.cat([R_a, R_b]).to(torch.float64).cpu().numpy())
         return RankingStats(
             loss=float(loss.detach()),
             accuracy=accuracy,
