@@ -544,3 +544,27 @@ def test_evals_csv_of_a_resumed_run_keeps_rows_from_before_a_column(tmp_path):
     back = run_files.read_evals(tmp_path)
     assert math.isnan(back[0]["r_tilde_velocity_correlation"])
     assert back[1]["r_tilde_velocity_correlation"] == 0.5
+
+
+def test_reward_diagnostics_are_those_of_r_tilde_on_the_last_batch(tmp_path):
+    """The logged r~ statistics are computed on the last TD3 batch's states s_t against its
+    true rewards: a tweaker equal to 2 r(s_t) gives correlation +1 and twice r's mean, its
+    negative -1 (a sign flip in the diagnostics would pass the range checks above)."""
+    from rt.deep.buffer import Batch
+
+    cfg = TrainConfig.flat(**{**TINY, "env": "rt/ContinuousPuddle-v0", "tweak": True})
+    tr = Trainer(cfg, tmp_path / "run")
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(32, tr.obs_dim, generator=g)
+    reward = obs[:, 0] - 0.5  # a function of s_t alone
+    tr._last_batch = Batch(obs=obs, action=torch.zeros(32, tr.act_dim), reward=reward,
+                           next_obs=torch.rand(32, tr.obs_dim, generator=g),
+                           not_done=torch.ones(32))
+    for sign in (1.0, -1.0):
+        tr.tweaker = lambda s, sign=sign: sign * 2.0 * (s[:, 0] - 0.5)
+        d = tr.reward_diagnostics()
+        assert d["r_tilde_r_correlation"] == pytest.approx(sign)
+        assert d["r_tilde_mean"] == pytest.approx(sign * 2.0 * float(reward.mean()), abs=1e-6)
+        assert d["r_mean"] == pytest.approx(float(reward.mean()), abs=1e-6)
+        lo, hi = sorted((sign * 2.0 * float(reward.min()), sign * 2.0 * float(reward.max())))
+        assert (d["r_tilde_min"], d["r_tilde_max"]) == (pytest.approx(lo), pytest.approx(hi))
