@@ -28,7 +28,9 @@ from collections import defaultdict
 
 import numpy as np
 
+from rt.config import flatten
 from rt.deep.figures import plot_learning_curves
+from rt.deep.presets import budget_name
 from rt.deep.records import collect, method_key, pooled_precisions
 from rt.deep.report import publish
 
@@ -68,12 +70,14 @@ def gather(folders: list[str], step: int) -> list[dict]:
         if not rec.finished:
             continue
         source = rec.source
-        if (rec.method, rec.seed, source) in seen:
-            raise ValueError(f"{rec.where}: method {rec.method!r} has seed {rec.seed} twice"
+        budget = budget_name(flatten(rec.config)) if rec.config.tweak else ""
+        method = f"{rec.method} ({budget})" if budget else rec.method
+        if (method, rec.seed, source) in seen:
+            raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
                              + (f" on the r~ of {source}" if source else ""))
-        seen.add((rec.method, rec.seed, source))
+        seen.add((method, rec.seed, source))
         rows = list(rec.evals)
-        out.append({"method": rec.method, "seed": rec.seed, "source": source, "env": rec.env,
+        out.append({"method": method, "seed": rec.seed, "source": source, "env": rec.env,
                     "steps": int(rec.config.total_steps), "best": rec.final["best"],
                     "last": rec.final["last"], "rows": rows, "at": at_step(rows, step),
                     "precision": rec.precision, "record": rec})

@@ -144,6 +144,18 @@ def test_the_budget_presets_cost_the_fraction_they_are_named_by(monkeypatch):
     assert (tw.every, tw.subsample, tw.standardize) == (4, 10, True)
 
 
+def test_budget_name_tells_the_budgets_of_one_method_apart():
+    from rt.deep.presets import BUDGETS, budget_name
+
+    assert budget_name({}) == budget_name({"tweak": True, "tweak_lr": 1e-5}) == ""
+    assert budget_name(PRESETS["rt-authors"]) == ""  # its segments and pairs are no budget
+    for name, opts in BUDGETS.items():
+        assert budget_name({"tweak": True, **opts}) == ("" if name == "tweak-paper" else name)
+    assert budget_name({"tweak_hidden": [64, 64]}) == "tweak_hidden=64x64"
+    assert budget_name({"tweak_every": 8, "tweak_subsample": 10}) == \
+        "tweak_every=8 tweak_subsample=10"
+
+
 def test_an_unknown_preset_names_the_closest_one():
     from rt.deep.commands.train import expand_argv
 

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["BUDGETS", "PRESETS", "SIZES", "describe", "get_preset", "method_of", "preset_argv",
-           "preset_options"]
+__all__ = ["BUDGETS", "PRESETS", "SIZES", "budget_name", "describe", "get_preset", "method_of",
+           "preset_argv", "preset_options"]
 
 #: name -> flat ``rt deep train`` options (see the module docstring).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -157,6 +157,29 @@ def describe(flat: dict[str, Any]) -> str:
     diffs = {preset: _differences(flat, opts, default) for preset, opts in PRESETS.items()}
     nearest = min(diffs, key=lambda p: len(diffs[p]))  # the first of equals: PRESETS order
     return " ".join([nearest, *diffs[nearest]])
+
+
+def budget_name(flat: dict[str, Any]) -> str:
+    """The tweaker budget of flat config ``flat`` (``tweak_every``, ``tweak_subsample``,
+    ``tweak_hidden``; absent keys at their defaults): ``""`` for the paper's (the defaults),
+    the name of the :data:`BUDGETS` preset it is (``"tweak-1/10"``), else the options that
+    differ (``"tweak_hidden=64x64"``, ``"tweak_every=8 tweak_subsample=10"``). Tables that
+    pool runs by method (which a budget does not change, :data:`SCALE_OPTIONS`) append it
+    so that two budgets of one method stay apart."""
+    from rt.config import flatten
+    from rt.deep.config import TrainConfig
+
+    keys = ("tweak_every", "tweak_subsample", "tweak_hidden")
+    default = flatten(TrainConfig())
+    have = {k: flat.get(k, default[k]) for k in keys}
+    have["tweak_hidden"] = tuple(have["tweak_hidden"])
+    if have == {k: default[k] for k in keys}:
+        return ""
+    for name, opts in BUDGETS.items():
+        if have == {k: opts.get(k, default[k]) for k in keys}:
+            return name
+    return " ".join(f"{k}={'x'.join(map(str, v)) if isinstance(v, tuple) else v}"
+                    for k, v in have.items() if v != default[k])
 
 
 def _differences(flat: dict[str, Any], opts: dict[str, Any], default: dict[str, Any]
