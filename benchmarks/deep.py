@@ -27,7 +27,8 @@ Parts (``--parts``, default all but ``profile``):
 * ``budget``: steps/s of TD3 alone, RT at the paper's tweaker budget (an update every 4
   steps over 256 segments of up to 100 states) and RT at cheaper budgets (``--budgets``:
   ``every/subsample`` points, e.g. ``12/10`` = an update every 12 steps over 10 states
-  drawn from each segment), fp32 throughout, on Hopper-v5 with 'full' segments (as late
+  drawn from each segment, ``4/0/64x64`` = the paper's data through a 64-64 MLP, or a
+  budget preset's name, ``tweak-1/10``), fp32 throughout, on Hopper-v5 with 'full' segments (as late
   in a 1M-step run, where episodes are long), interleaved; the tweaker's FLOPs per
   environment step of each and the plain fp32 matmul GFLOP/s of this CPU beside them.
 * ``seeds``: K seeds in one process (:mod:`rt.deep.multiseed`, stacked TD3) against K
@@ -384,9 +385,18 @@ def matmul_gflops(repeat: int = 21) -> float:
     return 2 * 25_600 * HIDDEN * HIDDEN / med / 1e9
 
 
-def _budget_point(text: str) -> tuple[int, int]:
-    every, _, sub = text.partition("/")
-    return int(every), int(sub or 0)
+def _budget_point(text: str) -> dict[str, object]:
+    """``"12/10"`` (every/subsample), ``"4/0/64x64"`` (and the tweaker's hidden widths) or a
+    budget preset's name (``"tweak-1/10"``, :data:`rt.deep.presets.BUDGETS`) -> the flat
+    options ``tweak_every``, ``tweak_subsample`` and ``tweak_hidden``."""
+    from rt.deep.presets import BUDGETS
+
+    if text in BUDGETS:
+        opts = {"tweak_subsample": 0, **BUDGETS[text]}
+        return {**opts, "tweak_hidden": tuple(opts.get("tweak_hidden", (HIDDEN,) * 3))}
+    every, sub, *width = text.split("/")
+    hidden = tuple(int(h) for h in width[0].split("x")) if width else (HIDDEN,) * 3
+    return {"tweak_every": int(every), "tweak_subsample": int(sub or 0), "tweak_hidden": hidden}
 
 
 def bench_budget(steps: int, learning_starts: int, seed: int, points: list[str],
@@ -398,19 +408,23 @@ def bench_budget(steps: int, learning_starts: int, seed: int, points: list[str],
           f"{learning_starts} random + {WARM} untimed learning steps ({rounds} interleaved "
           f"rounds), 'full' segments ({prefill} synthetic transitions in {EP_LEN}-step "
           "episodes stored first), 256 segments of up to 100 states, 4096 pairs, MLP "
-          "12-256-256-256-1; tweaker FLOPs per env step = states evaluated per update x "
-          "6 sum(in x out) / every ==")
+          "12-256-256-256-1 unless named; tweaker FLOPs per env step = states evaluated per "
+          "update x 6 sum(in x out) / every ==")
     gf = matmul_gflops()
     print(f"cpu: {run_files.cpu_model()}; plain fp32 matmul {gf:.0f} GFLOP/s (one thread)")
     runners: dict[str, object] = {"TD3 alone": _TrainerRunner(_make_trainer(
         steps, learning_starts, seed, tweak=False))}
     for text in ["4/0", *points]:
-        every, sub = _budget_point(text)
-        name = ("RT, paper budget (every 4, all states)" if (every, sub) == (4, 0)
-                else f"RT, every {every}, subsample {sub or 'all'}")
+        opts = _budget_point(text)
+        every, sub, hidden = opts["tweak_every"], opts["tweak_subsample"], opts["tweak_hidden"]
+        name = f"RT, every {every}, subsample {sub or 'all'}"
+        if hidden != (HIDDEN,) * 3:
+            name += f", MLP {'-'.join(map(str, hidden))}"
+        if opts == _budget_point("4/0"):
+            name = "RT, paper budget (every 4, all states)"
         runners[name] = _TrainerRunner(_make_trainer(
-            steps, learning_starts, seed, tweak=True, prefill=prefill, tweak_every=every,
-            tweak_subsample=sub, tweak_precision="fp32"))
+            steps, learning_starts, seed, tweak=True, prefill=prefill, tweak_precision="fp32",
+            **opts))
     res = _interleaved(runners, steps, rounds)
     td3 = res["TD3 alone"][0]
     print(f"{'variant':<42}{'steps/s':>9}{'/ TD3':>7}{'tweak GFLOP/step':>18}"
@@ -595,7 +609,8 @@ def main() -> int:
                    help="fresh TORCHINDUCTOR_CACHE_DIR: the first compile times are cold")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--budgets", nargs="+", default=["12/10", "4/10", "4/25"],
-                   help="cheaper tweaker budgets of --parts budget, every/subsample")
+                   help="cheaper tweaker budgets of --parts budget: every/subsample, "
+                   "every/subsample/HxW (the tweaker's hidden widths) or a budget preset")
     p.add_argument("--ks", nargs="+", type=int, default=[4, 10],
                    help="seeds per process of --parts seeds")
     p.add_argument("--rounds", type=int, default=5,
