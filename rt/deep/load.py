@@ -115,7 +115,7 @@ class Policy:
 
     @property
     def obs_dim(self) -> int:
-        return int(self.actor.net[0].in_features)
+        return self.actor.obs_dim
 
     def act(self, obs: np.ndarray, t: int | None = None) -> np.ndarray:
         """``scale(pi(s_t))`` for one observation ``obs: (d,)`` at step ``t`` -> ``(k,)``

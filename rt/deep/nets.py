@@ -42,6 +42,7 @@ class Actor(nn.Module):
 
     Attributes
     ----------
+    obs_dim : ``d``.
     act_dim : ``k``.
     hidden : the hidden widths, ``d -> hidden... -> k`` (what :meth:`rt.deep.load.Policy.save`
         stores to rebuild the network).
@@ -49,7 +50,7 @@ class Actor(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
         super().__init__()
-        self.act_dim = int(act_dim)
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.hidden: tuple[int, ...] = tuple(int(h) for h in hidden)
         self.net = mlp((obs_dim, *hidden, act_dim), nn.Tanh())
 
