@@ -232,6 +232,8 @@ class Cell:
     iqm: float  #: IQM of the last policy's return
     lo: float  #: its 95% CI
     hi: float
+    #: the seeds' held-out accuracies (finite ones), for :func:`accuracy_noise`
+    accuracies: tuple[float, ...] = ()
 
 
 def _median(x: Iterable[float]) -> float:
@@ -266,7 +268,7 @@ def summarize(recs: Sequence[dict], reps: int = 20_000) -> Cell:
                                           for d in diag),
                 x_correlation=_median(d.get("x_correlation", math.nan) for d in diag),
                 goal=sum(bool(r["goal"]) for r in recs), trap=sum(bool(r["trap"]) for r in recs),
-                iqm=iqm, lo=lo, hi=hi)
+                iqm=iqm, lo=lo, hi=hi, accuracies=tuple(float(a) for a in finite))
 
 
 def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN) -> list[str]:
@@ -301,6 +303,65 @@ def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN) -> li
                    f"{100 * (cheap.accuracy - paper.accuracy):+.1f} points from the paper's "
                    f"{paper.accuracy:.3f}")
     return out
+
+
+def accuracy_noise(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN,
+                   reps: int = 20_000, seed: int = 0) -> tuple[float, float]:
+    """How much of an accuracy difference the seeds' spread explains (a reading aid added on
+    2026-12-25, after the 64-64 point's first cell; not part of :func:`choose`'s rule).
+
+    Returns
+    -------
+    p : two-sided permutation p-value of the difference of the median held-out accuracies:
+        the share of ``reps`` random relabellings of the pooled seeds (``cheap``'s and
+        ``paper``'s) whose medians differ at least as much as the observed ones (+1
+        smoothing). Small: the difference is unlikely under "both budgets learn the same".
+    fail : how often a budget identical to the paper's would fail the rule's accuracy check:
+        the share of ``reps`` pairs of bootstrap samples of the paper cell's own seeds (each
+        of its size) whose medians differ by more than ``within``.
+    NaN for cells without accuracies.
+    """
+    a, b = np.asarray(cheap.accuracies, float), np.asarray(paper.accuracies, float)
+    if a.size == 0 or b.size == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    observed = abs(float(np.median(a)) - float(np.median(b)))
+    pooled = np.concatenate([a, b])
+    perms = np.argsort(rng.random((reps, pooled.size)), axis=1)
+    relabelled = pooled[perms]
+    diff = np.abs(np.median(relabelled[:, :a.size], axis=1)
+                  - np.median(relabelled[:, a.size:], axis=1))
+    p = float((np.sum(diff >= observed - 1e-12) + 1) / (reps + 1))
+    x = rng.choice(b, (reps, b.size))
+    y = rng.choice(b, (reps, b.size))
+    fail = float(np.mean(np.abs(np.median(x, axis=1) - np.median(y, axis=1)) > within + 1e-9))
+    return p, fail
+
+
+def noise_text(stats: Mapping[tuple[str, str, Budget], Cell], within: float = ACCURACY_WITHIN,
+               seeds: int = SEEDS) -> str:
+    """Markdown: per (env, method) with a complete paper cell, how often an identical budget
+    fails the 1-point check (:func:`accuracy_noise`), and for each complete cheaper cell the
+    permutation p of its accuracy difference."""
+    out = [f"Reading aid, not part of the rule (added 2026-12-25): how often a budget "
+           f"identical to the paper's fails the {100 * within:g}-point accuracy check by the "
+           "seeds' spread alone (two bootstrap samples of the paper cell's seeds), and per "
+           "cheaper cell the two-sided permutation p of its accuracy difference (small: "
+           "unlikely if both learn the same):"]
+    for env in sorted({e for (e, _, _) in stats}):
+        for m in METHODS:
+            paper = stats.get((env, m, PAPER))
+            if paper is None or paper.n < seeds:
+                continue
+            cheaper = [(b, c) for (e, mm, b), c in stats.items()
+                       if (e, mm) == (env, m) and b != PAPER and c.n >= seeds]
+            fail = accuracy_noise(paper, paper, within)[1]
+            parts = [f"{label(b)}: {100 * (c.accuracy - paper.accuracy):+.1f} points, p = "
+                     f"{accuracy_noise(c, paper, within)[0]:.3f}"
+                     for b, c in sorted(cheaper, key=lambda bc: nominal_ratio(bc[0]))]
+            out.append(f"- {short(env)} {m}: an identical budget fails with probability "
+                       f"{fail:.2f}" + ("; " + "; ".join(parts) if parts else ""))
+    return "\n".join(out)
 
 
 @dataclass(frozen=True)
@@ -534,6 +595,7 @@ def main(argv: list[str] | None = None) -> int:
                  "other training, so it is a run's cost there, not a clean timing of the code "
                  "(benchmarks/deep.py times that).")
     parts.append(selection_text(choose(stats, budgets={b for (_, _, b) in stats} | set(POINTS))))
+    parts.append(noise_text(stats))
     publish(parts, command=command, warnings=mixed_precision(cells), out=args.out,
             stem="tweak_budget", figure=lambda: figure(stats))
     return 0

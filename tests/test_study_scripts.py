@@ -423,3 +423,26 @@ def test_tweak_budget_steps_per_second_is_the_processes(tmp_path):
     assert tb.steps_per_second(tmp_path / "one") == 120.0
     assert tb.steps_per_second(tmp_path / "k") == 125.0
     assert math.isnan(tb.steps_per_second(tmp_path / "none"))
+
+
+def test_tweak_budget_accuracy_noise_reading_aid():
+    """The permutation p of the accuracy difference is 1 for identical seeds and small for
+    well-separated ones; an identical budget never fails the 1-point check when the paper
+    cell's seeds agree, and often when they spread over several points."""
+    tb = script("tweak_budget")
+    spread = tuple(np.linspace(0.92, 0.98, 10))
+    paper = tb.Cell(**{**_cell(tb).__dict__, "accuracies": spread})
+    same = tb.Cell(**{**_cell(tb).__dict__, "accuracies": spread})
+    p, fail = tb.accuracy_noise(same, paper, reps=4000)
+    assert p == pytest.approx(1.0) and 0.2 < fail < 0.9
+    apart = tb.Cell(**{**_cell(tb).__dict__, "accuracies": tuple(np.array(spread) - 0.1),
+                       "accuracy": float(np.median(spread)) - 0.1})
+    paper = tb.Cell(**{**paper.__dict__, "accuracy": float(np.median(spread))})
+    assert tb.accuracy_noise(apart, paper, reps=4000)[0] < 0.01
+    tight = tb.Cell(**{**_cell(tb).__dict__, "accuracies": (0.95,) * 10})
+    assert tb.accuracy_noise(tight, tight, reps=4000)[1] == 0.0
+    assert all(math.isnan(v) for v in tb.accuracy_noise(_cell(tb), paper))
+    text = tb.noise_text({(PUDDLE_ID, "rt", tb.PAPER): paper, (PUDDLE_ID, "rt", tb.POINTS[0]):
+                          apart})
+    assert "ContinuousPuddle-v0 rt: an identical budget fails with probability" in text
+    assert "-10.0 points" in text
