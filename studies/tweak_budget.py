@@ -271,7 +271,8 @@ def summarize(recs: Sequence[dict], reps: int = 20_000) -> Cell:
                 iqm=iqm, lo=lo, hi=hi, accuracies=tuple(float(a) for a in finite))
 
 
-def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN) -> list[str]:
+def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN, *,
+                one_sided: bool = False) -> list[str]:
     """Why ``cheap`` does not equal ``paper`` (empty: it does).
 
     Equal means: the IQM of ``cheap``'s last returns lies inside the paper point's 95% CI
@@ -284,6 +285,8 @@ def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN) -> li
     ----------
     cheap, paper : the cells of a budget point and of the paper point, same env and method.
     within : the largest difference of the median accuracies (0.01: 1 point).
+    one_sided : the secondary analysis (chosen after the 64-64 point's first cell,
+        docs/results.md): only a cheap point *less* accurate by more than ``within`` differs.
 
     Returns
     -------
@@ -298,7 +301,8 @@ def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN) -> li
     if not cheap.lo - eps <= paper.iqm <= cheap.hi + eps:
         out.append(f"the paper's IQM {paper.iqm:.1f} outside its CI [{cheap.lo:.1f}, "
                    f"{cheap.hi:.1f}]")
-    if not abs(cheap.accuracy - paper.accuracy) <= within + eps:
+    gap = paper.accuracy - cheap.accuracy if one_sided else abs(cheap.accuracy - paper.accuracy)
+    if not gap <= within + eps:
         out.append(f"median held-out accuracy {cheap.accuracy:.3f}, "
                    f"{100 * (cheap.accuracy - paper.accuracy):+.1f} points from the paper's "
                    f"{paper.accuracy:.3f}")
@@ -377,7 +381,8 @@ class Selection:
 
 def choose(cells: Mapping[tuple[str, str, Budget], Cell], envs: Sequence[str] = ENVS,
            methods: Sequence[str] = METHODS, budgets: Iterable[Budget] = POINTS,
-           seeds: int = SEEDS, within: float = ACCURACY_WITHIN) -> Selection:
+           seeds: int = SEEDS, within: float = ACCURACY_WITHIN, *,
+           one_sided: bool = False) -> Selection:
     """The cheapest budget point whose results equal the paper point's in every env and
     method (the issue's choice).
 
@@ -398,6 +403,8 @@ def choose(cells: Mapping[tuple[str, str, Budget], Cell], envs: Sequence[str] = 
     budgets : the candidate points (:data:`PAPER` is always one).
     seeds : the seeds a cell needs to count.
     within : the accuracy tolerance of :func:`differences`.
+    one_sided : :func:`differences`' secondary, one-sided accuracy check (not the issue's
+        rule; named as chosen after seeing the 64-64 point's first cell).
 
     Returns
     -------
@@ -418,7 +425,8 @@ def choose(cells: Mapping[tuple[str, str, Budget], Cell], envs: Sequence[str] = 
                 if c is None or p is None or c.n < seeds or p.n < seeds:
                     open_.append(f"{short(env)} {m}")
                     continue
-                fails += [f"{short(env)} {m}: {why}" for why in differences(c, p, within)]
+                fails += [f"{short(env)} {m}: {why}"
+                          for why in differences(c, p, within, one_sided=one_sided)]
         if fails:
             verdicts.append((b, "fails", tuple(fails)))
         elif open_:
@@ -488,13 +496,20 @@ def table(stats: Mapping[tuple[str, str, Budget], Cell], env: str) -> str:
     return "\n".join(out)
 
 
-def selection_text(sel: Selection, seeds: int = SEEDS, within: float = ACCURACY_WITHIN) -> str:
+def selection_text(sel: Selection, seeds: int = SEEDS, within: float = ACCURACY_WITHIN, *,
+                   one_sided: bool = False) -> str:
     """Markdown: the rule, each point tried and why, the choice or "none yet" and the cells
-    that lack seeds."""
-    out = [f"The chosen budget: the cheapest point (in nominal FLOPs) whose last-policy IQM "
-           f"and the paper point's each lie inside the other's 95% CI, and whose median "
-           f"held-out accuracy is within {100 * within:g} point of the paper point's, in "
-           f"all {len(ENVS)} envs and both methods, each cell with >= {seeds} seeds."]
+    that lack seeds (``one_sided``: the secondary analysis's wording)."""
+    if one_sided:
+        out = [f"Secondary analysis (chosen after the 64-64 point's first cell; not the "
+               f"issue's rule): the same, except that only a median held-out accuracy more "
+               f"than {100 * within:g} point *below* the paper point's differs."]
+    else:
+        out = [f"The chosen budget: the cheapest point (in nominal FLOPs) whose last-policy "
+               f"IQM and the paper point's each lie inside the other's 95% CI, and whose "
+               f"median held-out accuracy is within {100 * within:g} point of the paper "
+               f"point's, in all {len(ENVS)} envs and both methods, each cell with >= "
+               f"{seeds} seeds."]
     for b, verdict, why in sel.verdicts:
         text = f"- {label(b)} (nominal {_ratio(nominal_ratio(b))} of the paper's): {verdict}"
         if verdict == "fails":
@@ -503,8 +518,9 @@ def selection_text(sel: Selection, seeds: int = SEEDS, within: float = ACCURACY_
             text += (f" (no difference yet where both it and the paper point have {seeds} "
                      "seeds); too few seeds, here or at the paper point, for " + ", ".join(why))
         out.append(text)
-    out.append(f"\nChosen: **{label(sel.chosen) if sel.chosen else 'none yet'}**.")
-    if sel.missing:
+    what = "Chosen by the secondary analysis" if one_sided else "Chosen"
+    out.append(f"\n{what}: **{label(sel.chosen) if sel.chosen else 'none yet'}**.")
+    if sel.missing and not one_sided:
         out.append(f"\nCells with fewer than {seeds} seeds (seeds so far):")
         for b in dict.fromkeys(b for b, _, _, _ in sel.missing):
             out.append(f"- {label(b)}: " + ", ".join(
@@ -594,7 +610,9 @@ def main(argv: list[str] | None = None) -> int:
     parts.append("steps/s: the median of the seeds' timing.json; the runs shared 2 cores with "
                  "other training, so it is a run's cost there, not a clean timing of the code "
                  "(benchmarks/deep.py times that).")
-    parts.append(selection_text(choose(stats, budgets={b for (_, _, b) in stats} | set(POINTS))))
+    budgets = {b for (_, _, b) in stats} | set(POINTS)
+    parts.append(selection_text(choose(stats, budgets=budgets)))
+    parts.append(selection_text(choose(stats, budgets=budgets, one_sided=True), one_sided=True))
     parts.append(noise_text(stats))
     publish(parts, command=command, warnings=mixed_precision(cells), out=args.out,
             stem="tweak_budget", figure=lambda: figure(stats))

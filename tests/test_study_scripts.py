@@ -304,6 +304,9 @@ def test_tweak_budget_selection_rule_on_synthetic_cells():
         ["the paper's IQM -5.0 outside its CI [-4.6, -4.4]"]
     assert tb.differences(_cell(tb, iqm=-4.0, accuracy=0.96), _cell(tb)) == []  # closed
     assert len(tb.differences(_cell(tb, accuracy=0.97), _cell(tb))) == 1  # 2 points more
+    # the secondary analysis: more accurate is no difference, less accurate still is
+    assert tb.differences(_cell(tb, accuracy=0.97), _cell(tb), one_sided=True) == []
+    assert len(tb.differences(_cell(tb, accuracy=0.93), _cell(tb), one_sided=True)) == 1
     cells[(*trap, p4)] = _cell(tb, accuracy=0.941)
     cells[(PUDDLE_ID, "rt", p4)] = _cell(tb, n=9)   # a seed short: undecided
     sel = choose(cells)
