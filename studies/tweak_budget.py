@@ -43,6 +43,10 @@ Markdown on stdout and, with ``--out DIR``, as ``DIR/tweak_budget.md`` and
    accuracy is within 1 point of the paper point's, in every env and method, with at least
    10 seeds in each cell; "none yet" and the cells that still lack seeds where the data
    do not decide it;
+   then the secondary analysis, named as chosen after the 64-64 point's first cell: the
+   same rule with a one-sided accuracy check (no more than 1 point *less* accurate), and a
+   reading aid (:func:`noise_text`): how often an identical budget fails the 1-point check
+   by the seeds' spread, and each difference's permutation p;
 3. the figure: per env, the IQM and CI of the last return and the median held-out accuracy
    (min-max bars; the constant r~'s dotted) against tweaker FLOPs per step on a log axis,
    one line per method, the paper's point ringed.
