@@ -11,7 +11,8 @@
 #   hidden 128-128: 1/7.8;  every 4, subsample 25: 1/4;  every 4, all states (the paper): 1.
 # (The width points were added on 2026-12-25, after the 1/30 point had failed on the base
 # env; studies/tweak_budget.py, POINTS.) Finished runs are skipped, so the script resumes.
-# JOBS=1 leaves a core to other studies. POINTS="4 0 64x64" runs only the points given.
+# JOBS=1 leaves a core to other studies. POINTS="4 0 64x64;4 25" runs only the points
+# given, in that order (";" between points).
 # The 10 seeds of each cell train in one process, their TD3 networks stacked
 # (--stack-seeds, rt.deep.multiseed); STACK=0 trains them one process each.
 set -euo pipefail
@@ -20,7 +21,7 @@ JOBS=${JOBS:-2}
 stack=--stack-seeds
 [ "${STACK:-1}" = 0 ] && stack=--no-stack-seeds
 all=("12 10" "4 0" "4 0 64x64" "4 10" "4 0 128x128" "4 25")
-if [ -n "${POINTS:-}" ]; then all=("$POINTS"); fi
+if [ -n "${POINTS:-}" ]; then IFS=';' read -ra all <<< "$POINTS"; fi
 for point in "${all[@]}"; do
     set -- $point
     width=()
