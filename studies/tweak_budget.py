@@ -316,34 +316,44 @@ def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN, *,
 def accuracy_noise(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN,
                    reps: int = 20_000, seed: int = 0) -> tuple[float, float]:
     """How much of an accuracy difference the seeds' spread explains (a reading aid added on
-    2026-12-25, after the 64-64 point's first cell; not part of :func:`choose`'s rule).
+    2026-12-25, after the 64-64 point's first cell; not part of :func:`choose`'s rule):
+    ``(permutation_p(cheap, paper), identical_fail_rate(paper))``. NaN for cells without
+    accuracies (either of them)."""
+    if not (cheap.accuracies and paper.accuracies):
+        return math.nan, math.nan
+    return (permutation_p(cheap, paper, reps, seed),
+            identical_fail_rate(paper, within, reps, seed))
 
-    Returns
-    -------
-    p : two-sided permutation p-value of the difference of the median held-out accuracies:
-        the share of ``reps`` random relabellings of the pooled seeds (``cheap``'s and
-        ``paper``'s) whose medians differ at least as much as the observed ones (+1
-        smoothing). Small: the difference is unlikely under "both budgets learn the same".
-    fail : how often a budget identical to the paper's would fail the rule's accuracy check:
-        the share of ``reps`` pairs of bootstrap samples of the paper cell's own seeds (each
-        of its size) whose medians differ by more than ``within``.
-    NaN for cells without accuracies.
-    """
+
+def permutation_p(cheap: Cell, paper: Cell, reps: int = 20_000, seed: int = 0) -> float:
+    """Two-sided permutation p-value of the difference of the median held-out accuracies:
+    the share of ``reps`` random relabellings of the pooled seeds (``cheap``'s and
+    ``paper``'s) whose medians differ at least as much as the observed ones (+1 smoothing).
+    Small: the difference is unlikely under "both budgets learn the same". NaN for cells
+    without accuracies."""
     a, b = np.asarray(cheap.accuracies, float), np.asarray(paper.accuracies, float)
     if a.size == 0 or b.size == 0:
-        return math.nan, math.nan
+        return math.nan
     rng = np.random.default_rng(seed)
     observed = abs(float(np.median(a)) - float(np.median(b)))
     pooled = np.concatenate([a, b])
-    perms = np.argsort(rng.random((reps, pooled.size)), axis=1)
-    relabelled = pooled[perms]
+    relabelled = pooled[np.argsort(rng.random((reps, pooled.size)), axis=1)]
     diff = np.abs(np.median(relabelled[:, :a.size], axis=1)
                   - np.median(relabelled[:, a.size:], axis=1))
-    p = float((np.sum(diff >= observed - 1e-12) + 1) / (reps + 1))
-    x = rng.choice(b, (reps, b.size))
-    y = rng.choice(b, (reps, b.size))
-    fail = float(np.mean(np.abs(np.median(x, axis=1) - np.median(y, axis=1)) > within + 1e-9))
-    return p, fail
+    return float((np.sum(diff >= observed - 1e-12) + 1) / (reps + 1))
+
+
+def identical_fail_rate(paper: Cell, within: float = ACCURACY_WITHIN, reps: int = 20_000,
+                        seed: int = 0) -> float:
+    """How often a budget identical to the paper's would fail the rule's accuracy check: the
+    share of ``reps`` pairs of bootstrap samples of the paper cell's own seeds (each of its
+    size) whose medians differ by more than ``within``. NaN for a cell without accuracies."""
+    b = np.asarray(paper.accuracies, float)
+    if b.size == 0:
+        return math.nan
+    rng = np.random.default_rng(seed)
+    x, y = rng.choice(b, (reps, b.size)), rng.choice(b, (reps, b.size))
+    return float(np.mean(np.abs(np.median(x, axis=1) - np.median(y, axis=1)) > within + 1e-9))
 
 
 def noise_text(stats: Mapping[tuple[str, str, Budget], Cell], within: float = ACCURACY_WITHIN,
@@ -363,9 +373,9 @@ def noise_text(stats: Mapping[tuple[str, str, Budget], Cell], within: float = AC
                 continue
             cheaper = [(b, c) for (e, mm, b), c in stats.items()
                        if (e, mm) == (env, m) and b != PAPER and c.n >= seeds]
-            fail = accuracy_noise(paper, paper, within)[1]
+            fail = identical_fail_rate(paper, within)
             parts = [f"{label(b)}: {100 * (c.accuracy - paper.accuracy):+.1f} points, p = "
-                     f"{accuracy_noise(c, paper, within)[0]:.3f}"
+                     f"{permutation_p(c, paper):.3f}"
                      for b, c in sorted(cheaper, key=lambda bc: nominal_ratio(bc[0]))]
             out.append(f"- {short(env)} {m}: an identical budget fails with probability "
                        f"{fail:.2f}" + ("; " + "; ".join(parts) if parts else ""))
