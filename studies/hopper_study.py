@@ -30,7 +30,7 @@ import numpy as np
 
 from rt.config import flatten
 from rt.deep.figures import plot_learning_curves
-from rt.deep.presets import budget_name
+from rt.deep.presets import with_budget
 from rt.deep.records import collect, method_key, pooled_precisions
 from rt.deep.report import publish
 
@@ -70,8 +70,7 @@ def gather(folders: list[str], step: int) -> list[dict]:
         if not rec.finished:
             continue
         source = rec.source
-        budget = budget_name(flatten(rec.config)) if rec.config.tweak else ""
-        method = f"{rec.method} ({budget})" if budget else rec.method
+        method = with_budget(rec.method, flatten(rec.config))
         if (method, rec.seed, source) in seen:
             raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
                              + (f" on the r~ of {source}" if source else ""))

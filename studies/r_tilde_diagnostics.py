@@ -27,7 +27,7 @@ from rt.config import flatten
 from rt.deep import records
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_IDS
-from rt.deep.presets import budget_name, describe
+from rt.deep.presets import describe, with_budget
 from rt.deep.records import RunRecord
 from rt.deep.stats import pearson
 
@@ -110,8 +110,7 @@ def main(argv: list[str] | None = None) -> None:
                 (args.gamma is not None and cfg.gamma != args.gamma):
             continue
         flat = flatten(cfg)
-        budget = budget_name(flat)  # two tweaker budgets of one method stay apart
-        method = f"{describe(flat)} ({budget})" if budget else describe(flat)
+        method = with_budget(describe(flat), flat)  # two budgets of one method stay apart
         cells[(cfg.env, cfg.gamma)][method].append(last_diagnostics(run))
     for (env, gamma), groups in sorted(cells.items()):
         print(diagnostics_table(f"{env}, gamma = {gamma}, last evaluation: median [min, max] "

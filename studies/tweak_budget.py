@@ -546,7 +546,8 @@ def selection_text(sel: Selection, seeds: int = SEEDS, within: float = ACCURACY_
 def figure(stats: Mapping[tuple[str, str, Budget], Cell]):
     """Per env (columns): IQM of the last return with its 95% CI (top) and the median
     held-out accuracy with min-max bars, the constant r~'s dotted (bottom), against tweaker
-    FLOPs per env step (log), one colour per method, the paper's point ringed."""
+    FLOPs per env step (log), one colour per method, the paper's point ringed; the points
+    that thin the data (every, subsample) solid, the narrower MLPs dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -566,20 +567,30 @@ def figure(stats: Mapping[tuple[str, str, Budget], Cell]):
                          key=lambda t: t[0])
             if not pts:
                 continue
-            x = np.array([t[0] for t in pts])
+            # Two families, each joined through the paper's point: the points that thin the
+            # data the paper's MLP sees (solid, circles) and the narrower MLPs (dashed,
+            # squares); one line through both would join unrelated budgets.
+            data = [t for t in pts if t[1].hidden == PAPER.hidden]
+            width = [t for t in pts if t[1].hidden != PAPER.hidden or t[1] == PAPER]
+            for fam, fmt, name in ((data, "-o", m), (width, "--s", f"{m}: narrower MLP")):
+                if not fam or (fam is width and len(fam) == 1 and fam[0][1] == PAPER):
+                    continue
+                x = np.array([t[0] for t in fam])
+                cs = [t[2] for t in fam]
+                iqm = np.array([c.iqm for c in cs])
+                lo = np.array([c.lo if math.isfinite(c.lo) else c.iqm for c in cs])
+                hi = np.array([c.hi if math.isfinite(c.hi) else c.iqm for c in cs])
+                top.errorbar(x, iqm, yerr=np.vstack([iqm - lo, hi - iqm]), fmt=fmt,
+                             color=color[m], label=name, lw=1.6, ms=4, capsize=3)
+                acc = np.array([c.accuracy for c in cs])
+                amin = np.array([c.accuracy_min for c in cs])
+                amax = np.array([c.accuracy_max for c in cs])
+                bottom.errorbar(x, acc, yerr=np.abs(np.vstack([acc - amin, amax - acc])),
+                                fmt=fmt, color=color[m], label=name, lw=1.6, ms=4,
+                                capsize=3)
             cs = [t[2] for t in pts]
-            iqm = np.array([c.iqm for c in cs])
-            lo = np.array([c.lo if math.isfinite(c.lo) else c.iqm for c in cs])
-            hi = np.array([c.hi if math.isfinite(c.hi) else c.iqm for c in cs])
-            top.errorbar(x, iqm, yerr=np.vstack([iqm - lo, hi - iqm]), fmt="-o",
-                         color=color[m], label=m, lw=1.6, ms=4, capsize=3)
-            acc = np.array([c.accuracy for c in cs])
-            amin = np.array([c.accuracy_min for c in cs])
-            amax = np.array([c.accuracy_max for c in cs])
-            bottom.errorbar(x, acc, yerr=np.abs(np.vstack([acc - amin, amax - acc])),
-                            fmt="-o", color=color[m], label=m, lw=1.6, ms=4, capsize=3)
-            bottom.plot(x, [c.accuracy_constant for c in cs], ":", color=color[m], lw=1.2,
-                        label=f"{m}: constant r~")
+            bottom.plot([t[0] for t in pts], [c.accuracy_constant for c in cs], ":",
+                        color=color[m], lw=1.2, label=f"{m}: constant r~")
             for f, b, c in pts:
                 if b == PAPER:
                     for ax, y in ((top, c.iqm), (bottom, c.accuracy)):

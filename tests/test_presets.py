@@ -181,3 +181,13 @@ def test_every_tweak_option_is_classified():
     assert unclassified == [], f"classify {unclassified} in rt/deep/presets.py"
     assert not (SCALE_OPTIONS & HOW_OPTIONS) and not (TWEAK_OPTIONS & HOW_OPTIONS)
     assert HOW_OPTIONS <= set(tweak) and SCALE_OPTIONS <= set(tweak)
+
+
+def test_with_budget_labels_a_method_by_its_budget_only_when_it_tweaks():
+    from rt.deep.presets import with_budget
+
+    assert with_budget("rt", {"tweak": True, "tweak_every": 4, "tweak_subsample": 25}) == \
+        "rt (tweak-1/4)"
+    assert with_budget("rt", {"tweak": True}) == "rt"  # the paper's budget
+    # a TD3 run's tweaker options mean nothing: no budget in its label
+    assert with_budget("td3", {"tweak": False, "tweak_subsample": 25}) == "td3"

@@ -32,7 +32,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = ["BUDGETS", "PRESETS", "SIZES", "budget_name", "describe", "get_preset", "method_of",
-           "preset_argv", "preset_options"]
+           "preset_argv", "preset_options", "with_budget"]
 
 #: name -> flat ``rt deep train`` options (see the module docstring).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -180,6 +180,14 @@ def budget_name(flat: dict[str, Any]) -> str:
             return name
     return " ".join(f"{k}={'x'.join(map(str, v)) if isinstance(v, tuple) else v}"
                     for k, v in have.items() if v != default[k])
+
+
+def with_budget(method: str, flat: dict[str, Any]) -> str:
+    """``method`` with its tweaker budget in parentheses, ``"rt (tweak-1/4)"``; ``method``
+    alone at the paper's budget or without a tweaker (``flat["tweak"]`` false): the label of
+    tables that pool runs by method (:func:`budget_name`)."""
+    budget = budget_name(flat) if flat.get("tweak", False) else ""
+    return f"{method} ({budget})" if budget else method
 
 
 def _differences(flat: dict[str, Any], opts: dict[str, Any], default: dict[str, Any]
