@@ -13,6 +13,9 @@
 # env; studies/tweak_budget.py, POINTS.) Finished runs are skipped, so the script resumes.
 # JOBS=1 leaves a core to other studies. POINTS="4 0 64x64;4 25" runs only the points
 # given, in that order (";" between points).
+# Closed on 2026-12-25: every cheaper point failed a cell, and the rule chose the paper's
+# budget (docs/results.md, "Tweaker budget"); run again, this completes the failed points'
+# cells, which the choice does not need.
 # The 10 seeds of each cell train in one process, their TD3 networks stacked
 # (--stack-seeds, rt.deep.multiseed); STACK=0 trains them one process each.
 set -euo pipefail
