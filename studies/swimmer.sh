@@ -22,10 +22,10 @@ fi
 if [ "$PART" != td3 ]; then
     for s in 0 1 2 3 4 5 6 7 8 9; do
         rt deep sweep --study studies/swimmer.toml --grid method=rt,rt-calibrated-paper \
-            gamma=0.99 --seeds "$s" --train-args '--tweak-compile' --jobs "$JOBS"
+            gamma=0.99 --seeds "$s" --jobs "$JOBS"
     done
     for s in 0 1 2 3 4; do
         rt deep sweep --study studies/swimmer.toml --grid method=td3,rt gamma=0.97,0.9 \
-            --seeds "$s" --train-args '--tweak-compile' --jobs "$JOBS"
+            --seeds "$s" --jobs "$JOBS"
     done
 fi
