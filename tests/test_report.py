@@ -897,3 +897,25 @@ def test_a_reference_cell_is_a_line_across_the_return_vs_gamma_figure(tmp_path):
                                          r"cells: td3@0.9"):
         main(["deep", "report", str(root), "--out", str(tmp_path / "o"), "--reference",
               "td3@0.9999", "--bootstrap", "200", "--curve-bootstrap", "100"])
+
+
+def test_studies_that_differ_only_in_how_runs_compute_pool_their_runs(tmp_path, capsys):
+    """A second sweep into one folder with --tweak-compile (how a run computes, not what)
+    pools with the first: the TD3 cells keep their plain labels (a report's --reference
+    td3@... still names them); an option that changes what is computed still splits."""
+    from rt.deep import planning
+    from rt.deep.commands import sweep as sweep_cmd
+    from rt.deep.config import RUN_ONLY
+
+    assert set(RUN_ONLY) <= set(records.HOW_IT_RUNS)
+    out = tmp_path / "o"
+    for gamma, extra, best in ((0.9, "", 5.0), (0.8, " --tweak-compile", 9.0)):
+        cfg = sweep_cmd.Config(grid=(f"gamma={gamma}", "method=td3"), seeds=("0",),
+                               out=str(out), train_args="--env Hopper-v5" + extra)
+        s, out_ = sweep_cmd.load(cfg)
+        planned = planning.plan(s, out_)
+        make_run(planned[0].run_dir, gamma=gamma, seed=0, last=best)
+        planning.write_study(s, planned, out_, sweep_cmd.command_line(cfg))
+    found = records.collect([out])
+    assert sorted((r.method, r.gamma) for r in found) == [("td3", 0.8), ("td3", 0.9)]
+    assert "tweak_compile: how a run computes, not what" in capsys.readouterr().err

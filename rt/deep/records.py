@@ -316,12 +316,21 @@ def _scores_final(nums: dict[str, float]) -> dict[str, Any]:
     return final
 
 
+#: Fixed options that say how a run computes, not what it computes: a folder whose studies
+#: differ only in these pools their runs: ``rt.deep.config.RUN_ONLY`` (a test checks it is
+#: included; records does not import the config, which imports gymnasium) and the compile
+#: flags. Precision is not among them, since bf16 changes the numbers.
+HOW_IT_RUNS: tuple[str, ...] = ("run_dir", "resume", "overwrite", "progress", "device",
+                                "td3_compile", "tweak_compile")
+
+
 def _from_study(study_dir: Path) -> list[RunRecord]:
     """The runs of every study recorded in ``study_dir/study.json``
     (:func:`rt.deep.planning.read_study_json`). Where the folder holds several studies whose
     fixed options differ, the options that differ become part of each run's method label
-    (``td3 lr=0.001``), so that runs of different studies are never pooled; a line on
-    stderr says which studies the report shows."""
+    (``td3 lr=0.001``), so that runs of different studies are never pooled, except the
+    options of :data:`HOW_IT_RUNS` (``tweak_compile``: how a run computes, not what); a line
+    on stderr says which studies the report shows."""
     from rt.deep.planning import read_study_json
 
     path = study_dir / STUDY
@@ -332,8 +341,13 @@ def _from_study(study_dir: Path) -> list[RunRecord]:
         differ = {k for k in keys
                   if len({json.dumps(st.get("fixed", {}).get(k), sort_keys=True)
                           for st in studies}) > 1}
+        how = differ & set(HOW_IT_RUNS)
+        differ -= how
         print(f"[rt] {path} holds {len(studies)} studies (fixed options differ in "
-              f"{', '.join(sorted(differ))}); the report shows the runs of all of them: "
+              f"{', '.join(sorted(differ | how))}"
+              + (f"; {', '.join(sorted(how))}: how a run computes, not what, so not part "
+                 "of the method labels" if how else "")
+              + "); the report shows the runs of all of them: "
               + "; ".join(f"{len(st['runs'])} runs of {st.get('command', '?')!r}"
                           for st in studies), file=sys.stderr)
     out = []
