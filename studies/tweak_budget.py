@@ -236,7 +236,7 @@ class Cell:
     iqm: float  #: IQM of the last policy's return
     lo: float  #: its 95% CI
     hi: float
-    #: the seeds' held-out accuracies (finite ones), for :func:`accuracy_noise`
+    #: the seeds' held-out accuracies (finite ones), for :func:`permutation_p`
     accuracies: tuple[float, ...] = ()
 
 
@@ -313,24 +313,13 @@ def differences(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN, *,
     return out
 
 
-def accuracy_noise(cheap: Cell, paper: Cell, within: float = ACCURACY_WITHIN,
-                   reps: int = 20_000, seed: int = 0) -> tuple[float, float]:
-    """How much of an accuracy difference the seeds' spread explains (a reading aid added on
-    2026-12-25, after the 64-64 point's first cell; not part of :func:`choose`'s rule):
-    ``(permutation_p(cheap, paper), identical_fail_rate(paper))``. NaN for cells without
-    accuracies (either of them)."""
-    if not (cheap.accuracies and paper.accuracies):
-        return math.nan, math.nan
-    return (permutation_p(cheap, paper, reps, seed),
-            identical_fail_rate(paper, within, reps, seed))
-
-
 def permutation_p(cheap: Cell, paper: Cell, reps: int = 20_000, seed: int = 0) -> float:
-    """Two-sided permutation p-value of the difference of the median held-out accuracies:
-    the share of ``reps`` random relabellings of the pooled seeds (``cheap``'s and
-    ``paper``'s) whose medians differ at least as much as the observed ones (+1 smoothing).
-    Small: the difference is unlikely under "both budgets learn the same". NaN for cells
-    without accuracies."""
+    """A reading aid added on 2026-12-25, after the 64-64 point's first cell, not part of
+    :func:`choose`'s rule (nor is :func:`identical_fail_rate`): the two-sided permutation
+    p-value of the difference of the median held-out accuracies, the share of ``reps``
+    random relabellings of the pooled seeds (``cheap``'s and ``paper``'s) whose medians
+    differ at least as much as the observed ones (+1 smoothing). Small: the difference is
+    unlikely under "both budgets learn the same". NaN for cells without accuracies."""
     a, b = np.asarray(cheap.accuracies, float), np.asarray(paper.accuracies, float)
     if a.size == 0 or b.size == 0:
         return math.nan
@@ -359,8 +348,8 @@ def identical_fail_rate(paper: Cell, within: float = ACCURACY_WITHIN, reps: int 
 def noise_text(stats: Mapping[tuple[str, str, Budget], Cell], within: float = ACCURACY_WITHIN,
                seeds: int = SEEDS) -> str:
     """Markdown: per (env, method) with a complete paper cell, how often an identical budget
-    fails the 1-point check (:func:`accuracy_noise`), and for each complete cheaper cell the
-    permutation p of its accuracy difference."""
+    fails the 1-point check (:func:`identical_fail_rate`), and for each complete cheaper
+    cell the permutation p of its accuracy difference (:func:`permutation_p`)."""
     out = [f"Reading aid, not part of the rule (added 2026-12-25): how often a budget "
            f"identical to the paper's fails the {100 * within:g}-point accuracy check by the "
            "seeds' spread alone (two bootstrap samples of the paper cell's seeds), and per "
@@ -571,9 +560,10 @@ def figure(stats: Mapping[tuple[str, str, Budget], Cell]):
             # data the paper's MLP sees (solid, circles) and the narrower MLPs (dashed,
             # squares); one line through both would join unrelated budgets.
             data = [t for t in pts if t[1].hidden == PAPER.hidden]
-            width = [t for t in pts if t[1].hidden != PAPER.hidden or t[1] == PAPER]
+            width = [t for t in pts if t[1].hidden != PAPER.hidden or t[1] == PAPER] \
+                if any(t[1].hidden != PAPER.hidden for t in pts) else []
             for fam, fmt, name in ((data, "-o", m), (width, "--s", f"{m}: narrower MLP")):
-                if not fam or (fam is width and len(fam) == 1 and fam[0][1] == PAPER):
+                if not fam:
                     continue
                 x = np.array([t[0] for t in fam])
                 cs = [t[2] for t in fam]

@@ -902,7 +902,8 @@ def test_a_reference_cell_is_a_line_across_the_return_vs_gamma_figure(tmp_path):
 def test_studies_that_differ_only_in_how_runs_compute_pool_their_runs(tmp_path, capsys):
     """A second sweep into one folder with --tweak-compile (how a run computes, not what)
     pools with the first: the TD3 cells keep their plain labels (a report's --reference
-    td3@... still names them); an option that changes what is computed still splits."""
+    td3@... still names them). That an option that changes what is computed still splits:
+    test_two_studies_in_one_folder_are_both_reported_and_never_pooled."""
     from rt.deep import planning
     from rt.deep.commands import sweep as sweep_cmd
     from rt.deep.config import RUN_ONLY

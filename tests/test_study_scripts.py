@@ -436,15 +436,17 @@ def test_tweak_budget_accuracy_noise_reading_aid():
     spread = tuple(np.linspace(0.92, 0.98, 10))
     paper = tb.Cell(**{**_cell(tb).__dict__, "accuracies": spread})
     same = tb.Cell(**{**_cell(tb).__dict__, "accuracies": spread})
-    p, fail = tb.accuracy_noise(same, paper, reps=4000)
+    p, fail = tb.permutation_p(same, paper, reps=4000), tb.identical_fail_rate(paper, reps=4000)
     assert p == pytest.approx(1.0) and 0.2 < fail < 0.9
     apart = tb.Cell(**{**_cell(tb).__dict__, "accuracies": tuple(np.array(spread) - 0.1),
                        "accuracy": float(np.median(spread)) - 0.1})
     paper = tb.Cell(**{**paper.__dict__, "accuracy": float(np.median(spread))})
-    assert tb.accuracy_noise(apart, paper, reps=4000)[0] < 0.01
+    assert tb.permutation_p(apart, paper, reps=4000) < 0.01
     tight = tb.Cell(**{**_cell(tb).__dict__, "accuracies": (0.95,) * 10})
-    assert tb.accuracy_noise(tight, tight, reps=4000)[1] == 0.0
-    assert all(math.isnan(v) for v in tb.accuracy_noise(_cell(tb), paper))
+    assert tb.identical_fail_rate(tight, reps=4000) == 0.0
+    assert all(math.isnan(v) for v in (tb.permutation_p(_cell(tb), paper),
+                                        tb.permutation_p(paper, _cell(tb)),
+                                        tb.identical_fail_rate(_cell(tb))))
     text = tb.noise_text({(PUDDLE_ID, "rt", tb.PAPER): paper, (PUDDLE_ID, "rt", tb.POINTS[0]):
                           apart})
     assert "ContinuousPuddle-v0 rt: an identical budget fails with probability" in text

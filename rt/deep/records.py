@@ -319,7 +319,8 @@ def _scores_final(nums: dict[str, float]) -> dict[str, Any]:
 #: Fixed options that say how a run computes, not what it computes: a folder whose studies
 #: differ only in these pools their runs: ``rt.deep.config.RUN_ONLY`` (a test checks it is
 #: included; records does not import the config, which imports gymnasium) and the compile
-#: flags. Precision is not among them, since bf16 changes the numbers.
+#: flags. Precision is not among them, since bf16 changes the numbers (unlike
+#: ``rt.deep.presets.HOW_OPTIONS``, which classifies tweaker options for method labels).
 HOW_IT_RUNS: tuple[str, ...] = ("run_dir", "resume", "overwrite", "progress", "device",
                                 "td3_compile", "tweak_compile")
 
