@@ -3,7 +3,7 @@
 # studies/results/swimmer; finished runs are skipped, so the script resumes.
 #   PART=td3: the TD3 cells, gamma 0.99 and the reference 0.9999, seeds 0-9 (no tweaker);
 #   PART=rt:  the r~ cells at the tweaker budget that docs/results.md "Tweaker budget"
-#             chose, the paper's (the defaults; about 11 h a run on one of these cores,
+#             chose, the paper's (the defaults; 11-14 h a run on one of these cores,
 #             docs/benchmarks.md): rt and rt-calibrated-paper at 0.99, seeds 0-9, one seed
 #             of each method at a time so that both cells fill up together; then td3 and rt
 #             at 0.97 and 0.9, seeds 0-4, the same way;
