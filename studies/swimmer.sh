@@ -8,8 +8,8 @@
 #             of each method at a time so that both cells fill up together; then td3 and rt
 #             at 0.97 and 0.9, seeds 0-4, the same way;
 #   PART=all (the default): td3, then rt.
-# (Fresh agents at 0.99 on the frozen r~ of 3 rt runs follow once those have finished: a
-# study file like studies/hopper-g0.97-frozen.toml, reward_from = ["rt"].)
+# (Fresh agents at 0.99 on the frozen r~ of rt seeds 0-2 follow once those have finished:
+#   rt deep sweep --study studies/swimmer-frozen.toml --jobs 2)
 # JOBS=1 leaves a core to other studies; PART=td3 and PART=rt can run side by side.
 set -euo pipefail
 cd "$(dirname "$0")/.."

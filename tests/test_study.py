@@ -292,6 +292,23 @@ def test_the_other_study_files_read(name):
     assert study.parse_seeds(data["seeds"])
 
 
+@pytest.mark.parametrize("path", sorted(STUDIES.glob("*.toml")), ids=lambda p: p.name)
+def test_every_study_file_is_a_study(path, monkeypatch):
+    """Each study file of studies/ parses into a study: its axes, seeds and [train] options
+    are options of rt deep train with valid values (make_study names the first bad one), so
+    a typo fails here and not when a long run starts; a frozen-r~ study's source folder is
+    a committed study folder. Its results go under studies/results/, kept in git, except
+    the paper's full grid, a template for a cluster (runs/, not run here)."""
+    monkeypatch.chdir(STUDIES.parent)  # the files name their folders from the checkout
+    s, data = study.make_study(study_file=str(path))
+    assert s.axes and s.seeds
+    assert data["out"].startswith(
+        "runs/" if path.name == "paper-hopper.toml" else "studies/results/")
+    assert "description" in data
+    if s.reward_from_study:
+        assert (STUDIES.parent / s.reward_from_study / planning.STUDY_FILE).is_file()
+
+
 # ------------------------------------------------------------------------ study.json
 def test_study_json_is_the_contract_with_rt_deep_report(tmp_path):
     out = tmp_path / "o"
