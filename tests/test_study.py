@@ -137,6 +137,28 @@ def test_dry_run_prints_folder_status_and_command(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_dry_run_says_how_far_an_interrupted_run_got(tmp_path, capsys):
+    """Under a run to resume, its last evaluation's step of total_steps and its return; a
+    damaged evals.csv is named instead, and a run with a checkpoint but no evaluation says
+    so. Built from the files alone (config, evals, a checkpoint's name): no training."""
+    out = tmp_path / "out"
+    cfg = config(out, grid=("gamma=0.9", "method=td3"), seeds=("0-2",))
+    planned = sweep.plan(cfg)
+    for r in planned:
+        r.run_dir.mkdir(parents=True)
+        run_files.write_config(r.run_dir, r.config)
+        (r.run_dir / runs.CHECKPOINT).write_bytes(b"")
+    run_files.write_evals(planned[0].run_dir, [{"step": 100, "return_mean": -20.0},
+                                               {"step": 450, "return_mean": -7.25}])
+    (planned[1].run_dir / runs.EVALS).write_text("step,return_mean\n100,-2")  # cut short
+    assert sweep.run(sweep.Config(**{**cfg.__dict__, "dry_run": True})) == 0
+    lines = capsys.readouterr().out.splitlines()
+    notes = [lines[i + 1].strip() for i, ln in enumerate(lines) if ln.startswith("resume")]
+    assert notes[0] == "(last evaluation at step 450 of 600 (75%), return -7.2)"
+    assert notes[1].startswith("(progress unknown: ") and "truncated" in notes[1]
+    assert notes[2] == "(no evaluation yet, of 600 steps)"
+
+
 def test_a_single_option_as_train_args_is_accepted(tmp_path, capsys):
     """``--train-args "--td3-compile"`` used to be rejected by argparse."""
     assert cli_main(["deep", "sweep", "--grid", "gamma=0.9", "--train-args", "--td3-compile",

@@ -140,6 +140,22 @@ def _status(run_dir: Path, cfg: TrainConfig) -> str:
     return "new"
 
 
+def progress(run: PlannedRun) -> str:
+    """How far an interrupted run got, for ``--dry-run``: its last evaluation's step of its
+    ``total_steps`` and that evaluation's return (``evals.csv``; its checkpoint may be up to
+    one checkpoint interval behind it, which ``--resume`` then trains again), or why that is
+    not known. Reads no checkpoint (they hold the replay buffer)."""
+    total = run.config.total_steps
+    if not (run.run_dir / runs.EVALS).exists():
+        return f"no evaluation yet, of {total} steps"
+    try:
+        last = run_files.read_evals(run.run_dir)[-1]
+    except runs.RunFolderError as e:
+        return f"progress unknown: {e}"
+    return (f"last evaluation at step {int(last['step'])} of {total} "
+            f"({last['step'] / total:.0%}), return {last['return_mean']:.1f}")
+
+
 def start_flags(run_dir: Path) -> list[str]:
     """What a run's ``rt deep train`` needs besides its config when it starts now:
     ``--resume`` after a checkpoint, ``--overwrite`` if it stopped before its first

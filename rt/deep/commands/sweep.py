@@ -14,7 +14,8 @@ through ``--train-args`` (one string, as typed after ``rt deep train``) or the s
 ``[train]`` table (see :mod:`rt.deep.study`). Each run gets its own folder
 ``<out>/[<env>-]<method>-g<gamma>[-<axis><value>...]-s<seed>`` and its log in
 ``<out>/logs/``; ``<out>/study.json`` records the grid and the runs for ``rt deep report``.
-``--dry-run`` prints each run's folder, status (new / resume / done) and command.
+``--dry-run`` prints each run's folder, status (new / resume / done) and command, and under
+an interrupted run how far it got (its last evaluation's step and return).
 
 Engines: ``--engine local`` (the default) runs ``--jobs`` trainings at a time on this
 machine; ``--engine ray`` runs one Ray task per run (``num_cpus=1``), on a local Ray instance
@@ -217,6 +218,8 @@ def run(cfg: Config) -> int:
     if cfg.dry_run:
         for r in planned:
             print(f"{r.status:>6}  {r.run_dir}  rt deep train {shlex.join(r.argv)}")
+            if r.status == "resume":
+                print(f"{'':>6}  ({planning.progress(r)})")
         return 0
     started = False
     if cfg.engine == "ray":  # before anything is written
