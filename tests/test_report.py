@@ -887,6 +887,17 @@ def test_a_reference_cell_is_a_line_across_the_return_vs_gamma_figure(tmp_path):
     (ax,) = [a for a in without.axes if a.get_title()]
     assert [t.get_text() for t in ax.get_xticklabels()] == ["0.9", "0.99", "0.9999"]
     _close(without)
+    # one gamma besides the reference (Swimmer's gamma 0.99 cells before 0.97 and 0.9 have
+    # run): a panel of points with bars against the line; without the reference, none
+    at_099 = [c for c in cells if c.gamma in (0.99, 0.9999)]
+    fig = figures.plot_return_vs_gamma(at_099, reference=("td3", 0.9999))
+    (ax,) = [a for a in fig.axes if a.get_title()]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0.99"]
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert np.allclose(lines[label].get_ydata(), ref.mean)
+    assert np.allclose(lines["rt"].get_ydata(), [55.0]) and len(ax.collections) >= 4  # bars
+    _close(fig)
+    assert figures.plot_return_vs_gamma([c for c in at_099 if c.gamma == 0.99]) is None
     assert command.parse_reference("td3@0.9999") == ("td3", 0.9999)
     for bad in ("td3", "td3@", "@0.9", "td3@1.5", "td3@x"):
         with pytest.raises(ValueError, match=re.escape(f"reference={bad!r}")):

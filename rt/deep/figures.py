@@ -114,7 +114,8 @@ def gamma_position(gammas: Sequence[float] | np.ndarray) -> np.ndarray:
 def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = None,
                          reference: tuple[str, float] | None = None):
     """The paper's Hopper figure with the last policy as the headline: final score against
-    gamma, one panel per env that has at least 2 gammas (None if none has).
+    gamma, one panel per env that has at least 2 gammas, or 1 and the ``reference`` cell
+    (None if none has).
 
     Per method (one colour, ``color`` or :func:`colors`): the mean over seeds of the last
     policy's score (solid) and its 95% percentile-bootstrap CI (band;
@@ -131,8 +132,10 @@ def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = N
     ``reference`` ``(method, gamma)``, e.g. ``("td3", 0.9999)``: that cell of each env is
     not a point of the gamma axis but a horizontal line across the panel at its last-policy
     mean, with its 95% CI as a band (``"td3 at gamma 0.9999 (reference)"``): what the long
-    horizon earns, against which the short-horizon methods are read (Swimmer). An env whose
-    other cells have fewer than 2 gammas gets no panel, as without it.
+    horizon earns, against which the short-horizon methods are read (Swimmer). With its
+    reference cell, an env whose other cells are at one gamma gets a panel too (points with
+    bars against the line: the question there is how far each method is from the line, not
+    a trend in gamma); without one, such an env gets no panel.
     """
     cells = [c for c in cells if c.n]
     refs: dict[str, Cell] = {}
@@ -140,7 +143,7 @@ def plot_return_vs_gamma(cells: Sequence[Cell], color: dict[str, str] | None = N
         refs = {c.env: c for c in cells if (c.method, c.gamma) == reference}
         cells = [c for c in cells if (c.method, c.gamma) != reference]
     envs = sorted(e for e in {c.env for c in cells}
-                  if len({c.gamma for c in cells if c.env == e}) >= 2)
+                  if len({c.gamma for c in cells if c.env == e}) >= 2 or e in refs)
     if not envs:
         return None
     plt = _plt()
