@@ -210,8 +210,9 @@ def _figures_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Se
     if gamma_fig:
         md += [f"![return vs gamma]({name['return_vs_gamma']})", "",
                f"*{name['return_vs_gamma']}*: the last policy's final score against γ, one "
-               "panel per env with at least 2 γ (or 1 and the reference cell), one colour per method: mean over finished "
-               "seeds (solid) and its 95% percentile-bootstrap CI (band), the mean of the "
+               "panel per env with at least 2 γ (or 1 and the reference cell), one colour "
+               "per method: mean over finished seeds (solid) and its 95% "
+               "percentile-bootstrap CI (band), the mean of the "
                "best checkpoint (dashed; optimistic); x axis 1-γ on a log scale (labelled "
                "with γ; γ = 1 drawn just right of the largest γ below 1), top axis "
                f"T_eff = 1/(1-γ)"
