@@ -7,7 +7,8 @@
 #   bash studies/carry_unfinished.sh keep      # after stopping the sweeps with SIGTERM
 #   bash studies/carry_unfinished.sh restore   # on the next machine, before the sweep
 #
-# keep: for every run folder ($RESULTS/*/*, RESULTS=studies/results unless set) with
+# keep: refused (exit 1, nothing split) while a run is still training (its .lock held);
+# otherwise for every run folder ($RESULTS/*/*, RESULTS=studies/results unless set) with
 # checkpoint.pt and no final.json, split checkpoint.pt into
 # parts of 8 MiB, carry.checkpoint.part-aa, -ab, ... (untracked, not ignored; never staged
 # by stage_finished.sh), and write their sha256 to carry.checkpoint.sha256.
@@ -24,6 +25,18 @@ mode=${1:-}
 n=0
 case "$mode" in
   keep)
+    # a run still training would go on writing checkpoints the parts do not hold: refuse
+    # before splitting any while a trainer holds a run's lock (rt.deep.runs.RunLock, flock)
+    busy=0
+    for ck in "$results"/*/*/checkpoint.pt; do
+      d=$(dirname "$ck")
+      [ -e "$d/final.json" ] || [ ! -e "$d/.lock" ] && continue
+      if ! flock -n "$d/.lock" true; then
+        echo "$d is still training (pid $(cat "$d/.lock" 2>/dev/null)): stop the sweeps with SIGTERM and wait for their trainings to exit first" >&2
+        busy=1
+      fi
+    done
+    [ "$busy" = 0 ] || exit 1
     for ck in "$results"/*/*/checkpoint.pt; do
       d=$(dirname "$ck")
       [ -e "$d/final.json" ] && continue

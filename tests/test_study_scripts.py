@@ -227,6 +227,32 @@ def test_carry_unfinished_keeps_and_restores_a_checkpoint_byte_for_byte(tmp_path
     assert not (run / runs.CHECKPOINT).exists()
 
 
+def test_carry_unfinished_refuses_to_keep_a_run_still_training(tmp_path):
+    """keep while a trainer holds a run's lock (the parts would miss its later checkpoints):
+    exit 1 naming the run, nothing split, not even the idle runs; once released, kept."""
+    import subprocess
+
+    def keep() -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", str(STUDIES / "carry_unfinished.sh"), "keep"],
+                              env={"PATH": "/usr/bin:/bin", "RESULTS": str(tmp_path)},
+                              capture_output=True, text=True)
+
+    busy, idle = tmp_path / "study" / "run-s0", tmp_path / "study" / "run-s1"
+    for d in (busy, idle):
+        d.mkdir(parents=True)
+        (d / runs.CHECKPOINT).write_bytes(b"state")
+    (idle / runs.LOCK).write_text("1")  # a lock file left by a trainer that exited
+    lock = runs.RunLock(busy).acquire()
+    try:
+        refused = keep()
+    finally:
+        lock.release()
+    assert refused.returncode == 1 and f"{busy} is still training" in refused.stderr
+    assert not list(tmp_path.glob("study/*/carry.*"))
+    kept = keep()
+    assert kept.returncode == 0 and "kept 2 unfinished runs" in kept.stdout
+
+
 # ---------------------------------------------------------------- studies/tweak_budget.py
 def test_tweak_budget_flops_per_step_by_hand_and_the_study_grid():
     """FLOPs per env step against a hand computation; the tweaker's input width is the one
