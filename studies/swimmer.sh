@@ -19,13 +19,19 @@ case "$PART" in td3|rt|all) ;; *) echo "PART=$PART, expected td3, rt or all" >&2
 if [ "$PART" != rt ]; then
     rt deep sweep --study studies/swimmer.toml --jobs "$JOBS"
 fi
+# A sweep that skipped a run another process is training (exit 3) goes on to the next seed:
+# two copies of this script share the list run by run (studies/mujoco.sh). Any other
+# failure, or SIGTERM (exit 130, the runs checkpointed), ends the script.
+share() {
+    local rc=0
+    rt deep sweep --study studies/swimmer.toml "$@" --jobs "$JOBS" || rc=$?
+    if [ "$rc" -ne 0 ] && [ "$rc" -ne 3 ]; then exit "$rc"; fi
+}
 if [ "$PART" != td3 ]; then
     for s in 0 1 2 3 4 5 6 7 8 9; do
-        rt deep sweep --study studies/swimmer.toml --grid method=rt,rt-calibrated-paper \
-            gamma=0.99 --seeds "$s" --jobs "$JOBS"
+        share --grid method=rt,rt-calibrated-paper gamma=0.99 --seeds "$s"
     done
     for s in 0 1 2 3 4; do
-        rt deep sweep --study studies/swimmer.toml --grid method=td3,rt gamma=0.97,0.9 \
-            --seeds "$s" --jobs "$JOBS"
+        share --grid method=td3,rt gamma=0.97,0.9 --seeds "$s"
     done
 fi

@@ -477,3 +477,85 @@ def test_tweak_budget_accuracy_noise_reading_aid():
                           apart})
     assert "ContinuousPuddle-v0 rt: an identical budget fails with probability" in text
     assert "-10.0 points" in text
+
+
+# ----------------------------------------------------------------- studies/mujoco.sh
+def test_mujoco_queues_start_stop_and_lose_nothing(tmp_path):
+    """studies/mujoco.sh with two tiny queues (long puddle sweeps in place of the MuJoCo
+    ones): start runs both in the background and refuses a second start; stop SIGTERMs
+    their process groups, waits until every training has checkpointed and exited, and
+    carries the unfinished checkpoints in parts; status then names each run stopped with
+    its progress. The cycle every session ends with, on the real studies."""
+    import contextlib
+    import os
+    import signal
+    import subprocess
+    import time
+
+    script = str(STUDIES / "mujoco.sh")
+    train = "--env rt/ContinuousPuddle-v0 --total-steps 10000000 --checkpoint-every 500"
+    queue = ("rt deep sweep --grid method=td3 --seeds 0 --train-args '{}' --out {} "
+             "--jobs 1")
+    env = {**os.environ, "RESULTS": str(tmp_path), "STOP_WAIT": "120",
+           # a list, as the real queue b: its bash stays the sweep's parent
+           "QUEUE_A": queue.format(train, tmp_path / "a") + " && true",
+           "QUEUE_B": queue.format(train, tmp_path / "b")}
+
+    def mujoco(mode: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", script, mode], env=env, capture_output=True,
+                              text=True, timeout=900)
+
+    started = mujoco("start")
+    assert started.returncode == 0, started.stderr
+    dirs = [tmp_path / q / "td3-g0.99-s0" for q in ("a", "b")]
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # both trainings running (their locks held)
+            status = mujoco("status").stdout
+            if status.count("training  ") == 2:
+                break
+            time.sleep(1)
+        assert status.count("training  ") == 2, status
+        again = mujoco("start")
+        assert again.returncode == 1 and "queue a is running" in again.stderr
+    finally:
+        stopped = mujoco("stop")
+        for q in ("a", "b"):  # nothing outlives the test, even when stop failed
+            with contextlib.suppress(OSError, ValueError):
+                os.killpg(int((tmp_path / ".queues" / f"{q}.pid").read_text()),
+                          signal.SIGKILL)
+    assert stopped.returncode == 0, stopped.stderr
+    assert "kept 2 unfinished runs" in stopped.stdout
+    for d in dirs:
+        assert not (d / runs.FINAL).exists()
+        assert list(d.glob("carry.checkpoint.part-*")) and (d / runs.CARRIED).exists()
+        assert checkpoints.load(d / runs.CHECKPOINT)["step"] > 0
+    status = mujoco("status").stdout
+    assert "queue a: not running" in status and "queue b: not running" in status
+    assert status.count("stopped  ") == 2
+
+
+@pytest.mark.parametrize("code, calls", [(0, 15), (3, 15), (1, 1), (130, 1)])
+def test_swimmer_script_goes_on_past_a_shared_run_and_stops_on_anything_else(tmp_path, code,
+                                                                             calls):
+    """PART=rt of studies/swimmer.sh, with a stand-in `rt` that exits with ``code``: a sweep
+    that skipped a run the other queue trains (exit 3) goes on to the next of the 15 sweeps
+    (10 seeds at 0.99, 5 at 0.97 / 0.9), as a clean one does; a failure (1) or SIGTERM (130)
+    ends the script with that code."""
+    import subprocess
+
+    log = tmp_path / "calls"
+    fake = tmp_path / "bin" / "rt"
+    fake.parent.mkdir()
+    fake.write_text(f'#!/bin/sh\necho "$*" >> {log}\nexit {code}\n')
+    fake.chmod(0o755)
+    done = subprocess.run(["bash", str(STUDIES / "swimmer.sh")], capture_output=True,
+                          text=True, env={"PATH": f"{fake.parent}:/usr/bin:/bin",
+                                          "PART": "rt", "JOBS": "1"})
+    assert done.returncode == (0 if code in (0, 3) else code)
+    lines = log.read_text().splitlines()
+    assert len(lines) == calls
+    assert lines[0] == ("deep sweep --study studies/swimmer.toml --grid "
+                        "method=rt,rt-calibrated-paper gamma=0.99 --seeds 0 --jobs 1")
+    if calls == 15:
+        assert lines[-1].endswith("--grid method=td3,rt gamma=0.97,0.9 --seeds 4 --jobs 1")

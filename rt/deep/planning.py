@@ -140,16 +140,16 @@ def _status(run_dir: Path, cfg: TrainConfig) -> str:
     return "new"
 
 
-def progress(run: PlannedRun) -> str:
+def progress(run_dir: Path, total: int) -> str:
     """How far an interrupted run got, for ``--dry-run``: its last evaluation's step of its
-    ``total_steps`` and that evaluation's return (``evals.csv``; its checkpoint may be up to
-    one checkpoint interval behind it, which ``--resume`` then trains again), or why that is
-    not known. Reads no checkpoint (they hold the replay buffer)."""
-    total = run.config.total_steps
-    if not (run.run_dir / runs.EVALS).exists():
+    ``total`` steps (``total_steps``) and that evaluation's return (``evals.csv``; its
+    checkpoint may be up to one checkpoint interval behind it, which ``--resume`` then
+    trains again), or why that is not known. Reads no checkpoint (they hold the replay
+    buffer)."""
+    if not (run_dir / runs.EVALS).exists():
         return f"no evaluation yet, of {total} steps"
     try:
-        last = run_files.read_evals(run.run_dir)[-1]
+        last = run_files.read_evals(run_dir)[-1]
     except runs.RunFolderError as e:
         return f"progress unknown: {e}"
     return (f"last evaluation at step {int(last['step'])} of {total} "

@@ -219,7 +219,7 @@ def run(cfg: Config) -> int:
         for r in planned:
             print(f"{r.status:>6}  {r.run_dir}  rt deep train {shlex.join(r.argv)}")
             if r.status == "resume":
-                print(f"{'':>6}  ({planning.progress(r)})")
+                print(f"{'':>6}  ({planning.progress(r.run_dir, r.config.total_steps)})")
         return 0
     started = False
     if cfg.engine == "ray":  # before anything is written
