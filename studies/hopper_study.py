@@ -12,7 +12,11 @@ method: mean [min, max] over seeds and how many last policies stay up the whole 
 writes ``hopper_study.md`` and ``hopper_study.png`` (return, episode length and distance
 against the step: per method the IQM over its seeds and its 95% bootstrap CI,
 :func:`rt.deep.figures.plot_learning_curves`, the report's learning-curve figure). The
-runs are read by :func:`rt.deep.records.collect`. The tables of ``docs/results.md``::
+runs are read by :func:`rt.deep.records.collect`. ``--upto S`` is the interim read-out of
+a study whose runs go on (the 300k table of ``studies/hopper-1m.toml``): every run that has
+an evaluation at S, finished or not, read at that evaluation (``eval_episodes`` episodes:
+the policy of step S, the interim headline) and at its best evaluation up to S
+(optimistic), the figure up to S. The tables of ``docs/results.md``::
 
     python studies/hopper_study.py studies/results/hopper-g0.97 \
         studies/results/hopper-g0.97-frozen studies/results/hopper-g0.97-bonus10 \
@@ -22,6 +26,7 @@ runs are read by :func:`rt.deep.records.collect`. The tables of ``docs/results.m
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from collections import defaultdict
@@ -165,6 +170,71 @@ def per_method(rows: list[dict], step: int, travel: float, horizons: dict[str, i
     return "\n".join(lines)
 
 
+def gather_upto(folders: list[str], step: int) -> list[dict]:
+    """The interim read-out of a study whose runs go on (``--upto``): one row per run,
+    finished or not, whose ``evals.csv`` has an evaluation at ``step``: that evaluation
+    (``"at"``: the policy of that step over ``eval_episodes`` episodes, the interim
+    headline), its best periodic evaluation up to ``step`` (``"best"``: return, length,
+    distance and step; optimistic, the max over evaluations), the steps it has reached, and
+    its record with the evaluations up to ``step`` only (for the figure). ``ValueError`` if
+    a method has a seed twice for one source."""
+    out, seen = [], set()
+    for rec in collect(folders):
+        rows = [r for r in rec.evals if r.get("step", NAN) <= step]
+        if not any(r.get("step") == step for r in rows):
+            continue
+        method = with_budget(rec.method, flatten(rec.config))
+        if (method, rec.seed, rec.source) in seen:
+            raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
+                             + (f" on the r~ of {rec.source}" if rec.source else ""))
+        seen.add((method, rec.seed, rec.source))
+        top = max(rows, key=lambda r: r["return_mean"])
+        out.append({"method": method, "seed": rec.seed, "source": rec.source, "env": rec.env,
+                    "reached": int(max(r["step"] for r in rec.evals)),
+                    "finished": rec.finished, "episodes": int(rec.config.run.eval_episodes),
+                    "at": at_step(rows, step),
+                    "best": {**at_step([top], int(top["step"])), "step": int(top["step"])},
+                    "precision": rec.precision,
+                    "record": dataclasses.replace(rec, evals=tuple(rows))})
+    out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
+    return out
+
+
+def interim_tables(rows: list[dict], step: int, travel: float, horizons: dict[str, int]
+                   ) -> list[str]:
+    """The per-method and per-run tables (markdown) of :func:`gather_upto`'s rows."""
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[r["method"]].append(r)
+    k = _k(step)
+    head = [f"| method | n | evaluation at {k}: return | length | distance (m) | stays up | "
+            f"travels >= {travel:g} m | best evaluation up to {k} (optimistic): return | "
+            "distance (m) |", "|---|---|---|---|---|---|---|---|---|"]
+    for m in sorted(groups, key=method_key):
+        g = groups[m]
+        up = sum(r["at"]["episode_length"] >= 0.99 * horizons[r["env"]] for r in g)
+        moves = sum(r["at"]["forward_distance"] >= travel for r in g)
+        head.append(
+            f"| {m} | {len(g)} | {_spread([r['at']['return_mean'] for r in g])} | "
+            f"{_spread([r['at']['episode_length'] for r in g], 0)} | "
+            f"{_spread([r['at']['forward_distance'] for r in g], 2)} | {up}/{len(g)} | "
+            f"{moves}/{len(g)} | {_spread([r['best']['return_mean'] for r in g])} | "
+            f"{_spread([r['best']['forward_distance'] for r in g], 2)} |")
+    runs_ = [f"| method | seed | reached | evaluation at {k}: return, length, distance "
+             f"(episodes) | best evaluation up to {k} (optimistic): return, length, "
+             "distance (step) |", "|---|---|---|---|---|"]
+    for r in rows:
+        a, b = r["at"], r["best"]
+        seed = f"{r['seed']} (r~ of {r['source']})" if r["source"] else str(r["seed"])
+        runs_.append(
+            f"| {r['method']} | {seed} | {_k(r['reached'])}"
+            f"{' (finished)' if r['finished'] else ''} | {_f(a['return_mean'])}, "
+            f"{_f(a['episode_length'], 0)}, {_f(a['forward_distance'], 2)} m "
+            f"({r['episodes']}) | {_f(b['return_mean'])}, {_f(b['episode_length'], 0)}, "
+            f"{_f(b['forward_distance'], 2)} m ({_k(b['step'])}) |")
+    return ["\n".join(head), "\n".join(runs_)]
+
+
 #: The figure's panels: (evals.csv column, y label).
 PANELS = (("return_mean", "evaluation return\n(standing still: 999, dotted)"),
           ("episode_length", "episode length"), ("forward_distance", "forward distance (m)"))
@@ -186,11 +256,17 @@ def main(argv: list[str] | None = None) -> int:
                    help="env step of the periodic evaluation read for every run")
     p.add_argument("--travel", type=float, default=2.0,
                    help="forward distance (m) a last policy must cover to count as travelling")
+    p.add_argument("--upto", type=int, default=0,
+                   help="an interim read-out at this env step instead: every run, finished "
+                        "or not, that has an evaluation there, read at that evaluation and "
+                        "its best evaluation up to it (for a study whose runs go on)")
     p.add_argument("--out", default="", help="also write hopper_study.md / .png here")
     args = p.parse_args(argv)
-    if args.at < 0 or not (math.isfinite(args.travel) and args.travel > 0):
-        p.error(f"--at must be >= 0 and --travel > 0, got --at {args.at} --travel "
-                f"{args.travel}")
+    if args.at < 0 or args.upto < 0 or not (math.isfinite(args.travel) and args.travel > 0):
+        p.error(f"--at and --upto must be >= 0 and --travel > 0, got --at {args.at} --upto "
+                f"{args.upto} --travel {args.travel}")
+    if args.upto:
+        return interim(args)
     rows = gather(args.folders, args.at)
     if not rows:
         print(f"no finished runs in {args.folders}", file=sys.stderr)
@@ -202,6 +278,24 @@ def main(argv: list[str] | None = None) -> int:
          *(["--out", args.out] if args.out else [])])
     publish([per_method(rows, args.at, args.travel, horizons), per_run(rows, args.at)],
             command=command, warnings=mixed_precision(rows), out=args.out, stem="hopper_study",
+            figure=lambda: figure(rows))
+    return 0
+
+
+def interim(args: argparse.Namespace) -> int:
+    """``--upto``: the tables and the figure of :func:`gather_upto`."""
+    rows = gather_upto(args.folders, args.upto)
+    if not rows:
+        print(f"no run in {args.folders} has an evaluation at step {args.upto}",
+              file=sys.stderr)
+        return 1
+    horizons = {env: horizon(env) for env in {r["env"] for r in rows}}
+    command = "python studies/hopper_study.py " + " ".join(
+        [*args.folders, "--upto", str(args.upto),
+         *([] if args.travel == 2.0 else ["--travel", str(args.travel)]),
+         *(["--out", args.out] if args.out else [])])
+    publish(interim_tables(rows, args.upto, args.travel, horizons), command=command,
+            warnings=mixed_precision(rows), out=args.out, stem="hopper_study",
             figure=lambda: figure(rows))
     return 0
 

@@ -177,6 +177,47 @@ def test_hopper_study_reads_length_and_distance(tmp_path, capsys):
         hs.gather([str(tmp_path / "study")], 4000)
 
 
+def test_hopper_study_interim_reads_every_run_at_the_step_finished_or_not(tmp_path, capsys):
+    """--upto S (the 300k table of the 1M-step runs, which then go on): a run still training
+    counts as one that finished, each read at its evaluation at S and its best evaluation up
+    to S (a later, better evaluation ignored); a run that has not reached S is left out;
+    stays up / travels from the evaluation at S (T = 100 here)."""
+    hs = script("hopper_study")
+
+    def run(name, seed, evals, final=False):
+        d = tmp_path / "study" / name
+        d.mkdir(parents=True)
+        run_files.write_config(d, TrainConfig.flat(env=PUDDLE_ID, gamma=0.5, seed=seed,
+                                                   tweak=False, total_steps=8000))
+        run_files.write_evals(d, [{"step": float(k), "return_mean": r, "episode_length": n,
+                                   "forward_distance": x} for k, r, n, x in evals])
+        if final:
+            run_files.write_json(d / runs.FINAL, {"best": {"mean": 0.0}, "last": {"mean": 0.0}})
+
+    run("a", 0, [(2000, -30.0, 100.0, 0.5), (4000, -20.0, 100.0, 2.5),
+                 (6000, -1.0, 5.0, 9.0)])                        # training, past S
+    run("b", 1, [(2000, -8.0, 20.0, 3.0), (4000, -40.0, 60.0, 1.0),
+                 (6000, -2.0, 5.0, 9.0), (8000, -3.0, 5.0, 9.0)], final=True)
+    run("c", 2, [(2000, -9.0, 100.0, 0.0)])                      # not at S yet
+    rows = hs.gather_upto([str(tmp_path / "study")], 4000)
+    assert [(r["seed"], r["reached"], r["finished"]) for r in rows] == [(0, 6000, False),
+                                                                        (1, 8000, True)]
+    assert rows[0]["at"] == {"return_mean": -20.0, "episode_length": 100.0,
+                             "forward_distance": 2.5}
+    assert rows[0]["best"]["step"] == 4000 and rows[1]["best"] == {
+        "return_mean": -8.0, "episode_length": 20.0, "forward_distance": 3.0, "step": 2000}
+    assert [r["step"] for r in rows[1]["record"].evals] == [2000, 4000]  # the figure's
+    method, per_run = hs.interim_tables(rows, 4000, 2.0, {PUDDLE_ID: 100})
+    td3 = next(line for line in method.splitlines() if line.startswith("| td3 |"))
+    assert td3 == ("| td3 | 2 | -30.0 [-40.0, -20.0] | 80 [60, 100] | 1.75 [1.00, 2.50] | "
+                   "1/2 | 1/2 | -14.0 [-20.0, -8.0] | 2.75 [2.50, 3.00] |")
+    assert "| td3 | 1 | 8k (finished) | -40.0, 60, 1.00 m (10) | -8.0, 20, 3.00 m (2k) |" \
+        in per_run
+    assert hs.main([str(tmp_path / "study"), "--upto", "4000"]) == 0
+    assert "--upto 4000 -->" in capsys.readouterr().out
+    assert hs.main([str(tmp_path / "study"), "--upto", "3000"]) == 1
+
+
 @pytest.mark.parametrize("standardize", [False, True])
 @pytest.mark.parametrize("combine", ["replace", "add"])
 def test_r_tilde_diagnostics_mean_as_used_matches_reward_as_used(standardize, combine):
