@@ -26,7 +26,6 @@ the policy of step S, the interim headline) and at its best evaluation up to S
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from collections import defaultdict
@@ -34,6 +33,7 @@ from collections import defaultdict
 import numpy as np
 
 from rt.config import flatten
+from rt.deep import records
 from rt.deep.figures import plot_learning_curves
 from rt.deep.presets import with_budget
 from rt.deep.records import collect, method_key, pooled_precisions
@@ -172,30 +172,33 @@ def per_method(rows: list[dict], step: int, travel: float, horizons: dict[str, i
 
 def gather_upto(folders: list[str], step: int) -> list[dict]:
     """The interim read-out of a study whose runs go on (``--upto``): one row per run,
-    finished or not, whose ``evals.csv`` has an evaluation at ``step``: that evaluation
-    (``"at"``: the policy of that step over ``eval_episodes`` episodes, the interim
-    headline), its best periodic evaluation up to ``step`` (``"best"``: return, length,
-    distance and step; optimistic, the max over evaluations), the steps it has reached, and
-    its record with the evaluations up to ``step`` only (for the figure). ``ValueError`` if
-    a method has a seed twice for one source."""
+    finished or not, whose ``evals.csv`` has an evaluation at ``step``
+    (:func:`rt.deep.records.at_step`): that evaluation (``"at"``: the policy of that step
+    over ``eval_episodes`` episodes, the interim headline), its best periodic evaluation up
+    to ``step`` (``"best"``: return, length, distance and step; optimistic, the max over
+    evaluations), the step its evaluations have reached, and its record as read at
+    ``step`` (for the figure: evaluations up to ``step``). ``ValueError`` if a method has a
+    seed twice for one source."""
     out, seen = [], set()
-    for rec in collect(folders):
-        rows = [r for r in rec.evals if r.get("step", NAN) <= step]
-        if not any(r.get("step") == step for r in rows):
+    for rec, read in zip(found := collect(folders), records.at_step(found, step), strict=True):
+        if not read.finished:
             continue
         method = with_budget(rec.method, flatten(rec.config))
         if (method, rec.seed, rec.source) in seen:
             raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
                              + (f" on the r~ of {rec.source}" if rec.source else ""))
         seen.add((method, rec.seed, rec.source))
-        top = max(rows, key=lambda r: r["return_mean"])
+        last, best = read.final["last"], read.final["best"]
+
+        def columns(d: dict) -> dict[str, float]:
+            return {"return_mean": d["mean"], "episode_length": d.get("length", NAN),
+                    "forward_distance": d.get("distance", NAN)}
+
         out.append({"method": method, "seed": rec.seed, "source": rec.source, "env": rec.env,
-                    "reached": int(max(r["step"] for r in rec.evals)),
-                    "finished": rec.finished, "episodes": int(rec.config.run.eval_episodes),
-                    "at": at_step(rows, step),
-                    "best": {**at_step([top], int(top["step"])), "step": int(top["step"])},
-                    "precision": rec.precision,
-                    "record": dataclasses.replace(rec, evals=tuple(rows))})
+                    "reached": int(rec.steps.max()), "finished": rec.finished,
+                    "episodes": int(last["episodes"]), "at": columns(last),
+                    "best": {**columns(best), "step": best["step"]},
+                    "precision": rec.precision, "record": read})
     out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
     return out
 

@@ -931,3 +931,36 @@ def test_studies_that_differ_only_in_how_runs_compute_pool_their_runs(tmp_path, 
     found = records.collect([out])
     assert sorted((r.method, r.gamma) for r in found) == [("td3", 0.8), ("td3", 0.9)]
     assert "tweak_compile: how a run computes, not what" in capsys.readouterr().err
+
+
+def test_an_interim_report_scores_every_run_at_the_step(tmp_path, capsys):
+    """--at-step S (the 300k table of 1M-step runs that go on): a run that has an evaluation
+    at S is scored by it whether or not it has finished (its final.json ignored), its best
+    by the max of its evaluations up to S (a later, higher one ignored); a run without one is
+    listed, not scored; the report says it is interim, and its command keeps --at-step."""
+    root = tmp_path / "s"
+    steps = (1000, 2000, 3000)
+    make_run(root / "td3-s0", gamma=0.9, seed=0, steps=steps, returns=[5.0, 3.0, 9.0],
+             last=100.0)                                         # finished: final.json ignored
+    make_run(root / "td3-s1", gamma=0.9, seed=1, steps=steps, returns=[1.0, 4.0, 50.0])
+    make_run(root / "td3-s2", gamma=0.9, seed=2, steps=(1000,), returns=[7.0])  # not at 2000
+    found = records.at_step(records.collect([root]), 2000)
+    by_seed = {r.seed: r for r in found}
+    assert [by_seed[k].last for k in (0, 1)] == [3.0, 4.0]
+    assert [by_seed[k].best for k in (0, 1)] == [5.0, 4.0]
+    assert by_seed[0].final["last"]["episodes"] == 10 and by_seed[0].final["best"]["step"] == 1000
+    assert by_seed[2].status == "no evaluation at 2000" and not by_seed[2].finished
+    assert all(r.steps.max() <= 2000 for r in found)  # the curves stop at S
+    out = tmp_path / "o"
+    assert main(["deep", "report", str(root), "--out", str(out), "--at-step", "2000",
+                 "--bootstrap", "200", "--curve-bootstrap", "100"]) == 0
+    md = (out / "report.md").read_text()
+    assert md.splitlines()[1] == "# Reward tweaking: scores at step 2000 (interim)"
+    assert "--at-step 2000 -->" in md.splitlines()[0]
+    assert "| Hopper-v5 | td3 | 0.9 | 10.0 | 2 | 1 | 3.5 ± 0.7 |" in md
+    assert "no evaluation at 2000" in md and "final re-evaluation's fresh episodes" not in md
+    with pytest.raises(ValueError, match="has an evaluation at step 5000"):
+        main(["deep", "report", str(root), "--out", str(out), "--at-step", "5000"])
+    with pytest.raises(ValueError, match="at_step=-1"):
+        main(["deep", "report", str(root), "--out", str(out), "--at-step", "-1"])
+    capsys.readouterr()

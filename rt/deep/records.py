@@ -26,6 +26,7 @@ what a folder is and what its run is.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import re
@@ -42,7 +43,7 @@ from rt.deep import run_files, runs
 
 __all__ = ["STUDY", "RunRecord", "collect", "read_run", "read_scores", "SCORES_REQUIRED",
            "SCORES_OPTIONAL", "method_label", "method_key", "group_label", "mixed_precision",
-           "pooled_precisions"]
+           "pooled_precisions", "at_step"]
 
 #: The study file of a sweep folder (``rt.deep.planning.STUDY_FILE``, written by ``rt deep sweep``).
 STUDY = "study.json"
@@ -374,6 +375,53 @@ def _from_study(study_dir: Path) -> list[RunRecord]:
 #: r~ of the source runs of one method pool into one cell (a bootstrap over them treats the
 #: agents that share a source as independent, which makes that cell's CI too narrow).
 _COLUMN_AXES = ("method", "gamma", "env", "seed", "reward_from_seed")
+
+
+#: The ``evals.csv`` columns an :func:`at_step` score takes, by the ``final.json`` key they
+#: stand in for.
+_AT_STEP = {"mean": "return_mean", "std": "return_std", "min": "return_min",
+            "max": "return_max", "length": "episode_length", "distance": "forward_distance"}
+
+
+def at_step(records: Sequence[RunRecord], step: int) -> list[RunRecord]:
+    """The records as read at env step ``step`` of their training: an interim read-out of
+    runs that go on (``rt deep report --at-step``; the 300k table of a 1M-step study).
+
+    A run with a periodic evaluation at ``step`` (``evals.csv``) becomes a finished record
+    whose ``last`` is that evaluation (the policy of that step, over its ``eval_episodes``
+    episodes: mean, std, min, max, length, distance where the columns exist, and
+    ``episodes`` and ``step``) and whose ``best`` is its best periodic evaluation up to
+    ``step`` (optimistic: the max over evaluations, and not re-evaluated), with its
+    evaluations cut after ``step``; whether it has finished its own budget does not matter.
+    A run without an evaluation at ``step`` keeps only its evaluations up to ``step`` and
+    the status ``"no evaluation at <step>"`` (so the statistics leave it out and the report
+    lists it). Rows of scores files have no evaluations: ``ValueError``.
+    """
+    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+        raise ValueError(f"at_step={step!r}, expected an integer >= 1 (an env step)")
+    out = []
+    for r in records:
+        if r.line:
+            raise ValueError(f"at_step={step}: {r.where} is a row of a scores file, which has "
+                             "no evaluations to read at a step")
+        rows = tuple(e for e in r.evals if e.get("step", NAN) <= step)
+        here = [e for e in rows if e.get("step") == step]
+        if not here:
+            out.append(dataclasses.replace(r, evals=rows, final=None,
+                                           status=f"no evaluation at {step}"))
+            continue
+        top = max(rows, key=lambda e: e["return_mean"])
+        episodes = int(r.config.run.eval_episodes) if r.config is not None else None
+        final = {"last": _score_of(here[0], episodes), "best": _score_of(top, episodes)}
+        out.append(dataclasses.replace(r, evals=rows, status="finished", final=final))
+    return out
+
+
+def _score_of(row: dict[str, float], episodes: int | None) -> dict[str, Any]:
+    """A ``final.json`` entry made of an evaluation row of ``evals.csv`` (:func:`at_step`)."""
+    d: dict[str, Any] = {k: float(row[c]) for k, c in _AT_STEP.items() if c in row}
+    return {**d, "step": int(row["step"]),
+            **({"episodes": episodes} if episodes is not None else {})}
 
 
 def method_label(method: str, values: dict[str, Any]) -> str:

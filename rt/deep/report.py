@@ -50,6 +50,8 @@ class Settings:
     scores : the scores files among them.
     reference : ``(method, gamma)`` drawn as a line in the return-vs-gamma figure
         (:func:`rt.deep.figures.plot_return_vs_gamma`), or None.
+    at_step : the env step of an interim report (:func:`rt.deep.records.at_step`: the
+        records were read there), 0 for the runs' final scores.
     """
 
     bootstrap: int = 50_000
@@ -61,6 +63,7 @@ class Settings:
     inputs: str = ""
     scores: tuple[str, ...] = ()
     reference: tuple[str, float] | None = None
+    at_step: int = 0
 
 
 def _notes(cells: Sequence[stats.Cell], s: Settings) -> dict[str, str]:
@@ -69,27 +72,42 @@ def _notes(cells: Sequence[stats.Cell], s: Settings) -> dict[str, str]:
     ci = (f"95% CIs: percentile bootstrap over seeds (`scipy.stats.bootstrap`, {s.bootstrap} "
           f"resamples, seed {s.seed}; rliable's stratified bootstrap with one task per cell; "
           "Agarwal et al. 2021)")
+    if s.at_step:
+        what = (f"Score of a seed: the mean return of its periodic evaluation at step "
+                f"{s.at_step}, the policy of that step (an interim report, see above): not "
+                "one chosen by its evaluations")
+        where = "of that evaluation"
+        n = (f"seeds with an evaluation at step {s.at_step}; unfinished: the cell's runs "
+             "without one")
+    else:
+        what = ("Final score of a seed: its **last policy**'s mean return over the final "
+                "re-evaluation's fresh episodes (`final.json` last.mean, or a scores file's "
+                "`last`), the headline: as rliable recommends, the policy training ended with, "
+                "not one chosen by its evaluations")
+        where = ("of the last policy's re-evaluation (blank where final.json or the scores "
+                 "file lacks them)")
+        n = ("finished seeds; unfinished: the cell's runs without a final score (no "
+             "final.json yet, not started, or trained with final_episodes=0)")
     return {
         "last": (
-            "Final score of a seed: its **last policy**'s mean return over the final "
-            "re-evaluation's fresh episodes (`final.json` last.mean, or a scores file's "
-            "`last`), the headline: as rliable recommends, the policy training ended with, not "
-            f"one chosen by its evaluations. Over seeds: mean ± std (ddof={stats.DDOF}), max; "
+            f"{what}. Over seeds: mean ± std (ddof={stats.DDOF}), max; "
             f"IQM = 25% trimmed mean (`rliable.metrics.aggregate_iqm`); {ci}. Length and "
-            "distance: mean episode length and forward distance of the last policy's "
-            "re-evaluation (blank where final.json or the scores file lacks them). n: "
-            "finished seeds; unfinished: the cell's runs without a final score (no final.json "
-            "yet, not started, or trained with final_episodes=0), **excluded from these "
-            "statistics**."
+            f"distance: mean episode length and forward distance {where}. n: {n}, "
+            "**excluded from these statistics**."
             + (f" Few seeds: {few} of the {len([c for c in cells if c.n])} cells have fewer "
                "than 5; over so few seeds the bootstrap CIs are not reliable (over 2 seeds the "
                "95% CI of the mean or IQM is the range of the two values)." if few else "")),
         "best": (
-            f"The {tables.BEST_LABEL}: the checkpoint of the periodic evaluation with the "
-            "highest return, re-evaluated over the same number of fresh episodes (`final.json` "
-            "best.mean, or a scores file's `best`; blank where a scores file lacks it), the "
-            "paper's metric. It is optimistic: the checkpoint is chosen as the max over the "
-            "noisy evaluations. Same statistics as above."),
+            (f"The {tables.BEST_LABEL}, here: the periodic evaluation with the highest "
+             f"return up to step {s.at_step}, not re-evaluated (more optimistic than a "
+             "re-evaluated best checkpoint: the max over the noisy evaluations, scored by "
+             "the evaluation that chose it). Same statistics as above.")
+            if s.at_step else
+            (f"The {tables.BEST_LABEL}: the checkpoint of the periodic evaluation with the "
+             "highest return, re-evaluated over the same number of fresh episodes "
+             "(`final.json` best.mean, or a scores file's `best`; blank where a scores file "
+             "lacks it), the paper's metric. It is optimistic: the checkpoint is chosen as the "
+             "max over the noisy evaluations. Same statistics as above.")),
         "paper": (
             "The per-cell tables' mean ± std (ddof=1) and max over finished seeds, laid out as "
             "the paper's appendix tables: per env one row per method, one column per γ "
@@ -177,6 +195,20 @@ def _scores_note(from_scores: Sequence[RunRecord], s: Settings) -> str:
             + ".")
 
 
+def _at_step_note(step: int, n: int) -> str:
+    """The paragraph of an interim report (``--at-step``) on what its scores are."""
+    return (f"**An interim report, read at env step {step}** (`--at-step`, "
+            "`rt.deep.records.at_step`): \"finished\" here means that a run has a periodic "
+            f"evaluation at step {step} ({n} runs), whether or not its training has ended. "
+            f"Its **last policy** below is the policy of step {step}, scored by that "
+            "evaluation (its `eval_episodes` deterministic episodes, usually 10), not by the "
+            "final re-evaluation (`final.json`); its **best checkpoint** is its best periodic "
+            f"evaluation up to step {step}, more optimistic still (the max over evaluations, "
+            "not re-evaluated on fresh episodes). The learning curves stop at step "
+            f"{step}. The runs without an evaluation at step {step} are listed as "
+            f"\"no evaluation at {step}\".")
+
+
 def _tables_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Settings,
                main_md: str, best_md: str, paper_md: str, poi_md: str) -> list[str]:
     """``report.md`` up to its figures: the inputs, the tables with their notes and the
@@ -184,10 +216,13 @@ def _tables_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Set
     notes = _notes(cells, s)
     finished = [r for r in records if r.finished]
     unfinished = [r for r in records if not r.finished]
-    md = [f"<!-- regenerate with: {s.command} -->", "# Reward tweaking: final scores", "",
+    md = [f"<!-- regenerate with: {s.command} -->",
+          f"# Reward tweaking: scores at step {s.at_step} (interim)" if s.at_step else
+          "# Reward tweaking: final scores", "",
           f"Inputs: {s.inputs}: {len(records)} runs, {len(finished)} finished, "
           f"{len(unfinished)} unfinished, not started or without a final score (excluded from "
           "the final-score statistics)." + _scores_note([r for r in records if r.line], s), "",
+          *([_at_step_note(s.at_step, len(finished)), ""] if s.at_step else []),
           "## The last policy (the headline)", "", main_md, "", notes["last"], "",
           f"## The {tables.BEST_LABEL}", "", best_md, "", notes["best"], "",
           "## The paper's layout", "", paper_md, "", notes["paper"], "",

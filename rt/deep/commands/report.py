@@ -21,6 +21,12 @@ folders, and writes to ``DIR`` (:func:`rt.deep.report.write_report`):
   ``learning_curves.<format>`` (IQM curves; only if some run has evaluations: runs of a
   scores file have none) and ``performance_profiles.<format>``.
 
+``--at-step S``: an interim report of runs that go on (:func:`rt.deep.records.at_step`):
+every run with a periodic evaluation at step S, finished or not, is scored by it (the
+policy of step S over ``eval_episodes`` episodes stands for the last policy) and by its best
+evaluation up to S (for the best checkpoint; optimistic, not re-evaluated); the curves stop
+at S, and runs without an evaluation at S are listed, not scored.
+
 Statistics: see :mod:`rt.deep.stats` (IQM, probability of improvement and performance
 profiles as in rliable, Agarwal et al. 2021; percentile bootstrap CIs over seeds with
 ``scipy.stats.bootstrap``). Unfinished runs (no ``final.json``) are listed and left out of the
@@ -60,6 +66,10 @@ class Config:
     reference: str = field(default="", metadata={
         "help": "METHOD@GAMMA, e.g. td3@0.9999: that cell is a reference line across the "
                 "return-vs-gamma figure (what the long horizon earns), not a point of it"})
+    at_step: int = field(default=0, metadata={
+        "help": "an interim report at this env step (0: off): every run, finished or not, "
+                "scored by its periodic evaluation there (the last policy) and its best "
+                "evaluation up to it (optimistic); runs without one are left out"})
 
 
 def expand_argv(argv: list[str]) -> list[str]:
@@ -84,6 +94,8 @@ def command_line(cfg: Config) -> str:
         argv += ["--baseline", cfg.baseline]
     if cfg.reference:
         argv += ["--reference", cfg.reference]
+    if cfg.at_step:
+        argv += ["--at-step", str(cfg.at_step)]
     return shlex.join(argv)
 
 
@@ -118,13 +130,20 @@ def _check(cfg: Config) -> None:
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ValueError(f"seed={cfg.seed!r}, expected an integer >= 0")
     parse_reference(cfg.reference)
+    if isinstance(cfg.at_step, bool) or not isinstance(cfg.at_step, int) or cfg.at_step < 0:
+        raise ValueError(f"at_step={cfg.at_step!r}, expected an integer >= 0 (0: off)")
 
 
 def run(cfg: Config) -> int:
     _check(cfg)
     found = records.collect(cfg.runs, cfg.scores)
+    if cfg.at_step:
+        found = records.at_step(found, cfg.at_step)
     finished = [r for r in found if r.finished]
     inputs = ", ".join([*cfg.runs, *cfg.scores])
+    if not finished and cfg.at_step:
+        raise ValueError(f"no run under {inputs} has an evaluation at step {cfg.at_step} "
+                         f"(at_step): {len(found)} run(s) found")
     if not finished:
         raise ValueError(f"no finished runs (with {runs.FINAL}) under {inputs}: "
                          f"{len(found)} run(s) found, none finished")
@@ -139,7 +158,7 @@ def run(cfg: Config) -> int:
     settings = report.Settings(bootstrap=cfg.bootstrap, curve_bootstrap=cfg.curve_bootstrap,
                                seed=cfg.seed, baseline=cfg.baseline, format=cfg.format,
                                command=command_line(cfg), inputs=inputs, scores=cfg.scores,
-                               reference=reference)
+                               reference=reference, at_step=cfg.at_step)
     _, text = report.write_report(found, cfg.out, settings)
     print(text)
     return 0
