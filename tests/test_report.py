@@ -959,6 +959,7 @@ def test_an_interim_report_scores_every_run_at_the_step(tmp_path, capsys):
     assert "--at-step 2000 -->" in md.splitlines()[0]
     assert "| Hopper-v5 | td3 | 0.9 | 10.0 | 2 | 1 | 3.5 ± 0.7 |" in md
     assert "no evaluation at 2000" in md and "final re-evaluation's fresh episodes" not in md
+    assert "(2 runs), whether or not" in md and "deterministic episodes: 10)" in md
     with pytest.raises(ValueError, match="has an evaluation at step 5000"):
         main(["deep", "report", str(root), "--out", str(out), "--at-step", "5000"])
     with pytest.raises(ValueError, match="at_step=-1"):

@@ -195,13 +195,16 @@ def _scores_note(from_scores: Sequence[RunRecord], s: Settings) -> str:
             + ".")
 
 
-def _at_step_note(step: int, n: int) -> str:
+def _at_step_note(step: int, finished: Sequence[RunRecord]) -> str:
     """The paragraph of an interim report (``--at-step``) on what its scores are."""
+    episodes = sorted({int(r.final["last"]["episodes"]) for r in finished
+                       if "episodes" in r.final["last"]})
     return (f"**An interim report, read at env step {step}** (`--at-step`, "
             "`rt.deep.records.at_step`): \"finished\" here means that a run has a periodic "
-            f"evaluation at step {step} ({n} runs), whether or not its training has ended. "
-            f"Its **last policy** below is the policy of step {step}, scored by that "
-            "evaluation (its `eval_episodes` deterministic episodes, usually 10), not by the "
+            f"evaluation at step {step} ({len(finished)} runs), whether or not its training "
+            f"has ended. Its **last policy** below is the policy of step {step}, scored by "
+            "that evaluation (its `eval_episodes` deterministic episodes: "
+            f"{', '.join(map(str, episodes)) or 'unknown'}), not by the "
             "final re-evaluation (`final.json`); its **best checkpoint** is its best periodic "
             f"evaluation up to step {step}, more optimistic still (the max over evaluations, "
             "not re-evaluated on fresh episodes). The learning curves stop at step "
@@ -222,7 +225,7 @@ def _tables_md(records: Sequence[RunRecord], cells: Sequence[stats.Cell], s: Set
           f"Inputs: {s.inputs}: {len(records)} runs, {len(finished)} finished, "
           f"{len(unfinished)} unfinished, not started or without a final score (excluded from "
           "the final-score statistics)." + _scores_note([r for r in records if r.line], s), "",
-          *([_at_step_note(s.at_step, len(finished)), ""] if s.at_step else []),
+          *([_at_step_note(s.at_step, finished), ""] if s.at_step else []),
           "## The last policy (the headline)", "", main_md, "", notes["last"], "",
           f"## The {tables.BEST_LABEL}", "", best_md, "", notes["best"], "",
           "## The paper's layout", "", paper_md, "", notes["paper"], "",
