@@ -67,6 +67,21 @@ from pathlib import Path
 from rt.deep import planning, run_files, runs
 from rt.deep.config import TrainConfig
 
+def speed(d: Path, total: int) -> str:
+    """The run's latest steps/s (TensorBoard's charts/steps_per_second, per 10k steps; its
+    events stay on the machine that wrote them) and the hours left at that speed."""
+    try:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        acc = EventAccumulator(str(d / runs.TB), size_guidance={"scalars": 0})
+        acc.Reload()
+        last = acc.Scalars("charts/steps_per_second")[-1]
+    except (ImportError, KeyError, IndexError, OSError):
+        return ""
+    return (f"; {last.value:.1f} steps/s at step {last.step}, about "
+            f"{(total - last.step) / last.value / 3600:.1f} h to go at that speed")
+
+
 for d in sorted(Path(sys.argv[1]).glob("*/*/")):
     if (d / runs.CHECKPOINT).exists() and not (d / runs.FINAL).exists():
         total = TrainConfig.from_saved(run_files.read_config(d)).total_steps
@@ -75,7 +90,7 @@ for d in sorted(Path(sys.argv[1]).glob("*/*/")):
             held = "stopped"
         except runs.RunFolderError:
             held = "training"
-        print(f"{held:>8}  {d}  ({planning.progress(d, total)})")
+        print(f"{held:>8}  {d}  ({planning.progress(d, total)}{speed(d, total)})")
 EOF
     ;;
   stop)
