@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -97,12 +98,47 @@ def diagnostics_table(title: str, groups: dict[str, list[dict[str, float]]]) -> 
     return "\n".join(out)
 
 
+def matched_bonus(runs_: Sequence[RunRecord]) -> tuple[float, int, int]:
+    """The constant of the matched survival-bonus control (TD3 on r + c; issue "The paper's
+    claim on MuJoCo, decided", item 2), by the rule declared for ``studies/hopper-1m.toml``
+    before any of its rt runs: the mean, over every evaluation row of every given run from
+    its ``tweak_warmup`` on, of the excess of the critic's reward over r on the TD3 batch,
+    ``used_mean - r_mean`` (:func:`used_mean`; for ``rt``, mean r~ - mean r): the survival
+    bonus the critic saw on average over training. Returns (c, runs, rows); rows without
+    both means are skipped; ``ValueError`` if no row is left."""
+    excess, used = [], 0
+    for run in runs_:
+        cfg = run.config
+        here = [used_mean(row, cfg) - row["r_mean"] for row in run.evals
+                if row.get("step", math.nan) >= cfg.tweaker.warmup
+                and math.isfinite(row.get("r_mean", math.nan))
+                and math.isfinite(used_mean(row, cfg))]
+        used += bool(here)
+        excess += here
+    if not excess:
+        raise ValueError("no evaluation row with r~ and r batch means from tweak_warmup on: "
+                         "no matched bonus")
+    return float(np.mean(excess)), used, len(excess)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folders", nargs="+", help="folders holding run folders")
     p.add_argument("--env", default="", help="only runs of this env")
     p.add_argument("--gamma", type=float, default=None, help="only runs of this gamma")
+    p.add_argument("--bonus", default="", metavar="METHOD",
+                   help="print instead the matched survival bonus c of METHOD's finished "
+                        "runs (matched_bonus): the constant of the control TD3 on r + c")
     args = p.parse_args(argv)
+    if args.bonus:
+        chosen = [r for r in records.collect(args.folders) if r.finished and r.config.tweak
+                  and r.method == args.bonus and (not args.env or r.env == args.env)
+                  and (args.gamma is None or r.gamma == args.gamma)]
+        c, n_runs, n_rows = matched_bonus(chosen)
+        print(f"matched survival bonus of {args.bonus}: c = {c:.4g} (mean of the critic's "
+              f"reward minus r on the TD3 batch over {n_rows} evaluations of {n_runs} runs "
+              f"from tweak_warmup on); rounded to 2 significant digits: {float(f'{c:.2g}'):g}")
+        return
     cells: dict[tuple[str, float], dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for run in records.collect(args.folders):
         cfg = run.config

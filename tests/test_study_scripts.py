@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from rt.deep import checkpoints, run_files, runs
+from rt.deep import checkpoints, records, run_files, runs
 from rt.deep.config import TrainConfig
 from rt.deep.envs import PUDDLE_ID, PUDDLE_TRAP_ID
 from rt.deep.stats import iqm_ci
@@ -600,3 +600,35 @@ def test_swimmer_script_goes_on_past_a_shared_run_and_stops_on_anything_else(tmp
                         "method=rt,rt-calibrated-paper gamma=0.99 --seeds 0 --jobs 1")
     if calls == 15:
         assert lines[-1].endswith("--grid method=td3,rt gamma=0.97,0.9 --seeds 4 --jobs 1")
+
+
+def test_matched_bonus_is_the_critics_mean_excess_over_r_from_the_warmup_on(tmp_path, capsys):
+    """r_tilde_diagnostics.matched_bonus (the constant c of TD3 on r + c, the rule of
+    studies/hopper-1m.toml): the mean over the runs' evaluation rows from tweak_warmup on of
+    the critic's reward minus r on the batch; rows before the warm-up, or without the
+    means, are left out; a standardized r~ (rt-calibrated) has no excess."""
+    diag = script("r_tilde_diagnostics")
+
+    def run(name, seed, rows, **opts):
+        d = tmp_path / "s" / name
+        d.mkdir(parents=True)
+        run_files.write_config(d, TrainConfig.flat(env=PUDDLE_ID, gamma=0.5, seed=seed,
+                                                   tweak=True, tweak_warmup=2000, **opts))
+        run_files.write_evals(d, [{"step": float(k), "return_mean": 0.0, "r_tilde_mean": a,
+                                   "r_mean": b} for k, a, b in rows])
+        run_files.write_json(d / runs.FINAL, {"best": {"mean": 0.0}, "last": {"mean": 0.0}})
+        return d
+
+    nan = float("nan")
+    run("rt-s0", 0, [(1000, 99.0, 0.0), (2000, 12.0, 2.0), (3000, 14.0, 1.0)])
+    run("rt-s1", 1, [(2000, nan, 1.0), (3000, 7.0, 1.0)])
+    run("cal-s0", 0, [(2000, 50.0, 1.0)], tweak_standardize=True)
+    found = records.collect([tmp_path / "s"])
+    rt = [r for r in found if r.method == "rt"]
+    assert diag.matched_bonus(rt) == (pytest.approx((10.0 + 13.0 + 6.0) / 3), 2, 3)
+    assert diag.matched_bonus([r for r in found if r.path.name == "cal-s0"])[0] == 0.0
+    with pytest.raises(ValueError, match="no matched bonus"):
+        diag.matched_bonus([r for r in rt if r.seed == 1][:0])
+    diag.main([str(tmp_path / "s"), "--bonus", "rt"])
+    assert "c = 9.667 (mean of the critic's reward minus r on the TD3 batch over 3 " \
+        "evaluations of 2 runs" in capsys.readouterr().out
