@@ -63,6 +63,24 @@ def at_step(rows: list[dict[str, float]], step: int) -> dict[str, float]:
     return {"return_mean": NAN, "episode_length": NAN, "forward_distance": NAN}
 
 
+def _method_once(rec, seen: set) -> str:
+    """The run's method (with its budget) for the tables; ``ValueError`` if ``seen`` already
+    holds its (method, seed, source): the same run given twice under two folders."""
+    method = with_budget(rec.method, flatten(rec.config))
+    if (method, rec.seed, rec.source) in seen:
+        raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
+                         + (f" on the r~ of {rec.source}" if rec.source else ""))
+    seen.add((method, rec.seed, rec.source))
+    return method
+
+
+def _columns(d: dict) -> dict[str, float]:
+    """A ``final.json`` entry (of :func:`rt.deep.records.at_step`) as :func:`at_step`'s
+    evals.csv columns."""
+    return {"return_mean": d["mean"], "episode_length": d.get("length", NAN),
+            "forward_distance": d.get("distance", NAN)}
+
+
 def gather(folders: list[str], step: int) -> list[dict]:
     """One row per finished run: method, seed, source (the folder name of the run whose
     frozen r~ it was paid, ``""`` if none), steps, its final.json's best and last, its
@@ -75,11 +93,7 @@ def gather(folders: list[str], step: int) -> list[dict]:
         if not rec.finished:
             continue
         source = rec.source
-        method = with_budget(rec.method, flatten(rec.config))
-        if (method, rec.seed, source) in seen:
-            raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
-                             + (f" on the r~ of {source}" if source else ""))
-        seen.add((method, rec.seed, source))
+        method = _method_once(rec, seen)
         rows = list(rec.evals)
         out.append({"method": method, "seed": rec.seed, "source": source, "env": rec.env,
                     "steps": int(rec.config.total_steps), "best": rec.final["best"],
@@ -143,8 +157,14 @@ def _spread(x: list[float], digits: int = 1) -> str:
 def outcome(run: dict, T: int, travel: float) -> tuple[bool, bool]:
     """(stays up, travels): the last policy's mean episode length >= 0.99 T; its mean forward
     distance >= ``travel`` metres."""
-    length = float(run["last"].get("length", NAN))
-    distance = float(run["last"].get("distance", NAN))
+    return up_and_travels(float(run["last"].get("length", NAN)),
+                          float(run["last"].get("distance", NAN)), T, travel)
+
+
+def up_and_travels(length: float, distance: float, T: int, travel: float
+                   ) -> tuple[bool, bool]:
+    """(stays up, travels): mean episode ``length`` >= 0.99 T; mean forward ``distance`` >=
+    ``travel`` metres (NaN: neither)."""
     return bool(length >= 0.99 * T), bool(distance >= travel)
 
 
@@ -183,21 +203,12 @@ def gather_upto(folders: list[str], step: int) -> list[dict]:
     for rec, read in zip(found := collect(folders), records.at_step(found, step), strict=True):
         if not read.finished:
             continue
-        method = with_budget(rec.method, flatten(rec.config))
-        if (method, rec.seed, rec.source) in seen:
-            raise ValueError(f"{rec.where}: method {method!r} has seed {rec.seed} twice"
-                             + (f" on the r~ of {rec.source}" if rec.source else ""))
-        seen.add((method, rec.seed, rec.source))
+        method = _method_once(rec, seen)
         last, best = read.final["last"], read.final["best"]
-
-        def columns(d: dict) -> dict[str, float]:
-            return {"return_mean": d["mean"], "episode_length": d.get("length", NAN),
-                    "forward_distance": d.get("distance", NAN)}
-
         out.append({"method": method, "seed": rec.seed, "source": rec.source, "env": rec.env,
                     "reached": int(rec.steps.max()), "finished": rec.finished,
-                    "episodes": int(last["episodes"]), "at": columns(last),
-                    "best": {**columns(best), "step": best["step"]},
+                    "episodes": int(last["episodes"]), "at": _columns(last),
+                    "best": {**_columns(best), "step": best["step"]},
                     "precision": rec.precision, "record": read})
     out.sort(key=lambda r: (method_key(r["method"]), r["source"], r["seed"]))
     return out
@@ -215,8 +226,9 @@ def interim_tables(rows: list[dict], step: int, travel: float, horizons: dict[st
             "distance (m) |", "|---|---|---|---|---|---|---|---|---|"]
     for m in sorted(groups, key=method_key):
         g = groups[m]
-        up = sum(r["at"]["episode_length"] >= 0.99 * horizons[r["env"]] for r in g)
-        moves = sum(r["at"]["forward_distance"] >= travel for r in g)
+        ups = [up_and_travels(r["at"]["episode_length"], r["at"]["forward_distance"],
+                              horizons[r["env"]], travel) for r in g]
+        up, moves = sum(u for u, _ in ups), sum(t for _, t in ups)
         head.append(
             f"| {m} | {len(g)} | {_spread([r['at']['return_mean'] for r in g])} | "
             f"{_spread([r['at']['episode_length'] for r in g], 0)} | "
